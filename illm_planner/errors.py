@@ -1,0 +1,66 @@
+"""Exceptions raised by illm_planner.
+
+Every planning failure a caller can act on has its own class, so a ROS node
+can log one line naming the reason and a CLI can map it to an exit code.
+All derive from :class:`PlanningError`; bad input (maps, files, parameters)
+derives from :class:`InputError` as well, so ``except ValueError`` keeps
+working for callers that do not know this package.
+"""
+
+__all__ = [
+    "PlanningError",
+    "InputError",
+    "MapError",
+    "OutOfBoundsError",
+    "StartOccupiedError",
+    "GoalOccupiedError",
+    "NoPathError",
+    "SearchLimitError",
+    "ConfigError",
+    "LLMError",
+    "StoreError",
+]
+
+
+class PlanningError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+
+class InputError(PlanningError, ValueError):
+    """The caller gave something malformed."""
+
+
+class MapError(InputError):
+    """A map file or message cannot be turned into a grid."""
+
+
+class OutOfBoundsError(InputError):
+    """A start, goal or waypoint lies outside the map."""
+
+
+class StartOccupiedError(PlanningError):
+    """The start cell is an obstacle (or unknown while unknown is blocked)."""
+
+
+class GoalOccupiedError(PlanningError):
+    """The goal cell is an obstacle and no free cell lies within tolerance."""
+
+
+class NoPathError(PlanningError):
+    """Start and goal are not connected."""
+
+
+class SearchLimitError(PlanningError):
+    """The search hit ``max_expansions`` or its deadline before the goal."""
+
+
+class ConfigError(InputError):
+    """A configuration value is out of range or inconsistent."""
+
+
+class LLMError(PlanningError):
+    """The LLM could not be reached or its answer was unusable."""
+
+
+class StoreError(PlanningError):
+    """The few-shot store could not be read or written."""

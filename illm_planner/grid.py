@@ -1,0 +1,274 @@
+"""The immutable occupancy grid every other module plans on.
+
+Conventions (the same as ``nav_msgs/OccupancyGrid``):
+
+* ``values`` is an ``int8`` array of shape ``(height, width)``, row-major,
+  row 0 first; ``-1`` is unknown, ``0..100`` the occupancy probability.
+* A cell is addressed as ``(x, y)`` with ``x`` the column and ``y`` the row.
+* World coordinates of a cell are those of its centre:
+  ``origin + R(yaw) @ ((x + 0.5) * res, (y + 0.5) * res)``.
+
+A grid is never changed after construction: its arrays are read-only, so
+one ``Grid`` can be shared by threads and swapped as one reference.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Tuple
+
+import numpy as np
+
+from .errors import MapError, OutOfBoundsError
+
+__all__ = ["Frame", "Grid", "inflate"]
+
+UNKNOWN = -1
+
+
+@dataclass(frozen=True)
+class Frame:
+    """Where the grid sits in the world.
+
+    Parameters
+    ----------
+    resolution : float
+        Edge length of one cell in metres (> 0).
+    origin_x, origin_y : float
+        World position of the outer corner of cell (0, 0).
+    origin_yaw : float
+        Rotation of the grid about the origin, radians.
+    frame_id : str
+        TF frame the world coordinates are expressed in.
+    """
+
+    resolution: float = 1.0
+    origin_x: float = 0.0
+    origin_y: float = 0.0
+    origin_yaw: float = 0.0
+    frame_id: str = "map"
+
+    def __post_init__(self):
+        if not (math.isfinite(self.resolution) and self.resolution > 0):
+            raise MapError(f"resolution must be finite and > 0, got {self.resolution!r}")
+        for name in ("origin_x", "origin_y", "origin_yaw"):
+            if not math.isfinite(getattr(self, name)):
+                raise MapError(f"{name} must be finite, got {getattr(self, name)!r}")
+
+
+def _disk_offsets_rows(radius: int):
+    """For each row offset dy of a disk of ``radius`` cells, its half width."""
+    return [(dy, int(math.floor(math.sqrt(radius * radius - dy * dy)))) for dy in range(-radius, radius + 1)]
+
+
+def _dilate_rows(mask: np.ndarray, half_width: int) -> np.ndarray:
+    """Each row's cells within ``half_width`` columns of a set cell (running window count)."""
+    if half_width == 0:
+        return mask.copy()
+    h, w = mask.shape
+    csum = np.zeros((h, w + 1), dtype=np.int32)
+    np.cumsum(mask, axis=1, dtype=np.int32, out=csum[:, 1:])
+    lo = np.clip(np.arange(w) - half_width, 0, w)
+    hi = np.clip(np.arange(w) + half_width + 1, 0, w)
+    return (csum[:, hi] - csum[:, lo]) > 0
+
+
+def inflate(blocked: np.ndarray, radius: int) -> np.ndarray:
+    """Dilate a boolean obstacle mask by a disk of ``radius`` cells.
+
+    A cell becomes blocked when an obstacle cell lies within Euclidean
+    distance ``radius`` (in cells, centre to centre). Runs in
+    ``O((radius + 1) * cells)`` numpy work: one running-window pass per
+    distinct disk half-width, then shifted ORs for the rows.
+    """
+    if radius < 0:
+        raise ValueError(f"inflation radius must be >= 0, got {radius}")
+    if radius == 0 or not blocked.any():
+        return blocked.copy()
+    h, _ = blocked.shape
+    rows = _disk_offsets_rows(radius)
+    by_width = {hw: _dilate_rows(blocked, hw) for hw in {hw for _, hw in rows}}
+    out = np.zeros_like(blocked)
+    for dy, hw in rows:
+        src = by_width[hw]
+        # out[y] |= src[y - dy]: obstacle at row y - dy reaches row y.
+        if dy >= 0:
+            out[dy:] |= src[: h - dy]
+        else:
+            out[:dy] |= src[-dy:]
+    return out
+
+
+class Grid:
+    """An immutable occupancy grid with the policy that turns values into obstacles.
+
+    Parameters
+    ----------
+    values : array_like of int8, shape (height, width)
+        Occupancy as in ``nav_msgs/OccupancyGrid``: -1 unknown, 0..100.
+    occupied_threshold : int, default 65
+        A known value ``>= occupied_threshold`` is an obstacle.
+    allow_unknown : bool, default False
+        When False, unknown cells are obstacles; when True they are free.
+    inflation_radius : int, default 0
+        Obstacles are grown by a disk of this many cells (robot radius).
+    frame : Frame, optional
+        Resolution, origin and frame id for world <-> cell conversion.
+
+    Attributes
+    ----------
+    values : ndarray of int8, read-only
+        The occupancy values as given (unknown stays -1).
+    blocked : ndarray of bool, read-only
+        True where the planner may not go (threshold, unknown policy, inflation).
+    """
+
+    __slots__ = ("values", "blocked", "occupied_threshold", "allow_unknown",
+                 "inflation_radius", "frame", "_cache", "__weakref__")
+
+    def __init__(self, values, *, occupied_threshold: int = 65, allow_unknown: bool = False,
+                 inflation_radius: int = 0, frame: Frame | None = None):
+        arr = np.asarray(values)
+        if arr.ndim != 2 or arr.shape[0] == 0 or arr.shape[1] == 0:
+            raise MapError(f"grid values must be a non-empty 2-D array, got shape {arr.shape}")
+        if arr.dtype != np.int8:
+            if arr.dtype == np.bool_:
+                arr = np.where(arr, 100, 0).astype(np.int8)
+            else:
+                if arr.size and (arr.min() < -1 or arr.max() > 100):
+                    raise MapError("grid values must lie in -1..100 "
+                                   f"(got {int(arr.min())}..{int(arr.max())})")
+                arr = arr.astype(np.int8)
+        elif arr.size and arr.min() < -1:
+            raise MapError(f"grid values must lie in -1..100 (got {int(arr.min())})")
+        if not 1 <= int(occupied_threshold) <= 100:
+            raise MapError(f"occupied_threshold must be in 1..100, got {occupied_threshold}")
+        if int(inflation_radius) < 0:
+            raise MapError(f"inflation_radius must be >= 0 cells, got {inflation_radius}")
+        values = np.ascontiguousarray(arr)
+        values.setflags(write=False)
+        unknown = values == UNKNOWN
+        blocked = values >= int(occupied_threshold)
+        if not allow_unknown:
+            blocked |= unknown
+        blocked = inflate(blocked, int(inflation_radius))
+        blocked.setflags(write=False)
+        self.values = values
+        self.blocked = blocked
+        self.occupied_threshold = int(occupied_threshold)
+        self.allow_unknown = bool(allow_unknown)
+        self.inflation_radius = int(inflation_radius)
+        self.frame = frame if frame is not None else Frame()
+        self._cache = {}
+
+    # -- construction helpers -------------------------------------------------
+    @classmethod
+    def from_blocked(cls, blocked, frame: Frame | None = None) -> "Grid":
+        """A grid whose obstacles are exactly the True cells of ``blocked``."""
+        b = np.asarray(blocked, dtype=bool)
+        return cls(np.where(b, 100, 0).astype(np.int8), frame=frame)
+
+    # -- shape ----------------------------------------------------------------
+    @property
+    def width(self) -> int:
+        return self.values.shape[1]
+
+    @property
+    def height(self) -> int:
+        return self.values.shape[0]
+
+    @property
+    def shape(self) -> Tuple[int, int]:
+        """``(height, width)``, numpy order."""
+        return self.values.shape
+
+    @property
+    def unknown(self) -> np.ndarray:
+        """Boolean mask of the cells whose value is -1."""
+        return self.values == UNKNOWN
+
+    def __repr__(self) -> str:
+        return (f"Grid({self.width}x{self.height}, blocked={int(self.blocked.sum())}, "
+                f"res={self.frame.resolution}, frame={self.frame.frame_id!r})")
+
+    # -- cell queries ---------------------------------------------------------
+    def in_bounds(self, x: int, y: int) -> bool:
+        return 0 <= x < self.width and 0 <= y < self.height
+
+    def check_cell(self, x: int, y: int, what: str = "cell") -> Tuple[int, int]:
+        """Return ``(x, y)`` as ints or raise :class:`OutOfBoundsError` naming ``what``."""
+        xi, yi = int(x), int(y)
+        if xi != x or yi != y:
+            raise OutOfBoundsError(f"{what} ({x}, {y}) is not an integer cell")
+        if not self.in_bounds(xi, yi):
+            raise OutOfBoundsError(
+                f"{what} ({xi}, {yi}) is off the map (width {self.width}, height {self.height})")
+        return xi, yi
+
+    def is_free(self, x: int, y: int) -> bool:
+        """True when ``(x, y)`` is on the map and not blocked."""
+        return self.in_bounds(x, y) and not self.blocked[y, x]
+
+    def describe_cell(self, x: int, y: int) -> str:
+        """Why a cell is blocked, in words (for error messages)."""
+        v = int(self.values[y, x])
+        if v == UNKNOWN:
+            return "unknown (allow_unknown is off)" if not self.allow_unknown else "inflated obstacle"
+        if v >= self.occupied_threshold:
+            return f"occupied (value {v} >= threshold {self.occupied_threshold})"
+        if self.blocked[y, x]:
+            return f"within the inflation radius ({self.inflation_radius} cells) of an obstacle"
+        return "free"
+
+    # -- world <-> cell -------------------------------------------------------
+    def cell_to_world(self, x, y):
+        """World coordinates of cell centres; works on scalars and arrays."""
+        f = self.frame
+        cx = (np.asarray(x, dtype=float) + 0.5) * f.resolution
+        cy = (np.asarray(y, dtype=float) + 0.5) * f.resolution
+        c, s = math.cos(f.origin_yaw), math.sin(f.origin_yaw)
+        wx = f.origin_x + c * cx - s * cy
+        wy = f.origin_y + s * cx + c * cy
+        if np.ndim(wx) == 0:
+            return float(wx), float(wy)
+        return wx, wy
+
+    def world_to_cell(self, wx: float, wy: float, what: str = "point") -> Tuple[int, int]:
+        """The cell containing a world point; :class:`OutOfBoundsError` off the map."""
+        if not (math.isfinite(wx) and math.isfinite(wy)):
+            raise OutOfBoundsError(f"{what} ({wx}, {wy}) is not a finite position")
+        f = self.frame
+        dx, dy = wx - f.origin_x, wy - f.origin_y
+        c, s = math.cos(f.origin_yaw), math.sin(f.origin_yaw)
+        gx = (c * dx + s * dy) / f.resolution
+        gy = (-s * dx + c * dy) / f.resolution
+        x, y = math.floor(gx), math.floor(gy)
+        if not self.in_bounds(x, y):
+            raise OutOfBoundsError(
+                f"{what} ({wx:.3f}, {wy:.3f}) in frame {f.frame_id!r} is off the map: cell ({x}, {y}) "
+                f"outside {self.width} x {self.height}")
+        return int(x), int(y)
+
+    # -- derived arrays, computed once per grid -------------------------------
+    def cached(self, key, build):
+        """Memoise a derived structure (summed-area table, pooled grid, ...) on this grid.
+
+        Racing threads may both build it; they build the same value, and the
+        last assignment wins, so no lock is needed.
+        """
+        try:
+            return self._cache[key]
+        except KeyError:
+            value = build()
+            self._cache[key] = value
+            return value
+
+    @property
+    def passable_flat(self) -> np.ndarray:
+        """``uint8`` 1 = free, 0 = blocked, flat row-major: what the search kernels read."""
+        def build():
+            a = np.ascontiguousarray((~self.blocked).ravel().astype(np.uint8))
+            a.setflags(write=False)
+            return a
+        return self.cached("passable_flat", build)

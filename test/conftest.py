@@ -1,0 +1,26 @@
+"""Test-wide settings.
+
+DDS discovery stays on this host and each run gets its own domain, so
+parallel runs (and other developers' nodes) never see each other.
+"""
+
+import os
+import pathlib
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+# No LLM from the developer's shell may leak into a test.
+for _var in ("ILLM_LLM_BASE_URL", "ILLM_LLM_MODEL", "ILLM_LLM_API_KEY"):
+    os.environ.pop(_var, None)
+
+import pytest  # noqa: E402
+
+SHARED = pathlib.Path(__file__).resolve().parents[1].parent / "shared"
+MOVINGAI = SHARED / "benchmarks" / "movingai"
+
+
+@pytest.fixture
+def movingai_dir():
+    if not MOVINGAI.is_dir():
+        pytest.skip(f"MovingAI benchmarks not found at {MOVINGAI} (../shared is absent)")
+    return MOVINGAI
