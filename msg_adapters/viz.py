@@ -1,0 +1,152 @@
+"""Waypoints -> ``visualization_msgs/MarkerArray``; plan results -> ``diagnostic_msgs``."""
+
+from __future__ import annotations
+
+from typing import Iterable, Optional
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from illm_planner.grid import Grid
+
+from ._common import to_time_msg
+
+__all__ = ["markers_from_waypoints", "diagnostics_from_result", "diagnostics_from_failure",
+           "WAYPOINT_NAMESPACES", "DIAGNOSTIC_NAME", "HARDWARE_ID"]
+
+DIAGNOSTIC_NAME = "illm_planner: plan"
+HARDWARE_ID = "illm_planner"
+WAYPOINT_NAMESPACES = ("raw", "valid", "selected")
+
+# raw = what the source proposed (grey), valid = survived snapping/dropping
+# (blue), selected = what the search is guided through (green, largest).
+_STYLE = {
+    "raw": (ColorRGBA(r=0.6, g=0.6, b=0.6, a=0.8), 2.0),
+    "valid": (ColorRGBA(r=0.1, g=0.4, b=1.0, a=0.9), 2.5),
+    "selected": (ColorRGBA(r=0.0, g=0.85, b=0.2, a=1.0), 3.5),
+}
+# Spheres smaller than this are invisible in RViz on a fine map.
+_MIN_DIAMETER_M = 0.05
+
+
+def _points(cells, grid: Grid):
+    arr = np.asarray(list(cells) if not isinstance(cells, np.ndarray) else cells, dtype=float)
+    if arr.size == 0:
+        return []
+    arr = arr.reshape(-1, 2)
+    wx, wy = grid.cell_to_world(arr[:, 0], arr[:, 1])
+    return [Point(x=float(x), y=float(y), z=0.0) for x, y in zip(np.ravel(wx), np.ravel(wy))]
+
+
+def markers_from_waypoints(raw: Iterable, valid: Iterable, selected: Iterable, grid: Grid,
+                           stamp=None) -> MarkerArray:
+    """Three ``SPHERE_LIST`` markers (namespaces raw, valid, selected), after a ``DELETEALL``.
+
+    Parameters
+    ----------
+    raw, valid, selected : iterables of (x, y) cells
+        Waypoints as proposed, as kept, and as used by the search. Raw ones may
+        lie off the map; they are drawn where they would be.
+    grid : Grid
+        Gives the frame and the cell -> world conversion.
+    stamp : builtin_interfaces.msg.Time or rclpy.time.Time, optional
+
+    Returns
+    -------
+    visualization_msgs.msg.MarkerArray
+        ``DELETEALL`` first so waypoints of an earlier plan disappear, then one
+        marker per namespace, always present (possibly with no points).
+    """
+    t = to_time_msg(stamp)
+    frame_id = grid.frame.frame_id
+    out = MarkerArray()
+    clear = Marker()
+    clear.header.frame_id = frame_id
+    clear.header.stamp = t
+    clear.action = Marker.DELETEALL
+    markers = [clear]
+    for i, (ns, cells) in enumerate(zip(WAYPOINT_NAMESPACES, (raw, valid, selected))):
+        color, cells_diameter = _STYLE[ns]
+        d = max(_MIN_DIAMETER_M, cells_diameter * grid.frame.resolution)
+        m = Marker()
+        m.header.frame_id = frame_id
+        m.header.stamp = t
+        m.ns = ns
+        m.id = i
+        m.type = Marker.SPHERE_LIST
+        m.action = Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = float(d)
+        m.color = color
+        m.points = _points(cells, grid)
+        markers.append(m)
+    out.markers = markers
+    return out
+
+
+def _fmt_ms(v: Optional[float]) -> str:
+    return "n/a" if v is None else f"{float(v):.3f}"
+
+
+def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] = None) -> DiagnosticArray:
+    """One ``DiagnosticStatus`` describing a finished plan.
+
+    Level OK, or WARN when the waypoint source fell back (e.g. the LLM was
+    unreachable). Keys: source, fallback, waypoints_raw, waypoints_valid,
+    waypoints_selected, dropped, llm_ms, search_ms, expansions, length_cells,
+    length_m (when ``resolution`` is given), path_cells, memory_bytes.
+    """
+    t = to_time_msg(stamp)
+    fallback = getattr(result, "fallback", None)
+    path = getattr(result, "path", ())
+    dropped = getattr(result, "dropped", None) or {}
+    length = float(getattr(result, "length", 0.0))
+    values = [
+        ("source", str(getattr(result, "source", ""))),
+        ("fallback", fallback or ""),
+        ("waypoints_raw", str(len(getattr(result, "waypoints_raw", ()) or ()))),
+        ("waypoints_valid", str(len(getattr(result, "waypoints_valid", ()) or ()))),
+        ("waypoints_selected", str(len(getattr(result, "waypoints_selected", ()) or ()))),
+        ("dropped", ", ".join(f"{k}={v}" for k, v in sorted(dropped.items()))),
+        ("llm_ms", _fmt_ms(getattr(result, "llm_ms", None))),
+        ("search_ms", _fmt_ms(getattr(result, "search_ms", None))),
+        ("expansions", str(int(getattr(result, "expansions", 0)))),
+        ("length_cells", f"{length:.3f}"),
+    ]
+    if resolution is not None:
+        values.append(("length_m", f"{length * float(resolution):.3f}"))
+    values += [
+        ("path_cells", str(len(path))),
+        ("memory_bytes", str(int(getattr(result, "memory_bytes", 0) or 0))),
+    ]
+    st = DiagnosticStatus()
+    st.name = DIAGNOSTIC_NAME
+    st.hardware_id = HARDWARE_ID
+    if fallback:
+        st.level = DiagnosticStatus.WARN
+        st.message = f"planned with {values[0][1]} waypoints after fallback: {fallback}"
+    else:
+        st.level = DiagnosticStatus.OK
+        st.message = f"planned with {values[0][1]} waypoints"
+    st.values = [KeyValue(key=k, value=v) for k, v in values]
+    arr = DiagnosticArray()
+    arr.header.stamp = t
+    arr.status = [st]
+    return arr
+
+
+def diagnostics_from_failure(reason: str, stamp=None) -> DiagnosticArray:
+    """An ERROR ``DiagnosticStatus`` for a plan request that produced no path."""
+    st = DiagnosticStatus()
+    st.name = DIAGNOSTIC_NAME
+    st.hardware_id = HARDWARE_ID
+    st.level = DiagnosticStatus.ERROR
+    st.message = f"no plan: {reason}"
+    st.values = [KeyValue(key="failure", value=str(reason))]
+    arr = DiagnosticArray()
+    arr.header.stamp = to_time_msg(stamp)
+    arr.status = [st]
+    return arr
