@@ -94,8 +94,9 @@ class ParseResult:
     points : list of (float, float)
         The valid pairs, in the order written.
     skipped : dict of str to int
-        Items passed over: ``"non_finite"`` (nan/inf), ``"arity"`` (not two
-        numbers), ``"malformed"`` (null, strings, nested lists).
+        Items passed over, only the reasons that occurred: ``"non_finite"``
+        (nan/inf), ``"arity"`` (not two numbers), ``"malformed"`` (null,
+        strings, nested lists).
     truncated : bool
         The list ended before its closing bracket (cut-off reply or trailing
         prose such as ``...``); ``points`` holds the complete pairs before it.
