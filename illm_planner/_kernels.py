@@ -1,0 +1,741 @@
+"""Compiled hot loops of the search, over flat arrays only.
+
+Everything here is numba ``njit(cache=True)``; the public wrapper is
+:mod:`illm_planner.search`. The search is *resumable*: all of its state
+lives in arrays the caller owns, and :func:`astar_run` returns after a
+budget of expansions or when the heap must grow, so the Python side can
+check a wall-clock deadline (numba has no clock) and reallocate without
+per-cell Python work.
+
+Storage per cell: ``g`` int64, the exact cost as (straight, diagonal) step
+counts packed in one word (valid only where ``state != 0``),
+``parent`` int8 move code, ``state`` uint8 (0 unseen, 1 open, 2 closed:
+the O(1) "hash" CLOSED of the paper, addressed directly by cell index).
+OPEN is a 4-ary heap without decrease-key over two parallel arrays (``f``
+and a packed cell / target generation / tie key); stale entries are
+skipped when popped.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+SQRT2 = math.sqrt(2.0)
+# Octile constant: cost of a diagonal minus two straight moves it replaces.
+OCT = SQRT2 - 2.0
+
+# Status codes returned by astar_run.
+FOUND = 0
+EXHAUSTED = 1
+PAUSED = 2
+HEAP_FULL = 3
+LIMIT = 4
+
+# Scalar search state, kept in one int64 array so a run can be resumed.
+ST_HEAP = 0        # heap size
+ST_EXP = 1         # expansions so far
+ST_WP = 2          # index of the current target waypoint (== n_wp: target is the goal)
+ST_GEN = 3         # target generation (increments on every target switch)
+ST_PEAK = 4        # peak heap size
+ST_REACHED = 5     # waypoints reached
+ST_FOUND = 6       # cell index where the search stopped successfully, -1 otherwise
+ST_PUSHES = 7
+ST_LEN = 8
+
+# Move codes 0..7: E, W, S, N, SE, SW, NE, NW (y grows "south", row order).
+DX = np.array([1, -1, 0, 0, 1, -1, 1, -1], dtype=np.int64)
+DY = np.array([0, 0, 1, -1, 1, 1, -1, -1], dtype=np.int64)
+
+
+@njit(cache=True, inline="always")
+def _h2(x, y, gx, gy, conn8):
+    """Heuristic as an exact pair (straight steps, diagonal steps)."""
+    dx = abs(x - gx)
+    dy = abs(y - gy)
+    if not conn8:
+        return dx + dy, 0
+    if dx > dy:
+        return dx - dy, dy
+    return dy - dx, dx
+
+
+@njit(cache=True, inline="always")
+def _h(x, y, gx, gy, conn8):
+    a, b = _h2(x, y, gx, gy, conn8)
+    return a + b * SQRT2
+
+
+@njit(cache=True, inline="always")
+def _val(a, b):
+    # Every cost is a + b*sqrt(2) with integer a, b, evaluated one way only:
+    # equal costs then give bit-identical floats, so ties are real ties and
+    # the tie-breaking below works (summing floats in path order would not).
+    return a + b * SQRT2
+
+
+@njit(cache=True, inline="always")
+def _unpack_g(gp):
+    return gp & 0xFFFFFFFF, gp >> 32
+
+
+@njit(cache=True, inline="always")
+def na_nb_val(gp):
+    return _val(gp & 0xFFFFFFFF, gp >> 32)
+
+
+# g is stored exactly, packed in an int64: straight steps in the low 32 bits,
+# diagonal steps in the high 32 bits. A diagonal move adds DIAG_STEP.
+DIAG_STEP = 1 << 32
+
+
+# A heap entry is (f, packed): packed = hq << 44 | gen << 32 | cell, with hq the
+# integer part of the entry's heuristic. Equal f values are popped smallest-h
+# (deepest) first: on open grids that removes most of the ties octile A*
+# would otherwise expand. Tie order never affects correctness, so the
+# quantisation is harmless.
+CELL_BITS = 32
+GEN_BITS = 12
+GEN_MASK = (1 << GEN_BITS) - 1
+CELL_MASK = (1 << CELL_BITS) - 1
+HQ_MAX = (1 << (63 - CELL_BITS - GEN_BITS)) - 1
+
+
+@njit(cache=True, inline="always")
+def _pack(cell, gen, h):
+    hq = int(h)
+    if hq > HQ_MAX:
+        hq = HQ_MAX
+    return (hq << (CELL_BITS + GEN_BITS)) | ((gen & GEN_MASK) << CELL_BITS) | cell
+
+
+@njit(cache=True)
+def _sift_up(pos, hf, hp):
+    f = hf[pos]
+    p = hp[pos]
+    while pos > 0:
+        parent = (pos - 1) >> 2
+        pf = hf[parent]
+        if pf < f or (pf == f and hp[parent] <= p):
+            break
+        hf[pos] = pf
+        hp[pos] = hp[parent]
+        pos = parent
+    hf[pos] = f
+    hp[pos] = p
+
+
+@njit(cache=True)
+def _sift_down(pos, size, hf, hp):
+    # 4-ary heap: half the levels of a binary heap, children in one cache line.
+    f = hf[pos]
+    p = hp[pos]
+    while True:
+        first = 4 * pos + 1
+        if first >= size:
+            break
+        best = first
+        bf = hf[first]
+        bp = hp[first]
+        last = min(first + 4, size)
+        for c in range(first + 1, last):
+            cf = hf[c]
+            if cf < bf or (cf == bf and hp[c] < bp):
+                best = c
+                bf = cf
+                bp = hp[c]
+        if f < bf or (f == bf and p <= bp):
+            break
+        hf[pos] = bf
+        hp[pos] = bp
+        pos = best
+    hf[pos] = f
+    hp[pos] = p
+
+
+@njit(cache=True)
+def _push(st, hf, hp, f, packed):
+    n = st[ST_HEAP]
+    hf[n] = f
+    hp[n] = packed
+    st[ST_HEAP] = n + 1
+    _sift_up(n, hf, hp)
+    if n + 1 > st[ST_PEAK]:
+        st[ST_PEAK] = n + 1
+
+
+@njit(cache=True)
+def _pop(st, hf, hp):
+    """Remove the minimum; returns its (f, packed)."""
+    n = st[ST_HEAP] - 1
+    f = hf[0]
+    p = hp[0]
+    st[ST_HEAP] = n
+    if n > 0:
+        hf[0] = hf[n]
+        hp[0] = hp[n]
+        _sift_down(0, n, hf, hp)
+    return f, p
+
+
+@njit(cache=True)
+def _target_xy(st, wps, n_wp, goal, width):
+    k = st[ST_WP]
+    t = goal if k >= n_wp else wps[k]
+    return t % width, t // width
+
+
+@njit(cache=True)
+def _fval(cell, gp, width, gx, gy, tx, ty, conn8, guided):
+    """(f, h) of a cell with packed exact g ``gp``."""
+    x = cell % width
+    y = cell // width
+    ha, hb = _h2(x, y, gx, gy, conn8)
+    if guided:
+        ta, tb = _h2(x, y, tx, ty, conn8)
+        ha += ta
+        hb += tb
+    ga, gb = _unpack_g(gp)
+    return _val(ga + ha, gb + hb), _val(ha, hb)
+
+
+@njit(cache=True)
+def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8):
+    """Move to the next waypoint not yet reached, then re-score OPEN.
+
+    Only the top-k entries are re-scored now (the paper's delayed update);
+    the rest carry an old generation and are re-scored when popped. With
+    ``rescore_all`` every entry is re-scored and the heap rebuilt (LLM-A*).
+    """
+    st[ST_REACHED] += 1
+    k = st[ST_WP] + 1
+    # A waypoint the search already generated or expanded counts as reached.
+    while k < n_wp and state[wps[k]] != 0:
+        k += 1
+        st[ST_REACHED] += 1
+    st[ST_WP] = k
+    st[ST_GEN] += 1
+    gen = st[ST_GEN]
+    gx = goal % width
+    gy = goal // width
+    tx, ty = _target_xy(st, wps, n_wp, goal, width)
+    size = st[ST_HEAP]
+    if rescore_all:
+        for i in range(size):
+            c = hp[i] & CELL_MASK
+            f, h = _fval(c, gcost[c], width, gx, gy, tx, ty, conn8, True)
+            hf[i] = f
+            hp[i] = _pack(c, gen, h)
+        for i in range((size - 2) // 4, -1, -1):
+            _sift_down(i, size, hf, hp)
+        return
+    # Pop up to top_k live entries, re-score them, push them back.
+    m = min(top_k, size)
+    cells = np.empty(m, dtype=np.int64)
+    cnt = 0
+    while cnt < m and st[ST_HEAP] > 0:
+        f, p = _pop(st, hf, hp)
+        c = p & CELL_MASK
+        if state[c] == 2:
+            continue
+        cells[cnt] = c
+        cnt += 1
+    for i in range(cnt):
+        c = cells[i]
+        f, h = _fval(c, gcost[c], width, gx, gy, tx, ty, conn8, True)
+        _push(st, hf, hp, f, _pack(c, gen, h))
+
+
+@njit(cache=True, inline="always")
+def _push_n(hf, hp, n, f, packed):
+    hf[n] = f
+    hp[n] = packed
+    _sift_up(n, hf, hp)
+    return n + 1
+
+
+@njit(cache=True, inline="always")
+def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided):
+    """Offer ``nb`` a path through the current cell; returns the new heap size."""
+    sn = state[nb]
+    if sn == 2:
+        return n
+    ngp = gcur + (1 if mv < 4 else DIAG_STEP)
+    ga, gb = _unpack_g(ngp)
+    if sn == 1:
+        oa, ob = _unpack_g(gcost[nb])
+        if _val(ga, gb) >= _val(oa, ob):
+            return n
+    gcost[nb] = ngp
+    parent[nb] = mv
+    state[nb] = 1
+    ha, hb = _h2(nx, ny, gx, gy, conn8)
+    if guided:
+        ta, tb = _h2(nx, ny, tx, ty, conn8)
+        ha += ta
+        hb += tb
+    return _push_n(hf, hp, n, _val(ga + ha, gb + hb), _pack(nb, gen, _val(ha, hb)))
+
+
+@njit(cache=True)
+def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
+              gcost, parent, state, hf, hp, st,
+              budget, max_expansions, top_k, rescore_all):
+    """Run (or resume) A* until found, exhausted, budget spent or heap full.
+
+    ``passable`` is flat uint8 (1 free). ``wps`` holds waypoint cell indices
+    in order. Returns a status code (FOUND, EXHAUSTED, PAUSED, HEAP_FULL, LIMIT).
+    Scalars live in locals in the loop (stores to the heap arrays would
+    otherwise force reloads of ``st``) and are written back on return.
+    """
+    cap = hf.shape[0]
+    gx = goal % width
+    gy = goal // width
+    tx, ty = _target_xy(st, wps, n_wp, goal, width)
+    n = st[ST_HEAP]
+    exp = st[ST_EXP]
+    peak = st[ST_PEAK]
+    gen = st[ST_GEN]
+    wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
+    done = 0
+    status = EXHAUSTED
+    while n > 0:
+        if n + 9 > cap:
+            status = HEAP_FULL
+            break
+        if done >= budget:
+            status = PAUSED
+            break
+        if max_expansions > 0 and exp >= max_expansions:
+            status = LIMIT
+            break
+        # pop
+        p = hp[0]
+        n -= 1
+        if n > 0:
+            hf[0] = hf[n]
+            hp[0] = hp[n]
+            _sift_down(0, n, hf, hp)
+        cur = p & CELL_MASK
+        if state[cur] == 2:
+            continue
+        gcur = gcost[cur]
+        if guided and ((p >> CELL_BITS) & GEN_MASK) != (gen & GEN_MASK):
+            # Delayed heuristic update: scored for an old target; re-score now.
+            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, conn8, True)
+            if n > 0 and nf > hf[0]:
+                n = _push_n(hf, hp, n, nf, _pack(cur, gen, h))
+                continue
+        state[cur] = 2
+        exp += 1
+        done += 1
+        if cur == goal:
+            st[ST_FOUND] = cur
+            status = FOUND
+            break
+        x = cur % width
+        y = cur // width
+        e = x + 1 < width and passable[cur + 1] != 0
+        w = x > 0 and passable[cur - 1] != 0
+        s = y + 1 < height and passable[cur + width] != 0
+        no = y > 0 and passable[cur - width] != 0
+        if guided and cur == wp_next:
+            st[ST_HEAP] = n
+            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8)
+            n = st[ST_HEAP]
+            gen = st[ST_GEN]
+            tx, ty = _target_xy(st, wps, n_wp, goal, width)
+            wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
+        n0 = n
+        if e:
+            n = _relax(cur + 1, 0, x + 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+        if w:
+            n = _relax(cur - 1, 1, x - 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+        if s:
+            n = _relax(cur + width, 2, x, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+        if no:
+            n = _relax(cur - width, 3, x, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+        if conn8:
+            if s and e and passable[cur + width + 1] != 0:
+                n = _relax(cur + width + 1, 4, x + 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+            if s and w and passable[cur + width - 1] != 0:
+                n = _relax(cur + width - 1, 5, x - 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+            if no and e and passable[cur - width + 1] != 0:
+                n = _relax(cur - width + 1, 6, x + 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+            if no and w and passable[cur - width - 1] != 0:
+                n = _relax(cur - width - 1, 7, x - 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+        if n > peak:
+            peak = n
+        if guided and wp_next >= 0 and n > n0 and state[wp_next] == 1:
+            # The current target was just generated as a neighbour: reached.
+            st[ST_HEAP] = n
+            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8)
+            n = st[ST_HEAP]
+            gen = st[ST_GEN]
+            tx, ty = _target_xy(st, wps, n_wp, goal, width)
+            wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
+    st[ST_HEAP] = n
+    st[ST_EXP] = exp
+    st[ST_PEAK] = max(peak, st[ST_PEAK])
+    return status
+
+
+@njit(cache=True)
+def trace_path(parent, width, start, end):
+    """Cells from ``start`` to ``end`` following parent move codes, as (N, 2) [x, y]."""
+    n = 1
+    c = end
+    while c != start:
+        mv = parent[c]
+        c = c - DX[mv] - DY[mv] * width
+        n += 1
+    out = np.empty((n, 2), dtype=np.int32)
+    c = end
+    for i in range(n - 1, -1, -1):
+        out[i, 0] = c % width
+        out[i, 1] = c // width
+        if i > 0:
+            mv = parent[c]
+            c = c - DX[mv] - DY[mv] * width
+    return out
+
+
+@njit(cache=True)
+def path_cost(path):
+    total = 0.0
+    for i in range(1, path.shape[0]):
+        dx = abs(path[i, 0] - path[i - 1, 0])
+        dy = abs(path[i, 1] - path[i - 1, 1])
+        if dx + dy == 2:
+            total += SQRT2
+        else:
+            total += math.sqrt(dx * dx + dy * dy)
+    return total
+
+
+@njit(cache=True)
+def supercover_free(blocked_flat, width, x0, y0, x1, y1):
+    """Exact test of the cells a segment between two cell centres passes through.
+
+    Walks the supercover (every cell the open segment touches, both cells at
+    a corner crossing), so a segment that grazes a wall corner is a collision.
+    """
+    dx = x1 - x0
+    dy = y1 - y0
+    nx = abs(dx)
+    ny = abs(dy)
+    sx = 1 if dx > 0 else -1
+    sy = 1 if dy > 0 else -1
+    x = x0
+    y = y0
+    if blocked_flat[y * width + x]:
+        return False
+    ix = 0
+    iy = 0
+    while ix < nx or iy < ny:
+        # Compare (0.5 + ix) / nx with (0.5 + iy) / ny without division.
+        d = (1 + 2 * ix) * ny - (1 + 2 * iy) * nx
+        if d == 0:
+            # Exactly through a corner: both side cells are touched.
+            if blocked_flat[y * width + x + sx] or blocked_flat[(y + sy) * width + x]:
+                return False
+            x += sx
+            y += sy
+            ix += 1
+            iy += 1
+        elif d < 0:
+            x += sx
+            ix += 1
+        else:
+            y += sy
+            iy += 1
+        if blocked_flat[y * width + x]:
+            return False
+    return True
+
+
+# -- Jump point search --------------------------------------------------------
+# Plain mode on 8-connected grids: Harabor & Grastien's jump point search in
+# its no-corner-cutting form. It expands only "jump points" and skips the
+# runs of symmetric cells between them, so it finds the same optimal cost as
+# A* with a small fraction of the heap operations. Parents are cell indices
+# (int32) because a jump spans many cells.
+
+
+@njit(cache=True, inline="always")
+def _free(passable, width, height, x, y):
+    return 0 <= x < width and 0 <= y < height and passable[y * width + x] != 0
+
+
+@njit(cache=True)
+def _jump_straight(passable, width, height, x, y, dx, dy, goal, target):
+    """Straight ray from (x, y): ``(cell, steps)`` of the next jump point or ``(-1, 0)``."""
+    steps = 0
+    while True:
+        x += dx
+        y += dy
+        if not _free(passable, width, height, x, y):
+            return -1, 0
+        steps += 1
+        c = y * width + x
+        if c == goal or c == target:
+            return c, steps
+        # Forced neighbour: a cell beside us that could not be reached
+        # diagonally from behind, because the cell behind it is blocked.
+        if dx != 0:
+            if (_free(passable, width, height, x, y - 1) and not _free(passable, width, height, x - dx, y - 1)) or \
+               (_free(passable, width, height, x, y + 1) and not _free(passable, width, height, x - dx, y + 1)):
+                return c, steps
+        else:
+            if (_free(passable, width, height, x - 1, y) and not _free(passable, width, height, x - 1, y - dy)) or \
+               (_free(passable, width, height, x + 1, y) and not _free(passable, width, height, x + 1, y - dy)):
+                return c, steps
+
+
+@njit(cache=True)
+def _jump(passable, width, height, x, y, dx, dy, goal, target):
+    """Cells from (x, y) in direction (dx, dy) to the next jump point.
+
+    Returns ``(cell, steps)``, or ``(-1, 0)`` when the ray hits an obstacle
+    first. The goal and the current target always stop a jump.
+    """
+    if dx == 0 or dy == 0:
+        return _jump_straight(passable, width, height, x, y, dx, dy, goal, target)
+    steps = 0
+    while True:
+        nx = x + dx
+        ny = y + dy
+        if not _free(passable, width, height, nx, ny):
+            return -1, 0
+        if passable[y * width + nx] == 0 or passable[ny * width + x] == 0:
+            return -1, 0
+        x = nx
+        y = ny
+        steps += 1
+        c = y * width + x
+        if c == goal or c == target:
+            return c, steps
+        # A diagonal step is a jump point when a straight ray from it finds one.
+        if _jump_straight(passable, width, height, x, y, dx, 0, goal, target)[0] >= 0:
+            return c, steps
+        if _jump_straight(passable, width, height, x, y, 0, dy, goal, target)[0] >= 0:
+            return c, steps
+
+
+@njit(cache=True)
+def _jps_dirs(passable, width, height, x, y, px, py, out):
+    """Directions worth jumping in from (x, y) reached from (px, py); count written to ``out``."""
+    k = 0
+    if px < 0:
+        for ddx in (-1, 0, 1):
+            for ddy in (-1, 0, 1):
+                if ddx != 0 or ddy != 0:
+                    out[k, 0] = ddx
+                    out[k, 1] = ddy
+                    k += 1
+        return k
+    dx = 0 if x == px else (1 if x > px else -1)
+    dy = 0 if y == py else (1 if y > py else -1)
+    if dx != 0 and dy != 0:
+        fy = _free(passable, width, height, x, y + dy)
+        fx = _free(passable, width, height, x + dx, y)
+        if fy:
+            out[k, 0] = 0
+            out[k, 1] = dy
+            k += 1
+        if fx:
+            out[k, 0] = dx
+            out[k, 1] = 0
+            k += 1
+        if fx and fy:
+            out[k, 0] = dx
+            out[k, 1] = dy
+            k += 1
+    elif dx != 0:
+        nxt = _free(passable, width, height, x + dx, y)
+        up = _free(passable, width, height, x, y - 1)
+        down = _free(passable, width, height, x, y + 1)
+        if nxt:
+            out[k, 0] = dx
+            out[k, 1] = 0
+            k += 1
+            if up:
+                out[k, 0] = dx
+                out[k, 1] = -1
+                k += 1
+            if down:
+                out[k, 0] = dx
+                out[k, 1] = 1
+                k += 1
+        if up:
+            out[k, 0] = 0
+            out[k, 1] = -1
+            k += 1
+        if down:
+            out[k, 0] = 0
+            out[k, 1] = 1
+            k += 1
+    else:
+        nxt = _free(passable, width, height, x, y + dy)
+        left = _free(passable, width, height, x - 1, y)
+        right = _free(passable, width, height, x + 1, y)
+        if nxt:
+            out[k, 0] = 0
+            out[k, 1] = dy
+            k += 1
+            if left:
+                out[k, 0] = -1
+                out[k, 1] = dy
+                k += 1
+            if right:
+                out[k, 0] = 1
+                out[k, 1] = dy
+                k += 1
+        if left:
+            out[k, 0] = -1
+            out[k, 1] = 0
+            k += 1
+        if right:
+            out[k, 0] = 1
+            out[k, 1] = 0
+            k += 1
+    return k
+
+
+@njit(cache=True)
+def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
+            gcost, parent32, state, hf, hp, st, budget, max_expansions, top_k, rescore_all):
+    """Jump point search with the same heap, exact costs, limits and guidance as astar_run."""
+    cap = hf.shape[0]
+    gx = goal % width
+    gy = goal // width
+    tx, ty = _target_xy(st, wps, n_wp, goal, width)
+    target = ty * width + tx
+    dirs = np.empty((8, 2), dtype=np.int64)
+    n = st[ST_HEAP]
+    exp = st[ST_EXP]
+    peak = st[ST_PEAK]
+    gen = st[ST_GEN]
+    done = 0
+    status = EXHAUSTED
+    while n > 0:
+        if n + 9 > cap:
+            status = HEAP_FULL
+            break
+        if done >= budget:
+            status = PAUSED
+            break
+        if max_expansions > 0 and exp >= max_expansions:
+            status = LIMIT
+            break
+        p = hp[0]
+        n -= 1
+        if n > 0:
+            hf[0] = hf[n]
+            hp[0] = hp[n]
+            _sift_down(0, n, hf, hp)
+        cur = p & CELL_MASK
+        if state[cur] == 2:
+            continue
+        gcur = gcost[cur]
+        if guided and ((p >> CELL_BITS) & GEN_MASK) != (gen & GEN_MASK):
+            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, True, True)
+            if n > 0 and nf > hf[0]:
+                n = _push_n(hf, hp, n, nf, _pack(cur, gen, h))
+                continue
+        state[cur] = 2
+        exp += 1
+        done += 1
+        if cur == goal:
+            st[ST_FOUND] = cur
+            status = FOUND
+            break
+        if guided and cur == target and st[ST_WP] < n_wp:
+            st[ST_HEAP] = n
+            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, True)
+            n = st[ST_HEAP]
+            gen = st[ST_GEN]
+            tx, ty = _target_xy(st, wps, n_wp, goal, width)
+            target = ty * width + tx
+        x = cur % width
+        y = cur // width
+        if cur == start:
+            px = -1
+            py = -1
+        else:
+            pc = parent32[cur]
+            px = pc % width
+            py = pc // width
+        nd = _jps_dirs(passable, width, height, x, y, px, py, dirs)
+        for i in range(nd):
+            ddx = dirs[i, 0]
+            ddy = dirs[i, 1]
+            jp, steps = _jump(passable, width, height, x, y, ddx, ddy, goal, target)
+            if jp < 0:
+                continue
+            sj = state[jp]
+            if sj == 2:
+                continue
+            ngp = gcur + steps * (DIAG_STEP if (ddx != 0 and ddy != 0) else 1)
+            ga, gb = _unpack_g(ngp)
+            if sj == 1:
+                oa, ob = _unpack_g(gcost[jp])
+                if _val(ga, gb) >= _val(oa, ob):
+                    continue
+            gcost[jp] = ngp
+            parent32[jp] = cur
+            state[jp] = 1
+            jx = jp % width
+            jy = jp // width
+            ha, hb = _h2(jx, jy, gx, gy, True)
+            if guided:
+                ta, tb = _h2(jx, jy, tx, ty, True)
+                ha += ta
+                hb += tb
+            n = _push_n(hf, hp, n, _val(ga + ha, gb + hb), _pack(jp, gen, _val(ha, hb)))
+            if guided and jp == target and st[ST_WP] < n_wp:
+                st[ST_HEAP] = n
+                _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, True)
+                n = st[ST_HEAP]
+                gen = st[ST_GEN]
+                tx, ty = _target_xy(st, wps, n_wp, goal, width)
+                target = ty * width + tx
+        if n > peak:
+            peak = n
+    st[ST_HEAP] = n
+    st[ST_EXP] = exp
+    st[ST_PEAK] = max(peak, st[ST_PEAK])
+    return status
+
+
+@njit(cache=True)
+def trace_jump_path(parent32, width, start, end):
+    """Expand a chain of jump points into every cell, as (N, 2) [x, y]."""
+    # Count cells first: each hop contributes max(|dx|, |dy|) cells.
+    total = 1
+    c = end
+    while c != start:
+        pc = parent32[c]
+        total += max(abs(c % width - pc % width), abs(c // width - pc // width))
+        c = pc
+    out = np.empty((total, 2), dtype=np.int32)
+    i = total - 1
+    c = end
+    out[i, 0] = c % width
+    out[i, 1] = c // width
+    while c != start:
+        pc = parent32[c]
+        x = c % width
+        y = c // width
+        px = pc % width
+        py = pc // width
+        sx = 0 if px == x else (1 if px > x else -1)
+        sy = 0 if py == y else (1 if py > y else -1)
+        while x != px or y != py:
+            x += sx
+            y += sy
+            i -= 1
+            out[i, 0] = x
+            out[i, 1] = y
+        c = pc
+    return out

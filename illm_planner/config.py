@@ -1,0 +1,179 @@
+"""The one frozen configuration object, and the pure function that validates it.
+
+The ROS node builds a :class:`PlannerConfig` from its parameters, the CLI
+from its flags; both go through :func:`validate_config`, so a bad value is
+refused with the same reason wherever it comes from. The defaults here are
+the ones shipped in ``config/illm_planner.yaml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+from .errors import ConfigError
+
+__all__ = ["PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_SOURCES",
+           "SELECTION_STRATEGIES", "config_from_env"]
+
+WAYPOINT_SOURCES = ("auto", "llm", "coarse", "none")
+FALLBACK_SOURCES = ("coarse", "none")
+SELECTION_STRATEGIES = ("start", "uniform", "goal", "random", "all")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Every setting of the planner and its node.
+
+    Distances the node exposes in metres (``robot_radius``, ``default_tolerance``)
+    are converted to cells with the map's resolution when a map arrives.
+    """
+
+    # map and motion model
+    map_topic: str = "map"
+    occupied_threshold: int = 65
+    allow_unknown: bool = False
+    robot_radius: float = 0.0
+    default_tolerance: float = 0.0
+    connectivity: int = 8
+    # search
+    top_k: int = 100
+    max_expansions: int = 0
+    time_limit: float = 5.0
+    # waypoints
+    waypoint_source: str = "auto"
+    fallback_source: str = "coarse"
+    selection: str = "start"
+    select_count: int = 2
+    selection_seed: int = 0
+    snap_radius: int = 3
+    coarse_extent: int = 128
+    # LLM
+    llm_base_url: str = ""
+    llm_model: str = ""
+    llm_timeout: float = 30.0
+    llm_api_key_env: str = "ILLM_LLM_API_KEY"
+    llm_max_tokens: int = 1024
+    llm_temperature: float = 0.0
+    prompt_max_extent: int = 500
+    prompt_max_segments: int = 300
+    # few-shot store and incremental learning
+    store_path: str = ""
+    store_capacity: int = 10
+    learning: bool = True
+    theta_length: float = 0.1
+    theta_time: float = 0.1
+    theta_memory: float = 0.1
+
+    def replace(self, **changes) -> "PlannerConfig":
+        """A validated copy with ``changes`` applied."""
+        return validate_config(dataclasses.replace(self, **changes))
+
+    @property
+    def resolved_source(self) -> str:
+        """``auto`` means ``llm`` when an LLM base URL is configured, else ``coarse``."""
+        if self.waypoint_source == "auto":
+            return "llm" if self.llm_base_url else "coarse"
+        return self.waypoint_source
+
+
+def _problems(cfg: PlannerConfig):
+    def finite_ge(name, lo, strict=False):
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or (v <= lo if strict else v < lo):
+            yield f"{name} must be a finite number {'>' if strict else '>='} {lo}, got {v!r}"
+
+    def int_range(name, lo, hi=None):
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo or (hi is not None and v > hi):
+            yield f"{name} must be an integer in {lo}..{hi if hi is not None else 'inf'}, got {v!r}"
+
+    def choice(name, options):
+        v = getattr(cfg, name)
+        if v not in options:
+            yield f"{name} must be one of {', '.join(options)}, got {v!r}"
+
+    if not isinstance(cfg.map_topic, str) or not cfg.map_topic:
+        yield f"map_topic must be a non-empty topic name, got {cfg.map_topic!r}"
+    yield from int_range("occupied_threshold", 1, 100)
+    yield from finite_ge("robot_radius", 0.0)
+    yield from finite_ge("default_tolerance", 0.0)
+    if cfg.connectivity not in (4, 8) or isinstance(cfg.connectivity, bool):
+        yield f"connectivity must be 4 or 8, got {cfg.connectivity!r}"
+    yield from int_range("top_k", 1)
+    yield from int_range("max_expansions", 0)
+    yield from finite_ge("time_limit", 0.0)
+    yield from choice("waypoint_source", WAYPOINT_SOURCES)
+    yield from choice("fallback_source", FALLBACK_SOURCES)
+    yield from choice("selection", SELECTION_STRATEGIES)
+    yield from int_range("select_count", 1, 64)
+    yield from int_range("selection_seed", 0)
+    yield from int_range("snap_radius", 0, 1000)
+    yield from int_range("coarse_extent", 8, 4096)
+    if cfg.waypoint_source == "llm" and not cfg.llm_base_url:
+        yield "waypoint_source is 'llm' but llm_base_url is empty"
+    if cfg.llm_base_url and not str(cfg.llm_base_url).startswith(("http://", "https://")):
+        yield f"llm_base_url must start with http:// or https://, got {cfg.llm_base_url!r}"
+    yield from finite_ge("llm_timeout", 0.0, strict=True)
+    if not isinstance(cfg.llm_api_key_env, str):
+        yield "llm_api_key_env must be an environment variable name"
+    yield from int_range("llm_max_tokens", 16)
+    yield from finite_ge("llm_temperature", 0.0)
+    yield from int_range("prompt_max_extent", 16)
+    yield from int_range("prompt_max_segments", 1)
+    yield from int_range("store_capacity", 1, 1000)
+    for name in ("theta_length", "theta_time", "theta_memory"):
+        yield from finite_ge(name, 0.0)
+
+
+def validate_config(cfg: PlannerConfig) -> PlannerConfig:
+    """Return ``cfg`` unchanged when every value is in range.
+
+    Raises
+    ------
+    ConfigError
+        Listing every problem found, one per line.
+    """
+    problems = list(_problems(cfg))
+    if problems:
+        raise ConfigError("invalid configuration: " + "; ".join(problems))
+    return cfg
+
+
+_FIELD_TYPES = {f.name: f.type for f in fields(PlannerConfig)}
+_DEFAULTS = PlannerConfig()
+
+
+def config_from_mapping(values: Mapping[str, Any], base: PlannerConfig | None = None) -> PlannerConfig:
+    """Build a validated config from a mapping of field name -> value.
+
+    Unknown keys are refused (a typo in a YAML file should not be silently
+    ignored). Integers are accepted where floats are expected.
+    """
+    base = base or _DEFAULTS
+    unknown = sorted(set(values) - set(_FIELD_TYPES))
+    if unknown:
+        raise ConfigError(f"unknown configuration key(s): {', '.join(unknown)}")
+    coerced = {}
+    for key, value in values.items():
+        default = getattr(_DEFAULTS, key)
+        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        coerced[key] = value
+    return validate_config(dataclasses.replace(base, **coerced))
+
+
+def config_from_env(base: PlannerConfig | None = None, environ: Mapping[str, str] | None = None) -> PlannerConfig:
+    """Apply ``ILLM_LLM_BASE_URL`` and ``ILLM_LLM_MODEL`` from the environment as defaults."""
+    env = os.environ if environ is None else environ
+    base = base or _DEFAULTS
+    changes = {}
+    if env.get("ILLM_LLM_BASE_URL") and not base.llm_base_url:
+        changes["llm_base_url"] = env["ILLM_LLM_BASE_URL"]
+    if env.get("ILLM_LLM_MODEL") and not base.llm_model:
+        changes["llm_model"] = env["ILLM_LLM_MODEL"]
+    return config_from_mapping(changes, base) if changes else validate_config(base)

@@ -1,0 +1,346 @@
+"""Opt-A*: the optimised A* of iLLM-A*, plain (optimal) or guided by waypoints.
+
+Motion model: 8-connected with costs 1 and sqrt(2) and no corner cutting (a
+diagonal move needs both orthogonal neighbours free), or 4-connected.
+Heuristic: octile (Manhattan for 4-connected), so plain mode is optimal.
+
+Guided mode is the paper's search: ``f = g + h(s, goal) + h(s, target)``
+with ``target`` the current waypoint; the target advances, in order, when
+the search generates or expands it; then the top-k OPEN entries are
+re-scored at once and the others lazily when popped. Waypoints only attract:
+the goal test is the goal itself, so a guided path is always a connected,
+collision-free path, just not necessarily the shortest.
+
+Examples
+--------
+>>> import numpy as np
+>>> from illm_planner.grid import Grid
+>>> from illm_planner.search import plan_path
+>>> blocked = np.zeros((5, 5), bool); blocked[1:4, 2] = True
+>>> r = plan_path(Grid.from_blocked(blocked), (0, 2), (4, 2))
+>>> r.path[0].tolist(), r.path[-1].tolist(), round(r.length, 3)
+([0, 2], [4, 2], 4.828)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Iterable, Optional, Sequence, Tuple
+
+import numpy as np
+
+from . import _kernels as K
+from .errors import (GoalOccupiedError, NoPathError, OutOfBoundsError, SearchLimitError,
+                     StartOccupiedError)
+from .grid import Grid
+
+__all__ = ["SearchResult", "plan_path", "path_length", "warmup", "free_cells_near"]
+
+Cell = Tuple[int, int]
+
+# Expansions between two looks at the clock: ~1-5 ms of work.
+_BUDGET = 1 << 15
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Outcome of one search.
+
+    Attributes
+    ----------
+    path : ndarray of int32, shape (N, 2)
+        ``[x, y]`` cells from the start to :attr:`goal`, both included.
+    length : float
+        Path cost (sum of 1 and sqrt(2) steps).
+    goal : tuple of int
+        The cell reached: the requested goal, or the nearest reachable free
+        cell within tolerance.
+    expansions : int
+        Nodes moved to CLOSED.
+    peak_open : int
+        Largest OPEN size (heap entries, stale ones included).
+    search_time : float
+        Seconds spent in the search (validation and JIT compilation excluded).
+    memory_bytes : int
+        Bytes allocated for the search's arrays at their peak.
+    waypoints_reached : int
+        How many guiding waypoints the search reached before the goal.
+    """
+
+    path: np.ndarray = field(repr=False)
+    length: float
+    goal: Cell
+    expansions: int
+    peak_open: int
+    search_time: float
+    memory_bytes: int
+    waypoints_reached: int = 0
+
+    @property
+    def search_ms(self) -> float:
+        return self.search_time * 1e3
+
+
+def path_length(path) -> float:
+    """Length of a cell path, each step costing its Euclidean length."""
+    p = np.asarray(path, dtype=np.int64).reshape(-1, 2)
+    return float(K.path_cost(p)) if len(p) > 1 else 0.0
+
+
+class _Search:
+    """One search's arrays; dense per-cell storage indexed by cell (O(1) CLOSED)."""
+
+    def __init__(self, grid: Grid, jps: bool = False):
+        cells = grid.width * grid.height
+        self.state = np.zeros(cells, dtype=np.uint8)   # calloc: pages appear as touched
+        self.gcost = np.empty(cells, dtype=np.int64)  # exact packed g, valid where state != 0
+        # A* stores a move code; a jump spans many cells, so JPS stores the parent cell.
+        self.parent = np.empty(cells, dtype=np.int32 if jps else np.int8)
+        cap = max(1024, min(cells + 16, 1 << 16))
+        self._alloc_heap(cap)
+        self.st = np.zeros(K.ST_LEN, dtype=np.int64)
+        self.st[K.ST_FOUND] = -1
+        self.peak_bytes = self._bytes()
+
+    def _alloc_heap(self, cap):
+        self.hf = np.empty(cap, dtype=np.float64)
+        self.hp = np.empty(cap, dtype=np.int64)
+
+    def grow(self):
+        n = int(self.st[K.ST_HEAP])
+        old = (self.hf, self.hp)
+        self._alloc_heap(2 * len(self.hf))
+        self.hf[:n] = old[0][:n]
+        self.hp[:n] = old[1][:n]
+        # Both generations exist during the copy.
+        self.peak_bytes = max(self.peak_bytes, self._bytes() + old[0].nbytes + old[1].nbytes)
+
+    def push_start(self, cell, h):
+        self.hf[0] = h
+        self.hp[0] = K._pack(cell, 0, h)
+        self.st[K.ST_HEAP] = 1
+        self.st[K.ST_PEAK] = 1
+
+    def _bytes(self):
+        return (self.state.nbytes + self.gcost.nbytes + self.parent.nbytes + self.hf.nbytes
+                + self.hp.nbytes)
+
+
+def _check_endpoint(grid: Grid, cell, what: str) -> Cell:
+    try:
+        x, y = cell
+    except (TypeError, ValueError):
+        raise OutOfBoundsError(f"{what} must be an (x, y) cell, got {cell!r}") from None
+    return grid.check_cell(x, y, what)
+
+
+def free_cells_near(grid: Grid, cell: Cell, radius: float) -> np.ndarray:
+    """Free cells within Euclidean ``radius`` of ``cell``, nearest first, as (K, 2) [x, y].
+
+    Ties are broken by row then column, so the order is deterministic.
+    """
+    x, y = cell
+    r = int(math.floor(radius))
+    x0, x1 = max(0, x - r), min(grid.width - 1, x + r)
+    y0, y1 = max(0, y - r), min(grid.height - 1, y + r)
+    ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+    d2 = (xs - x) ** 2 + (ys - y) ** 2
+    ok = (d2 <= radius * radius) & ~grid.blocked[y0:y1 + 1, x0:x1 + 1]
+    xs, ys, d2 = xs[ok], ys[ok], d2[ok]
+    order = np.lexsort((xs, ys, d2))
+    return np.stack([xs[order], ys[order]], axis=1).astype(np.int32)
+
+
+def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] = (),
+              connectivity: int = 8, tolerance: float = 0.0, top_k: int = 100,
+              max_expansions: int = 0, time_limit: Optional[float] = None,
+              rescore_all: bool = False, algorithm: str = "auto") -> SearchResult:
+    """Plan a path on ``grid`` from ``start`` to ``goal`` with Opt-A*.
+
+    Parameters
+    ----------
+    grid : Grid
+        The map; ``grid.blocked`` cells are never entered.
+    start, goal : (int, int)
+        ``(x, y)`` cells.
+    waypoints : iterable of (int, int), optional
+        Guiding waypoints in order. Empty: plain, optimal A*. Waypoints off
+        the map or blocked raise :class:`OutOfBoundsError` / are skipped by
+        the caller beforehand (see :mod:`illm_planner.waypoints`).
+    connectivity : {8, 4}
+        8: diagonal moves without corner cutting; 4: orthogonal moves only.
+    tolerance : float
+        In cells. When the goal is blocked or unreachable, plan to the
+        reachable free cell nearest the goal within this radius instead.
+    top_k : int
+        Guided mode: OPEN entries re-scored at once when the target switches.
+    max_expansions : int
+        Stop with :class:`SearchLimitError` after this many expansions (0: no limit).
+    time_limit : float, optional
+        Seconds of search after which :class:`SearchLimitError` is raised.
+    rescore_all : bool
+        Guided mode: re-score every OPEN entry on a target switch (LLM-A*'s
+        behaviour, for comparisons) instead of the delayed top-k update.
+    algorithm : {"auto", "astar", "jps"}
+        ``astar`` expands cell by cell (the paper's Opt-A*); ``jps`` is jump
+        point search, the same optimal cost with far fewer heap operations
+        (8-connected only). Its straight-line scans make it slower than A*
+        on open maps with scattered walls (the paper's maps), faster on
+        mazes and rooms, so ``auto`` means ``astar``.
+
+    Returns
+    -------
+    SearchResult
+
+    Raises
+    ------
+    OutOfBoundsError
+        Start, goal or a waypoint is off the map.
+    StartOccupiedError
+        The start cell is blocked.
+    GoalOccupiedError
+        The goal is blocked and no free cell lies within ``tolerance``.
+    NoPathError
+        The goal (and every free cell within tolerance) is unreachable.
+    SearchLimitError
+        ``max_expansions`` or ``time_limit`` was reached first.
+    """
+    if connectivity not in (4, 8):
+        raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
+    if top_k < 1:
+        raise ValueError(f"top_k must be >= 1, got {top_k}")
+    if algorithm not in ("auto", "astar", "jps"):
+        raise ValueError(f"algorithm must be auto, astar or jps, got {algorithm!r}")
+    if algorithm == "jps" and connectivity != 8:
+        raise ValueError("jump point search needs connectivity 8")
+    sx, sy = _check_endpoint(grid, start, "start")
+    gx, gy = _check_endpoint(grid, goal, "goal")
+    if grid.blocked[sy, sx]:
+        raise StartOccupiedError(f"start ({sx}, {sy}) is blocked: {grid.describe_cell(sx, sy)}")
+    wps = []
+    for i, wp in enumerate(waypoints):
+        wx, wy = _check_endpoint(grid, wp, f"waypoint {i}")
+        if not grid.blocked[wy, wx] and (wx, wy) != (sx, sy):
+            wps.append(wy * grid.width + wx)
+    goal_cell = (gx, gy)
+    candidates = None
+    if grid.blocked[gy, gx]:
+        candidates = free_cells_near(grid, goal_cell, tolerance) if tolerance > 0 else np.empty((0, 2))
+        if len(candidates) == 0:
+            raise GoalOccupiedError(
+                f"goal ({gx}, {gy}) is blocked: {grid.describe_cell(gx, gy)}"
+                + (f", and no free cell lies within tolerance {tolerance:g} cells" if tolerance > 0 else ""))
+        goal_cell = (int(candidates[0, 0]), int(candidates[0, 1]))
+    warmup()
+    t0 = time.perf_counter()
+    try:
+        return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
+                    time_limit, rescore_all, tolerance, (gx, gy), candidates, t0, algorithm)
+    except NoPathError:
+        raise
+
+
+def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
+         rescore_all, tolerance, requested_goal, candidates, t0, algorithm):
+    w = grid.width
+    passable = grid.passable_flat
+    if algorithm == "auto":
+        algorithm = "astar"
+    jps = algorithm == "jps"
+    s = _Search(grid, jps)
+    start_i = start[1] * w + start[0]
+    goal_i = goal_cell[1] * w + goal_cell[0]
+    wp_arr = np.asarray(wps, dtype=np.int64) if wps else np.zeros(1, dtype=np.int64)
+    guided = len(wps) > 0
+    conn8 = connectivity == 8
+    s.gcost[start_i] = 0
+    s.state[start_i] = 1
+    s.parent[start_i] = 0
+    h0 = K._h(start[0], start[1], goal_cell[0], goal_cell[1], conn8)
+    if guided:
+        h0 += K._h(start[0], start[1], wps[0] % w, wps[0] // w, conn8)
+    s.push_start(start_i, h0)
+    deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
+    while True:
+        if jps:
+            status = K.jps_run(passable, w, grid.height, start_i, goal_i, wp_arr, len(wps), guided,
+                               s.gcost, s.parent, s.state, s.hf, s.hp, s.st,
+                               _BUDGET, max_expansions, top_k, rescore_all)
+        else:
+            status = K.astar_run(passable, w, grid.height, goal_i, wp_arr, len(wps), conn8, guided,
+                                 s.gcost, s.parent, s.state, s.hf, s.hp, s.st,
+                                 _BUDGET, max_expansions, top_k, rescore_all)
+        if status == K.FOUND:
+            break
+        if status == K.HEAP_FULL:
+            s.grow()
+            continue
+        if status == K.PAUSED:
+            if deadline is not None and time.perf_counter() > deadline:
+                raise SearchLimitError(
+                    f"search from {start} to {goal_cell} stopped at the time limit of {time_limit:g} s "
+                    f"after {int(s.st[K.ST_EXP])} expansions")
+            continue
+        if status == K.LIMIT:
+            raise SearchLimitError(
+                f"search from {start} to {goal_cell} stopped at max_expansions={max_expansions}")
+        # EXHAUSTED: every cell reachable from the start is CLOSED. With a
+        # tolerance, the nearest closed candidate near the goal is reachable,
+        # and (plain mode, consistent heuristic) its parent chain is optimal.
+        if tolerance > 0:
+            if candidates is None:
+                candidates = free_cells_near(grid, requested_goal, tolerance)
+            if len(candidates):
+                idx = candidates[:, 1].astype(np.int64) * w + candidates[:, 0]
+                closed = np.nonzero(s.state[idx] == 2)[0]
+                if len(closed):
+                    c = candidates[closed[0]]
+                    goal_i = int(c[1]) * w + int(c[0])
+                    goal_cell = (int(c[0]), int(c[1]))
+                    if not guided:
+                        break
+                    # A guided search's parents are not optimal: search again, plainly.
+                    return _run(grid, start, goal_cell, [], connectivity, top_k, max_expansions,
+                                time_limit, False, 0.0, goal_cell, None, t0, "auto")
+            raise NoPathError(
+                f"no path from {start} to goal {requested_goal} or any free cell within "
+                f"tolerance {tolerance:g} cells ({int(s.st[K.ST_EXP])} cells reachable)")
+        raise NoPathError(f"no path from {start} to {goal_cell}: the goal is not reachable "
+                          f"({int(s.st[K.ST_EXP])} cells reachable from the start)")
+    if jps:
+        path = K.trace_jump_path(s.parent, w, start_i, goal_i)
+    else:
+        path = K.trace_path(s.parent, w, start_i, goal_i)
+    elapsed = time.perf_counter() - t0
+    return SearchResult(path=path, length=path_length(path), goal=goal_cell,
+                        expansions=int(s.st[K.ST_EXP]), peak_open=int(s.st[K.ST_PEAK]),
+                        search_time=elapsed, memory_bytes=int(max(s.peak_bytes, s._bytes())),
+                        waypoints_reached=int(min(s.st[K.ST_REACHED], len(wps))))
+
+
+_WARM = False
+
+
+def warmup() -> None:
+    """Compile (or load from the on-disk cache) every kernel once, on a tiny map."""
+    global _WARM
+    if _WARM:
+        return
+    _WARM = True
+    g = Grid(np.zeros((4, 4), dtype=np.int8))
+    passable = g.passable_flat
+    for conn in (8, 4):
+        for guided in (False, True):
+            s = _Search(g)
+            s.gcost[0] = 0
+            s.state[0] = 1
+            s.push_start(0, 0.0)
+            for rescore in (False, True):
+                K.astar_run(passable, 4, 4, 15, np.array([5], dtype=np.int64), 1 if guided else 0,
+                            conn == 8, guided, s.gcost, s.parent, s.state, s.hf, s.hp, s.st,
+                            0, 0, 1, rescore)
+    K.trace_path(np.zeros(16, dtype=np.int8), 4, 0, 0)
+    K.path_cost(np.zeros((2, 2), dtype=np.int64))
+    K.supercover_free(np.zeros(16, dtype=np.uint8), 4, 0, 0, 3, 3)
