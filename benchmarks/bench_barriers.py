@@ -8,9 +8,9 @@ milliseconds (best of several runs) for
 * ``prompt``: :func:`build_messages` for the view's query with 3 examples.
 
 Maps follow the paper's evaluation: ``3 * (N / 50)^2`` one-cell-wide lines,
-lengths 10..50, horizontal or vertical at random. When
-``illm_planner.generate.random_lines`` exists it could replace the inline
-generator; the inline one keeps this script independent of it.
+lengths 10..50, horizontal or vertical at random, from
+``illm_planner.generate.random_lines``; an inline generator of the same
+family stands in when that module is absent.
 """
 
 import pathlib
@@ -26,7 +26,7 @@ from illm_planner.barriers import barriers_from_grid, prompt_view  # noqa: E402
 from illm_planner.prompt import build_messages  # noqa: E402
 
 
-def random_lines(n: int, seed: int = 0) -> np.ndarray:
+def inline_random_lines(n: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     count = int(round(3 * (n / 50) ** 2))
     blocked = np.zeros((n, n), dtype=bool)
@@ -45,6 +45,12 @@ def random_lines(n: int, seed: int = 0) -> np.ndarray:
     return blocked
 
 
+try:
+    from illm_planner.generate import random_lines  # noqa: E402
+except ImportError:
+    random_lines = inline_random_lines
+
+
 def best_ms(fn, repeat=7):
     best = float("inf")
     for _ in range(repeat):
@@ -61,7 +67,7 @@ def main(sizes):
     print(f"{'N':>6} {'cells':>9} {'segments':>9} {'barriers ms':>12} {'view ms':>8} "
           f"{'prompt ms':>10} {'scale':>6} {'dropped':>8} {'chars':>7}")
     for n in sizes:
-        blocked = random_lines(n)
+        blocked = random_lines(n, 0)
         bar = barriers_from_grid(blocked)
         view = prompt_view(blocked)
         query = view.query((0, 0), (n - 1, n - 1))
@@ -76,4 +82,5 @@ def main(sizes):
 
 
 if __name__ == "__main__":
+    print(f"maps from {random_lines.__module__}.{random_lines.__name__}")
     main([int(a) for a in sys.argv[1:]] or [1000, 2000, 4000])
