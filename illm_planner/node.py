@@ -237,13 +237,29 @@ class IllmPlannerNode(Node):
         self.last_learn_outcome = None
 
         defaults = PlannerConfig()
+        problems = []
+        # One at a time, so every bad override is reported, not just the first.
+        for name in _FIELDS:
+            default = getattr(defaults, name)
+            try:
+                self.declare_parameter(name, default, _descriptor(name, default))
+            except InvalidParameterValueException as exc:
+                # rclpy's text is "Invalid parameter value (v) for parameter. Reason: <why>: <name>".
+                reason = str(exc).partition("Reason: ")[2] or str(exc)
+                if reason.endswith(f": {name}"):
+                    reason = reason[: -len(name) - 2]
+                problems.append(f"{name}={self._override_value(name)!r}: {reason}")
+            except (InvalidParameterTypeException, ParameterException) as exc:
+                text = str(exc)
+                problems.append(text[: -len(name) - 2] if text.endswith(f": {name}") else text)
+        # The declared ones (refused overrides fell back to no value) are checked together.
+        values = {name: self.get_parameter(name).value for name in _FIELDS if self.has_parameter(name)}
         try:
-            self.declare_parameters("", [(name, getattr(defaults, name), _descriptor(name, getattr(defaults, name)))
-                                         for name in _FIELDS])
-        except (InvalidParameterValueException, InvalidParameterTypeException, ParameterException) as exc:
-            raise ConfigError(f"invalid parameter at start-up: {exc}") from None
-        values = {name: self.get_parameter(name).value for name in _FIELDS}
-        config = config_from_mapping(values)  # ConfigError names every bad value
+            config = config_from_mapping(values)
+        except ConfigError as exc:
+            problems.append(str(exc))
+        if problems:
+            raise ConfigError("invalid parameter(s) at start-up: " + "; ".join(problems))
         self._active = _Active(config, self._build_planner(config))
         self._warmup()
 
@@ -261,6 +277,10 @@ class IllmPlannerNode(Node):
         self._learn_thread = threading.Thread(target=self._learn_worker, name="illm_planner_learning",
                                               daemon=True)
         self._learn_thread.start()
+
+    def _override_value(self, name: str):
+        p = self._parameter_overrides.get(name)
+        return None if p is None else p.value
 
     def _build_planner(self, config: PlannerConfig):
         try:
