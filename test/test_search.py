@@ -284,6 +284,28 @@ def test_corner_rule_against_dijkstra_on_dense_diagonal_clutter():
                 assert_optimal(res.length, ref)
 
 
+@pytest.mark.parametrize("conn,alg", MODES, ids=MODE_IDS)
+def test_one_row_and_one_column_maps(conn, alg):
+    row = Grid.from_blocked(np.zeros((1, 9), dtype=bool))
+    res = plan_path(row, (8, 0), (0, 0), connectivity=conn, algorithm=alg)
+    assert res.length == 8.0 and len(res.path) == 9
+    col = Grid.from_blocked(np.zeros((7, 1), dtype=bool))
+    res = plan_path(col, (0, 1), (0, 6), connectivity=conn, algorithm=alg)
+    assert res.path.tolist() == [[0, y] for y in range(1, 7)]
+    blocked_col = np.zeros((7, 1), dtype=bool)
+    blocked_col[3, 0] = True
+    with pytest.raises(NoPathError):
+        plan_path(Grid.from_blocked(blocked_col), (0, 0), (0, 6), connectivity=conn, algorithm=alg)
+
+
+def test_numpy_cells_are_accepted_and_results_hold_python_ints():
+    g = Grid.from_blocked(np.zeros((6, 6), dtype=bool))
+    res = plan_path(g, np.array([0, 0]), (np.int64(5), np.int32(4)),
+                    waypoints=np.array([[2, 3], [4, 1]]))
+    assert res.goal == (5, 4) and all(type(v) is int for v in res.goal)
+    check_path(g.blocked, res, (0, 0), (5, 4))
+
+
 # -- trivial and unreachable --------------------------------------------------
 
 @pytest.mark.parametrize("conn,alg", MODES, ids=MODE_IDS)
@@ -590,6 +612,33 @@ def test_search_result_fields():
             res.length = 0.0
 
 
+@pytest.mark.parametrize("alg", ["astar", "jps"])
+def test_heap_growth_keeps_the_search_exact(monkeypatch, alg):
+    # White-box: start OPEN at 16 entries so the kernel must hand back
+    # HEAP_FULL and resume in a reallocated heap many times over.
+    import illm_planner.search as search_mod
+    original = search_mod._Search._alloc_heap
+
+    def tiny_first(self, cap):
+        original(self, cap if hasattr(self, "hf") else 16)
+
+    monkeypatch.setattr(search_mod._Search, "_alloc_heap", tiny_first)
+    rng = np.random.default_rng(21)
+    b = random_cells(rng, 40, 40, 0.2)
+    b[0, 0] = False
+    dist = dijkstra_reference(b, (0, 0))
+    far = np.where(np.isfinite(dist), dist, -1.0)
+    gy, gx = np.unravel_index(int(np.argmax(far)), far.shape)
+    goal = (int(gx), int(gy))
+    assert dist[gy, gx] > 40
+    res = plan_path(Grid.from_blocked(b), (0, 0), goal, algorithm=alg)
+    assert res.peak_open > 16
+    check_path(b, res, (0, 0), goal)
+    assert_optimal(res.length, dist[gy, gx])
+    guided = plan_path(Grid.from_blocked(b), (0, 0), goal, waypoints=[(30, 5), (5, 30)], algorithm=alg)
+    check_path(b, guided, (0, 0), goal)
+
+
 def test_path_length_sums_unit_steps():
     assert path_length([[0, 0]]) == 0.0
     assert path_length(np.zeros((0, 2))) == 0.0
@@ -702,14 +751,18 @@ def test_waypoints_steer_the_path_in_order(alg, wps, sides):
 
 
 def test_unreachable_waypoint_is_not_counted_and_the_goal_is_still_found():
-    b = _pocket_map()
+    # (15, 15) is free but sealed in an 11 x 11 block: no reachable cell lies
+    # within 5 cells of it, so no notion of "reaching" it can apply.
+    b = np.zeros((30, 30), dtype=bool)
+    b[10:21, 10:21] = True
+    b[15, 15] = False
     g = Grid.from_blocked(b)
-    dist = dijkstra_reference(b, (0, 11))
+    opt = dijkstra_reference(b, (0, 29))[0, 29]
     for alg in ("astar", "jps"):
-        res = plan_path(g, (0, 11), (11, 0), waypoints=[(5, 5), (10, 10)], algorithm=alg)
-        check_path(b, res, (0, 11), (11, 0))
-        assert res.length >= dist[0, 11] - 1e-9
-        assert res.waypoints_reached <= 1       # (5, 5) is sealed off
+        res = plan_path(g, (0, 29), (29, 0), waypoints=[(15, 15), (25, 25)], algorithm=alg)
+        check_path(b, res, (0, 29), (29, 0))
+        assert res.length >= opt - 1e-9
+        assert res.waypoints_reached <= 1, alg
 
 
 @pytest.mark.parametrize("alg", ["astar", "jps"])
