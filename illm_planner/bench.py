@@ -436,9 +436,10 @@ def run(args) -> int:
         "no corner cutting",
         f"machine: {os.cpu_count()} CPUs, Python {platform.python_version()}, numpy {np.__version__}, "
         f"numba {_version('numba')}; JIT warm-up excluded from every timing",
-        "maps: paper random lines, 3*(N/50)^2 one-cell lines of length 10..50, start/goal near opposite "
-        "corners (generate.make_problem('lines', N, seed))",
     ]
+    if args.sizes:
+        header.append("maps: paper random lines, 3*(N/50)^2 one-cell lines of length 10..50, start/goal "
+                      "near opposite corners (generate.make_problem('lines', N, seed))")
     if tcod_path is None:
         header.append("tcod: not available (" + ("--no-tcod" if args.no_tcod else "import tcod failed")
                       + "); no tcod comparison")
