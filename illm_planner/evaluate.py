@@ -42,7 +42,6 @@ import argparse
 import csv
 import dataclasses
 import functools
-import gc
 import json
 import math
 import os
@@ -461,7 +460,6 @@ def check_path(blocked: np.ndarray, path, start, goal) -> Optional[str]:
 
 
 def _traced_peak(call, timeout: float) -> Optional[int]:
-    gc.collect()
     tracemalloc.start()
     try:
         call(timeout)
@@ -603,6 +601,37 @@ def _waypoints(ctx: _Context, opt_path) -> dict:
     return out
 
 
+_EXERCISED = False
+
+
+def _exercise() -> None:
+    """Run every search variant once on a tiny map, untimed.
+
+    The first call of a compiled kernel in a process loads it from numba's
+    cache and allocates for that; without this the first measured method of
+    a process would carry those bytes and milliseconds.
+    """
+    global _EXERCISED
+    if _EXERCISED:
+        return
+    _EXERCISED = True
+    from .grid import Grid
+    from .search import plan_path, warmup
+    warmup()
+    b = np.zeros((12, 12), dtype=bool)
+    b[2:10, 6] = True
+    g = Grid.from_blocked(b)
+    g.passable_flat
+    for kw in ({}, {"waypoints": [(8, 1)]}, {"waypoints": [(8, 1), (9, 9)], "rescore_all": True},
+               {"waypoints": [(8, 1)], "top_k": 100}):
+        for _ in range(2):
+            tracemalloc.start()
+            plan_path(g, (0, 5), (11, 5), time_limit=60.0, **kw)
+            tracemalloc.stop()
+    linear_astar(b, (0, 5), (11, 5), time_limit=60.0)
+    llm_astar_py(12, 12, segments_for(b), (0, 5), (11, 5), [(8, 1)], time_limit=60.0)
+
+
 def run_task(task: Task) -> dict:
     """Run every method of ``task`` on its problem.
 
@@ -612,9 +641,8 @@ def run_task(task: Task) -> dict:
         ``rows``: one dict per method (see the ``runs.csv`` columns);
         ``example``: paths and waypoints when ``task.example``.
     """
-    from .search import warmup
     from .waypoints import select_waypoints
-    warmup()
+    _exercise()
     grid, start, goal, ref_opt = load_problem(task)
     ctx = _Context(task, grid, start, goal)
     cfg = task.cfg
@@ -808,7 +836,7 @@ def execute(cfg: EvalConfig, tasks: Sequence[Task]) -> Tuple[List[dict], List[di
     if cfg.jobs == 1:
         for t in tasks:
             collect(t, run_task(prepared(t)))
-        return rows, examples
+        return _ordered(rows), examples
     import concurrent.futures as cf
     import multiprocessing as mp
     pending = list(tasks)
@@ -823,7 +851,13 @@ def execute(cfg: EvalConfig, tasks: Sequence[Task]) -> Tuple[List[dict], List[di
             done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
             for f in done:
                 collect(inflight.pop(f), f.result())
-    return rows, examples
+    return _ordered(rows), examples
+
+
+def _ordered(rows: List[dict]) -> List[dict]:
+    """Rows in (family, size, run, method) order, whatever order the workers finished in."""
+    order = {m: i for i, m in enumerate(METHODS)}
+    return sorted(rows, key=lambda r: (r["family"], r["n"], r["run"], order[r["method"]]))
 
 
 # ---------------------------------------------------------------------------
