@@ -32,6 +32,7 @@ PAUSED = 2
 HEAP_FULL = 3
 LIMIT = 4
 
+
 # Scalar search state, kept in one int64 array so a run can be resumed.
 ST_HEAP = 0        # heap size
 ST_EXP = 1         # expansions so far
@@ -186,11 +187,14 @@ def _target_xy(st, wps, n_wp, goal, width):
 
 
 @njit(cache=True)
-def _fval(cell, gp, width, gx, gy, tx, ty, conn8, guided):
-    """(f, h) of a cell with packed exact g ``gp``."""
+def _fval(cell, gp, width, gx, gy, tx, ty, conn8, guided, ca, cb):
+    """(f, h) of a cell with packed exact g ``gp``; ``(ca, cb)`` is the chain tail or (-1, 0)."""
     x = cell % width
     y = cell // width
-    ha, hb = _h2(x, y, gx, gy, conn8)
+    if ca >= 0:
+        ha, hb = ca, cb
+    else:
+        ha, hb = _h2(x, y, gx, gy, conn8)
     if guided:
         ta, tb = _h2(x, y, tx, ty, conn8)
         ha += ta
@@ -200,7 +204,16 @@ def _fval(cell, gp, width, gx, gy, tx, ty, conn8, guided):
 
 
 @njit(cache=True)
-def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8):
+def _tail(st, tail, n_wp):
+    """Chain tail of the current phase, or (-1, 0) for the paper's h(s, goal) term."""
+    if tail[0, 0] < 0:
+        return -1, 0
+    k = min(st[ST_WP], n_wp)
+    return tail[k, 0], tail[k, 1]
+
+
+@njit(cache=True)
+def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8, tail):
     """Move to the next waypoint not yet reached, then re-score OPEN.
 
     Only the top-k entries are re-scored now (the paper's delayed update);
@@ -219,11 +232,12 @@ def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, res
     gx = goal % width
     gy = goal // width
     tx, ty = _target_xy(st, wps, n_wp, goal, width)
+    ca, cb = _tail(st, tail, n_wp)
     size = st[ST_HEAP]
     if rescore_all:
         for i in range(size):
             c = hp[i] & CELL_MASK
-            f, h = _fval(c, gcost[c], width, gx, gy, tx, ty, conn8, True)
+            f, h = _fval(c, gcost[c], width, gx, gy, tx, ty, conn8, True, ca, cb)
             hf[i] = f
             hp[i] = _pack(c, gen, h)
         for i in range((size - 2) // 4, -1, -1):
@@ -242,7 +256,7 @@ def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, res
         cnt += 1
     for i in range(cnt):
         c = cells[i]
-        f, h = _fval(c, gcost[c], width, gx, gy, tx, ty, conn8, True)
+        f, h = _fval(c, gcost[c], width, gx, gy, tx, ty, conn8, True, ca, cb)
         _push(st, hf, hp, f, _pack(c, gen, h))
 
 
@@ -255,7 +269,7 @@ def _push_n(hf, hp, n, f, packed):
 
 
 @njit(cache=True, inline="always")
-def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided):
+def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb):
     """Offer ``nb`` a path through the current cell; returns the new heap size."""
     sn = state[nb]
     if sn == 2:
@@ -269,7 +283,10 @@ def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty
     gcost[nb] = ngp
     parent[nb] = mv
     state[nb] = 1
-    ha, hb = _h2(nx, ny, gx, gy, conn8)
+    if ca >= 0:
+        ha, hb = ca, cb
+    else:
+        ha, hb = _h2(nx, ny, gx, gy, conn8)
     if guided:
         ta, tb = _h2(nx, ny, tx, ty, conn8)
         ha += ta
@@ -280,7 +297,7 @@ def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty
 @njit(cache=True)
 def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
               gcost, parent, state, hf, hp, st,
-              budget, max_expansions, top_k, rescore_all):
+              budget, max_expansions, top_k, rescore_all, tail, reach):
     """Run (or resume) A* until found, exhausted, budget spent or heap full.
 
     ``passable`` is flat uint8 (1 free). ``wps`` holds waypoint cell indices
@@ -292,6 +309,7 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
     gx = goal % width
     gy = goal // width
     tx, ty = _target_xy(st, wps, n_wp, goal, width)
+    ca, cb = _tail(st, tail, n_wp)
     n = st[ST_HEAP]
     exp = st[ST_EXP]
     peak = st[ST_PEAK]
@@ -322,7 +340,7 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
         gcur = gcost[cur]
         if guided and ((p >> CELL_BITS) & GEN_MASK) != (gen & GEN_MASK):
             # Delayed heuristic update: scored for an old target; re-score now.
-            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, conn8, True)
+            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, conn8, True, ca, cb)
             if n > 0 and nf > hf[0]:
                 n = _push_n(hf, hp, n, nf, _pack(cur, gen, h))
                 continue
@@ -339,40 +357,45 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
         w = x > 0 and passable[cur - 1] != 0
         s = y + 1 < height and passable[cur + width] != 0
         no = y > 0 and passable[cur - width] != 0
-        if guided and cur == wp_next:
+        # The target counts as reached when an expanded cell is within
+        # ``reach`` cells of it (Chebyshev): a waypoint marks a region, so
+        # the path need not pass through its exact cell.
+        if guided and wp_next >= 0 and abs(x - wp_next % width) <= reach and abs(y - wp_next // width) <= reach:
             st[ST_HEAP] = n
-            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8)
+            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8, tail)
             n = st[ST_HEAP]
             gen = st[ST_GEN]
             tx, ty = _target_xy(st, wps, n_wp, goal, width)
+            ca, cb = _tail(st, tail, n_wp)
             wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
         n0 = n
         if e:
-            n = _relax(cur + 1, 0, x + 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+            n = _relax(cur + 1, 0, x + 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
         if w:
-            n = _relax(cur - 1, 1, x - 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+            n = _relax(cur - 1, 1, x - 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
         if s:
-            n = _relax(cur + width, 2, x, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+            n = _relax(cur + width, 2, x, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
         if no:
-            n = _relax(cur - width, 3, x, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+            n = _relax(cur - width, 3, x, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
         if conn8:
             if s and e and passable[cur + width + 1] != 0:
-                n = _relax(cur + width + 1, 4, x + 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+                n = _relax(cur + width + 1, 4, x + 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
             if s and w and passable[cur + width - 1] != 0:
-                n = _relax(cur + width - 1, 5, x - 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+                n = _relax(cur + width - 1, 5, x - 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
             if no and e and passable[cur - width + 1] != 0:
-                n = _relax(cur - width + 1, 6, x + 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+                n = _relax(cur - width + 1, 6, x + 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
             if no and w and passable[cur - width - 1] != 0:
-                n = _relax(cur - width - 1, 7, x - 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided)
+                n = _relax(cur - width - 1, 7, x - 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
         if n > peak:
             peak = n
         if guided and wp_next >= 0 and n > n0 and state[wp_next] == 1:
             # The current target was just generated as a neighbour: reached.
             st[ST_HEAP] = n
-            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8)
+            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8, tail)
             n = st[ST_HEAP]
             gen = st[ST_GEN]
             tx, ty = _target_xy(st, wps, n_wp, goal, width)
+            ca, cb = _tail(st, tail, n_wp)
             wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
     st[ST_HEAP] = n
     st[ST_EXP] = exp
@@ -604,12 +627,13 @@ def _jps_dirs(passable, width, height, x, y, px, py, out):
 
 @njit(cache=True)
 def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
-            gcost, parent32, state, hf, hp, st, budget, max_expansions, top_k, rescore_all):
+            gcost, parent32, state, hf, hp, st, budget, max_expansions, top_k, rescore_all, tail):
     """Jump point search with the same heap, exact costs, limits and guidance as astar_run."""
     cap = hf.shape[0]
     gx = goal % width
     gy = goal // width
     tx, ty = _target_xy(st, wps, n_wp, goal, width)
+    ca, cb = _tail(st, tail, n_wp)
     target = ty * width + tx
     dirs = np.empty((8, 2), dtype=np.int64)
     n = st[ST_HEAP]
@@ -639,7 +663,7 @@ def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
             continue
         gcur = gcost[cur]
         if guided and ((p >> CELL_BITS) & GEN_MASK) != (gen & GEN_MASK):
-            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, True, True)
+            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, True, True, ca, cb)
             if n > 0 and nf > hf[0]:
                 n = _push_n(hf, hp, n, nf, _pack(cur, gen, h))
                 continue
@@ -652,10 +676,11 @@ def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
             break
         if guided and cur == target and st[ST_WP] < n_wp:
             st[ST_HEAP] = n
-            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, True)
+            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, True, tail)
             n = st[ST_HEAP]
             gen = st[ST_GEN]
             tx, ty = _target_xy(st, wps, n_wp, goal, width)
+            ca, cb = _tail(st, tail, n_wp)
             target = ty * width + tx
         x = cur % width
         y = cur // width
@@ -687,7 +712,10 @@ def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
             state[jp] = 1
             jx = jp % width
             jy = jp // width
-            ha, hb = _h2(jx, jy, gx, gy, True)
+            if ca >= 0:
+                ha, hb = ca, cb
+            else:
+                ha, hb = _h2(jx, jy, gx, gy, True)
             if guided:
                 ta, tb = _h2(jx, jy, tx, ty, True)
                 ha += ta
@@ -695,10 +723,11 @@ def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
             n = _push_n(hf, hp, n, _val(ga + ha, gb + hb), _pack(jp, gen, _val(ha, hb)))
             if guided and jp == target and st[ST_WP] < n_wp:
                 st[ST_HEAP] = n
-                _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, True)
+                _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, True, tail)
                 n = st[ST_HEAP]
                 gen = st[ST_GEN]
                 tx, ty = _target_xy(st, wps, n_wp, goal, width)
+                ca, cb = _tail(st, tail, n_wp)
                 target = ty * width + tx
         if n > peak:
             peak = n
@@ -739,3 +768,28 @@ def trace_jump_path(parent32, width, start, end):
             out[i, 1] = y
         c = pc
     return out
+
+
+@njit(cache=True)
+def string_pull(blocked_flat, width, path):
+    """Indices of the corners of ``path`` after greedy line-of-sight shortcutting.
+
+    From each corner, the path is followed as far as the segment from the
+    corner stays free (exact supercover test); the last visible cell becomes
+    the next corner. First and last cells are always kept.
+    """
+    n = path.shape[0]
+    out = np.empty(n, dtype=np.int64)
+    k = 0
+    out[k] = 0
+    k += 1
+    a = 0
+    while a < n - 1:
+        j = a + 1
+        while j + 1 < n and supercover_free(blocked_flat, width, path[a, 0], path[a, 1],
+                                            path[j + 1, 0], path[j + 1, 1]):
+            j += 1
+        out[k] = j
+        k += 1
+        a = j
+    return out[:k]

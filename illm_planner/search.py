@@ -156,7 +156,8 @@ def free_cells_near(grid: Grid, cell: Cell, radius: float) -> np.ndarray:
 def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] = (),
               connectivity: int = 8, tolerance: float = 0.0, top_k: int = 100,
               max_expansions: int = 0, time_limit: Optional[float] = None,
-              rescore_all: bool = False, algorithm: str = "auto") -> SearchResult:
+              rescore_all: bool = False, algorithm: str = "auto",
+              guidance: str = "paper", reach: int = 0) -> SearchResult:
     """Plan a path on ``grid`` from ``start`` to ``goal`` with Opt-A*.
 
     Parameters
@@ -183,6 +184,17 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     rescore_all : bool
         Guided mode: re-score every OPEN entry on a target switch (LLM-A*'s
         behaviour, for comparisons) instead of the delayed top-k update.
+    guidance : {"paper", "chain"}
+        Guided mode's heuristic. ``paper``: ``g + h(s, goal) + h(s, target)``,
+        the iLLM-A* formula (greedy: once the goal is the target it is
+        weighted A* with weight 2). ``chain``: ``g + h(s, target) + h(target,
+        next) + ... + h(last, goal)``, an admissible estimate of the cost of
+        a path through the remaining waypoints, so the path is near-optimal
+        when the waypoints lie near an optimal path (the ``coarse`` source).
+    reach : int
+        Guided mode (``astar``): a waypoint counts as reached when the search
+        expands a cell within this many cells of it (Chebyshev distance), not
+        only the waypoint itself; 0 is the paper's rule.
     algorithm : {"auto", "astar", "jps"}
         ``astar`` expands cell by cell (the paper's Opt-A*); ``jps`` is jump
         point search, the same optimal cost with far fewer heap operations
@@ -213,6 +225,10 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         raise ValueError(f"top_k must be >= 1, got {top_k}")
     if algorithm not in ("auto", "astar", "jps"):
         raise ValueError(f"algorithm must be auto, astar or jps, got {algorithm!r}")
+    if int(reach) != reach or reach < 0:
+        raise ValueError(f"reach must be an integer >= 0, got {reach!r}")
+    if guidance not in ("paper", "chain"):
+        raise ValueError(f"guidance must be paper or chain, got {guidance!r}")
     if algorithm == "jps" and connectivity != 8:
         raise ValueError("jump point search needs connectivity 8")
     sx, sy = _check_endpoint(grid, start, "start")
@@ -237,13 +253,14 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     t0 = time.perf_counter()
     try:
         return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
-                    time_limit, rescore_all, tolerance, (gx, gy), candidates, t0, algorithm)
+                    time_limit, rescore_all, tolerance, (gx, gy), candidates, t0, algorithm, guidance,
+                    int(reach))
     except NoPathError:
         raise
 
 
 def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
-         rescore_all, tolerance, requested_goal, candidates, t0, algorithm):
+         rescore_all, tolerance, requested_goal, candidates, t0, algorithm, guidance="paper", reach=0):
     w = grid.width
     passable = grid.passable_flat
     if algorithm == "auto":
@@ -255,10 +272,13 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     wp_arr = np.asarray(wps, dtype=np.int64) if wps else np.zeros(1, dtype=np.int64)
     guided = len(wps) > 0
     conn8 = connectivity == 8
+    tail = _chain_tail(wps, goal_i, w, conn8) if guided and guidance == "chain" else _NO_TAIL
     s.gcost[start_i] = 0
     s.state[start_i] = 1
     s.parent[start_i] = 0
     h0 = K._h(start[0], start[1], goal_cell[0], goal_cell[1], conn8)
+    if guided and guidance == "chain":
+        h0 = float(K._val(tail[0, 0], tail[0, 1]))
     if guided:
         h0 += K._h(start[0], start[1], wps[0] % w, wps[0] // w, conn8)
     s.push_start(start_i, h0)
@@ -267,11 +287,11 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
         if jps:
             status = K.jps_run(passable, w, grid.height, start_i, goal_i, wp_arr, len(wps), guided,
                                s.gcost, s.parent, s.state, s.hf, s.hp, s.st,
-                               _BUDGET, max_expansions, top_k, rescore_all)
+                               _BUDGET, max_expansions, top_k, rescore_all, tail)
         else:
             status = K.astar_run(passable, w, grid.height, goal_i, wp_arr, len(wps), conn8, guided,
                                  s.gcost, s.parent, s.state, s.hf, s.hp, s.st,
-                                 _BUDGET, max_expansions, top_k, rescore_all)
+                                 _BUDGET, max_expansions, top_k, rescore_all, tail, reach)
         if status == K.FOUND:
             break
         if status == K.HEAP_FULL:
@@ -320,6 +340,21 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                         waypoints_reached=int(min(s.st[K.ST_REACHED], len(wps))))
 
 
+_NO_TAIL = np.array([[-1, 0]], dtype=np.int64)
+
+
+def _chain_tail(wps, goal_i, width, conn8):
+    """``tail[k]``: exact octile cost from waypoint k through the later ones to the goal."""
+    pts = list(wps) + [goal_i]
+    tail = np.zeros((len(wps) + 1, 2), dtype=np.int64)
+    for k in range(len(wps) - 1, -1, -1):
+        a, b = pts[k], pts[k + 1]
+        da, db = K._h2(a % width, a // width, b % width, b // width, conn8)
+        tail[k, 0] = tail[k + 1, 0] + da
+        tail[k, 1] = tail[k + 1, 1] + db
+    return tail
+
+
 _WARM = False
 
 
@@ -331,16 +366,24 @@ def warmup() -> None:
     _WARM = True
     g = Grid(np.zeros((4, 4), dtype=np.int8))
     passable = g.passable_flat
+    wp = np.array([5], dtype=np.int64)
+    tail = _chain_tail([5], 15, 4, True)
     for conn in (8, 4):
         for guided in (False, True):
-            s = _Search(g)
-            s.gcost[0] = 0
-            s.state[0] = 1
-            s.push_start(0, 0.0)
             for rescore in (False, True):
-                K.astar_run(passable, 4, 4, 15, np.array([5], dtype=np.int64), 1 if guided else 0,
-                            conn == 8, guided, s.gcost, s.parent, s.state, s.hf, s.hp, s.st,
-                            0, 0, 1, rescore)
+                for jps in ((False, True) if conn == 8 else (False,)):
+                    s = _Search(g, jps)
+                    s.gcost[0] = 0
+                    s.state[0] = 1
+                    s.push_start(0, 0.0)
+                    args = (s.gcost, s.parent, s.state, s.hf, s.hp, s.st, 1 << 20, 0, 1, rescore,
+                            tail if guided else _NO_TAIL)
+                    if jps:
+                        K.jps_run(passable, 4, 4, 0, 15, wp, 1 if guided else 0, guided, *args)
+                    else:
+                        K.astar_run(passable, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided, *args, 0)
     K.trace_path(np.zeros(16, dtype=np.int8), 4, 0, 0)
+    K.trace_jump_path(np.zeros(16, dtype=np.int32), 4, 0, 0)
+    K.string_pull(np.zeros(16, dtype=np.uint8), 4, np.zeros((2, 2), dtype=np.int64))
     K.path_cost(np.zeros((2, 2), dtype=np.int64))
     K.supercover_free(np.zeros(16, dtype=np.uint8), 4, 0, 0, 3, 3)
