@@ -13,7 +13,7 @@ import pytest
 from illm_planner.baseline import dijkstra_reference
 from illm_planner.errors import (GoalOccupiedError, NoPathError, OutOfBoundsError, PlanningError,
                                  SearchLimitError, StartOccupiedError)
-from illm_planner.generate import random_lines
+from illm_planner.generate import make_problem, random_lines
 from illm_planner.grid import Grid
 from illm_planner.maps import load_movingai_map, load_scenarios
 from illm_planner.search import SearchResult, free_cells_near, path_length, plan_path
@@ -365,6 +365,9 @@ def test_bad_endpoints_raise_specific_errors(small, kwargs, exc, msg):
     (dict(top_k=0), r"top_k must be >= 1, got 0"),
     (dict(algorithm="dfs"), r"algorithm must be auto, astar or jps, got 'dfs'"),
     (dict(algorithm="jps", connectivity=4), r"jump point search needs connectivity 8"),
+    (dict(guidance="greedy"), r"guidance must be paper or chain, got 'greedy'"),
+    (dict(reach=-1), r"reach must be an integer >= 0, got -1"),
+    (dict(reach=1.5), r"reach must be an integer >= 0, got 1.5"),
 ])
 def test_bad_parameters_raise_value_error(small, kwargs, msg):
     with pytest.raises(ValueError, match=msg):
@@ -683,6 +686,51 @@ def test_guided_paths_are_valid_and_not_shorter_than_optimal(alg, top_k, rescore
         assert 0 <= res.waypoints_reached <= len(wps)
         count += 1
     assert count >= 8
+
+
+@pytest.mark.parametrize("alg", ["astar", "jps"])
+def test_chain_guidance_paths_are_valid(alg):
+    count = 0
+    for b, start, goal, wps, opt in _random_guided_cases(4, n=8):
+        for kw in (dict(top_k=1), dict(top_k=100), dict(rescore_all=True), dict(reach=3)):
+            res = plan_path(Grid.from_blocked(b), start, goal, waypoints=wps, algorithm=alg,
+                            guidance="chain", **kw)
+            check_path(b, res, start, goal)
+            assert res.length >= opt - 1e-9 * opt
+            assert 0 <= res.waypoints_reached <= len(wps)
+        count += 1
+    assert count >= 6
+
+
+def test_chain_guidance_with_waypoints_on_an_optimal_path_is_near_optimal():
+    # The chain estimate is documented as near-optimal when the waypoints lie
+    # near an optimal path: here they lie exactly on one.
+    for seed in range(3):
+        prob = make_problem("lines", 120, seed)
+        g = prob.to_grid()
+        opt = plan_path(g, prob.start, prob.goal)
+        for step in (10, 30):
+            wps = [tuple(int(v) for v in c) for c in opt.path[step:-1:step]]
+            res = plan_path(g, prob.start, prob.goal, waypoints=wps, guidance="chain")
+            check_path(np.asarray(prob.blocked), res, prob.start, prob.goal)
+            assert opt.length - 1e-9 <= res.length <= 1.01 * opt.length
+            assert res.waypoints_reached == len(wps)
+
+
+def test_reach_radius_counts_a_waypoint_approached_within_it():
+    # (15, 15) is sealed; the nearest reachable cells are 6 cells away (Chebyshev).
+    b = np.zeros((30, 30), dtype=bool)
+    b[10:21, 10:21] = True
+    b[15, 15] = False
+    g = Grid.from_blocked(b)
+    for guidance in ("paper", "chain"):
+        for reach in (0, 5):
+            res = plan_path(g, (0, 29), (29, 0), waypoints=[(15, 15), (25, 25)], reach=reach,
+                            guidance=guidance)
+            assert res.waypoints_reached == 0, (guidance, reach)
+        res = plan_path(g, (0, 29), (29, 0), waypoints=[(15, 15), (25, 25)], reach=6, guidance=guidance)
+        assert res.waypoints_reached >= 1, guidance
+        check_path(b, res, (0, 29), (29, 0))
 
 
 def test_guided_4_connected_paths_are_valid():
