@@ -67,6 +67,9 @@ class SearchResult:
         Bytes allocated for the search's arrays at their peak.
     waypoints_reached : int
         How many guiding waypoints the search reached before the goal.
+    nodes_touched : int
+        Cells the search generated (OPEN or CLOSED at the end): what a
+        hash-based CLOSED/OPEN would have had to store.
     """
 
     path: np.ndarray = field(repr=False)
@@ -77,6 +80,7 @@ class SearchResult:
     search_time: float
     memory_bytes: int
     waypoints_reached: int = 0
+    nodes_touched: int = 0
 
     @property
     def search_ms(self) -> float:
@@ -337,7 +341,8 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     return SearchResult(path=path, length=path_length(path), goal=goal_cell,
                         expansions=int(s.st[K.ST_EXP]), peak_open=int(s.st[K.ST_PEAK]),
                         search_time=elapsed, memory_bytes=int(max(s.peak_bytes, s._bytes())),
-                        waypoints_reached=int(min(s.st[K.ST_REACHED], len(wps))))
+                        waypoints_reached=int(min(s.st[K.ST_REACHED], len(wps))),
+                        nodes_touched=int(np.count_nonzero(s.state)))
 
 
 _NO_TAIL = np.array([[-1, 0]], dtype=np.int64)

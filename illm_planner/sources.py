@@ -125,6 +125,8 @@ class LLMWaypoints:
         The prompt-space query (start, goal, size, barriers), for the store.
     prompt_path : list of [int, int]
         The LLM's path in prompt coordinates (start and goal added), for the store.
+    raw_cells : list of (int, int)
+        Every finite parsed point mapped to a map cell (before cleaning), for display.
     latency_s : float
     reply_text : str
     parse_skipped : dict
@@ -134,6 +136,7 @@ class LLMWaypoints:
     report: WaypointReport
     query: dict
     prompt_path: list
+    raw_cells: list
     latency_s: float
     reply_text: str = field(repr=False)
     parse_skipped: dict
@@ -185,6 +188,12 @@ class LLMSource:
                 prompt_path.append(p)
         if list(query["goal"]) != prompt_path[-1]:
             prompt_path.append(list(query["goal"]))
-        return LLMWaypoints(report=report, query=query, prompt_path=prompt_path,
+        raw_cells = []
+        for px, py in parsed.points:
+            try:
+                raw_cells.append(tuple(int(v) for v in view.from_prompt(px, py)))
+            except (ValueError, TypeError, OverflowError):
+                continue
+        return LLMWaypoints(report=report, query=query, prompt_path=prompt_path, raw_cells=raw_cells,
                             latency_s=reply.latency_s, reply_text=reply.text,
                             parse_skipped=dict(parsed.skipped), messages=messages)

@@ -1,0 +1,302 @@
+"""``illm-planner``: the command line of illm_planner.
+
+Subcommands
+-----------
+plan          plan on a map file (cells), one query or a MovingAI scenario file
+train         the incremental-learning loop that fills the few-shot store
+bench-search  Opt-A* speed and memory on paper-style maps (and MovingAI)
+bench-guided  guided (coarse waypoints) vs plain search, and prompt building cost
+evaluate      the paper's tables and figures, reproduced and extended
+demo          the main job: the ROS 2 node answering a real plan request
+
+Exit codes: 0 ok, 2 bad input, 3 no path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import logging
+import statistics
+import sys
+import time
+from typing import List, Optional
+
+from .errors import InputError, NoPathError, PlanningError, SearchLimitError, StartOccupiedError, \
+    GoalOccupiedError
+
+__all__ = ["main", "build_parser"]
+
+EXIT_OK, EXIT_INPUT, EXIT_NO_PATH = 0, 2, 3
+
+# Subcommands owned by other modules: name -> (module, help).
+_DELEGATED = {
+    "bench-search": ("illm_planner.bench", "Opt-A* speed and memory on paper-style maps"),
+    "evaluate": ("illm_planner.evaluate", "reproduce the paper's tables and figures"),
+    "demo": ("illm_planner.demo", "run the ROS 2 node on a built-in map and call it"),
+}
+
+
+def _add_llm_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("waypoint source and LLM")
+    g.add_argument("--waypoints", choices=("auto", "none", "coarse", "llm"), default="auto",
+                   help="waypoint source (auto: llm when an LLM URL is set, else coarse)")
+    g.add_argument("--llm-url", default=None, help="OpenAI-compatible base URL, e.g. http://localhost:8000/v1 "
+                   "(default: $ILLM_LLM_BASE_URL)")
+    g.add_argument("--model", default=None, help="model name (default: $ILLM_LLM_MODEL)")
+    g.add_argument("--llm-timeout", type=float, default=None, help="seconds per LLM request")
+    g.add_argument("--selection", choices=("start", "uniform", "goal", "random", "all"), default=None)
+    g.add_argument("--select-count", type=int, default=None)
+    g.add_argument("--store", default=None, help="few-shot store JSON file")
+
+
+def _config_from_args(args):
+    from .config import PlannerConfig, config_from_env, config_from_mapping
+    changes = {}
+    if getattr(args, "waypoints", None):
+        changes["waypoint_source"] = args.waypoints
+    if getattr(args, "llm_url", None):
+        changes["llm_base_url"] = args.llm_url
+    if getattr(args, "model", None):
+        changes["llm_model"] = args.model
+    if getattr(args, "llm_timeout", None) is not None:
+        changes["llm_timeout"] = args.llm_timeout
+    if getattr(args, "selection", None):
+        changes["selection"] = args.selection
+    if getattr(args, "select_count", None) is not None:
+        changes["select_count"] = args.select_count
+    if getattr(args, "store", None):
+        changes["store_path"] = args.store
+    if getattr(args, "connectivity", None):
+        changes["connectivity"] = args.connectivity
+    base = config_from_env(PlannerConfig())
+    if changes.get("waypoint_source") == "llm" and not (changes.get("llm_base_url") or base.llm_base_url):
+        raise InputError("--waypoints llm needs --llm-url or ILLM_LLM_BASE_URL")
+    return config_from_mapping(changes, base)
+
+
+# -- plan ----------------------------------------------------------------------
+def _add_plan(sub):
+    p = sub.add_parser("plan", help="plan on a map file", description=(
+        "Plan on a MovingAI .map, a map_server .yaml or an .npy grid. Cells are (x, y) = (column, row)."))
+    p.add_argument("--map", required=True, help="map file (.map, .yaml/.yml, .npy)")
+    q = p.add_mutually_exclusive_group(required=True)
+    q.add_argument("--start", nargs=2, type=int, metavar=("X", "Y"))
+    q.add_argument("--scen", help="MovingAI .scen file: plan every problem in it")
+    p.add_argument("--goal", nargs=2, type=int, metavar=("X", "Y"))
+    p.add_argument("--limit", type=int, default=0, help="with --scen: first K problems only")
+    p.add_argument("--connectivity", type=int, choices=(4, 8), default=8)
+    p.add_argument("--tolerance", type=float, default=0.0, help="goal tolerance in cells")
+    p.add_argument("--repeat", type=int, default=1, help="repeat each search R times, report the median")
+    p.add_argument("--path", action="store_true", help="include the path cells")
+    p.add_argument("--json", action="store_true", help="one JSON object per query")
+    p.add_argument("--learn", action="store_true", help="after planning with the LLM, evaluate and store the episode")
+    p.add_argument("--allow-unknown", action="store_true", help="treat unknown cells as free")
+    p.add_argument("--inflate", type=int, default=0, help="inflate obstacles by R cells")
+    _add_llm_args(p)
+    p.set_defaults(func=_run_plan)
+
+
+def _queries(args):
+    if args.scen:
+        from .maps import load_scenarios
+        scen = load_scenarios(args.scen)
+        if args.limit:
+            scen = scen[: args.limit]
+        return [(s.start, s.goal, s.optimal) for s in scen]
+    if args.goal is None:
+        raise InputError("--start needs --goal")
+    return [(tuple(args.start), tuple(args.goal), None)]
+
+
+def _run_plan(args) -> int:
+    from .maps import load_map
+    from .planner import IllmPlanner
+    from .search import warmup
+    if args.repeat < 1:
+        raise InputError(f"--repeat must be >= 1, got {args.repeat}")
+    cfg = _config_from_args(args)
+    grid = load_map(args.map, allow_unknown=args.allow_unknown, inflation_radius=args.inflate)
+    queries = _queries(args)
+    planner = IllmPlanner(cfg)
+    warmup()
+    worst = EXIT_OK
+    for start, goal, optimal in queries:
+        out = {"start": list(start), "goal": list(goal), "found": False, "length": None,
+               "optimal": optimal, "expansions": None, "search_ms": None, "source": None,
+               "fallback": None, "waypoints": [], "waypoints_raw": [], "waypoints_selected": [],
+               "llm_ms": None, "stored": None}
+        try:
+            times = []
+            result = None
+            # An LLM answer is not repeated: each call costs a round trip.
+            reps = 1 if cfg.resolved_source == "llm" else args.repeat
+            for _ in range(reps):
+                result = planner.plan(grid, start, goal, tolerance=args.tolerance)
+                times.append(result.search_ms)
+            out.update(found=True, length=round(result.length, 6), expansions=result.expansions,
+                       search_ms=round(statistics.median(times), 4), source=result.source,
+                       fallback=result.fallback, waypoints=[list(w) for w in result.waypoints_selected],
+                       waypoints_raw=[list(w) for w in result.waypoints_raw],
+                       waypoints_selected=[list(w) for w in result.waypoints_selected],
+                       llm_ms=None if result.llm_ms is None else round(result.llm_ms, 1),
+                       reached=list(result.goal))
+            if args.path:
+                out["path"] = result.path.tolist()
+            if args.learn:
+                outcome = planner.learn(grid, start, goal, result, tolerance=args.tolerance)
+                out["stored"] = outcome.stored
+                out["learn_reason"] = outcome.reason
+        except (NoPathError, GoalOccupiedError, StartOccupiedError, SearchLimitError) as exc:
+            out["error"] = str(exc)
+            worst = max(worst, EXIT_NO_PATH if isinstance(exc, (NoPathError, SearchLimitError)) else EXIT_INPUT)
+        except InputError as exc:
+            out["error"] = str(exc)
+            worst = max(worst, EXIT_INPUT)
+        _print_plan(out, args)
+    return worst
+
+
+def _print_plan(out, args):
+    if args.json:
+        print(json.dumps(out), flush=True)
+        return
+    head = f"{tuple(out['start'])} -> {tuple(out['goal'])}"
+    if not out["found"]:
+        print(f"{head}: no path: {out.get('error')}", flush=True)
+        return
+    opt = ""
+    if out["optimal"]:
+        opt = f" (optimal {out['optimal']:.4f}, {100 * out['length'] / out['optimal']:.2f} %)"
+    fb = f", fallback: {out['fallback']}" if out["fallback"] else ""
+    print(f"{head}: length {out['length']:.4f}{opt}, {out['expansions']} expansions, "
+          f"{out['search_ms']:.3f} ms search, source {out['source']}, "
+          f"{len(out['waypoints_selected'])} waypoint(s){fb}"
+          + (f", llm {out['llm_ms']:.0f} ms" if out["llm_ms"] is not None else "")
+          + (f", stored: {out['stored']}" if out["stored"] is not None else ""), flush=True)
+    if args.path and "path" in out:
+        print("path:", out["path"])
+
+
+# -- train ---------------------------------------------------------------------
+def _add_train(sub):
+    p = sub.add_parser("train", help="fill the few-shot store by incremental learning", description=(
+        "Plan on K generated training maps with the configured LLM (or, with --teacher coarse, with "
+        "the built-in coarse source) and store every episode that passes the length/time/memory "
+        "thresholds; the store keeps the newest `capacity` episodes."))
+    p.add_argument("--maps", type=int, default=10)
+    p.add_argument("--size", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--family", choices=("lines", "cross", "bars"), default="lines")
+    p.add_argument("--teacher", choices=("llm", "coarse"), default="llm",
+                   help="who proposes waypoints: the LLM, or the coarse planner (no LLM needed)")
+    p.add_argument("--store", required=True, help="few-shot store JSON file")
+    p.add_argument("--capacity", type=int, default=None)
+    p.add_argument("--llm-url", default=None)
+    p.add_argument("--model", default=None)
+    p.add_argument("--llm-timeout", type=float, default=None)
+    p.set_defaults(func=_run_train)
+
+
+def _run_train(args) -> int:
+    from .config import PlannerConfig, config_from_env, config_from_mapping
+    from .generate import make_problem
+    from .planner import IllmPlanner
+    from .search import warmup
+    from .train import coarse_episode
+    if args.maps < 1 or args.size < 20:
+        raise InputError("--maps must be >= 1 and --size >= 20")
+    changes = {"store_path": args.store}
+    if args.capacity is not None:
+        changes["store_capacity"] = args.capacity
+    if args.llm_url:
+        changes["llm_base_url"] = args.llm_url
+    if args.model:
+        changes["llm_model"] = args.model
+    if args.llm_timeout is not None:
+        changes["llm_timeout"] = args.llm_timeout
+    cfg = config_from_mapping(changes, config_from_env(PlannerConfig()))
+    if args.teacher == "llm" and not cfg.llm_base_url:
+        raise InputError("--teacher llm needs --llm-url or ILLM_LLM_BASE_URL (or use --teacher coarse)")
+    planner = IllmPlanner(cfg)
+    warmup()
+    stored = 0
+    for i in range(args.maps):
+        prob = make_problem(args.family, args.size, args.seed + i)
+        grid = prob.to_grid()
+        if args.teacher == "coarse":
+            outcome = coarse_episode(planner, grid, prob.start, prob.goal)
+        else:
+            result = planner.plan(grid, prob.start, prob.goal, source="llm")
+            if result.source != "llm":
+                print(f"map {i + 1}/{args.maps} (seed {args.seed + i}): skipped, {result.fallback}", flush=True)
+                continue
+            outcome = planner.learn(grid, prob.start, prob.goal, result)
+        stored += outcome.stored
+        size = outcome.store_size if outcome.store_size is not None else len(planner.store)
+        print(f"map {i + 1}/{args.maps} (seed {args.seed + i}): {'stored' if outcome.stored else 'rejected'}"
+              f" - {outcome.reason}; store holds {size}", flush=True)
+    print(f"{stored} of {args.maps} episodes stored in {args.store}", flush=True)
+    return EXIT_OK
+
+
+# -- bench-guided ----------------------------------------------------------------
+def _add_bench_guided(sub):
+    p = sub.add_parser("bench-guided", help="guided (coarse) vs plain search, prompt building cost")
+    p.add_argument("--sizes", default="450,1000,2000,4000")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--family", choices=("lines", "cross", "bars"), default="lines")
+    p.set_defaults(func=_run_bench_guided)
+
+
+def _run_bench_guided(args) -> int:
+    from .bench_guided import run_bench_guided
+    sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
+    return run_bench_guided(sizes, args.seeds, args.family)
+
+
+# -- main ----------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="illm-planner", description=__doc__.split("\n")[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_plan(sub)
+    _add_train(sub)
+    _add_bench_guided(sub)
+    for name, (module, help_text) in _DELEGATED.items():
+        p = sub.add_parser(name, help=help_text)
+        try:
+            mod = importlib.import_module(module)
+        except ImportError as exc:  # pragma: no cover - a missing optional part
+            p.set_defaults(func=lambda a, exc=exc, name=name: _missing(name, exc))
+            continue
+        mod.add_arguments(p)
+        p.set_defaults(func=mod.run)
+    return parser
+
+
+def _missing(name, exc) -> int:
+    print(f"illm-planner {name}: unavailable ({exc})", file=sys.stderr)
+    return EXIT_INPUT
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        print(f"illm-planner {args.command}: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except PlanningError as exc:
+        print(f"illm-planner {args.command}: {exc}", file=sys.stderr)
+        return EXIT_NO_PATH
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,299 @@
+"""The iLLM-A* planner: waypoint source, selection, Opt-A*, incremental learning.
+
+No ROS here: the node (and the CLI, and the evaluation) hand a
+:class:`~illm_planner.grid.Grid` and two cells to :meth:`IllmPlanner.plan`
+and get a :class:`PlanResult` back.
+
+How each source guides the search:
+
+``llm``
+    The paper's method. The prompt carries the map's barriers and the
+    few-shot examples of the store; the answer is parsed, cleaned and mapped
+    to free cells; at most ``select_count`` waypoints nearest the start are
+    kept (``selection``); Opt-A* searches with ``f = g + h(s, goal) +
+    h(s, target)`` and the delayed top-k update. Any LLM failure falls back
+    to ``fallback_source`` and the result says why.
+``coarse``
+    No LLM: the corners of a taut path on a max-pooled copy of the map. They
+    are reliable, so all of them guide the search, with the admissible
+    ``chain`` heuristic and a reach radius of the pooling factor: the path
+    stays within a few percent of optimal at a fraction of the expansions.
+``none``
+    Plain Opt-A*, optimal.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+
+from .config import PlannerConfig, validate_config
+from .errors import GoalOccupiedError, LLMError, StartOccupiedError, StoreError
+from .grid import Grid
+from .learning import Verdict, qualifies
+from .llm_client import LLMClient, LLMConfig
+from .search import SearchResult, free_cells_near, plan_path
+from .sources import LLMSource, coarse_factor, coarse_waypoints
+from .store import FewShotStore
+from .waypoints import select_waypoints
+
+__all__ = ["IllmPlanner", "PlanResult", "LearnOutcome", "search_memory_bytes"]
+
+log = logging.getLogger(__name__)
+
+Cell = Tuple[int, int]
+
+# Bytes a hash-based search keeps per node it touched (g, parent, state) and per
+# OPEN entry (f, packed key): the memory the paper's thresholds compare.
+NODE_BYTES = 10
+OPEN_ENTRY_BYTES = 16
+
+
+def search_memory_bytes(result: SearchResult) -> int:
+    """Memory of a search counted per node touched, as a hash-based CLOSED would hold it.
+
+    ``SearchResult.memory_bytes`` counts the dense arrays actually allocated,
+    which are the same size for every search on one map; this figure grows
+    with the part of the map the search explores, which is what the paper's
+    memory threshold and tables measure.
+    """
+    return int(result.nodes_touched * NODE_BYTES + result.peak_open * OPEN_ENTRY_BYTES)
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """One planning answer.
+
+    Attributes
+    ----------
+    path : ndarray of int32, shape (N, 2)
+        ``[x, y]`` cells, start and reached goal included.
+    length : float
+        Path length in cells.
+    goal : (int, int)
+        The cell reached (differs from the request within tolerance).
+    source : str
+        Which source produced the waypoints: ``llm``, ``coarse`` or ``none``.
+    fallback : str or None
+        Why the configured source was not used (e.g. the LLM timed out).
+    waypoints_raw, waypoints_valid, waypoints_selected : list of (x, y)
+        What the source proposed (map cells), what survived cleaning, and
+        what guided the search.
+    dropped : dict
+        Waypoints dropped or moved, by reason.
+    llm_ms : float or None
+        LLM round trip, when an LLM was asked.
+    search_ms, expansions, memory_bytes, node_memory_bytes
+        Of the final search (see :class:`~illm_planner.search.SearchResult`
+        and :func:`search_memory_bytes`).
+    source_ms : float
+        Time spent producing waypoints (LLM call or coarse sketch).
+    episode : dict or None
+        The prompt-space query and the LLM's path, for the few-shot store.
+    """
+
+    path: np.ndarray = field(repr=False)
+    length: float
+    goal: Cell
+    source: str
+    fallback: Optional[str]
+    waypoints_raw: List[Cell]
+    waypoints_valid: List[Cell]
+    waypoints_selected: List[Cell]
+    dropped: Dict[str, int]
+    llm_ms: Optional[float]
+    search_ms: float
+    expansions: int
+    memory_bytes: int
+    node_memory_bytes: int
+    source_ms: float = 0.0
+    episode: Optional[dict] = field(default=None, repr=False)
+    search: Optional[SearchResult] = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class LearnOutcome:
+    """Whether an episode entered the few-shot store, and why."""
+
+    stored: bool
+    reason: str
+    verdict: Optional[Verdict] = None
+    store_size: Optional[int] = None
+
+
+class IllmPlanner:
+    """Plans on grids with the configured waypoint source; safe to call from several threads.
+
+    Parameters
+    ----------
+    config : PlannerConfig
+    store : FewShotStore, optional
+        Defaults to one at ``config.store_path`` when that is set.
+    llm : LLMClient, optional
+        Defaults to a client for ``config.llm_base_url`` when that is set.
+        A client given here is shared by all threads behind a lock; the
+        default gives each thread its own (a requests.Session is not
+        documented as thread-safe).
+    """
+
+    def __init__(self, config: PlannerConfig, *, store: Optional[FewShotStore] = None,
+                 llm: Optional[LLMClient] = None):
+        self.config = validate_config(config)
+        if store is None and config.store_path:
+            store = FewShotStore(config.store_path, capacity=config.store_capacity)
+        self.store = store
+        self._shared_llm = llm
+        self._llm_lock = threading.Lock()
+        self._local = threading.local()
+        self._llm_config = None
+        if llm is None and config.llm_base_url:
+            self._llm_config = LLMConfig(
+                base_url=config.llm_base_url, model=config.llm_model or "default",
+                temperature=config.llm_temperature, max_tokens=config.llm_max_tokens,
+                read_timeout=config.llm_timeout, api_key_env=config.llm_api_key_env,
+                total_timeout=config.llm_timeout * 2)
+
+    # -- LLM plumbing -----------------------------------------------------------
+    @property
+    def has_llm(self) -> bool:
+        return self._shared_llm is not None or self._llm_config is not None
+
+    def _llm_waypoints(self, grid, start, goal):
+        cfg = self.config
+        examples = self._examples()
+        if self._shared_llm is not None:
+            with self._llm_lock:
+                src = LLMSource(self._shared_llm, max_extent=cfg.prompt_max_extent,
+                                max_segments=cfg.prompt_max_segments, snap_radius=cfg.snap_radius)
+                return src.waypoints(grid, start, goal, examples)
+        client = getattr(self._local, "client", None)
+        if client is None:
+            client = self._local.client = LLMClient(self._llm_config)
+        src = LLMSource(client, max_extent=cfg.prompt_max_extent,
+                        max_segments=cfg.prompt_max_segments, snap_radius=cfg.snap_radius)
+        return src.waypoints(grid, start, goal, examples)
+
+    def _examples(self) -> list:
+        if self.store is None:
+            return []
+        try:
+            return self.store.load()
+        except StoreError as exc:
+            log.warning("few-shot store unreadable, planning without examples: %s", exc)
+            return []
+
+    # -- planning ---------------------------------------------------------------
+    def _effective_goal(self, grid: Grid, goal: Cell, tolerance: float) -> Cell:
+        if not grid.blocked[goal[1], goal[0]]:
+            return goal
+        near = free_cells_near(grid, goal, tolerance) if tolerance > 0 else np.empty((0, 2))
+        if len(near) == 0:
+            raise GoalOccupiedError(
+                f"goal {tuple(goal)} is blocked: {grid.describe_cell(*goal)}"
+                + (f", and no free cell lies within tolerance {tolerance:g} cells" if tolerance > 0 else ""))
+        return int(near[0, 0]), int(near[0, 1])
+
+    def plan(self, grid: Grid, start: Cell, goal: Cell, *, tolerance: float = 0.0,
+             source: Optional[str] = None) -> PlanResult:
+        """Plan from ``start`` to ``goal`` (cells) on ``grid``.
+
+        Parameters
+        ----------
+        tolerance : float
+            Cells; a blocked or unreachable goal is replaced by the nearest
+            reachable free cell within this radius.
+        source : {"llm", "coarse", "none"}, optional
+            Overrides the configured source for this call.
+
+        Raises
+        ------
+        OutOfBoundsError, StartOccupiedError, GoalOccupiedError, NoPathError, SearchLimitError
+            As :func:`illm_planner.search.plan_path`. An LLM failure is never
+            raised: it is a fallback, reported in :attr:`PlanResult.fallback`.
+        """
+        cfg = self.config
+        start = grid.check_cell(start[0], start[1], "start")
+        goal = grid.check_cell(goal[0], goal[1], "goal")
+        if grid.blocked[start[1], start[0]]:
+            raise StartOccupiedError(f"start {start} is blocked: {grid.describe_cell(*start)}")
+        target = self._effective_goal(grid, goal, tolerance)
+        wanted = source or cfg.resolved_source
+        if wanted == "llm" and not self.has_llm:
+            wanted, fallback = cfg.fallback_source, "no LLM configured (llm_base_url is empty)"
+        else:
+            fallback = None
+        raw: List[Cell] = []
+        valid: List[Cell] = []
+        dropped: Dict[str, int] = {}
+        llm_ms = None
+        episode = None
+        t0 = time.perf_counter()
+        if wanted == "llm":
+            try:
+                got = self._llm_waypoints(grid, start, target)
+            except LLMError as exc:
+                fallback = f"LLM failed: {exc}"
+                wanted = cfg.fallback_source
+                log.warning("waypoint source llm failed, falling back to %s: %s", wanted, exc)
+            else:
+                llm_ms = got.latency_s * 1e3
+                report = got.report
+                raw = list(got.raw_cells)
+                valid = [tuple(map(int, p)) for p in report.valid]
+                dropped = {k: int(v) for k, v in report.dropped.items() if v}
+                if report.snapped:
+                    dropped["snapped"] = int(report.snapped)
+                episode = dict(got.query, path=got.prompt_path, source="llm")
+        search_kw = dict(connectivity=cfg.connectivity, tolerance=tolerance, top_k=cfg.top_k,
+                         max_expansions=cfg.max_expansions, time_limit=cfg.time_limit or None)
+        if wanted == "llm":
+            selected = select_waypoints(valid, start, target, cfg.selection, cfg.select_count,
+                                        seed=cfg.selection_seed)
+            guide = dict(guidance="paper")
+        elif wanted == "coarse":
+            factor = coarse_factor(grid, cfg.coarse_extent)
+            valid = raw = coarse_waypoints(grid, start, target, factor=factor)
+            selected = list(valid)
+            guide = dict(guidance="chain", reach=factor)
+        else:
+            selected = []
+            guide = {}
+        source_ms = (time.perf_counter() - t0) * 1e3
+        result = plan_path(grid, start, goal, waypoints=selected, **search_kw, **guide)
+        return PlanResult(path=result.path, length=result.length, goal=result.goal, source=wanted,
+                          fallback=fallback, waypoints_raw=list(raw), waypoints_valid=list(valid),
+                          waypoints_selected=list(selected), dropped=dropped, llm_ms=llm_ms,
+                          search_ms=result.search_ms, expansions=result.expansions,
+                          memory_bytes=result.memory_bytes,
+                          node_memory_bytes=search_memory_bytes(result), source_ms=source_ms,
+                          episode=episode, search=result)
+
+    # -- incremental learning ---------------------------------------------------
+    def learn(self, grid: Grid, start: Cell, goal: Cell, result: PlanResult,
+              tolerance: float = 0.0) -> LearnOutcome:
+        """Store ``result``'s episode when it passes the paper's three thresholds.
+
+        Runs plain Opt-A* on the same query as the baseline (slow on big
+        maps: call it off the request path).
+        """
+        if result.episode is None:
+            return LearnOutcome(False, f"not an LLM plan (source {result.source})")
+        if self.store is None:
+            return LearnOutcome(False, "no few-shot store configured")
+        cfg = self.config
+        base = plan_path(grid, start, goal, connectivity=cfg.connectivity, tolerance=tolerance)
+        verdict = qualifies(result.length, base.length, result.search_ms, base.search_ms,
+                            result.node_memory_bytes, search_memory_bytes(base),
+                            cfg.theta_length, cfg.theta_time, cfg.theta_memory)
+        if not verdict.ok:
+            return LearnOutcome(False, verdict.reason, verdict)
+        episode = dict(result.episode, length_ratio=verdict.length_ratio,
+                       time_ratio=verdict.time_ratio, memory_ratio=verdict.memory_ratio)
+        episodes = self.store.append(episode)
+        return LearnOutcome(True, verdict.reason, verdict, len(episodes))
+
