@@ -22,7 +22,7 @@ illm_planner:
     select_count: 2  # waypoints kept by the selection (1..64)
     selection_seed: 0  # seed of the random selection
     snap_radius: 3  # cells an occupied waypoint may be moved to a free cell
-    coarse_extent: 128  # longest side of the coarse planner's pooled grid (8..4096)
+    coarse_extent: 1024  # longest side of the coarse planner's pooled grid (8..4096)
     # -- LLM (OpenAI-compatible chat completions)
     llm_base_url: ""  # OpenAI-compatible base URL (http:// or https://), empty = no LLM
     llm_model: ""  # LLM model name
@@ -33,7 +33,7 @@ illm_planner:
     prompt_max_extent: 500  # longest map side shown to the LLM; larger maps are pooled
     prompt_max_segments: 300  # most barrier segments in a prompt
     # -- few-shot store and incremental learning
-    store_path: ""  # few-shot store JSON file, empty = in-memory store
+    store_path: ""  # few-shot store JSON file; empty = no store (no examples, nothing learnt)
     store_capacity: 10  # most few-shot examples kept (1..1000)
     learning: true  # store plans that beat the plain baseline as few-shot examples
     theta_length: 0.1  # learning threshold: relative path length gain

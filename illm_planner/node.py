@@ -111,7 +111,7 @@ PARAMETER_DESCRIPTIONS: Dict[str, tuple] = {
     "llm_temperature": ("LLM sampling temperature (>= 0)", FloatingPointRange(from_value=0.0, to_value=_INF)),
     "prompt_max_extent": ("longest map side shown to the LLM; larger maps are pooled", IntegerRange(from_value=16, to_value=_INT_MAX, step=1)),
     "prompt_max_segments": ("most barrier segments in a prompt", IntegerRange(from_value=1, to_value=_INT_MAX, step=1)),
-    "store_path": ("few-shot store JSON file, empty = in-memory store", None),
+    "store_path": ("few-shot store JSON file; empty = no store (no examples, nothing learnt)", None),
     "store_capacity": ("most few-shot examples kept (1..1000)", IntegerRange(from_value=1, to_value=1000, step=1)),
     "learning": ("store plans that beat the plain baseline as few-shot examples", None),
     "theta_length": ("learning threshold: relative path length gain", FloatingPointRange(from_value=0.0, to_value=_INF)),
@@ -467,7 +467,7 @@ class IllmPlannerNode(Node):
             f"{len(result.waypoints_selected)} waypoints, search {result.search_ms:.1f} ms, "
             f"total {(time.perf_counter() - t0) * 1e3:.1f} ms")
         if active.config.learning and getattr(result, "episode", None) is not None:
-            self._enqueue_learning(active.planner, grid, start, goal, result)
+            self._enqueue_learning(active.planner, grid, start, goal, result, tolerance)
         return response
 
     def _fail(self, reason: str, stamp, error: bool = False) -> None:
@@ -479,12 +479,12 @@ class IllmPlannerNode(Node):
             pass
 
     # -- learning ---------------------------------------------------------------
-    def _enqueue_learning(self, planner, grid, start, goal, result) -> None:
+    def _enqueue_learning(self, planner, grid, start, goal, result, tolerance) -> None:
         with self._learn_cond:
             if self._learn_stopping:
                 return
             try:
-                self._learn_queue.put_nowait((planner, grid, start, goal, result))
+                self._learn_queue.put_nowait((planner, grid, start, goal, result, tolerance))
             except queue.Full:
                 self._learn_dropped += 1
                 self.get_logger().warning(
@@ -499,8 +499,9 @@ class IllmPlannerNode(Node):
             if item is _STOP:
                 return
             try:
-                planner, grid, start, goal, result = item
-                outcome = planner.learn(grid, start, goal, result)
+                planner, grid, start, goal, result, tolerance = item
+                # The baseline search answers the same query, tolerance included.
+                outcome = planner.learn(grid, start, goal, result, tolerance=tolerance)
                 self.last_learn_outcome = outcome
                 self.get_logger().info(
                     f"learning {start} -> {goal}: {'stored' if outcome.stored else 'not stored'} "
@@ -554,23 +555,29 @@ class IllmPlannerNode(Node):
 def main(args=None) -> int:
     """Entry point of ``ros2 run illm_planner illm_planner_node``.
 
-    Returns 0 on Ctrl-C or external shutdown, 2 when the parameters are invalid.
+    Returns 0 on Ctrl-C or external shutdown (also when it comes during
+    start-up), 2 when the parameters are invalid.
     """
     rclpy.init(args=args)
     node = None
     executor = None
     try:
+        # More threads than cores: a long plan must not hold up maps or parameter services.
+        executor = MultiThreadedExecutor(num_threads=max(4, os.cpu_count() or 1))
         try:
             node = IllmPlannerNode()
         except ConfigError as exc:
             rclpy.logging.get_logger(NODE_NAME).fatal(f"not starting: {exc}")
             return 2
-        # More threads than cores: a long plan must not hold up maps or parameter services.
-        executor = MultiThreadedExecutor(num_threads=max(4, os.cpu_count() or 1))
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # A signal shut the context down between two start-up steps: rcl then
+        # refuses to create the next entity. That is a shutdown, not a crash.
+        if rclpy.ok():
+            raise
     finally:
         if executor is not None:
             executor.shutdown()

@@ -1,0 +1,218 @@
+"""A private rclpy world for one test: own Context, executor thread, client node.
+
+Every wait is bounded; :meth:`RosHarness.close` tears everything down even
+when a test failed half-way. Used by test_node.py (and the node benchmark).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Callable, List, Optional
+
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import OccupancyGrid, Path
+from nav_msgs.srv import GetPlan
+from rclpy.context import Context
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+
+from illm_planner.node import LATCHED_QOS, MAP_QOS, IllmPlannerNode
+from msg_adapters import quaternion_from_yaw
+
+SERVICE = "/illm_planner/plan_path"
+TIMEOUT = 30.0  # generous: 2 shared cores, six people
+
+
+def wait_future(future, timeout: float = TIMEOUT):
+    """The result of an rclpy future, or AssertionError after ``timeout`` seconds."""
+    done = threading.Event()
+    future.add_done_callback(lambda _f: done.set())
+    assert done.wait(timeout), f"no answer within {timeout} s"
+    return future.result()
+
+
+class Collector:
+    """Keeps every message of a subscription; ``wait_for(pred)`` with a timeout."""
+
+    def __init__(self):
+        self.messages: List = []
+        self._cond = threading.Condition()
+
+    def __call__(self, msg):
+        with self._cond:
+            self.messages.append(msg)
+            self._cond.notify_all()
+
+    def count(self) -> int:
+        with self._cond:
+            return len(self.messages)
+
+    def wait_for(self, pred: Callable, timeout: float = TIMEOUT, since: int = 0):
+        """The newest message (among those after the first ``since``) satisfying ``pred``."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                for m in reversed(self.messages[since:]):
+                    if pred(m):
+                        return m
+                left = deadline - time.monotonic()
+                assert left > 0, f"no matching message within {timeout} s ({len(self.messages)} received)"
+                self._cond.wait(left)
+
+
+def make_pose(x: float, y: float, frame: str = "map", yaw: float = 0.0) -> PoseStamped:
+    p = PoseStamped()
+    p.header.frame_id = frame
+    p.pose.position.x = float(x)
+    p.pose.position.y = float(y)
+    p.pose.orientation = quaternion_from_yaw(yaw)
+    return p
+
+
+class RosHarness:
+    """One Context, one MultiThreadedExecutor spinning in a thread, one client node."""
+
+    def __init__(self, num_threads: int = 4):
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.nodes = []
+        self.executor = MultiThreadedExecutor(num_threads=num_threads, context=self.context)
+        self.client_node = rclpy.create_node("test_client", context=self.context)
+        self.map_pub = self.client_node.create_publisher(OccupancyGrid, "map", MAP_QOS)
+        self.client = self.client_node.create_client(GetPlan, SERVICE)
+        self.plans = Collector()
+        self.client_node.create_subscription(Path, "plan", self.plans, LATCHED_QOS)
+        self._add(self.client_node)
+        self._thread = threading.Thread(target=self._spin, name="test-executor", daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - shutdown races end the spin
+            pass
+
+    def _add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    # -- planner node -----------------------------------------------------------
+    def start_planner(self, params: Optional[dict] = None, **kwargs) -> IllmPlannerNode:
+        overrides = [Parameter(k, value=v) for k, v in (params or {}).items()]
+        node = IllmPlannerNode(context=self.context, parameter_overrides=overrides, **kwargs)
+        self._add(node)
+        assert self.client.wait_for_service(timeout_sec=TIMEOUT), "plan_path service did not appear"
+        return node
+
+    def subscribe(self, msg_type, topic: str, qos=10) -> Collector:
+        c = Collector()
+        self.client_node.create_subscription(msg_type, topic, c, qos)
+        return c
+
+    # -- calls ---------------------------------------------------------------------
+    def publish_map(self, msg: OccupancyGrid) -> None:
+        self.map_pub.publish(msg)
+
+    def request(self, start, goal, tolerance: float = 0.0) -> GetPlan.Request:
+        req = GetPlan.Request()
+        req.start = start if isinstance(start, PoseStamped) else make_pose(*start)
+        req.goal = goal if isinstance(goal, PoseStamped) else make_pose(*goal)
+        req.tolerance = float(tolerance)
+        return req
+
+    def call(self, start, goal, tolerance: float = 0.0, timeout: float = TIMEOUT) -> Path:
+        return wait_future(self.client.call_async(self.request(start, goal, tolerance)), timeout).plan
+
+    def set_parameters(self, params: dict, timeout: float = TIMEOUT):
+        """Set parameters through the ROS parameter service (as ``ros2 param set`` does)."""
+        client = AsyncParameterClient(self.client_node, "illm_planner")
+        assert client.wait_for_services(timeout_sec=timeout)
+        resp = wait_future(client.set_parameters([Parameter(k, value=v) for k, v in params.items()]), timeout)
+        return resp.results
+
+    def close(self):
+        self.executor.shutdown(timeout_sec=TIMEOUT)
+        for node in reversed(self.nodes):
+            node.destroy_node()
+        rclpy.shutdown(context=self.context)
+        self._thread.join(TIMEOUT)
+
+
+# --------------------------------------------------------------------------- geometry checks
+def msg_yaw(msg: OccupancyGrid) -> float:
+    q = msg.info.origin.orientation
+    return 2.0 * math.atan2(q.z, q.w)
+
+
+def msg_world_to_cell(msg: OccupancyGrid, wx: float, wy: float):
+    """Cell of a world point, computed from the message alone (not the planner's code)."""
+    o = msg.info.origin.position
+    yaw = msg_yaw(msg)
+    dx, dy = wx - o.x, wy - o.y
+    c, s = math.cos(yaw), math.sin(yaw)
+    gx = (c * dx + s * dy) / msg.info.resolution
+    gy = (-s * dx + c * dy) / msg.info.resolution
+    return math.floor(gx), math.floor(gy)
+
+
+def msg_cell_to_world(msg: OccupancyGrid, x: int, y: int):
+    o = msg.info.origin.position
+    yaw = msg_yaw(msg)
+    r = msg.info.resolution
+    cx, cy = (x + 0.5) * r, (y + 0.5) * r
+    c, s = math.cos(yaw), math.sin(yaw)
+    return o.x + c * cx - s * cy, o.y + s * cx + c * cy
+
+
+def msg_blocked(msg: OccupancyGrid, x: int, y: int, threshold: int = 65) -> bool:
+    w, h = msg.info.width, msg.info.height
+    if not (0 <= x < w and 0 <= y < h):
+        return True
+    v = msg.data[y * w + x]
+    return v == -1 or v >= threshold
+
+
+def assert_path_collision_free(path: Path, msg: OccupancyGrid, threshold: int = 65):
+    """Every point of every segment (sampled at 1/20 cell) lies in a free cell of ``msg``."""
+    step = msg.info.resolution / 20.0
+    pts = [(p.pose.position.x, p.pose.position.y) for p in path.poses]
+    assert len(pts) >= 2
+    for (x0, y0), (x1, y1) in zip(pts, pts[1:]):
+        d = math.hypot(x1 - x0, y1 - y0)
+        # <= from a corner of the start cell to the centre of a diagonal neighbour
+        assert d <= 2.13 * msg.info.resolution, f"segment of {d} m jumps cells"
+        n = max(1, math.ceil(d / step))
+        for i in range(n + 1):
+            t = i / n
+            cx, cy = msg_world_to_cell(msg, x0 + t * (x1 - x0), y0 + t * (y1 - y0))
+            assert not msg_blocked(msg, cx, cy, threshold), \
+                f"path point ({x0 + t * (x1 - x0):.3f}, {y0 + t * (y1 - y0):.3f}) is in blocked cell ({cx}, {cy})"
+
+
+def pose_yaw(p) -> float:
+    q = p.pose.orientation
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def angle_diff(a: float, b: float) -> float:
+    return abs(math.atan2(math.sin(a - b), math.cos(a - b)))
+
+
+def assert_path_matches_request(path: Path, start: PoseStamped, goal: PoseStamped, frame: str = "map"):
+    """Starts at the start pose, ends at the goal pose, orientations along travel then the goal's."""
+    assert path.header.frame_id == frame
+    assert all(p.header.frame_id == frame for p in path.poses)
+    first, last = path.poses[0].pose, path.poses[-1].pose
+    assert (first.position.x, first.position.y) == (start.pose.position.x, start.pose.position.y)
+    assert (last.position.x, last.position.y) == (goal.pose.position.x, goal.pose.position.y)
+    assert angle_diff(pose_yaw(path.poses[-1]), pose_yaw(goal)) < 1e-9
+    for a, b in zip(path.poses[:-1], path.poses[1:]):
+        dx = b.pose.position.x - a.pose.position.x
+        dy = b.pose.position.y - a.pose.position.y
+        if dx or dy:
+            assert angle_diff(pose_yaw(a), math.atan2(dy, dx)) < 1e-6
