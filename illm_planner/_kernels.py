@@ -429,7 +429,7 @@ def path_cost(path):
     for i in range(1, path.shape[0]):
         dx = abs(path[i, 0] - path[i - 1, 0])
         dy = abs(path[i, 1] - path[i - 1, 1])
-        if dx + dy == 2:
+        if dx == 1 and dy == 1:
             total += SQRT2
         else:
             total += math.sqrt(dx * dx + dy * dy)

@@ -244,6 +244,10 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         wx, wy = _check_endpoint(grid, wp, f"waypoint {i}")
         if not grid.blocked[wy, wx] and (wx, wy) != (sx, sy):
             wps.append(wy * grid.width + wx)
+    if algorithm == "jps" and wps:
+        # A jump only stops on the target current when it runs, so later
+        # targets in already scanned space would be missed.
+        raise ValueError("jump point search plans without waypoints; use algorithm='astar'")
     goal_cell = (gx, gy)
     candidates = None
     if grid.blocked[gy, gx]:
@@ -314,6 +318,12 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
         # tolerance, the nearest closed candidate near the goal is reachable,
         # and (plain mode, consistent heuristic) its parent chain is optimal.
         if tolerance > 0:
+            if jps:
+                # JPS closes only jump points, so CLOSED cannot tell which
+                # candidates are reachable: settle it with cell-by-cell A*.
+                return _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions,
+                            time_limit, rescore_all, tolerance, requested_goal, candidates, t0,
+                            "astar", guidance, reach)
             if candidates is None:
                 candidates = free_cells_near(grid, requested_goal, tolerance)
             if len(candidates):

@@ -316,7 +316,7 @@ def test_start_equals_goal(conn, alg):
     assert res.path.dtype == np.int32
     assert res.length == 0.0
     assert res.goal == (2, 1)
-    guided = plan_path(g, (2, 1), (2, 1), waypoints=[(0, 0)], connectivity=conn, algorithm=alg)
+    guided = plan_path(g, (2, 1), (2, 1), waypoints=[(0, 0)], connectivity=conn)
     assert guided.path.tolist() == [[2, 1]] and guided.length == 0.0
 
 
@@ -673,7 +673,7 @@ def _random_guided_cases(seed, n=10):
         yield b, start, goal, wps, dist[goal[1], goal[0]]
 
 
-@pytest.mark.parametrize("alg", ["astar", "jps"])
+@pytest.mark.parametrize("alg", ["astar"])  # guided search is cell by cell
 @pytest.mark.parametrize("top_k,rescore_all", [(1, False), (5, False), (100, False), (1, True)],
                          ids=["top1", "top5", "top100", "rescore-all"])
 def test_guided_paths_are_valid_and_not_shorter_than_optimal(alg, top_k, rescore_all):
@@ -688,7 +688,7 @@ def test_guided_paths_are_valid_and_not_shorter_than_optimal(alg, top_k, rescore
     assert count >= 8
 
 
-@pytest.mark.parametrize("alg", ["astar", "jps"])
+@pytest.mark.parametrize("alg", ["astar"])  # guided search is cell by cell
 def test_chain_guidance_paths_are_valid(alg):
     count = 0
     for b, start, goal, wps, opt in _random_guided_cases(4, n=8):
@@ -741,7 +741,7 @@ def test_guided_4_connected_paths_are_valid():
         assert res.length >= opt - 1e-9 * opt
 
 
-@pytest.mark.parametrize("alg", ["astar", "jps"])
+@pytest.mark.parametrize("alg", ["astar"])  # guided search is cell by cell
 def test_every_reachable_waypoint_is_counted(alg):
     # Open map, three waypoints in order: each becomes the target and is reached.
     g = Grid.from_blocked(np.zeros((20, 30), dtype=bool))
@@ -761,7 +761,7 @@ def _crossing_rows(path, x):
     return sorted({int(y) for px, y in path.tolist() if px == x})
 
 
-@pytest.mark.parametrize("alg", ["astar", "jps"])
+@pytest.mark.parametrize("alg", ["astar"])  # guided search is cell by cell
 def test_waypoint_behind_the_wall_makes_the_path_detour(alg):
     b = _wall_map()
     g = Grid.from_blocked(b)
@@ -782,7 +782,7 @@ def _two_wall_map():
     return b
 
 
-@pytest.mark.parametrize("alg", ["astar", "jps"])
+@pytest.mark.parametrize("alg", ["astar"])  # guided search is cell by cell
 @pytest.mark.parametrize("wps,sides", [
     ([(30, 15), (50, 4)], ("bottom", "top")),
     ([(30, 15), (50, 15)], ("bottom", "bottom")),
@@ -806,14 +806,14 @@ def test_unreachable_waypoint_is_not_counted_and_the_goal_is_still_found():
     b[15, 15] = False
     g = Grid.from_blocked(b)
     opt = dijkstra_reference(b, (0, 29))[0, 29]
-    for alg in ("astar", "jps"):
+    for alg in ("astar",):
         res = plan_path(g, (0, 29), (29, 0), waypoints=[(15, 15), (25, 25)], algorithm=alg)
         check_path(b, res, (0, 29), (29, 0))
         assert res.length >= opt - 1e-9
         assert res.waypoints_reached <= 1, alg
 
 
-@pytest.mark.parametrize("alg", ["astar", "jps"])
+@pytest.mark.parametrize("alg", ["astar"])  # guided search is cell by cell
 def test_blocked_waypoints_and_the_start_are_skipped(alg):
     b = _two_wall_map()
     g = Grid.from_blocked(b)
@@ -831,7 +831,7 @@ def test_blocked_waypoints_and_the_start_are_skipped(alg):
     assert only_blocked.waypoints_reached == 0
 
 
-@pytest.mark.parametrize("alg", ["astar", "jps"])
+@pytest.mark.parametrize("alg", ["astar"])  # guided search is cell by cell
 def test_top_k_covering_open_equals_rescore_all(alg):
     # When k is at least the OPEN size, the delayed update re-scores everything at
     # once, which is what rescore_all does: the searches must be identical.
@@ -902,3 +902,10 @@ def test_movingai_random_512_sample_matches_optimal(movingai_dir):
     n = _check_scenarios(movingai_dir / "random" / "random512-10-0.map",
                          movingai_dir / "random" / "random512-10-0.map.scen", step=10)
     assert n >= 150
+
+
+def test_jump_point_search_refuses_waypoints():
+    # A jump stops only on the target current when it runs: JPS plans plainly.
+    g = Grid.from_blocked(np.zeros((6, 6), bool))
+    with pytest.raises(ValueError, match="jump point search plans without waypoints"):
+        plan_path(g, (0, 0), (5, 5), waypoints=[(2, 3)], algorithm="jps")
