@@ -272,6 +272,24 @@ class IllmPlannerNode(Node):
                                                  callback_group=self._map_group)
         self._service = self.create_service(GetPlan, "~/plan_path", self._on_plan_path,
                                             callback_group=self._service_group)
+        # Publishing `plan` converts the whole Path once more (~10 ms for 1000
+        # poses); doing it after the response is on the wire keeps it off the
+        # caller's round trip. The executor sends every response through
+        # Service.send_response, so wrapping it is the hook after the send.
+        self._after_send: Dict[int, Callable[[], None]] = {}
+        self._after_send_lock = threading.Lock()
+        send = self._service.send_response
+
+        def send_then_publish(response, header):
+            try:
+                send(response, header)
+            finally:
+                with self._after_send_lock:
+                    publish = self._after_send.pop(id(response), None)
+                if publish is not None:
+                    publish()
+
+        self._service.send_response = send_then_publish
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._learn_thread = threading.Thread(target=self._learn_worker, name="illm_planner_learning",
@@ -453,13 +471,8 @@ class IllmPlannerNode(Node):
             return response
 
         res_m = grid.frame.resolution
-        try:
-            self._plan_pub.publish(response.plan)
-            self._markers_pub.publish(markers_from_waypoints(result.waypoints_raw, result.waypoints_valid,
-                                                             result.waypoints_selected, grid, stamp))
-            self._diag_pub.publish(diagnostics_from_result(result, stamp, resolution=res_m))
-        except Exception as exc:  # noqa: BLE001 - e.g. context shutting down
-            self.get_logger().warning(f"could not publish plan side topics: {exc}")
+        with self._after_send_lock:
+            self._after_send[id(response)] = lambda: self._publish_plan(response.plan, result, grid, stamp)
         fallback = f", fallback: {result.fallback}" if result.fallback else ""
         self.get_logger().info(
             f"plan {start} -> {tuple(int(v) for v in result.goal)}: {len(result.path)} cells, "
@@ -469,6 +482,16 @@ class IllmPlannerNode(Node):
         if active.config.learning and getattr(result, "episode", None) is not None:
             self._enqueue_learning(active.planner, grid, start, goal, result, tolerance)
         return response
+
+    def _publish_plan(self, path: Path, result, grid: Grid, stamp) -> None:
+        """``plan``, ``~/waypoints`` and ``/diagnostics`` for a successful plan."""
+        try:
+            self._plan_pub.publish(path)
+            self._markers_pub.publish(markers_from_waypoints(result.waypoints_raw, result.waypoints_valid,
+                                                             result.waypoints_selected, grid, stamp))
+            self._diag_pub.publish(diagnostics_from_result(result, stamp, resolution=grid.frame.resolution))
+        except Exception as exc:  # noqa: BLE001 - e.g. the context is shutting down
+            self.get_logger().warning(f"could not publish the plan topics: {exc}")
 
     def _fail(self, reason: str, stamp, error: bool = False) -> None:
         log = self.get_logger().error if error else self.get_logger().warning

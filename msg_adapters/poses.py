@@ -7,18 +7,18 @@ map's is refused (the node has no TF buffer, and silently treating an
 
 from __future__ import annotations
 
-import math
 from typing import Sequence, Tuple
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from nav_msgs.msg import Path
+from std_msgs.msg import Header
 
 from illm_planner.errors import InputError, OutOfBoundsError
 from illm_planner.grid import Grid
 
 from ._common import to_time_msg
-from .occupancy import quaternion_from_yaw
 
 __all__ = ["FrameMismatchError", "cell_from_pose", "path_from_cells", "pose_frame", "cells_from_path"]
 
@@ -58,6 +58,74 @@ def cell_from_pose(pose_stamped: PoseStamped, grid: Grid, what: str = "pose") ->
             "(the planner does not transform poses)")
     p = pose_stamped.pose.position
     return grid.world_to_cell(float(p.x), float(p.y), what)
+
+
+# -- fast message construction --------------------------------------------------
+# The generated constructors build a default for every nested field first
+# (PoseStamped() makes a Header, a Time, a Pose, a Point and a Quaternion only
+# to have them replaced), which costs ~12 us per pose: 14 ms for a
+# 1000-pose path, a third of a service round trip. Filling the generated
+# classes' slots directly is ~15x faster. It relies on rosidl_generator_py's
+# layout (one ``_<field>`` slot per field plus ``_check_fields``), so it is
+# verified against the public constructors once at import and not used
+# when the two disagree (another ROS distribution, say).
+
+def _pose_stamped_public(frame_id, stamp, x, y, z, q) -> PoseStamped:
+    ps = PoseStamped()
+    ps.header.frame_id = frame_id
+    ps.header.stamp = stamp
+    p = ps.pose.position
+    p.x, p.y, p.z = x, y, z
+    ps.pose.orientation = q
+    return ps
+
+
+def _quaternion_public(x, y, z, w) -> Quaternion:
+    return Quaternion(x=x, y=y, z=z, w=w)
+
+
+_new = object.__new__
+
+
+def _pose_stamped_slots(frame_id, stamp, x, y, z, q) -> PoseStamped:
+    h = _new(Header)
+    h._check_fields = False
+    h._stamp = stamp
+    h._frame_id = frame_id
+    pt = _new(Point)
+    pt._check_fields = False
+    pt._x, pt._y, pt._z = x, y, z
+    po = _new(Pose)
+    po._check_fields = False
+    po._position = pt
+    po._orientation = q
+    ps = _new(PoseStamped)
+    ps._check_fields = False
+    ps._header = h
+    ps._pose = po
+    return ps
+
+
+def _quaternion_slots(x, y, z, w) -> Quaternion:
+    q = _new(Quaternion)
+    q._check_fields = False
+    q._x, q._y, q._z, q._w = x, y, z, w
+    return q
+
+
+def _pick_constructors():
+    try:
+        t = Time(sec=5, nanosec=7)
+        fast = _pose_stamped_slots("f", t, 1.5, -2.5, 0.25, _quaternion_slots(0.1, 0.2, 0.3, 0.9))
+        ref = _pose_stamped_public("f", t, 1.5, -2.5, 0.25, _quaternion_public(0.1, 0.2, 0.3, 0.9))
+        if fast == ref and repr(fast) == repr(ref) and fast.pose.orientation.w == 0.9:
+            return _pose_stamped_slots, _quaternion_slots
+    except Exception:  # noqa: BLE001 - any mismatch: use the public constructors
+        pass
+    return _pose_stamped_public, _quaternion_public
+
+
+_pose_stamped, _quaternion = _pick_constructors()
 
 
 def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseStamped,
@@ -107,35 +175,26 @@ def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseS
         xs[-1], ys[-1], zs[-1] = float(gp.x), float(gp.y), float(gp.z)
 
     n = len(xs)
-    # Orientation of pose i = heading of segment i -> i+1; a zero-length
-    # segment (start exactly at the goal) takes the orientation that follows.
-    orientations = [None] * n
+    # Orientation of pose i = heading of segment i -> i+1 (world coordinates
+    # already include the map's yaw); a zero-length segment (start exactly at
+    # the goal) takes the orientation that follows.
+    ax, ay = np.asarray(xs), np.asarray(ys)
+    dx, dy = np.diff(ax), np.diff(ay)
+    half = np.arctan2(dy, dx) / 2.0
+    qz, qw = np.sin(half).tolist(), np.cos(half).tolist()
+    still = ((dx == 0.0) & (dy == 0.0)).tolist()
     go = goal_pose.pose.orientation
-    orientations[-1] = type(go)(x=float(go.x), y=float(go.y), z=float(go.z), w=float(go.w))
+    orientations = [None] * n
+    orientations[-1] = _quaternion(float(go.x), float(go.y), float(go.z), float(go.w))
     for i in range(n - 2, -1, -1):
-        dx, dy = xs[i + 1] - xs[i], ys[i + 1] - ys[i]
-        if dx == 0.0 and dy == 0.0:
-            orientations[i] = orientations[i + 1]
-        else:
-            orientations[i] = quaternion_from_yaw(math.atan2(dy, dx))
+        orientations[i] = orientations[i + 1] if still[i] else _quaternion(0.0, 0.0, qz[i], qw[i])
 
     t = to_time_msg(stamp)
     frame_id = grid.frame.frame_id
     path = Path()
     path.header.frame_id = frame_id
     path.header.stamp = t
-    poses = []
-    # Filling the sub-messages PoseStamped() already made is about twice as fast
-    # as building new ones; a 1000-cell path is built in a few milliseconds.
-    for i in range(n):
-        ps = PoseStamped()
-        h = ps.header
-        h.frame_id = frame_id
-        h.stamp = t
-        pos = ps.pose.position
-        pos.x, pos.y, pos.z = xs[i], ys[i], zs[i]
-        ps.pose.orientation = orientations[i]
-        poses.append(ps)
+    poses = [_pose_stamped(frame_id, t, xs[i], ys[i], zs[i], orientations[i]) for i in range(n)]
     path.poses = poses
     return path
 

@@ -326,3 +326,29 @@ def test_diagnostics_with_fallback_warns():
 def test_diagnostics_from_failure():
     st = diagnostics_from_failure("NoPathError: no path").status[0]
     assert st.level == DiagnosticStatus.ERROR and "no path" in st.message
+
+
+def test_path_messages_are_ordinary_messages():
+    """The fast construction gives messages equal to public-constructor ones that (de)serialise."""
+    from nav_msgs.msg import Path
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from msg_adapters import poses
+
+    g = Grid(np.zeros((6, 6), dtype=np.int8), frame=Frame(0.5, -1.0, 2.0, 0.2, "map"))
+    path = path_from_cells([(0, 0), (1, 1), (2, 1), (3, 2)], g, pose(-0.8, 2.2), pose(0.9, 3.3, yaw=0.5),
+                           Time(sec=11, nanosec=3))
+    back = deserialize_message(serialize_message(path), Path)
+    assert back == path
+    for p in path.poses:
+        q = p.pose.orientation
+        ref = poses._pose_stamped_public(p.header.frame_id, p.header.stamp, p.pose.position.x,
+                                         p.pose.position.y, p.pose.position.z,
+                                         poses._quaternion_public(q.x, q.y, q.z, q.w))
+        assert p == ref and isinstance(p, PoseStamped)
+        assert p.header.stamp.sec == 11 and p.header.frame_id == "map"
+        assert math.isclose(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2, 1.0)
+    # Poses are independent messages: changing one leaves the others alone.
+    path.poses[1].pose.position.x = 99.0
+    path.poses[1].header.frame_id = "other"
+    assert path.poses[2].pose.position.x != 99.0 and path.poses[2].header.frame_id == "map"
