@@ -84,39 +84,49 @@ LEARN_QUEUE_SIZE = 8
 _INT_MAX = 2 ** 31 - 1
 _INF = float("inf")
 
+
+def _ints(lo: int, hi: int = _INT_MAX, step: int = 1) -> IntegerRange:
+    return IntegerRange(from_value=lo, to_value=hi, step=step)
+
+
+def _floats(lo: float = 0.0, hi: float = _INF) -> FloatingPointRange:
+    return FloatingPointRange(from_value=lo, to_value=hi)
+
+
 #: name -> (description, range or None). Ranges mirror validate_config so
 #: `ros2 param describe` shows them; validate_config stays the authority.
 PARAMETER_DESCRIPTIONS: Dict[str, tuple] = {
     "map_topic": ("OccupancyGrid topic to plan on (read-only after start-up)", None),
-    "occupied_threshold": ("map values >= this (1..100) are obstacles", IntegerRange(from_value=1, to_value=100, step=1)),
+    "occupied_threshold": ("map values >= this (1..100) are obstacles", _ints(1, 100)),
     "allow_unknown": ("plan through unknown (-1) cells", None),
-    "robot_radius": ("obstacle inflation radius in metres (rounded up to cells)", FloatingPointRange(from_value=0.0, to_value=_INF)),
-    "default_tolerance": ("goal tolerance in metres when a request asks for 0", FloatingPointRange(from_value=0.0, to_value=_INF)),
-    "connectivity": ("grid connectivity: 4 or 8 (8 = no corner cutting)", IntegerRange(from_value=4, to_value=8, step=4)),
-    "top_k": ("OPEN entries re-scored at once on a waypoint switch", IntegerRange(from_value=1, to_value=_INT_MAX, step=1)),
-    "max_expansions": ("search expansion limit per plan, 0 = unlimited", IntegerRange(from_value=0, to_value=_INT_MAX, step=1)),
-    "time_limit": ("search time limit per plan in seconds, 0 = unlimited", FloatingPointRange(from_value=0.0, to_value=_INF)),
-    "waypoint_source": ("auto | llm | coarse | none (auto = llm when llm_base_url is set, else coarse)", None),
+    "robot_radius": ("obstacle inflation radius in metres (rounded up to cells)", _floats()),
+    "default_tolerance": ("goal tolerance in metres when a request asks for 0", _floats()),
+    "connectivity": ("grid connectivity: 4 or 8 (8 = no corner cutting)", _ints(4, 8, 4)),
+    "top_k": ("OPEN entries re-scored at once on a waypoint switch", _ints(1)),
+    "max_expansions": ("search expansion limit per plan, 0 = unlimited", _ints(0)),
+    "time_limit": ("search time limit per plan in seconds, 0 = unlimited", _floats()),
+    "waypoint_source": ("auto | llm | coarse | none (auto = llm when llm_base_url is set, else coarse)",
+                        None),
     "fallback_source": ("coarse | none: used when the LLM fails", None),
     "selection": ("waypoint selection: start | uniform | goal | random | all", None),
-    "select_count": ("waypoints kept by the selection (1..64)", IntegerRange(from_value=1, to_value=64, step=1)),
-    "selection_seed": ("seed of the random selection", IntegerRange(from_value=0, to_value=_INT_MAX, step=1)),
-    "snap_radius": ("cells an occupied waypoint may be moved to a free cell", IntegerRange(from_value=0, to_value=1000, step=1)),
-    "coarse_extent": ("longest side of the coarse planner's pooled grid (8..4096)", IntegerRange(from_value=8, to_value=4096, step=1)),
+    "select_count": ("waypoints kept by the selection (1..64)", _ints(1, 64)),
+    "selection_seed": ("seed of the random selection", _ints(0)),
+    "snap_radius": ("cells an occupied waypoint may be moved to a free cell", _ints(0, 1000)),
+    "coarse_extent": ("longest side of the coarse planner's pooled grid (8..4096)", _ints(8, 4096)),
     "llm_base_url": ("OpenAI-compatible base URL (http:// or https://), empty = no LLM", None),
     "llm_model": ("LLM model name", None),
-    "llm_timeout": ("LLM request timeout in seconds (> 0)", FloatingPointRange(from_value=0.0, to_value=_INF)),
+    "llm_timeout": ("LLM request timeout in seconds (> 0)", _floats()),
     "llm_api_key_env": ("name of the environment variable holding the LLM API key", None),
-    "llm_max_tokens": ("max tokens of an LLM answer (>= 16)", IntegerRange(from_value=16, to_value=_INT_MAX, step=1)),
-    "llm_temperature": ("LLM sampling temperature (>= 0)", FloatingPointRange(from_value=0.0, to_value=_INF)),
-    "prompt_max_extent": ("longest map side shown to the LLM; larger maps are pooled", IntegerRange(from_value=16, to_value=_INT_MAX, step=1)),
-    "prompt_max_segments": ("most barrier segments in a prompt", IntegerRange(from_value=1, to_value=_INT_MAX, step=1)),
+    "llm_max_tokens": ("max tokens of an LLM answer (>= 16)", _ints(16)),
+    "llm_temperature": ("LLM sampling temperature (>= 0)", _floats()),
+    "prompt_max_extent": ("longest map side shown to the LLM; larger maps are pooled", _ints(16)),
+    "prompt_max_segments": ("most barrier segments in a prompt", _ints(1)),
     "store_path": ("few-shot store JSON file; empty = no store (no examples, nothing learnt)", None),
-    "store_capacity": ("most few-shot examples kept (1..1000)", IntegerRange(from_value=1, to_value=1000, step=1)),
+    "store_capacity": ("most few-shot examples kept (1..1000)", _ints(1, 1000)),
     "learning": ("store plans that beat the plain baseline as few-shot examples", None),
-    "theta_length": ("learning threshold: relative path length gain", FloatingPointRange(from_value=0.0, to_value=_INF)),
-    "theta_time": ("learning threshold: relative search time gain", FloatingPointRange(from_value=0.0, to_value=_INF)),
-    "theta_memory": ("learning threshold: relative memory gain", FloatingPointRange(from_value=0.0, to_value=_INF)),
+    "theta_length": ("learning threshold: relative path length gain", _floats()),
+    "theta_time": ("learning threshold: relative search time gain", _floats()),
+    "theta_memory": ("learning threshold: relative memory gain", _floats()),
 }
 
 _FIELDS = tuple(f.name for f in fields(PlannerConfig))
