@@ -180,6 +180,7 @@ class EvalConfig:
     astar_timeout: float = DEFAULT_PY_TIMEOUT
     py_timeout: float = DEFAULT_PY_TIMEOUT
     py_runs: int = 0
+    astar_runs: int = 0
     time_limit: float = 600.0
     top_k: int = 100
     scen: Optional[str] = None
@@ -193,8 +194,19 @@ class EvalConfig:
 
     @property
     def py_run_count(self) -> int:
-        """Runs per size the plain-Python methods get (0 in the flag: all)."""
+        """Runs per size LLM-A* (py) and w/o Opt-A* get (0 in the flag: all)."""
         return self.runs if self.py_runs <= 0 else min(self.py_runs, self.runs)
+
+    @property
+    def astar_run_count(self) -> int:
+        """Runs per size the plain-Python A* gets (0 in the flag: as LLM-A* (py))."""
+        return self.py_run_count if self.astar_runs <= 0 else min(self.astar_runs, self.runs)
+
+    def run_count(self, method: str) -> int:
+        """Problems per size ``method`` runs on."""
+        if method == "astar":
+            return self.astar_run_count
+        return self.py_run_count if method in PY_METHODS else self.runs
 
     def source_label(self) -> str:
         """How the tables name the waypoint source."""
@@ -284,6 +296,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     m.add_argument("--py-runs", type=int, default=0,
                    help="run the plain-Python methods on only the first K problems per size "
                         "(default 0: all)")
+    m.add_argument("--astar-runs", type=int, default=0,
+                   help="run the plain-Python A* on only the first K problems per size "
+                        "(default 0: as --py-runs)")
     m.add_argument("--time-limit", type=float, default=600.0,
                    help="seconds per run for the compiled searches (default 600)")
     m.add_argument("--top-k", type=int, default=100, help="iLLM-A* delayed-update k (default 100)")
@@ -331,6 +346,8 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         problems.append(f"--top-k must be >= 1, got {args.top_k}")
     if args.py_runs < 0:
         problems.append(f"--py-runs must be >= 0, got {args.py_runs}")
+    if args.astar_runs < 0:
+        problems.append(f"--astar-runs must be >= 0, got {args.astar_runs}")
     for flag in ("sim_noise", "sim_outlier", "sim_redundant"):
         v = getattr(args, flag)
         if not (math.isfinite(v) and v >= 0) or (flag != "sim_noise" and v > 1):
@@ -357,7 +374,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
     return EvalConfig(
         families=families, sizes=sizes, runs=args.runs, methods=methods, source=args.source,
         jobs=args.jobs, out=args.out, seed=args.seed, astar_timeout=args.astar_timeout,
-        py_timeout=args.py_timeout, py_runs=args.py_runs, time_limit=args.time_limit,
+        py_timeout=args.py_timeout, py_runs=args.py_runs, astar_runs=args.astar_runs, time_limit=args.time_limit,
         top_k=args.top_k, scen=args.scen,
         simulated=SimulatedParams(noise=args.sim_noise, p_outlier=args.sim_outlier,
                                   p_redundant=args.sim_redundant),
@@ -378,7 +395,7 @@ class Task:
     run: int
     problem_seed: int
     methods: Tuple[str, ...]
-    skip: Tuple[str, ...]
+    skip: Tuple[Tuple[str, str], ...]
     cfg: EvalConfig
     example: bool = False
     scen_index: int = -1
@@ -589,7 +606,7 @@ def _waypoints(ctx: _Context, opt_path) -> dict:
             lw = source.waypoints(ctx.grid, ctx.start, ctx.goal, examples)
             out["raw"], out["valid"] = list(lw.report.raw), list(lw.report.valid)
             out["llm_ms"] = out["source_ms"] = lw.latency_s * 1e3
-            if "wo_incl" in task.methods and "wo_incl" not in task.skip:
+            if "wo_incl" in task.methods:
                 if examples:
                     lw0 = source.waypoints(ctx.grid, ctx.start, ctx.goal, ())
                     out["valid_noincl"] = list(lw0.report.valid)
@@ -649,6 +666,7 @@ def run_task(task: Task) -> dict:
     base = {"family": task.family, "n": task.n, "run": task.run, "seed": task.problem_seed,
             "source": cfg.source if cfg.source != "simulated" else "simulated (not an LLM)"}
     results: Dict[str, dict] = {}
+    skip = dict(task.skip)
     opt = _measure(_compiled(ctx, ()), cfg.time_limit, compiled=True)
     results["opt"] = opt
     rows = []
@@ -692,10 +710,11 @@ def run_task(task: Task) -> dict:
         if m == "opt":
             res = opt
             row["wp_used"] = 0
-        elif m in task.skip:
-            res = {"status": "skipped",
-                   "error": "not run: hit its time limit on this or a smaller size"
-                   if m in task.skip else ""}
+        elif m in skip:
+            res = {"status": skip[m],
+                   "error": "not run: it hit its time limit on this or a smaller size"
+                   if skip[m] == "skipped" else
+                   f"not run: only the first {cfg.run_count(m)} problems per size"}
         elif m in GUIDED and wp["error"]:
             res = {"status": "fail", "error": "waypoint source: " + wp["error"]}
         else:
@@ -795,14 +814,20 @@ def build_tasks(cfg: EvalConfig) -> List[Task]:
     return tasks
 
 
-def _skips(task: Task, dead: Dict[Tuple[str, str], int], cfg: EvalConfig) -> Tuple[str, ...]:
+def _skips(task: Task, dead: Dict[Tuple[str, str], int], cfg: EvalConfig) -> Tuple[Tuple[str, str], ...]:
+    """``(method, reason)`` for the methods this task must not run.
+
+    ``reason`` is ``"excluded"`` (beyond the method's ``--py-runs`` /
+    ``--astar-runs`` count) or ``"skipped"`` (it hit its time limit on this
+    or a smaller size of the family).
+    """
     out = []
     for m in task.methods:
         if m in PY_METHODS:
-            if task.run >= cfg.py_run_count:
-                out.append(m)
+            if task.run >= cfg.run_count(m):
+                out.append((m, "excluded"))
             elif (task.family, m) in dead and task.n >= dead[(task.family, m)]:
-                out.append(m)
+                out.append((m, "skipped"))
     return tuple(out)
 
 
@@ -872,7 +897,8 @@ def aggregate(rows: Iterable[dict]) -> Dict[Tuple[str, int, str], dict]:
     out = {}
     for key, rs in groups.items():
         ok = [r for r in rs if r["status"] == "ok"]
-        st = {s: sum(1 for r in rs if r["status"] == s) for s in ("ok", "timeout", "skipped", "fail", "n/a")}
+        st = {s: sum(1 for r in rs if r["status"] == s)
+              for s in ("ok", "timeout", "skipped", "excluded", "fail", "n/a")}
         a = {"runs": len(rs), **{f"n_{k.replace('/', '')}": v for k, v in st.items()},
              "runs_ok": sorted(r["run"] for r in ok)}
 
@@ -891,13 +917,9 @@ def aggregate(rows: Iterable[dict]) -> Dict[Tuple[str, int, str], dict]:
         a["source_ms_mean"] = stat("source_ms", src=rs)
         a["llm_ms_mean"] = stat("llm_ms", src=rs)
         # The paper's "---": a run that did not finish within the limit.
-        a["unfinished"] = st["timeout"] > 0 or (st["skipped"] > 0 and _skipped_by_timeout(rs))
+        a["unfinished"] = st["timeout"] + st["skipped"] > 0
         out[key] = a
     return out
-
-
-def _skipped_by_timeout(rs: List[dict]) -> bool:
-    return any(r["status"] == "skipped" and "time limit" in (r.get("error") or "") for r in rs)
 
 
 def _fmt_time(v) -> str:
@@ -919,6 +941,8 @@ def _cell(a: Optional[dict], metric: str) -> str:
         return "n/a"
     if a["n_na"] == a["runs"]:
         return "n/a"
+    if a["n_excluded"] == a["runs"]:
+        return "not run"
     if a["unfinished"]:
         return "---"
     if a["n_ok"] == 0:
@@ -1005,9 +1029,11 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
     src = cfg.source_label()
     limits = {"astar": cfg.astar_timeout, "llm_py": cfg.py_timeout, "wo_opt": cfg.py_timeout}
     py_note = ""
-    if cfg.py_run_count < cfg.runs:
-        py_note = (f" A*, LLM-A* (py) and w/o Opt-A* ran on the first {cfg.py_run_count} of the "
-                   f"{cfg.runs} problems per size.")
+    fewer = [(LABELS[m], cfg.run_count(m)) for m in PY_METHODS
+             if m in cfg.methods and cfg.run_count(m) < cfg.runs]
+    if fewer:
+        py_note = (" " + ", ".join(f"{lab} ran on the first {k}" for lab, k in fewer)
+                   + f" of the {cfg.runs} problems per size; speedups compare the same problems.")
     notes = (f"Waypoint source: {src}.\n\n"
              f"{cfg.runs} problems per size (seeds {cfg.seed}..{cfg.seed + cfg.runs - 1}). "
              f"Search time: mean seconds of search (waypoint generation excluded). "
@@ -1052,7 +1078,8 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
         md.append(f"{title}\n\nWaypoint source: {src}.\n\n{tbl}\n")
 
         # -- details: expansions, failures, waypoints, source time
-        dh = ["N", "method", "ok", "timeout", "skipped", "failed", "expansions", "path max (%)",
+        dh = ["N", "method", "ok", "timeout", "skipped", "not run", "failed", "expansions",
+              "path max (%)",
               "waypoints valid", "waypoints used", "source ms", "LLM ms"]
         drows = []
         for n in sizes:
@@ -1060,7 +1087,8 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
                 a = agg.get((fam, n, m))
                 if a is None:
                     continue
-                drows.append([n, LABELS[m], a["n_ok"], a["n_timeout"], a["n_skipped"], a["n_fail"],
+                drows.append([n, LABELS[m], a["n_ok"], a["n_timeout"], a["n_skipped"],
+                              a["n_excluded"] + a["n_na"], a["n_fail"],
                               _fmt(a["exp_mean"], 0), _fmt(a["pct_max"]), _fmt(a["wp_valid_mean"], 1),
                               _fmt(a["wp_used_mean"], 1), _fmt(a["source_ms_mean"], 2),
                               _fmt(a["llm_ms_mean"], 1)])

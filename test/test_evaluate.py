@@ -217,11 +217,11 @@ def test_same_seed_gives_the_same_tables(tmp_path):
                  name="b")
     ra, rb = read_rows(a), read_rows(b)
     assert _deterministic(ra) == _deterministic(rb)
-    # tracemalloc peaks include a few interpreter bytes (dict growth, caches)
-    # that depend on what the process did before: equal to well under 1 %.
+    # Objects taken from CPython's free lists are not new allocations for
+    # tracemalloc, so a few KB of a peak depend on what the process did before.
     for x, y in zip(ra, rb):
         if x["mem_bytes"]:
-            assert float(y["mem_bytes"]) == pytest.approx(float(x["mem_bytes"]), rel=0.01)
+            assert float(y["mem_bytes"]) == pytest.approx(float(x["mem_bytes"]), abs=4096)
     for t in ("robustness_lines.md", "robustness_lines.csv", "selection.md"):
         text_a, text_b = (a / t).read_text(), (b / t).read_text()
         if t == "selection.md":  # its time and memory scores are measurements
@@ -259,17 +259,21 @@ def test_time_limit_gives_dashes_and_larger_sizes_are_skipped(tmp_path):
     assert "n/a" in next(l for l in speed.splitlines() if l.startswith("| 150 |"))
 
 
-def test_py_runs_limits_the_python_baselines(tmp_path):
+def test_py_runs_and_astar_runs_limit_the_python_baselines(tmp_path):
     out = tmp_path / "p"
-    argv = ["--sizes", "50", "--runs", "3", "--py-runs", "1", "--methods", "main",
+    argv = ["--sizes", "50", "--runs", "3", "--py-runs", "2", "--astar-runs", "1", "--methods", "main",
             "--out", str(out), "--quiet", "--no-figures"]
     assert ev.run(parse(argv)) == 0
     rows = read_rows(out)
-    for m in ("astar", "llm_py"):
-        st = sorted((int(r["run"]), r["status"]) for r in rows if r["method"] == m)
-        assert st == [(0, "ok"), (1, "skipped"), (2, "skipped")]
+    status = {m: sorted((int(r["run"]), r["status"]) for r in rows if r["method"] == m)
+              for m in ("astar", "llm_py")}
+    assert status["astar"] == [(0, "ok"), (1, "excluded"), (2, "excluded")]
+    assert status["llm_py"] == [(0, "ok"), (1, "ok"), (2, "excluded")]
     assert all(r["status"] == "ok" for r in rows if r["method"] in ("opt", "illm", "llm"))
-    assert "first 1 of the 3 problems" in (out / "main_lines.md").read_text()
+    text = (out / "main_lines.md").read_text()
+    assert "A* ran on the first 1, LLM-A* (py) ran on the first 2 of the 3 problems" in text
+    # a method that did not run on every problem is not a time-out: no "---"
+    assert "---" not in next(l for l in text.splitlines() if l.startswith("| 50 |"))
 
 
 def test_movingai_scenarios(tmp_path):
@@ -376,5 +380,5 @@ def test_llm_source_against_a_loopback_server(tmp_path):
     # the third request failed: a failure of every guided method, counted, not hidden
     assert illm[2]["status"] == "fail" and "LLMError" in illm[2]["error"]
     details = (out / "details_lines.md").read_text()
-    assert "| 50 | iLLM-A* | 2 | 0 | 0 | 1 |" in details
+    assert "| 50 | iLLM-A* | 2 | 0 | 0 | 0 | 1 |" in details
     assert "llm: model 'm'" in (out / "main_lines.md").read_text()
