@@ -355,14 +355,16 @@ def _draw(grid: Grid, path, markers, out: Path, kv: dict) -> Path:
     ax.plot(px, py, color="tab:blue", linewidth=2.0, label=f"path ({len(path.poses)} poses)")
     ax.plot(px[:1], py[:1], "o", color="tab:blue", markersize=8)
     ax.plot(px[-1:], py[-1:], "*", color="tab:blue", markersize=14)
-    styles = {"raw": ("x", "0.4", 40), "valid": ("o", "tab:cyan", 30), "selected": ("D", "tab:green", 60)}
+    # Often the three sets coincide: valid as rings around selected diamonds, raw crosses on top.
+    styles = {"raw": dict(marker="x", c="0.2", s=30, zorder=7),
+              "valid": dict(marker="o", facecolors="none", edgecolors="tab:cyan", s=140, linewidths=1.5,
+                            zorder=5),
+              "selected": dict(marker="D", c="tab:green", s=50, zorder=6)}
     if markers is not None:
         for mk in markers.markers[1:]:
             if mk.ns in styles and mk.points:
-                sym, col, size = styles[mk.ns]
                 wx, wy = to_plot(*to_cells([p.x for p in mk.points], [p.y for p in mk.points]))
-                ax.scatter(wx, wy, marker=sym, c=col, s=size, zorder=5,
-                           label=f"{mk.ns} waypoints ({len(mk.points)})")
+                ax.scatter(wx, wy, label=f"{mk.ns} waypoints ({len(mk.points)})", **styles[mk.ns])
     title = f"illm_planner demo: source {kv.get('source', '?')}"
     if kv.get("length_m"):
         title += f", {kv['length_m']} m, {kv.get('expansions', '?')} expansions"

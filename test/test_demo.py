@@ -38,3 +38,16 @@ def test_run_demo_reports_an_unreachable_goal(tmp_path, capsys):
 def test_run_demo_refuses_bad_parameters(capsys):
     assert run_demo(["--param", "connectivity=6", "--out", "-"]) == 2
     assert "connectivity" in capsys.readouterr().err
+
+
+def test_run_demo_uses_the_llm_from_the_environment(monkeypatch, capsys):
+    from llm_server import LLMServer, Reply, chat_reply
+
+    answer = "Generated Path: [[12, 15], [60, 98], [140, 157], [182, 187]]"
+    with LLMServer([Reply(body=chat_reply(answer))]) as server:
+        monkeypatch.setenv("ILLM_LLM_BASE_URL", server.url)
+        monkeypatch.setenv("ILLM_LLM_MODEL", "demo-model")
+        assert run_demo(["--out", "-", "--timeout", "60"]) == 0
+        assert len(server.requests) == 1 and server.requests[0].json["model"] == "demo-model"
+    out = capsys.readouterr().out
+    assert "source: llm" in out and "fallback" not in out
