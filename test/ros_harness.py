@@ -16,6 +16,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid, Path
 from nav_msgs.srv import GetPlan
 from rclpy.context import Context
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -109,9 +110,21 @@ class RosHarness:
         assert self.client.wait_for_service(timeout_sec=TIMEOUT), "plan_path service did not appear"
         return node
 
-    def subscribe(self, msg_type, topic: str, qos=10) -> Collector:
+    def subscribe(self, msg_type, topic: str, qos=10, wait_matched: bool = True) -> Collector:
+        """Collect ``topic``; by default wait until a publisher is matched, so nothing is missed."""
         c = Collector()
-        self.client_node.create_subscription(msg_type, topic, c, qos)
+        cond = threading.Condition()
+
+        def matched(_info):
+            with cond:
+                cond.notify_all()
+
+        sub = self.client_node.create_subscription(
+            msg_type, topic, c, qos, event_callbacks=SubscriptionEventCallbacks(matched=matched))
+        if wait_matched:
+            with cond:
+                assert cond.wait_for(lambda: sub.get_publisher_count() > 0, TIMEOUT), \
+                    f"no publisher on {topic} matched within {TIMEOUT} s"
         return c
 
     # -- calls ---------------------------------------------------------------------
