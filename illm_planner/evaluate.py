@@ -1135,7 +1135,8 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
             a = agg.get((fam, n, "illm"))
             if a is None or not a["n_ok"]:
                 continue
-            entry = {"illm_time_s": a["time_mean"], "illm_pct": a["pct_mean"]}
+            entry = {"illm_time_s": a["time_mean"], "illm_pct": a["pct_mean"],
+                     "source_ms": a["source_ms_mean"]}
             for other in ("llm_py", "llm", "astar", "opt"):
                 r, text = speedup(rows, fam, n, "illm", other, limits)
                 entry[f"vs_{other}"] = r
@@ -1144,14 +1145,16 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
             fsum[n] = entry
         summary["families"][fam] = fsum
         sh = ["N", "iLLM-A* time (s)", "iLLM-A* path (%)", "vs LLM-A* (py)", "vs LLM-A* (compiled)",
-              "vs A*", "vs Opt-A*"]
+              "vs A*", "vs Opt-A*", "waypoint source (ms)"]
         srows = [[n, _fmt_time(e["illm_time_s"]), _fmt(e["illm_pct"]), e["vs_llm_py_text"],
-                  e["vs_llm_text"], e["vs_astar_text"], e["vs_opt_text"]] for n, e in fsum.items()]
+                  e["vs_llm_text"], e["vs_astar_text"], e["vs_opt_text"], _fmt(e["source_ms"], 2)]
+                 for n, e in fsum.items()]
         _write_csv(out / f"speedup_{fam}.csv", sh, srows)
         t = (f"## Speedup of iLLM-A* (ratio of mean search times), {fam}\n\nWaypoint source: {src}. "
              f"Over the problems both methods ran; '>= R': some runs of the slower method hit "
              f"its time limit and count as the limit. n/a: the slower method did not run "
-             f"at this size (it hit its limit on a smaller one).\n\n"
+             f"at this size (it hit its limit on a smaller one). Search times exclude the "
+             f"waypoint source; its mean time is the last column.\n\n"
              + _md_table(sh, srows) + "\n")
         (out / f"speedup_{fam}.md").write_text(t)
         md.append(t)
