@@ -9,6 +9,7 @@ which source produced the waypoints and why any fallback happened.
 
 import json
 import math
+import pathlib
 import subprocess
 import sys
 import threading
@@ -21,13 +22,12 @@ from llm_server import LLMServer, Reply, chat_reply, free_port
 
 from illm_planner.baseline import dijkstra_reference
 from illm_planner.config import PlannerConfig
-from illm_planner.errors import (ConfigError, GoalOccupiedError, InputError, NoPathError,
+from illm_planner.errors import (GoalOccupiedError, InputError, NoPathError,
                                  OutOfBoundsError, StartOccupiedError)
 from illm_planner.generate import make_problem
 from illm_planner.grid import Grid
 from illm_planner.llm_client import LLMClient, LLMConfig
 from illm_planner.planner import IllmPlanner, LearnOutcome, PlanResult
-from illm_planner.search import plan_path
 from illm_planner.sources import coarse_factor, coarse_waypoints, pooled_blocked
 from illm_planner.store import FewShotStore
 from illm_planner.train import coarse_episode
@@ -767,7 +767,9 @@ def test_first_plan_after_warmup_compiles_nothing():
     # search_ms must exclude JIT work (issue 2 section 4): after warmup() no
     # kernel may need a new specialisation (compiled or loaded from the numba
     # cache) while planning. A fresh process, since this one is warm already.
-    proc = subprocess.run([sys.executable, "-c", _JIT_PROBE], capture_output=True, text=True, timeout=120)
+    root = pathlib.Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, "-c", _JIT_PROBE], capture_output=True, text=True, timeout=120,
+                          cwd=root)
     assert proc.returncode == 0, proc.stderr
     new = json.loads(proc.stdout.strip().splitlines()[-1])
     assert new == {}, f"kernels specialised during the first plan (cost counted in search_ms): {new}"
