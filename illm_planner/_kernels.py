@@ -187,7 +187,7 @@ def _target_xy(st, wps, n_wp, goal, width):
 
 
 @njit(cache=True)
-def _fval(cell, gp, width, gx, gy, tx, ty, conn8, guided, ca, cb):
+def _fval(cell, gp, width, gx, gy, tx, ty, conn8, guided, ca, cb, hw):
     """(f, h) of a cell with packed exact g ``gp``; ``(ca, cb)`` is the chain tail or (-1, 0)."""
     x = cell % width
     y = cell // width
@@ -200,6 +200,8 @@ def _fval(cell, gp, width, gx, gy, tx, ty, conn8, guided, ca, cb):
         ha += ta
         hb += tb
     ga, gb = _unpack_g(gp)
+    if guided and ca >= 0:
+        return _val(ga, gb) + hw * _val(ha, hb), _val(ha, hb)
     return _val(ga + ha, gb + hb), _val(ha, hb)
 
 
@@ -213,7 +215,7 @@ def _tail(st, tail, n_wp):
 
 
 @njit(cache=True)
-def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8, tail):
+def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8, tail, hw):
     """Move to the next waypoint not yet reached, then re-score OPEN.
 
     Only the top-k entries are re-scored now (the paper's delayed update);
@@ -237,7 +239,7 @@ def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, res
     if rescore_all:
         for i in range(size):
             c = hp[i] & CELL_MASK
-            f, h = _fval(c, gcost[c], width, gx, gy, tx, ty, conn8, True, ca, cb)
+            f, h = _fval(c, gcost[c], width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
             hf[i] = f
             hp[i] = _pack(c, gen, h)
         for i in range((size - 2) // 4, -1, -1):
@@ -256,7 +258,7 @@ def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, res
         cnt += 1
     for i in range(cnt):
         c = cells[i]
-        f, h = _fval(c, gcost[c], width, gx, gy, tx, ty, conn8, True, ca, cb)
+        f, h = _fval(c, gcost[c], width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
         _push(st, hf, hp, f, _pack(c, gen, h))
 
 
@@ -269,7 +271,7 @@ def _push_n(hf, hp, n, f, packed):
 
 
 @njit(cache=True, inline="always")
-def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb):
+def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw):
     """Offer ``nb`` a path through the current cell; returns the new heap size."""
     sn = state[nb]
     if sn == 2:
@@ -291,13 +293,15 @@ def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty
         ta, tb = _h2(nx, ny, tx, ty, conn8)
         ha += ta
         hb += tb
+    if guided and ca >= 0:
+        return _push_n(hf, hp, n, _val(ga, gb) + hw * _val(ha, hb), _pack(nb, gen, _val(ha, hb)))
     return _push_n(hf, hp, n, _val(ga + ha, gb + hb), _pack(nb, gen, _val(ha, hb)))
 
 
 @njit(cache=True)
 def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
               gcost, parent, state, hf, hp, st,
-              budget, max_expansions, top_k, rescore_all, tail, reach):
+              budget, max_expansions, top_k, rescore_all, tail, reach, hw):
     """Run (or resume) A* until found, exhausted, budget spent or heap full.
 
     ``passable`` is flat uint8 (1 free). ``wps`` holds waypoint cell indices
@@ -340,7 +344,7 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
         gcur = gcost[cur]
         if guided and ((p >> CELL_BITS) & GEN_MASK) != (gen & GEN_MASK):
             # Delayed heuristic update: scored for an old target; re-score now.
-            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, conn8, True, ca, cb)
+            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
             if n > 0 and nf > hf[0]:
                 n = _push_n(hf, hp, n, nf, _pack(cur, gen, h))
                 continue
@@ -362,7 +366,7 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
         # the path need not pass through its exact cell.
         if guided and wp_next >= 0 and abs(x - wp_next % width) <= reach and abs(y - wp_next // width) <= reach:
             st[ST_HEAP] = n
-            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8, tail)
+            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8, tail, hw)
             n = st[ST_HEAP]
             gen = st[ST_GEN]
             tx, ty = _target_xy(st, wps, n_wp, goal, width)
@@ -370,28 +374,28 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
             wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
         n0 = n
         if e:
-            n = _relax(cur + 1, 0, x + 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
+            n = _relax(cur + 1, 0, x + 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
         if w:
-            n = _relax(cur - 1, 1, x - 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
+            n = _relax(cur - 1, 1, x - 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
         if s:
-            n = _relax(cur + width, 2, x, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
+            n = _relax(cur + width, 2, x, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
         if no:
-            n = _relax(cur - width, 3, x, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
+            n = _relax(cur - width, 3, x, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
         if conn8:
             if s and e and passable[cur + width + 1] != 0:
-                n = _relax(cur + width + 1, 4, x + 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
+                n = _relax(cur + width + 1, 4, x + 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
             if s and w and passable[cur + width - 1] != 0:
-                n = _relax(cur + width - 1, 5, x - 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
+                n = _relax(cur + width - 1, 5, x - 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
             if no and e and passable[cur - width + 1] != 0:
-                n = _relax(cur - width + 1, 6, x + 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
+                n = _relax(cur - width + 1, 6, x + 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
             if no and w and passable[cur - width - 1] != 0:
-                n = _relax(cur - width - 1, 7, x - 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb)
+                n = _relax(cur - width - 1, 7, x - 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
         if n > peak:
             peak = n
         if guided and wp_next >= 0 and n > n0 and state[wp_next] == 1:
             # The current target was just generated as a neighbour: reached.
             st[ST_HEAP] = n
-            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8, tail)
+            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8, tail, hw)
             n = st[ST_HEAP]
             gen = st[ST_GEN]
             tx, ty = _target_xy(st, wps, n_wp, goal, width)
@@ -627,7 +631,7 @@ def _jps_dirs(passable, width, height, x, y, px, py, out):
 
 @njit(cache=True)
 def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
-            gcost, parent32, state, hf, hp, st, budget, max_expansions, top_k, rescore_all, tail):
+            gcost, parent32, state, hf, hp, st, budget, max_expansions, top_k, rescore_all, tail, hw):
     """Jump point search with the same heap, exact costs, limits and guidance as astar_run."""
     cap = hf.shape[0]
     gx = goal % width
@@ -663,7 +667,7 @@ def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
             continue
         gcur = gcost[cur]
         if guided and ((p >> CELL_BITS) & GEN_MASK) != (gen & GEN_MASK):
-            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, True, True, ca, cb)
+            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, True, True, ca, cb, hw)
             if n > 0 and nf > hf[0]:
                 n = _push_n(hf, hp, n, nf, _pack(cur, gen, h))
                 continue
@@ -676,7 +680,7 @@ def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
             break
         if guided and cur == target and st[ST_WP] < n_wp:
             st[ST_HEAP] = n
-            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, True, tail)
+            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, True, tail, hw)
             n = st[ST_HEAP]
             gen = st[ST_GEN]
             tx, ty = _target_xy(st, wps, n_wp, goal, width)
@@ -723,7 +727,7 @@ def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
             n = _push_n(hf, hp, n, _val(ga + ha, gb + hb), _pack(jp, gen, _val(ha, hb)))
             if guided and jp == target and st[ST_WP] < n_wp:
                 st[ST_HEAP] = n
-                _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, True, tail)
+                _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, True, tail, hw)
                 n = st[ST_HEAP]
                 gen = st[ST_GEN]
                 tx, ty = _target_xy(st, wps, n_wp, goal, width)

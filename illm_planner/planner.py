@@ -15,9 +15,10 @@ How each source guides the search:
     to ``fallback_source`` and the result says why.
 ``coarse``
     No LLM: the corners of a taut path on a max-pooled copy of the map. They
-    are reliable, so all of them guide the search, with the admissible
-    ``chain`` heuristic and a reach radius of the pooling factor: the path
-    stays within a few percent of optimal at a fraction of the expansions.
+    are reliable, so all of them guide the search, with the ``chain``
+    heuristic (the cost through the remaining corners to the goal, weighted
+    by 1.1) and a reach radius of the pooling factor: the path stays within
+    a few percent of optimal at a small fraction of the expansions.
 ``none``
     Plain Opt-A*, optimal.
 """
@@ -50,6 +51,11 @@ Cell = Tuple[int, int]
 
 # Bytes a hash-based search keeps per node it touched (g, parent, state) and per
 # OPEN entry (f, packed key): the memory the paper's thresholds compare.
+# Weight on the coarse source's chain heuristic: measured on the paper's map
+# families (illm-planner bench-guided), 1.1 cuts expansions about 4x against
+# 1.0 for a few tenths of a percent of path length.
+COARSE_WEIGHT = 1.1
+
 NODE_BYTES = 10
 OPEN_ENTRY_BYTES = 16
 
@@ -259,7 +265,7 @@ class IllmPlanner:
             factor = coarse_factor(grid, cfg.coarse_extent)
             valid = raw = coarse_waypoints(grid, start, target, factor=factor)
             selected = list(valid)
-            guide = dict(guidance="chain", reach=factor)
+            guide = dict(guidance="chain", reach=factor, weight=COARSE_WEIGHT)
         else:
             selected = []
             guide = {}

@@ -161,7 +161,7 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
               connectivity: int = 8, tolerance: float = 0.0, top_k: int = 100,
               max_expansions: int = 0, time_limit: Optional[float] = None,
               rescore_all: bool = False, algorithm: str = "auto",
-              guidance: str = "paper", reach: int = 0) -> SearchResult:
+              guidance: str = "paper", reach: int = 0, weight: float = 1.0) -> SearchResult:
     """Plan a path on ``grid`` from ``start`` to ``goal`` with Opt-A*.
 
     Parameters
@@ -195,6 +195,10 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         next) + ... + h(last, goal)``, an admissible estimate of the cost of
         a path through the remaining waypoints, so the path is near-optimal
         when the waypoints lie near an optimal path (the ``coarse`` source).
+    weight : float
+        ``chain`` guidance only: f = g + weight * h_chain. 1 keeps the
+        heuristic admissible; a little more (the coarse source uses 1.1)
+        cuts expansions several-fold for a percent or so of length.
     reach : int
         Guided mode (``astar``): a waypoint counts as reached when the search
         expands a cell within this many cells of it (Chebyshev distance), not
@@ -231,6 +235,8 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         raise ValueError(f"algorithm must be auto, astar or jps, got {algorithm!r}")
     if int(reach) != reach or reach < 0:
         raise ValueError(f"reach must be an integer >= 0, got {reach!r}")
+    if not (math.isfinite(weight) and weight >= 1.0):
+        raise ValueError(f"weight must be a finite number >= 1, got {weight!r}")
     if guidance not in ("paper", "chain"):
         raise ValueError(f"guidance must be paper or chain, got {guidance!r}")
     if algorithm == "jps" and connectivity != 8:
@@ -262,13 +268,14 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     try:
         return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
                     time_limit, rescore_all, tolerance, (gx, gy), candidates, t0, algorithm, guidance,
-                    int(reach))
+                    int(reach), float(weight))
     except NoPathError:
         raise
 
 
 def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
-         rescore_all, tolerance, requested_goal, candidates, t0, algorithm, guidance="paper", reach=0):
+         rescore_all, tolerance, requested_goal, candidates, t0, algorithm, guidance="paper", reach=0,
+         weight=1.0):
     w = grid.width
     passable = grid.passable_flat
     if algorithm == "auto":
@@ -286,7 +293,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     s.parent[start_i] = 0
     h0 = K._h(start[0], start[1], goal_cell[0], goal_cell[1], conn8)
     if guided and guidance == "chain":
-        h0 = float(K._val(tail[0, 0], tail[0, 1]))
+        h0 = weight * float(K._val(tail[0, 0], tail[0, 1]))
     if guided:
         h0 += K._h(start[0], start[1], wps[0] % w, wps[0] // w, conn8)
     s.push_start(start_i, h0)
@@ -295,11 +302,11 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
         if jps:
             status = K.jps_run(passable, w, grid.height, start_i, goal_i, wp_arr, len(wps), guided,
                                s.gcost, s.parent, s.state, s.hf, s.hp, s.st,
-                               _BUDGET, max_expansions, top_k, rescore_all, tail)
+                               _BUDGET, max_expansions, top_k, rescore_all, tail, weight)
         else:
             status = K.astar_run(passable, w, grid.height, goal_i, wp_arr, len(wps), conn8, guided,
                                  s.gcost, s.parent, s.state, s.hf, s.hp, s.st,
-                                 _BUDGET, max_expansions, top_k, rescore_all, tail, reach)
+                                 _BUDGET, max_expansions, top_k, rescore_all, tail, reach, weight)
         if status == K.FOUND:
             break
         if status == K.HEAP_FULL:
@@ -323,7 +330,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                 # candidates are reachable: settle it with cell-by-cell A*.
                 return _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions,
                             time_limit, rescore_all, tolerance, requested_goal, candidates, t0,
-                            "astar", guidance, reach)
+                            "astar", guidance, reach, weight)
             if candidates is None:
                 candidates = free_cells_near(grid, requested_goal, tolerance)
             if len(candidates):
@@ -394,9 +401,10 @@ def warmup() -> None:
                     args = (s.gcost, s.parent, s.state, s.hf, s.hp, s.st, 1 << 20, 0, 1, rescore,
                             tail if guided else _NO_TAIL)
                     if jps:
-                        K.jps_run(passable, 4, 4, 0, 15, wp, 1 if guided else 0, guided, *args)
+                        K.jps_run(passable, 4, 4, 0, 15, wp, 0, False, *args, 1.0)
                     else:
-                        K.astar_run(passable, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided, *args, 0)
+                        K.astar_run(passable, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided, *args,
+                                    0, 1.0)
     K.trace_path(np.zeros(16, dtype=np.int8), 4, 0, 0)
     K.trace_jump_path(np.zeros(16, dtype=np.int32), 4, 0, 0)
     K.string_pull(np.zeros(16, dtype=np.uint8), 4, np.zeros((2, 2), dtype=np.int64))
