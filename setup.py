@@ -40,7 +40,8 @@ setup(
     include_package_data=True,
     install_requires=install_requires,
     extras_require={
-        "test": ["pytest>=7", "pytest-timeout"],
+        # colcon builds the package in a test, as a ROS workspace would.
+        "test": ["pytest>=7", "pytest-timeout", "colcon-core", "colcon-ros", "colcon-python-setup-py"],
         "plot": ["matplotlib>=3.7"],
         "bench": ["tcod>=16"],
     },

@@ -797,3 +797,29 @@ def string_pull(blocked_flat, width, path):
         k += 1
         a = j
     return out[:k]
+
+
+@njit(cache=True)
+def stamp_disk(blocked, radius, out):
+    """Mark every cell within ``radius`` of an obstacle cell that touches free space.
+
+    Interior obstacle cells (all four neighbours blocked) add nothing a
+    boundary cell's disk does not already cover, so only boundary cells stamp.
+    """
+    h, w = blocked.shape
+    r2 = radius * radius
+    for y in range(h):
+        for x in range(w):
+            if not blocked[y, x]:
+                continue
+            out[y, x] = True
+            if (x > 0 and not blocked[y, x - 1]) or (x + 1 < w and not blocked[y, x + 1]) or \
+               (y > 0 and not blocked[y - 1, x]) or (y + 1 < h and not blocked[y + 1, x]):
+                for dy in range(-radius, radius + 1):
+                    yy = y + dy
+                    if yy < 0 or yy >= h:
+                        continue
+                    for dx in range(-radius, radius + 1):
+                        xx = x + dx
+                        if 0 <= xx < w and dx * dx + dy * dy <= r2:
+                            out[yy, xx] = True

@@ -57,46 +57,21 @@ class Frame:
                 raise MapError(f"{name} must be finite, got {getattr(self, name)!r}")
 
 
-def _disk_offsets_rows(radius: int):
-    """For each row offset dy of a disk of ``radius`` cells, its half width."""
-    return [(dy, int(math.floor(math.sqrt(radius * radius - dy * dy)))) for dy in range(-radius, radius + 1)]
-
-
-def _dilate_rows(mask: np.ndarray, half_width: int) -> np.ndarray:
-    """Each row's cells within ``half_width`` columns of a set cell (running window count)."""
-    if half_width == 0:
-        return mask.copy()
-    h, w = mask.shape
-    csum = np.zeros((h, w + 1), dtype=np.int32)
-    np.cumsum(mask, axis=1, dtype=np.int32, out=csum[:, 1:])
-    lo = np.clip(np.arange(w) - half_width, 0, w)
-    hi = np.clip(np.arange(w) + half_width + 1, 0, w)
-    return (csum[:, hi] - csum[:, lo]) > 0
-
-
 def inflate(blocked: np.ndarray, radius: int) -> np.ndarray:
     """Dilate a boolean obstacle mask by a disk of ``radius`` cells.
 
     A cell becomes blocked when an obstacle cell lies within Euclidean
-    distance ``radius`` (in cells, centre to centre). Runs in
-    ``O((radius + 1) * cells)`` numpy work: one running-window pass per
-    distinct disk half-width, then shifted ORs for the rows.
+    distance ``radius`` (in cells, centre to centre). Only obstacle cells
+    on a boundary stamp their disk (compiled), so the cost grows with the
+    obstacles' outline, not with the map's area times the disk's.
     """
     if radius < 0:
         raise ValueError(f"inflation radius must be >= 0, got {radius}")
     if radius == 0 or not blocked.any():
         return blocked.copy()
-    h, _ = blocked.shape
-    rows = _disk_offsets_rows(radius)
-    by_width = {hw: _dilate_rows(blocked, hw) for hw in {hw for _, hw in rows}}
-    out = np.zeros_like(blocked)
-    for dy, hw in rows:
-        src = by_width[hw]
-        # out[y] |= src[y - dy]: obstacle at row y - dy reaches row y.
-        if dy >= 0:
-            out[dy:] |= src[: h - dy]
-        else:
-            out[:dy] |= src[-dy:]
+    from ._kernels import stamp_disk
+    out = np.zeros_like(blocked, dtype=bool)
+    stamp_disk(np.ascontiguousarray(blocked, dtype=bool), int(radius), out)
     return out
 
 
