@@ -271,6 +271,19 @@ def _push_n(hf, hp, n, f, packed):
 
 
 @njit(cache=True, inline="always")
+def _pop_min(hf, hp, n):
+    """Remove the heap's minimum; returns (f, packed entry, new size)."""
+    f = hf[0]
+    p = hp[0]
+    n -= 1
+    if n > 0:
+        hf[0] = hf[n]
+        hp[0] = hp[n]
+        _sift_down(0, n, hf, hp)
+    return f, p, n
+
+
+@njit(cache=True, inline="always")
 def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw):
     """Offer ``nb`` a path through the current cell; returns the new heap size."""
     sn = state[nb]
@@ -331,13 +344,7 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
         if max_expansions > 0 and exp >= max_expansions:
             status = LIMIT
             break
-        # pop
-        p = hp[0]
-        n -= 1
-        if n > 0:
-            hf[0] = hf[n]
-            hp[0] = hp[n]
-            _sift_down(0, n, hf, hp)
+        f, p, n = _pop_min(hf, hp, n)
         cur = p & CELL_MASK
         if state[cur] == 2:
             continue
@@ -630,20 +637,20 @@ def _jps_dirs(passable, width, height, x, y, px, py, out):
 
 
 @njit(cache=True)
-def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
-            gcost, parent32, state, hf, hp, st, budget, max_expansions, top_k, rescore_all, tail, hw):
-    """Jump point search with the same heap, exact costs, limits and guidance as astar_run."""
+def jps_run(passable, width, height, start, goal, gcost, parent32, state, hf, hp, st,
+            budget, max_expansions):
+    """Plain jump point search with the heap, exact costs and limits of astar_run.
+
+    Plain only: a jump stops on the goal, so a waypoint switched to after
+    the space around it was scanned would never be found.
+    """
     cap = hf.shape[0]
     gx = goal % width
     gy = goal // width
-    tx, ty = _target_xy(st, wps, n_wp, goal, width)
-    ca, cb = _tail(st, tail, n_wp)
-    target = ty * width + tx
     dirs = np.empty((8, 2), dtype=np.int64)
     n = st[ST_HEAP]
     exp = st[ST_EXP]
     peak = st[ST_PEAK]
-    gen = st[ST_GEN]
     done = 0
     status = EXHAUSTED
     while n > 0:
@@ -656,21 +663,11 @@ def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
         if max_expansions > 0 and exp >= max_expansions:
             status = LIMIT
             break
-        p = hp[0]
-        n -= 1
-        if n > 0:
-            hf[0] = hf[n]
-            hp[0] = hp[n]
-            _sift_down(0, n, hf, hp)
+        f, p, n = _pop_min(hf, hp, n)
         cur = p & CELL_MASK
         if state[cur] == 2:
             continue
         gcur = gcost[cur]
-        if guided and ((p >> CELL_BITS) & GEN_MASK) != (gen & GEN_MASK):
-            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, True, True, ca, cb, hw)
-            if n > 0 and nf > hf[0]:
-                n = _push_n(hf, hp, n, nf, _pack(cur, gen, h))
-                continue
         state[cur] = 2
         exp += 1
         done += 1
@@ -678,14 +675,6 @@ def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
             st[ST_FOUND] = cur
             status = FOUND
             break
-        if guided and cur == target and st[ST_WP] < n_wp:
-            st[ST_HEAP] = n
-            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, True, tail, hw)
-            n = st[ST_HEAP]
-            gen = st[ST_GEN]
-            tx, ty = _target_xy(st, wps, n_wp, goal, width)
-            ca, cb = _tail(st, tail, n_wp)
-            target = ty * width + tx
         x = cur % width
         y = cur // width
         if cur == start:
@@ -699,7 +688,7 @@ def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
         for i in range(nd):
             ddx = dirs[i, 0]
             ddy = dirs[i, 1]
-            jp, steps = _jump(passable, width, height, x, y, ddx, ddy, goal, target)
+            jp, steps = _jump(passable, width, height, x, y, ddx, ddy, goal, -1)
             if jp < 0:
                 continue
             sj = state[jp]
@@ -714,25 +703,8 @@ def jps_run(passable, width, height, start, goal, wps, n_wp, guided,
             gcost[jp] = ngp
             parent32[jp] = cur
             state[jp] = 1
-            jx = jp % width
-            jy = jp // width
-            if ca >= 0:
-                ha, hb = ca, cb
-            else:
-                ha, hb = _h2(jx, jy, gx, gy, True)
-            if guided:
-                ta, tb = _h2(jx, jy, tx, ty, True)
-                ha += ta
-                hb += tb
-            n = _push_n(hf, hp, n, _val(ga + ha, gb + hb), _pack(jp, gen, _val(ha, hb)))
-            if guided and jp == target and st[ST_WP] < n_wp:
-                st[ST_HEAP] = n
-                _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, True, tail, hw)
-                n = st[ST_HEAP]
-                gen = st[ST_GEN]
-                tx, ty = _target_xy(st, wps, n_wp, goal, width)
-                ca, cb = _tail(st, tail, n_wp)
-                target = ty * width + tx
+            ha, hb = _h2(jp % width, jp // width, gx, gy, True)
+            n = _push_n(hf, hp, n, _val(ga + ha, gb + hb), _pack(jp, 0, _val(ha, hb)))
         if n > peak:
             peak = n
     st[ST_HEAP] = n

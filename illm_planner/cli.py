@@ -116,6 +116,8 @@ def _run_plan(args) -> int:
     from .search import warmup
     if args.repeat < 1:
         raise InputError(f"--repeat must be >= 1, got {args.repeat}")
+    if args.limit < 0:
+        raise InputError(f"--limit must be >= 0 (0: every problem), got {args.limit}")
     cfg = _config_from_args(args)
     grid = load_map(args.map, allow_unknown=args.allow_unknown, inflation_radius=args.inflate)
     queries = _queries(args)

@@ -26,15 +26,17 @@ How each source guides the search:
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass, field
+from numbers import Real
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from .config import PlannerConfig, validate_config
-from .errors import GoalOccupiedError, LLMError, StartOccupiedError, StoreError
+from .config import WAYPOINT_SOURCES, PlannerConfig, validate_config
+from .errors import ConfigError, GoalOccupiedError, InputError, LLMError, StartOccupiedError, StoreError
 from .grid import Grid
 from .learning import Verdict, qualifies
 from .llm_client import LLMClient, LLMConfig
@@ -223,12 +225,20 @@ class IllmPlanner:
             raised: it is a fallback, reported in :attr:`PlanResult.fallback`.
         """
         cfg = self.config
+        if source is not None and source not in WAYPOINT_SOURCES:
+            raise ConfigError(f"source must be one of {', '.join(WAYPOINT_SOURCES)}, got {source!r}")
+        if isinstance(tolerance, bool) or not isinstance(tolerance, Real) or not math.isfinite(tolerance) \
+                or tolerance < 0:
+            raise InputError(f"tolerance must be a finite number of cells >= 0, got {tolerance!r}")
         start = grid.check_cell(start[0], start[1], "start")
         goal = grid.check_cell(goal[0], goal[1], "goal")
         if grid.blocked[start[1], start[0]]:
             raise StartOccupiedError(f"start {start} is blocked: {grid.describe_cell(*start)}")
         target = self._effective_goal(grid, goal, tolerance)
-        wanted = source or cfg.resolved_source
+        wanted = source or cfg.waypoint_source
+        if wanted == "auto":
+            # An injected client counts as a configured LLM, like a base URL.
+            wanted = "llm" if self.has_llm else "coarse"
         if wanted == "llm" and not self.has_llm:
             wanted, fallback = cfg.fallback_source, "no LLM configured (llm_base_url is empty)"
         else:

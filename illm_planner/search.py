@@ -233,6 +233,8 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         raise ValueError(f"top_k must be >= 1, got {top_k}")
     if algorithm not in ("auto", "astar", "jps"):
         raise ValueError(f"algorithm must be auto, astar or jps, got {algorithm!r}")
+    if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and tolerance >= 0):
+        raise ValueError(f"tolerance must be a finite number of cells >= 0, got {tolerance!r}")
     if int(reach) != reach or reach < 0:
         raise ValueError(f"reach must be an integer >= 0, got {reach!r}")
     if not (math.isfinite(weight) and weight >= 1.0):
@@ -300,9 +302,8 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
         if jps:
-            status = K.jps_run(passable, w, grid.height, start_i, goal_i, wp_arr, len(wps), guided,
-                               s.gcost, s.parent, s.state, s.hf, s.hp, s.st,
-                               _BUDGET, max_expansions, top_k, rescore_all, tail, weight)
+            status = K.jps_run(passable, w, grid.height, start_i, goal_i, s.gcost, s.parent, s.state,
+                               s.hf, s.hp, s.st, _BUDGET, max_expansions)
         else:
             status = K.astar_run(passable, w, grid.height, goal_i, wp_arr, len(wps), conn8, guided,
                                  s.gcost, s.parent, s.state, s.hf, s.hp, s.st,
@@ -401,7 +402,9 @@ def warmup() -> None:
                     args = (s.gcost, s.parent, s.state, s.hf, s.hp, s.st, 1 << 20, 0, 1, rescore,
                             tail if guided else _NO_TAIL)
                     if jps:
-                        K.jps_run(passable, 4, 4, 0, 15, wp, 0, False, *args, 1.0)
+                        if not guided and not rescore:
+                            K.jps_run(passable, 4, 4, 0, 15, s.gcost, s.parent, s.state, s.hf, s.hp,
+                                      s.st, 1 << 20, 0)
                     else:
                         K.astar_run(passable, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided, *args,
                                     0, 1.0)
@@ -409,4 +412,8 @@ def warmup() -> None:
     K.trace_jump_path(np.zeros(16, dtype=np.int32), 4, 0, 0)
     K.string_pull(np.zeros(16, dtype=np.uint8), 4, np.zeros((2, 2), dtype=np.int64))
     K.path_cost(np.zeros((2, 2), dtype=np.int64))
+    # _run calls these two from Python for the start's f; without this their
+    # first dispatch (a cache load) lands inside the first query's search time.
+    K._h(0, 0, 1, 1, True)
+    K._val(np.int64(0), np.int64(0))
     K.supercover_free(np.zeros(16, dtype=np.uint8), 4, 0, 0, 3, 3)

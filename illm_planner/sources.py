@@ -23,7 +23,7 @@ import numpy as np
 
 from . import _kernels as K
 from .barriers import prompt_view
-from .errors import LLMError, NoPathError, PlanningError
+from .errors import LLMError, NoPathError, OutOfBoundsError, PlanningError
 from .grid import Grid
 from .llm_client import LLMClient
 from .prompt import build_messages
@@ -176,8 +176,17 @@ class LLMSource:
         messages = build_messages(query, list(examples), view.dropped)
         reply = self.client.complete(messages, timeout=timeout)
         parsed = parse_reply(reply.text)
+
+        def to_cell(px, py):
+            # from_prompt clips to the map, which would turn a point far off the
+            # map into a waypoint on its edge: off the prompt map is off the map.
+            if not (-0.5 <= px < view.prompt_width - 0.5 and -0.5 <= py < view.prompt_height - 0.5):
+                raise OutOfBoundsError(f"prompt point ({px:g}, {py:g}) is off the "
+                                       f"{view.prompt_width} x {view.prompt_height} prompt map")
+            return view.from_prompt(px, py)
+
         report = clean_waypoints(parsed.points, grid, start, goal,
-                                 to_cell=view.from_prompt, snap_radius=self.snap_radius)
+                                 to_cell=to_cell, snap_radius=self.snap_radius)
         if not report.valid:
             raise LLMError(f"the LLM answered {len(parsed.points)} point(s) but none is a usable "
                            f"waypoint ({report.summary()})")
@@ -191,7 +200,7 @@ class LLMSource:
         raw_cells = []
         for px, py in parsed.points:
             try:
-                raw_cells.append(tuple(int(v) for v in view.from_prompt(px, py)))
+                raw_cells.append(tuple(int(v) for v in to_cell(px, py)))
             except (ValueError, TypeError, OverflowError):
                 continue
         return LLMWaypoints(report=report, query=query, prompt_path=prompt_path, raw_cells=raw_cells,
