@@ -195,6 +195,9 @@ def _add_train(sub):
                    help="who proposes waypoints: the LLM, or the coarse planner (no LLM needed)")
     p.add_argument("--store", required=True, help="few-shot store JSON file")
     p.add_argument("--capacity", type=int, default=None)
+    for name in ("length", "time", "memory"):
+        p.add_argument(f"--theta-{name}", type=float, default=None,
+                       help=f"admission threshold on the {name} ratio (default 0.1, the paper's)")
     p.add_argument("--llm-url", default=None)
     p.add_argument("--model", default=None)
     p.add_argument("--llm-timeout", type=float, default=None)
@@ -212,6 +215,9 @@ def _run_train(args) -> int:
     changes = {"store_path": args.store}
     if args.capacity is not None:
         changes["store_capacity"] = args.capacity
+    for name in ("length", "time", "memory"):
+        if getattr(args, f"theta_{name}") is not None:
+            changes[f"theta_{name}"] = getattr(args, f"theta_{name}")
     if args.llm_url:
         changes["llm_base_url"] = args.llm_url
     if args.model:
