@@ -15,7 +15,7 @@ the paper measured, not the cost of a good Python A*:
     it (our own code): one A* from start to goal with
     ``f = g + |s - goal| + |s - target|`` (Euclidean), the target advancing
     strictly in order when it is generated as a neighbour of an expanded
-    node, after which every OPEN entry is re-scored; OPEN a binary heap
+    node (closed or not), after which every OPEN entry is re-scored; OPEN a binary heap
     without decrease-key, CLOSED a Python list, and every move's collision
     test run against every obstacle segment.
 
@@ -358,13 +358,16 @@ def llm_astar_py(width: int, height: int, segments: Tuple[Sequence, Sequence], s
             if collides(cx, cy, nx, ny):
                 continue
             nb = (nx, ny)
-            if nb in closed:                       # linear CLOSED scan
-                continue
+            # Generating the target as a neighbour advances it, whether or not
+            # it is already closed (a closed target is generated again when a
+            # neighbour of it is expanded).
             if ti < len(targets) - 1 and nb == targets[ti]:
-                ti += 1                             # generated the target: next one
+                ti += 1
                 tx, ty = targets[ti]
                 reached += 1
                 switched = True
+            if nb in closed:                       # linear CLOSED scan
+                continue
             ng = gc + cost
             if ng < g.get(nb, math.inf):
                 g[nb] = ng

@@ -15,6 +15,11 @@ One run puts the methods side by side on the same seeded problems:
                 top-k update (k = 100) + the learned prompt (``llm`` source)
 ==============  ==============================================================
 
+and ``iLLM-A* (planner)``: what :class:`~illm_planner.planner.IllmPlanner`
+does with the source. For ``coarse`` every corner guides the search with the
+weighted ``chain`` heuristic; for other sources it guides like ``iLLM-A*``
+(its cells read n/a).
+
 plus the ablation variants (``w/o IncL``, ``w/o WDS``, ``w/o Opt-A*``) and the
 waypoint-selection study (start / uniform / random / goal x 1..4 waypoints).
 
@@ -83,6 +88,7 @@ LABELS = {
     "llm": "LLM-A*",
     "llm_py": "LLM-A* (py)",
     "illm": "iLLM-A*",
+    "planner": "iLLM-A* (planner)",
     "wo_incl": "w/o IncL",
     "wo_wds": "w/o WDS",
     "wo_opt": "w/o Opt-A*",
@@ -93,7 +99,7 @@ for _s in SELECTION_STRATEGIES:
     for _c in SELECTION_COUNTS:
         LABELS[f"sel_{_s}_{_c}"] = f"{_s.capitalize()} x{_c}"
 METHODS = tuple(LABELS)
-MAIN_METHODS = ("astar", "opt", "llm", "llm_py", "illm")
+MAIN_METHODS = ("astar", "opt", "llm", "llm_py", "illm", "planner")
 ABLATION_METHODS = ("illm", "opt", "wo_incl", "wo_wds", "wo_opt")
 ABLATION_LABELS = {"illm": "iLLM-A*", "opt": "w/o LLM", "wo_incl": "w/o IncL",
                    "wo_wds": "w/o WDS", "wo_opt": "w/o Opt-A*"}
@@ -181,6 +187,7 @@ class EvalConfig:
     py_timeout: float = DEFAULT_PY_TIMEOUT
     py_runs: int = 0
     astar_runs: int = 0
+    give_up: float = 0.5
     time_limit: float = 600.0
     top_k: int = 100
     scen: Optional[str] = None
@@ -299,6 +306,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     m.add_argument("--astar-runs", type=int, default=0,
                    help="run the plain-Python A* on only the first K problems per size "
                         "(default 0: as --py-runs)")
+    m.add_argument("--give-up", type=float, default=0.5,
+                   help="a plain-Python method is not run on larger sizes once this fraction of "
+                        "its runs at one size hit the time limit (default 0.5)")
     m.add_argument("--time-limit", type=float, default=600.0,
                    help="seconds per run for the compiled searches (default 600)")
     m.add_argument("--top-k", type=int, default=100, help="iLLM-A* delayed-update k (default 100)")
@@ -346,6 +356,8 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         problems.append(f"--top-k must be >= 1, got {args.top_k}")
     if args.py_runs < 0:
         problems.append(f"--py-runs must be >= 0, got {args.py_runs}")
+    if not (0 < args.give_up <= 1):
+        problems.append(f"--give-up must be a fraction in (0, 1], got {args.give_up}")
     if args.astar_runs < 0:
         problems.append(f"--astar-runs must be >= 0, got {args.astar_runs}")
     for flag in ("sim_noise", "sim_outlier", "sim_redundant"):
@@ -374,7 +386,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
     return EvalConfig(
         families=families, sizes=sizes, runs=args.runs, methods=methods, source=args.source,
         jobs=args.jobs, out=args.out, seed=args.seed, astar_timeout=args.astar_timeout,
-        py_timeout=args.py_timeout, py_runs=args.py_runs, astar_runs=args.astar_runs, time_limit=args.time_limit,
+        py_timeout=args.py_timeout, py_runs=args.py_runs, astar_runs=args.astar_runs, give_up=args.give_up, time_limit=args.time_limit,
         top_k=args.top_k, scen=args.scen,
         simulated=SimulatedParams(noise=args.sim_noise, p_outlier=args.sim_outlier,
                                   p_redundant=args.sim_redundant),
@@ -502,7 +514,7 @@ def _measure(call, timeout: float, compiled: bool = False) -> dict:
             mem = _traced_peak(call, timeout)
         path, expansions, search_time, extra = call(timeout)
     except SearchLimitError as exc:
-        return {"status": "timeout", "error": str(exc)}
+        return {"status": "timeout", "error": str(exc), "limit_s": float(timeout)}
     except (PlanningError, ValueError) as exc:
         return {"status": "fail", "error": f"{type(exc).__name__}: {exc}"}
     if not compiled:
@@ -588,9 +600,12 @@ def _waypoints(ctx: _Context, opt_path) -> dict:
     out = {"raw": [], "valid": [], "valid_noincl": None, "source_ms": None, "llm_ms": None,
            "error": None}
     if cfg.source == "coarse":
-        from .sources import coarse_waypoints
+        from .config import PlannerConfig
+        from .sources import coarse_factor, coarse_waypoints
         t0 = time.perf_counter()
-        wps = coarse_waypoints(ctx.grid, ctx.start, ctx.goal)
+        # The pooling factor the planner uses for this map.
+        out["factor"] = coarse_factor(ctx.grid, PlannerConfig().coarse_extent)
+        wps = coarse_waypoints(ctx.grid, ctx.start, ctx.goal, factor=out["factor"])
         out["source_ms"] = (time.perf_counter() - t0) * 1e3
         rep = clean_waypoints(wps, ctx.grid, ctx.start, ctx.goal, snap_radius=0)
         out["raw"], out["valid"] = [tuple(map(int, p)) for p in wps], list(rep.valid)
@@ -691,6 +706,12 @@ def run_task(task: Task) -> dict:
             # LLM-A* always ends on f = g + 2h; with no waypoint its target is the goal.
             wps = valid or [goal]
             return _compiled(ctx, wps, rescore_all=True), cfg.time_limit, valid
+        if m == "planner":
+            if cfg.source != "coarse":
+                return None, None, None
+            from .planner import COARSE_WEIGHT
+            return (_compiled(ctx, valid, top_k=cfg.top_k, guidance="chain", reach=wp["factor"],
+                              weight=COARSE_WEIGHT), cfg.time_limit, valid)
         if m == "illm":
             return _compiled(ctx, selected, top_k=cfg.top_k), cfg.time_limit, selected
         if m == "wo_wds":
@@ -712,7 +733,7 @@ def run_task(task: Task) -> dict:
             row["wp_used"] = 0
         elif m in skip:
             res = {"status": skip[m],
-                   "error": "not run: it hit its time limit on this or a smaller size"
+                   "error": "not run: too many of its runs hit the time limit on this or a smaller size"
                    if skip[m] == "skipped" else
                    f"not run: only the first {cfg.run_count(m)} problems per size"}
         elif m in GUIDED and wp["error"]:
@@ -720,7 +741,8 @@ def run_task(task: Task) -> dict:
         else:
             call, timeout, used = runner(m)
             if call is None:
-                res = {"status": "n/a", "error": "w/o IncL needs the llm source"}
+                res = {"status": "n/a", "error": "w/o IncL needs the llm source" if m == "wo_incl"
+                       else "the planner guides like iLLM-A* with this source"}
             else:
                 res = _measure(call, timeout, compiled=m not in PY_METHODS)
                 row["wp_used"] = len(used) if used is not None else 0
@@ -748,7 +770,7 @@ def run_task(task: Task) -> dict:
                    "start": list(start), "goal": list(goal),
                    "valid": [list(p) for p in valid], "selected": [list(p) for p in selected],
                    "paths": {m: np.asarray(r["path"]).tolist() for m, r in results.items()
-                             if m in ("opt", "llm", "llm_py", "illm", "astar")}}
+                             if m in ("opt", "llm", "llm_py", "illm", "planner", "astar")}}
     return {"rows": rows, "example": example}
 
 
@@ -818,8 +840,8 @@ def _skips(task: Task, dead: Dict[Tuple[str, str], int], cfg: EvalConfig) -> Tup
     """``(method, reason)`` for the methods this task must not run.
 
     ``reason`` is ``"excluded"`` (beyond the method's ``--py-runs`` /
-    ``--astar-runs`` count) or ``"skipped"`` (it hit its time limit on this
-    or a smaller size of the family).
+    ``--astar-runs`` count) or ``"skipped"`` (``give_up`` of its runs hit the
+    time limit on this or a smaller size of the family).
     """
     out = []
     for m in task.methods:
@@ -842,6 +864,7 @@ def execute(cfg: EvalConfig, tasks: Sequence[Task]) -> Tuple[List[dict], List[di
     rows: List[dict] = []
     examples: List[dict] = []
     dead: Dict[Tuple[str, str], int] = {}
+    timeouts: Dict[Tuple[str, int, str], int] = {}
     prog = Progress(len(tasks), cfg.progress)
 
     def collect(task, res):
@@ -850,8 +873,11 @@ def execute(cfg: EvalConfig, tasks: Sequence[Task]) -> Tuple[List[dict], List[di
             examples.append(res["example"])
         for r in res["rows"]:
             if r["status"] == "timeout":
-                key = (r["family"], r["method"])
-                dead[key] = min(dead.get(key, r["n"]), r["n"])
+                k3 = (r["family"], r["n"], r["method"])
+                timeouts[k3] = timeouts.get(k3, 0) + 1
+                if timeouts[k3] >= math.ceil(cfg.give_up * cfg.run_count(r["method"])):
+                    key = (r["family"], r["method"])
+                    dead[key] = min(dead.get(key, r["n"]), r["n"])
         prog.update(f"{task.family} N={task.n} run {task.run}")
 
     def prepared(task):
@@ -916,8 +942,13 @@ def aggregate(rows: Iterable[dict]) -> Dict[Tuple[str, int, str], dict]:
         a["wp_valid_mean"] = stat("wp_valid", src=rs)
         a["source_ms_mean"] = stat("source_ms", src=rs)
         a["llm_ms_mean"] = stat("llm_ms", src=rs)
-        # The paper's "---": a run that did not finish within the limit.
-        a["unfinished"] = st["timeout"] + st["skipped"] > 0
+        # Runs that hit the limit count as the limit: a lower bound of the mean.
+        attempted = [r["time_s"] for r in ok] + [r["limit_s"] for r in rs
+                                                  if r["status"] == "timeout" and r.get("limit_s")]
+        a["time_lb"] = float(np.mean(attempted)) if attempted and st["timeout"] else None
+        # The paper's "---": no run of the size finished within the limit.
+        a["unfinished"] = st["ok"] == 0 and st["timeout"] + st["skipped"] > 0
+        a["partial"] = st["ok"] > 0 and st["timeout"] + st["skipped"] > 0
         out[key] = a
     return out
 
@@ -949,6 +980,9 @@ def _cell(a: Optional[dict], metric: str) -> str:
         return "fail"
     v = a[{"time": "time_mean", "memory": "mem_mean", "pct": "pct_mean", "std": "pct_std",
            "max": "pct_max", "exp": "exp_mean"}[metric]]
+    if metric == "time" and a["partial"] and a["time_lb"] is not None:
+        # Some runs hit the limit: their mean is at least this.
+        return ">= " + _fmt_time(a["time_lb"])
     if metric == "time":
         s = _fmt_time(v)
     elif metric == "memory":
@@ -957,6 +991,8 @@ def _cell(a: Optional[dict], metric: str) -> str:
         s = "---" if v is None else f"{v:.0f}"
     else:
         s = _fmt(v)
+    if a["partial"]:
+        s += f" ({a['n_timeout'] + a['n_skipped']} t/o)"
     if a["n_fail"]:
         s += f" ({a['n_fail']} failed)"
     return s
@@ -995,10 +1031,10 @@ def speedup(rows, family, n, fast="illm", slow="llm_py", limits=None) -> Tuple[O
         The ratio (None when there is no common problem) and its text.
     """
     by: Dict[int, Dict[str, float]] = {}
-    lim = (limits or {}).get(slow)
     for r in rows:
         if r["family"] != family or r["n"] != n or r["method"] not in (fast, slow):
             continue
+        lim = r.get("limit_s") or (limits or {}).get(slow)
         if r["status"] == "ok":
             by.setdefault(r["run"], {})[r["method"]] = r["time_s"]
         elif r["status"] == "timeout" and r["method"] == slow and lim:
@@ -1049,11 +1085,12 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
     # runs.csv: everything measured
     cols = ["family", "n", "run", "seed", "method", "label", "status", "length", "pct", "time_s",
             "mem_bytes", "core_mem_bytes", "expansions", "wp_raw", "wp_valid", "wp_used",
-            "wp_reached", "source", "source_ms", "llm_ms", "scen_optimal", "error"]
+            "wp_reached", "source", "source_ms", "llm_ms", "scen_optimal", "limit_s", "error"]
     _write_csv(out / "runs.csv", cols, [[_csv_num(r.get(c)) for c in cols] for r in rows])
 
     summary = {"families": {}, "source": src}
-    main_methods = [m for m in MAIN_METHODS if m in cfg.methods]
+    planner_ran = any(r["method"] == "planner" and r["status"] == "ok" for r in rows)
+    main_methods = [m for m in MAIN_METHODS if m in cfg.methods and (m != "planner" or planner_ran)]
     for fam in fams:
         sizes = _sizes_of(agg, fam)
         # -- main results (paper's Table main results / cross / bars)
@@ -1068,7 +1105,12 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
                     a = agg.get((fam, n, m))
                     cells.append(_cell(a, metric))
                     key = {"time": "time_mean", "memory": "mem_mean", "pct": "pct_mean"}[metric]
-                    csvr.append("" if a is None or a["unfinished"] else _csv_num(a[key]))
+                    if a is None or a["unfinished"]:
+                        csvr.append("")
+                    elif metric == "time" and a["partial"] and a["time_lb"] is not None:
+                        csvr.append(">=" + str(_csv_num(a["time_lb"])))
+                    else:
+                        csvr.append(_csv_num(a[key]))
             mrows.append(cells)
             crows.append(csvr)
         _write_csv(out / f"main_{fam}.csv", header, crows)
@@ -1137,6 +1179,11 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
                 continue
             entry = {"illm_time_s": a["time_mean"], "illm_pct": a["pct_mean"],
                      "source_ms": a["source_ms_mean"]}
+            p = agg.get((fam, n, "planner"))
+            if p is not None and p["n_ok"]:
+                entry["planner_time_s"], entry["planner_pct"] = p["time_mean"], p["pct_mean"]
+                entry["planner_vs_llm_py"], entry["planner_vs_llm_py_text"] = speedup(
+                    rows, fam, n, "planner", "llm_py", limits)
             for other in ("llm_py", "llm", "astar", "opt"):
                 r, text = speedup(rows, fam, n, "illm", other, limits)
                 entry[f"vs_{other}"] = r
@@ -1149,6 +1196,11 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
         srows = [[n, _fmt_time(e["illm_time_s"]), _fmt(e["illm_pct"]), e["vs_llm_py_text"],
                   e["vs_llm_text"], e["vs_astar_text"], e["vs_opt_text"], _fmt(e["source_ms"], 2)]
                  for n, e in fsum.items()]
+        if planner_ran:
+            sh += ["planner time (s)", "planner path (%)", "planner vs LLM-A* (py)"]
+            for row, e in zip(srows, fsum.values()):
+                row += [_fmt_time(e.get("planner_time_s")), _fmt(e.get("planner_pct")),
+                        e.get("planner_vs_llm_py_text", "n/a")]
         _write_csv(out / f"speedup_{fam}.csv", sh, srows)
         t = (f"## Speedup of iLLM-A* (ratio of mean search times), {fam}\n\nWaypoint source: {src}. "
              f"Over the problems both methods ran; '>= R': some runs of the slower method hit "
@@ -1238,9 +1290,13 @@ def print_summary(cfg: EvalConfig, summary: dict, out: Path, stream=None) -> Non
     for fam, per in summary["families"].items():
         print(f"{fam}: iLLM-A* speedup (ratio of mean search times)", file=stream)
         for n, e in per.items():
-            print(f"  N={n:<5d} iLLM-A* {_fmt_time(e['illm_time_s'])} s, path {_fmt(e['illm_pct'])} % | "
-                  f"vs LLM-A* (py) {e['vs_llm_py_text']}, vs LLM-A* (compiled) {e['vs_llm_text']}, "
-                  f"vs A* {e['vs_astar_text']}, vs Opt-A* {e['vs_opt_text']}", file=stream)
+            line = (f"  N={n:<5d} iLLM-A* {_fmt_time(e['illm_time_s'])} s, path {_fmt(e['illm_pct'])} % | "
+                    f"vs LLM-A* (py) {e['vs_llm_py_text']}, vs LLM-A* (compiled) {e['vs_llm_text']}, "
+                    f"vs A* {e['vs_astar_text']}, vs Opt-A* {e['vs_opt_text']}")
+            if "planner_time_s" in e:
+                line += (f" | planner {_fmt_time(e['planner_time_s'])} s, path "
+                         f"{_fmt(e['planner_pct'])} %, vs LLM-A* (py) {e['planner_vs_llm_py_text']}")
+            print(line, file=stream)
     print(f"tables and figures in {out} ({_clock(summary['wall_s'])} wall time)", file=stream)
 
 

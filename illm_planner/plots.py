@@ -21,7 +21,7 @@ __all__ = ["write_figures"]
 _STYLE = {
     "astar": ("tab:gray", "s"), "opt": ("tab:blue", "o"), "llm": ("tab:orange", "^"),
     "llm_py": ("tab:red", "v"), "illm": ("tab:green", "D"), "wo_incl": ("tab:olive", "x"),
-    "wo_wds": ("tab:purple", "P"), "wo_opt": ("tab:brown", "*"),
+    "wo_wds": ("tab:purple", "P"), "wo_opt": ("tab:brown", "*"), "planner": ("tab:cyan", "h"),
 }
 
 
@@ -51,6 +51,7 @@ def write_figures(cfg, rows: List[dict], examples: List[dict], out: Path) -> Lis
             for m in methods:
                 pts = [(n, agg[(fam, n, m)][key] * scale) for n in sizes
                        if (fam, n, m) in agg and not agg[(fam, n, m)]["unfinished"]
+                       and not agg[(fam, n, m)]["partial"]
                        and agg[(fam, n, m)][key]]
                 if pts:
                     c, mk = _STYLE.get(m, ("black", "."))
@@ -68,7 +69,8 @@ def write_figures(cfg, rows: List[dict], examples: List[dict], out: Path) -> Lis
             written.append(name)
 
         fig, ax = plt.subplots(figsize=(6.4, 4.4))
-        for m in [m for m in ("llm", "llm_py", "illm", "wo_wds", "wo_opt") if m in cfg.methods]:
+        for m in [m for m in ("llm", "llm_py", "illm", "planner", "wo_wds", "wo_opt")
+                  if m in cfg.methods]:
             v = np.sort([r["pct"] for r in rows if r["family"] == fam and r["method"] == m
                          and r["status"] == "ok"])
             if len(v):
@@ -103,7 +105,8 @@ def _example(plt, cfg, ex: Dict, out: Path, src: str, labels) -> str:
     fig, ax = plt.subplots(figsize=(6.4, 6.4))
     ax.imshow(blocked, cmap="Greys", interpolation="nearest", origin="upper")
     for m, style in (("opt", ("tab:blue", "-")), ("llm", ("tab:orange", "--")),
-                     ("llm_py", ("tab:red", ":")), ("illm", ("tab:green", "-"))):
+                     ("llm_py", ("tab:red", ":")), ("illm", ("tab:green", "-")),
+                     ("planner", ("tab:cyan", "-."))):
         p = ex["paths"].get(m)
         if p:
             p = np.asarray(p)

@@ -85,12 +85,13 @@ def test_linear_astar_refuses_corner_cutting():
 def test_llm_astar_py_takes_targets_strictly_in_order():
     b = np.zeros((30, 30), dtype=bool)
     segs = segments_for(b)
-    r = llm_astar_py(30, 30, segs, (0, 0), (29, 0), [(10, 0), (20, 0)])
-    assert r.waypoints_reached == 2 and r.length == 29.0
-    # (10, 0) is generated while (20, 0) is the target: it does not count, and
-    # once closed it is never generated again.
+    fwd = llm_astar_py(30, 30, segs, (0, 0), (29, 0), [(10, 0), (20, 0)])
+    assert fwd.waypoints_reached == 2 and fwd.length == 29.0
+    # (10, 0) is generated while (20, 0) is the target, which does not count;
+    # it counts when it is generated again, closed, after (20, 0): the search
+    # is pulled back and expands a cell next to it.
     r = llm_astar_py(30, 30, segs, (0, 0), (29, 0), [(20, 0), (10, 0)])
-    assert r.waypoints_reached == 1
+    assert r.waypoints_reached == 2 and r.expansions > fwd.expansions
     assert_valid(b, r.path, (0, 0), (29, 0))
 
 
