@@ -327,6 +327,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     l.add_argument("--llm-timeout", type=float, default=60.0, help="seconds per LLM request")
     l.add_argument("--store", default="", help="few-shot store (JSON) for the learned prompt")
     o = parser.add_argument_group("output")
+    o.add_argument("--tabulate", nargs="+", metavar="DIR", default=None,
+                   help="run nothing: rebuild the tables and figures from the runs.csv of earlier "
+                        "--out directories (for a (family, N, run, method) in several, the last "
+                        "one wins); give the flags those runs were made with")
     o.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     o.add_argument("--out", default="out/eval", help="output directory (default out/eval)")
     o.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -1315,6 +1319,64 @@ def evaluate(cfg: EvalConfig) -> dict:
     return summary
 
 
+_INT_COLS = ("n", "run", "seed", "mem_bytes", "core_mem_bytes", "expansions", "wp_raw", "wp_valid",
+             "wp_used", "wp_reached")
+_FLOAT_COLS = ("length", "pct", "time_s", "source_ms", "llm_ms", "scen_optimal", "limit_s")
+
+
+def load_runs(dirs: Sequence[str]) -> Tuple[List[dict], List[dict]]:
+    """Rows of the ``runs.csv`` (and examples) of earlier output directories, merged.
+
+    Raises
+    ------
+    InputError
+        A directory has no readable ``runs.csv``.
+    """
+    merged: Dict[Tuple, dict] = {}
+    examples: Dict[Tuple, dict] = {}
+    for d in dirs:
+        path = Path(d) / "runs.csv"
+        try:
+            with open(path, newline="") as f:
+                for r in csv.DictReader(f):
+                    row = {k: (v if v != "" else None) for k, v in r.items()}
+                    for c in _INT_COLS:
+                        if row.get(c) is not None:
+                            row[c] = int(float(row[c]))
+                    for c in _FLOAT_COLS:
+                        if row.get(c) is not None:
+                            row[c] = float(row[c])
+                    if row.get("method") not in LABELS:
+                        raise InputError(f"{path}: unknown method {row.get('method')!r}")
+                    merged[(row["family"], row["n"], row["run"], row["method"])] = row
+        except OSError as exc:
+            raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
+        except (KeyError, ValueError) as exc:
+            raise InputError(f"{path}: not a runs.csv written by evaluate ({exc})") from None
+        try:
+            for ex in json.loads((Path(d) / "examples.json").read_text()):
+                examples[(ex["family"], ex["n"])] = ex
+        except (OSError, ValueError, KeyError):
+            pass
+    return _ordered(list(merged.values())), list(examples.values())
+
+
+def tabulate(cfg: EvalConfig, dirs: Sequence[str]) -> dict:
+    """Rebuild every output of ``cfg.out`` from the runs saved in ``dirs``."""
+    rows, examples = load_runs(dirs)
+    if not rows:
+        raise InputError(f"no runs in {', '.join(dirs)}")
+    present = {r["method"] for r in rows}
+    cfg = dataclasses.replace(cfg, methods=tuple(m for m in METHODS if m in present),
+                              runs=max(r["run"] for r in rows) + 1)
+    out = Path(cfg.out)
+    summary = write_outputs(cfg, rows, examples, out, 0.0)
+    if cfg.figures:
+        from . import plots
+        summary["figures"] = plots.write_figures(cfg, rows, examples, out)
+    return summary
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``illm-planner evaluate``; returns the exit code."""
     try:
@@ -1323,7 +1385,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"illm-planner evaluate: {exc}", file=sys.stderr)
         return 2
     try:
-        summary = evaluate(cfg)
+        summary = tabulate(cfg, args.tabulate) if getattr(args, "tabulate", None) else evaluate(cfg)
     except (InputError, PlanningError) as exc:
         print(f"illm-planner evaluate: {exc}", file=sys.stderr)
         return 1

@@ -383,3 +383,53 @@ def test_llm_source_against_a_loopback_server(tmp_path):
     details = (out / "details_lines.md").read_text()
     assert "| 50 | iLLM-A* | 2 | 0 | 0 | 0 | 1 |" in details
     assert "llm: model 'm'" in (out / "main_lines.md").read_text()
+
+
+def test_tabulate_merges_saved_runs(tmp_path):
+    a = evaluate(tmp_path, "--methods", "astar", "--no-figures", name="a")
+    b = evaluate(tmp_path, "--methods", "illm", "--no-figures", name="b")
+    out = tmp_path / "merged"
+    argv = ["--tabulate", str(a), str(b), "--out", str(out), "--quiet"]
+    assert ev.run(parse(argv)) == 0
+    rows = read_rows(out)
+    assert sorted({r["method"] for r in rows}) == ["astar", "illm", "opt"]
+    assert len(rows) == 6                      # Opt-A* of b replaced Opt-A* of a
+    by = {(r["method"], r["run"]): r for r in rows}
+    assert by[("astar", "0")]["length"] == by[("opt", "0")]["length"]
+    assert "vs A*" in (out / "speedup_lines.md").read_text()
+    assert (out / "example_lines.png").exists()
+    assert ev.run(parse(["--tabulate", str(tmp_path / "none"), "--out", str(out), "--quiet"])) == 1
+
+
+def test_planner_column_only_for_the_coarse_source(tmp_path):
+    out = evaluate(tmp_path, "--methods", "main", "--no-figures", name="coarse")
+    rows = read_rows(out)
+    planner = [r for r in rows if r["method"] == "planner"]
+    assert planner and all(r["status"] == "ok" and float(r["pct"]) >= 100 for r in planner)
+    # the planner's configuration: every coarse corner guides the search
+    assert all(r["wp_used"] == r["wp_valid"] for r in planner)
+    assert "iLLM-A* (planner)" in (out / "main_lines.md").read_text()
+    out = evaluate(tmp_path, "--methods", "main", "--source", "simulated", "--no-figures", name="sim")
+    assert {r["status"] for r in read_rows(out) if r["method"] == "planner"} == {"n/a"}
+    assert "iLLM-A* (planner)" not in (out / "main_lines.md").read_text()
+
+
+def test_partial_time_outs_are_lower_bounds(tmp_path):
+    cfg = ev.EvalConfig(sizes=(50,), runs=2, methods=("opt", "llm_py", "illm"))
+    base = {"family": "lines", "n": 50, "error": None, "expansions": 1}
+    rows = []
+    for run in (0, 1):
+        rows.append({**base, "run": run, "method": "opt", "status": "ok", "pct": 100.0, "time_s": 0.01,
+                     "mem_bytes": 1000})
+        rows.append({**base, "run": run, "method": "illm", "status": "ok", "pct": 101.0, "time_s": 0.001,
+                     "mem_bytes": 1000})
+    rows.append({**base, "run": 0, "method": "llm_py", "status": "ok", "pct": 103.0, "time_s": 1.0,
+                 "mem_bytes": 500})
+    rows.append({**base, "run": 1, "method": "llm_py", "status": "timeout", "limit_s": 60.0})
+    ev.write_outputs(cfg, rows, [], tmp_path, 0.0)
+    line = next(l for l in (tmp_path / "main_lines.md").read_text().splitlines() if l.startswith("| 50 |"))
+    cells = [c.strip() for c in line.split("|")[1:-1]]
+    assert ">= 30.50" in cells                      # (1 + 60) / 2
+    assert "103.00 (1 t/o)" in cells
+    speed = (tmp_path / "speedup_lines.md").read_text()
+    assert ">= 30,500x" in speed
