@@ -22,7 +22,7 @@ illm_planner:
     select_count: 2  # waypoints kept by the selection (1..64)
     selection_seed: 0  # seed of the random selection
     snap_radius: 3  # cells an occupied waypoint may be moved to a free cell
-    coarse_extent: 1024  # longest side of the coarse planner's pooled grid (8..4096)
+    coarse_extent: 2048  # longest side of the coarse planner's pooled grid (8..4096)
     # -- LLM (OpenAI-compatible chat completions)
     llm_base_url: ""  # OpenAI-compatible base URL (http:// or https://), empty = no LLM
     llm_model: ""  # LLM model name

@@ -50,7 +50,7 @@ class PlannerConfig:
     select_count: int = 2
     selection_seed: int = 0
     snap_radius: int = 3
-    coarse_extent: int = 1024
+    coarse_extent: int = 2048
     # LLM
     llm_base_url: str = ""
     llm_model: str = ""

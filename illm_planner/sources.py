@@ -33,7 +33,7 @@ from .waypoints import WaypointReport, clean_waypoints, parse_reply
 __all__ = ["coarse_waypoints", "coarse_factor", "pooled_blocked", "LLMSource", "LLMWaypoints"]
 
 
-def coarse_factor(grid: Grid, extent: int = 1024) -> int:
+def coarse_factor(grid: Grid, extent: int = 2048) -> int:
     """Pooling factor for the coarse source: at least 2, and the coarse map at most ``extent`` cells wide."""
     return max(2, -(-max(grid.width, grid.height) // int(extent)))
 
