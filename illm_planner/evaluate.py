@@ -30,15 +30,17 @@ Measurement rules (the same for every method):
 * memory: peak of :mod:`tracemalloc` over a *second*, traced run of the
   same search (tracing slows plain Python down, so times come from the
   untraced run). numpy arrays are traced; the compiled search allocates
-  nothing else but its returned path;
+  nothing else but its returned path. (Its arrays are dense, one entry per
+  map cell, so its memory hardly depends on how much it explores.)
 * path length: % of the Opt-A* length on the same problem, lengths counted
   exactly as ``a + b * sqrt(2)`` so equal-cost paths compare equal;
 * every path is checked (connected, collision-free, no corner cutting);
   a broken one counts as a failure.
 
-A cell reads ``---`` when a run of that size hit the method's time limit
-(as in the paper); a method that hit it is not run again on larger sizes of
-the same family.
+A time cell reads ``---`` when no run of that size finished within the
+method's time limit (the paper's ``---``), ``>= t`` when some did not (those
+count as the limit); once ``--give-up`` of a plain-Python method's runs at
+one size hit the limit, it is not run on larger sizes of the family.
 """
 
 from __future__ import annotations
@@ -1079,9 +1081,11 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
              f"Search time: mean seconds of search (waypoint generation excluded). "
              f"Memory: mean tracemalloc peak (MB = 10^6 bytes) of a separate traced run, the same "
              f"accounting for every method (numpy arrays included). Path length: % of the Opt-A* "
-             f"length. \"---\": a run hit the time limit (A* {cfg.astar_timeout:g} s, "
-             f"LLM-A* (py) / w/o Opt-A* {cfg.py_timeout:g} s; the paper used 10 min), after which "
-             f"the method is not run on larger sizes.{py_note} LLM-A* = compiled search, all "
+             f"length. Time limits: A* {cfg.astar_timeout:g} s, LLM-A* (py) / w/o Opt-A* "
+             f"{cfg.py_timeout:g} s per run (the paper: 10 min); \"---\": no run of the size "
+             f"finished in time; \">= t\": some did not, counted as the limit (their other cells "
+             f"say how many, \"t/o\"); once {cfg.give_up:g} of a method's runs at a size hit the "
+             f"limit it is not run on larger sizes.{py_note} LLM-A* = compiled search, all "
              f"waypoints, whole OPEN re-scored on each target switch; LLM-A* (py) = the same "
              f"algorithm in plain Python with LLM-A*'s data structures.")
     md = [f"# illm-planner evaluate\n\n{notes}\n"]
@@ -1301,7 +1305,8 @@ def print_summary(cfg: EvalConfig, summary: dict, out: Path, stream=None) -> Non
                 line += (f" | planner {_fmt_time(e['planner_time_s'])} s, path "
                          f"{_fmt(e['planner_pct'])} %, vs LLM-A* (py) {e['planner_vs_llm_py_text']}")
             print(line, file=stream)
-    print(f"tables and figures in {out} ({_clock(summary['wall_s'])} wall time)", file=stream)
+    took = f"{_clock(summary['wall_s'])} wall time" if summary["wall_s"] else "from saved runs"
+    print(f"tables and figures in {out} ({took})", file=stream)
 
 
 def evaluate(cfg: EvalConfig) -> dict:
