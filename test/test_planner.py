@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from llm_server import LLMServer, Reply, chat_reply, free_port
+from path_checks import assert_grid_path
 
 from illm_planner.baseline import dijkstra_reference
 from illm_planner.config import PlannerConfig
@@ -96,24 +97,11 @@ def check_result(blocked, res, start, goal=None, connectivity=8):
     """Every property a planner answer must have, whatever the source."""
     assert isinstance(res, PlanResult)
     p = res.path
-    assert isinstance(p, np.ndarray) and p.dtype == np.int32 and p.ndim == 2 and p.shape[1] == 2
     assert tuple(p[0].tolist()) == tuple(start)
     assert tuple(p[-1].tolist()) == tuple(res.goal)
     if goal is not None:
         assert tuple(res.goal) == tuple(goal)
-    h, w = blocked.shape
-    assert ((p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h)).all()
-    assert not blocked[p[:, 1], p[:, 0]].any(), "path enters a blocked cell"
-    d = np.diff(p.astype(np.int64), axis=0)
-    if connectivity == 4:
-        assert (np.abs(d).sum(axis=1) == 1).all(), "4-connected path makes a non-unit step"
-    else:
-        assert (np.abs(d).max(axis=1) == 1).all(), "path is not connected"
-        diag = (d[:, 0] != 0) & (d[:, 1] != 0)
-        a, dd = p[:-1][diag].astype(np.int64), d[diag]
-        assert not blocked[a[:, 1], a[:, 0] + dd[:, 0]].any(), "diagonal step cuts a corner"
-        assert not blocked[a[:, 1] + dd[:, 1], a[:, 0]].any(), "diagonal step cuts a corner"
-    steps = math.fsum(math.hypot(int(dx), int(dy)) for dx, dy in d)
+    steps = assert_grid_path(blocked, p, connectivity)
     assert res.length == pytest.approx(steps, rel=1e-9, abs=1e-12)
     # Whatever guided it, no path is shorter than the optimum.
     assert res.length >= optimal(blocked, start, tuple(res.goal), connectivity) - 1e-9

@@ -10,6 +10,8 @@ import math
 import numpy as np
 import pytest
 
+from path_checks import assert_grid_path
+
 from illm_planner.baseline import dijkstra_reference
 from illm_planner.errors import (GoalOccupiedError, NoPathError, OutOfBoundsError, PlanningError,
                                  SearchLimitError, StartOccupiedError)
@@ -35,24 +37,10 @@ def check_path(blocked, res, start, goal, connectivity=8):
     """Every property a returned path must have, whatever the mode."""
     p = res.path
     assert isinstance(res, SearchResult)
-    assert isinstance(p, np.ndarray) and p.dtype == np.int32 and p.ndim == 2 and p.shape[1] == 2
     assert tuple(p[0].tolist()) == tuple(start)
     assert tuple(p[-1].tolist()) == tuple(goal) == tuple(res.goal)
-    h, w = blocked.shape
-    assert ((p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h)).all()
-    assert not blocked[p[:, 1], p[:, 0]].any(), "path enters a blocked cell"
     assert len({(int(x), int(y)) for x, y in p}) == len(p), "path repeats a cell"
-    d = np.diff(p.astype(np.int64), axis=0)
-    if connectivity == 4:
-        assert (np.abs(d).sum(axis=1) == 1).all(), "4-connected path makes a non-unit step"
-    else:
-        assert (np.abs(d).max(axis=1) == 1).all(), "8-connected path is not connected"
-        diag = (d[:, 0] != 0) & (d[:, 1] != 0)
-        a, dd = p[:-1][diag].astype(np.int64), d[diag]
-        # No corner cutting: both orthogonal cells beside a diagonal step are free.
-        assert not blocked[a[:, 1], a[:, 0] + dd[:, 0]].any(), "diagonal step cuts a corner"
-        assert not blocked[a[:, 1] + dd[:, 1], a[:, 0]].any(), "diagonal step cuts a corner"
-    steps = math.fsum(math.hypot(int(dx), int(dy)) for dx, dy in d)
+    steps = assert_grid_path(blocked, p, connectivity)
     assert res.length == pytest.approx(steps, rel=1e-9, abs=1e-12)
     assert path_length(p) == pytest.approx(steps, rel=1e-9, abs=1e-12)
 
