@@ -1025,8 +1025,9 @@ def _sizes_of(agg, family) -> List[int]:
     return sorted({n for (f, n, _) in agg if f == family})
 
 
-def speedup(rows, family, n, fast="illm", slow="llm_py", limits=None) -> Tuple[Optional[float], str]:
-    """``mean(time of slow) / mean(time of fast)`` over the problems both ran.
+def speedup(rows, family, n, fast="illm", slow="llm_py", limits=None,
+            stat=np.mean) -> Tuple[Optional[float], str]:
+    """``stat(time of slow) / stat(time of fast)`` over the problems both ran (stat: mean).
 
     A run of ``slow`` that hit its time limit counts as the limit, and the
     ratio becomes a lower bound, written ``>= R``.
@@ -1048,9 +1049,9 @@ def speedup(rows, family, n, fast="illm", slow="llm_py", limits=None) -> Tuple[O
     both = [v for v in by.values() if fast in v and slow in v]
     if not both:
         return None, "n/a"
-    tf = float(np.mean([v[fast] for v in both]))
+    tf = float(stat([v[fast] for v in both]))
     bound = any(v[slow] < 0 for v in both)
-    ratio = float(np.mean([abs(v[slow]) for v in both])) / tf if tf > 0 else None
+    ratio = float(stat([abs(v[slow]) for v in both])) / tf if tf > 0 else None
     if ratio is None:
         return None, "n/a"
     return ratio, (">= " if bound else "") + _fmt_ratio(ratio)
@@ -1197,12 +1198,16 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
                 entry[f"vs_{other}"] = r
                 entry[f"vs_{other}_text"] = text
                 entry[f"vs_{other}_bound"] = text.startswith(">=")
+                entry[f"vs_{other}_median"], entry[f"vs_{other}_median_text"] = speedup(
+                    rows, fam, n, "illm", other, limits, stat=np.median)
             fsum[n] = entry
         summary["families"][fam] = fsum
         sh = ["N", "iLLM-A* time (s)", "iLLM-A* path (%)", "vs LLM-A* (py)", "vs LLM-A* (compiled)",
-              "vs A*", "vs Opt-A*", "waypoint source (ms)"]
+              "vs A*", "vs Opt-A*", "waypoint source (ms)", "vs LLM-A* (py), medians",
+              "vs A*, medians"]
         srows = [[n, _fmt_time(e["illm_time_s"]), _fmt(e["illm_pct"]), e["vs_llm_py_text"],
-                  e["vs_llm_text"], e["vs_astar_text"], e["vs_opt_text"], _fmt(e["source_ms"], 2)]
+                  e["vs_llm_text"], e["vs_astar_text"], e["vs_opt_text"], _fmt(e["source_ms"], 2),
+                  e["vs_llm_py_median_text"], e["vs_astar_median_text"]]
                  for n, e in fsum.items()]
         if planner_ran:
             sh += ["planner time (s)", "planner path (%)", "planner vs LLM-A* (py)"]
@@ -1214,7 +1219,8 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
              f"Over the problems both methods ran; '>= R': some runs of the slower method hit "
              f"its time limit and count as the limit. n/a: the slower method did not run "
              f"at this size (it hit its limit on a smaller one). Search times exclude the "
-             f"waypoint source; its mean time is the last column.\n\n"
+             f"waypoint source; its mean time is a column of its own. The 'medians' columns "
+             f"divide median times instead (less sensitive to a few slow runs).\n\n"
              + _md_table(sh, srows) + "\n")
         (out / f"speedup_{fam}.md").write_text(t)
         md.append(t)
