@@ -55,7 +55,7 @@ import os
 import sys
 import time
 import tracemalloc
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
@@ -392,7 +392,8 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
     return EvalConfig(
         families=families, sizes=sizes, runs=args.runs, methods=methods, source=args.source,
         jobs=args.jobs, out=args.out, seed=args.seed, astar_timeout=args.astar_timeout,
-        py_timeout=args.py_timeout, py_runs=args.py_runs, astar_runs=args.astar_runs, give_up=args.give_up, time_limit=args.time_limit,
+        py_timeout=args.py_timeout, py_runs=args.py_runs, astar_runs=args.astar_runs,
+        give_up=args.give_up, time_limit=args.time_limit,
         top_k=args.top_k, scen=args.scen,
         simulated=SimulatedParams(noise=args.sim_noise, p_outlier=args.sim_outlier,
                                   p_redundant=args.sim_redundant),
@@ -998,7 +999,8 @@ def _cell(a: Optional[dict], metric: str) -> str:
     else:
         s = _fmt(v)
     if a["partial"]:
-        s += f" ({a['n_timeout'] + a['n_skipped']} t/o)"
+        s += " (" + ", ".join(t for t in (f"{a['n_timeout']} t/o" if a["n_timeout"] else "",
+                                          f"{a['n_skipped']} not run" if a["n_skipped"] else "") if t) + ")"
     if a["n_fail"]:
         s += f" ({a['n_fail']} failed)"
     return s
@@ -1085,8 +1087,9 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
              f"length. Time limits: A* {cfg.astar_timeout:g} s, LLM-A* (py) / w/o Opt-A* "
              f"{cfg.py_timeout:g} s per run (the paper: 10 min); \"---\": no run of the size "
              f"finished in time; \">= t\": some did not, counted as the limit (their other cells "
-             f"say how many, \"t/o\"); once {cfg.give_up:g} of a method's runs at a size hit the "
-             f"limit it is not run on larger sizes.{py_note} LLM-A* = compiled search, all "
+             f"say how many, \"t/o\", and how many were then not run); once {cfg.give_up:g} of "
+             f"a method's runs at a size hit the limit it is not run on larger sizes.{py_note} "
+             f"LLM-A* = compiled search, all "
              f"waypoints, whole OPEN re-scored on each target switch; LLM-A* (py) = the same "
              f"algorithm in plain Python with LLM-A*'s data structures.")
     md = [f"# illm-planner evaluate\n\n{notes}\n"]
@@ -1234,8 +1237,10 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
             for n in sizes:
                 for metric in ("time", "memory", "pct"):
                     pv = paper.get(n, {}).get(metric)
-                    pcells = [("---" if pv[m] is None else f"{pv[m]:g}") if pv else "" for m in _PAPER_METHODS]
-                    ours = [_cell(agg.get((fam, n, m)), metric) for m in ("astar", "opt", "llm_py", "llm", "illm")]
+                    pcells = [("---" if pv[m] is None else f"{pv[m]:g}") if pv else ""
+                              for m in _PAPER_METHODS]
+                    ours = [_cell(agg.get((fam, n, m)), metric)
+                            for m in ("astar", "opt", "llm_py", "llm", "illm")]
                     prow.append([n, metric] + pcells + ours)
             _write_csv(out / f"paper_vs_ours_{fam}.csv", ph, prow)
             t = (f"## Paper vs ours: {fam}\n\nPaper: Python on a Xeon Silver 4216, Qwen2.5-32B "
