@@ -284,6 +284,18 @@ def _pop_min(hf, hp, n):
 
 
 @njit(cache=True, inline="always")
+def _stop_reason(n, cap, done, budget, exp, max_expansions):
+    """Why a run must return before its next pop (HEAP_FULL, PAUSED, LIMIT), or -1."""
+    if n + 9 > cap:
+        return HEAP_FULL
+    if done >= budget:
+        return PAUSED
+    if max_expansions > 0 and exp >= max_expansions:
+        return LIMIT
+    return -1
+
+
+@njit(cache=True, inline="always")
 def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw):
     """Offer ``nb`` a path through the current cell; returns the new heap size."""
     sn = state[nb]
@@ -333,16 +345,10 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
     gen = st[ST_GEN]
     wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
     done = 0
-    status = EXHAUSTED
+    status = -1
     while n > 0:
-        if n + 9 > cap:
-            status = HEAP_FULL
-            break
-        if done >= budget:
-            status = PAUSED
-            break
-        if max_expansions > 0 and exp >= max_expansions:
-            status = LIMIT
+        status = _stop_reason(n, cap, done, budget, exp, max_expansions)
+        if status >= 0:
             break
         f, p, n = _pop_min(hf, hp, n)
         cur = p & CELL_MASK
@@ -411,7 +417,7 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
     st[ST_HEAP] = n
     st[ST_EXP] = exp
     st[ST_PEAK] = max(peak, st[ST_PEAK])
-    return status
+    return EXHAUSTED if status < 0 else status
 
 
 @njit(cache=True)
@@ -652,16 +658,10 @@ def jps_run(passable, width, height, start, goal, gcost, parent32, state, hf, hp
     exp = st[ST_EXP]
     peak = st[ST_PEAK]
     done = 0
-    status = EXHAUSTED
+    status = -1
     while n > 0:
-        if n + 9 > cap:
-            status = HEAP_FULL
-            break
-        if done >= budget:
-            status = PAUSED
-            break
-        if max_expansions > 0 and exp >= max_expansions:
-            status = LIMIT
+        status = _stop_reason(n, cap, done, budget, exp, max_expansions)
+        if status >= 0:
             break
         f, p, n = _pop_min(hf, hp, n)
         cur = p & CELL_MASK
@@ -710,7 +710,7 @@ def jps_run(passable, width, height, start, goal, gcost, parent32, state, hf, hp
     st[ST_HEAP] = n
     st[ST_EXP] = exp
     st[ST_PEAK] = max(peak, st[ST_PEAK])
-    return status
+    return EXHAUSTED if status < 0 else status
 
 
 @njit(cache=True)
