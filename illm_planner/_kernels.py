@@ -1,6 +1,8 @@
 """Compiled hot loops of the search, over flat arrays only.
 
-Everything here is numba ``njit(cache=True)``; the public wrapper is
+Everything here is numba ``njit(cache=True)``, and the entry points release
+the GIL (``nogil``): they touch only arrays their caller owns, so the node's
+concurrent requests search in parallel. The public wrapper is
 :mod:`illm_planner.search`. The search is *resumable*: all of its state
 lives in arrays the caller owns, and :func:`astar_run` returns after a
 budget of expansions or when the heap must grow, so the Python side can
@@ -22,8 +24,6 @@ import numpy as np
 from numba import njit
 
 SQRT2 = math.sqrt(2.0)
-# Octile constant: cost of a diagonal minus two straight moves it replaces.
-OCT = SQRT2 - 2.0
 
 # Status codes returned by astar_run.
 FOUND = 0
@@ -41,7 +41,7 @@ ST_GEN = 3         # target generation (increments on every target switch)
 ST_PEAK = 4        # peak heap size
 ST_REACHED = 5     # waypoints reached
 ST_FOUND = 6       # cell index where the search stopped successfully, -1 otherwise
-ST_PUSHES = 7
+ST_TOUCHED = 7     # cells generated (state left 0), the start excluded
 ST_LEN = 8
 
 # Move codes 0..7: E, W, S, N, SE, SW, NE, NW (y grows "south", row order).
@@ -78,11 +78,6 @@ def _val(a, b):
 @njit(cache=True, inline="always")
 def _unpack_g(gp):
     return gp & 0xFFFFFFFF, gp >> 32
-
-
-@njit(cache=True, inline="always")
-def na_nb_val(gp):
-    return _val(gp & 0xFFFFFFFF, gp >> 32)
 
 
 # g is stored exactly, packed in an int64: straight steps in the low 32 bits,
@@ -297,16 +292,16 @@ def _stop_reason(n, cap, done, budget, exp, max_expansions):
 
 @njit(cache=True, inline="always")
 def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw):
-    """Offer ``nb`` a path through the current cell; returns the new heap size."""
+    """Offer ``nb`` a path through the current cell; returns (heap size, 1 if ``nb`` is new)."""
     sn = state[nb]
     if sn == 2:
-        return n
+        return n, 0
     ngp = gcur + (1 if mv < 4 else DIAG_STEP)
     ga, gb = _unpack_g(ngp)
     if sn == 1:
         oa, ob = _unpack_g(gcost[nb])
         if _val(ga, gb) >= _val(oa, ob):
-            return n
+            return n, 0
     gcost[nb] = ngp
     parent[nb] = mv
     state[nb] = 1
@@ -318,12 +313,13 @@ def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty
         ta, tb = _h2(nx, ny, tx, ty, conn8)
         ha += ta
         hb += tb
+    new = 1 if sn == 0 else 0
     if guided and ca >= 0:
-        return _push_n(hf, hp, n, _val(ga, gb) + hw * _val(ha, hb), _pack(nb, gen, _val(ha, hb)))
-    return _push_n(hf, hp, n, _val(ga + ha, gb + hb), _pack(nb, gen, _val(ha, hb)))
+        return _push_n(hf, hp, n, _val(ga, gb) + hw * _val(ha, hb), _pack(nb, gen, _val(ha, hb))), new
+    return _push_n(hf, hp, n, _val(ga + ha, gb + hb), _pack(nb, gen, _val(ha, hb))), new
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
               gcost, parent, state, hf, hp, st,
               budget, max_expansions, top_k, rescore_all, tail, reach, hw):
@@ -344,6 +340,7 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
     peak = st[ST_PEAK]
     gen = st[ST_GEN]
     wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
+    touched = st[ST_TOUCHED]
     done = 0
     status = -1
     while n > 0:
@@ -387,22 +384,30 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
             wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
         n0 = n
         if e:
-            n = _relax(cur + 1, 0, x + 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            n, nw = _relax(cur + 1, 0, x + 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            touched += nw
         if w:
-            n = _relax(cur - 1, 1, x - 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            n, nw = _relax(cur - 1, 1, x - 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            touched += nw
         if s:
-            n = _relax(cur + width, 2, x, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            n, nw = _relax(cur + width, 2, x, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            touched += nw
         if no:
-            n = _relax(cur - width, 3, x, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            n, nw = _relax(cur - width, 3, x, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            touched += nw
         if conn8:
             if s and e and passable[cur + width + 1] != 0:
-                n = _relax(cur + width + 1, 4, x + 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                n, nw = _relax(cur + width + 1, 4, x + 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                touched += nw
             if s and w and passable[cur + width - 1] != 0:
-                n = _relax(cur + width - 1, 5, x - 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                n, nw = _relax(cur + width - 1, 5, x - 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                touched += nw
             if no and e and passable[cur - width + 1] != 0:
-                n = _relax(cur - width + 1, 6, x + 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                n, nw = _relax(cur - width + 1, 6, x + 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                touched += nw
             if no and w and passable[cur - width - 1] != 0:
-                n = _relax(cur - width - 1, 7, x - 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                n, nw = _relax(cur - width - 1, 7, x - 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                touched += nw
         if n > peak:
             peak = n
         if guided and wp_next >= 0 and n > n0 and state[wp_next] == 1:
@@ -416,11 +421,12 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
             wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
     st[ST_HEAP] = n
     st[ST_EXP] = exp
+    st[ST_TOUCHED] = touched
     st[ST_PEAK] = max(peak, st[ST_PEAK])
     return EXHAUSTED if status < 0 else status
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def trace_path(parent, width, start, end):
     """Cells from ``start`` to ``end`` following parent move codes, as (N, 2) [x, y]."""
     n = 1
@@ -642,7 +648,7 @@ def _jps_dirs(passable, width, height, x, y, px, py, out):
     return k
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def jps_run(passable, width, height, start, goal, gcost, parent32, state, hf, hp, st,
             budget, max_expansions):
     """Plain jump point search with the heap, exact costs and limits of astar_run.
@@ -702,6 +708,8 @@ def jps_run(passable, width, height, start, goal, gcost, parent32, state, hf, hp
                     continue
             gcost[jp] = ngp
             parent32[jp] = cur
+            if sj == 0:
+                st[ST_TOUCHED] += 1
             state[jp] = 1
             ha, hb = _h2(jp % width, jp // width, gx, gy, True)
             n = _push_n(hf, hp, n, _val(ga + ha, gb + hb), _pack(jp, 0, _val(ha, hb)))
@@ -713,7 +721,7 @@ def jps_run(passable, width, height, start, goal, gcost, parent32, state, hf, hp
     return EXHAUSTED if status < 0 else status
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def trace_jump_path(parent32, width, start, end):
     """Expand a chain of jump points into every cell, as (N, 2) [x, y]."""
     # Count cells first: each hop contributes max(|dx|, |dy|) cells.
@@ -746,7 +754,7 @@ def trace_jump_path(parent32, width, start, end):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def string_pull(blocked_flat, width, path):
     """Indices of the corners of ``path`` after greedy line-of-sight shortcutting.
 
@@ -771,7 +779,7 @@ def string_pull(blocked_flat, width, path):
     return out[:k]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def stamp_disk(blocked, radius, out):
     """Mark every cell within ``radius`` of an obstacle cell that touches free space.
 

@@ -53,8 +53,7 @@ class SegmentChecker:
     def __init__(self, grid: Grid):
         self.grid = grid
         self.sat = grid.cached("summed_area_table", lambda: summed_area_table(grid.blocked))
-        self._blocked_flat = grid.cached(
-            "blocked_flat", lambda: np.ascontiguousarray(grid.blocked.ravel().astype(np.uint8)))
+        self._blocked_flat = grid.blocked_flat
         self.stage1_hits = 0
         self.stage2_calls = 0
 

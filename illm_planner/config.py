@@ -97,6 +97,13 @@ def _problems(cfg: PlannerConfig):
         if v not in options:
             yield f"{name} must be one of {', '.join(options)}, got {v!r}"
 
+    for name in ("allow_unknown", "learning"):
+        if not isinstance(getattr(cfg, name), bool):
+            # bool("false") is True: a string here would silently free unknown space.
+            yield f"{name} must be true or false, got {getattr(cfg, name)!r}"
+    for name in ("llm_model", "store_path", "llm_base_url"):
+        if not isinstance(getattr(cfg, name), str):
+            yield f"{name} must be a string, got {getattr(cfg, name)!r}"
     if not isinstance(cfg.map_topic, str) or not cfg.map_topic:
         yield f"map_topic must be a non-empty topic name, got {cfg.map_topic!r}"
     yield from int_range("occupied_threshold", 1, 100)
@@ -136,7 +143,7 @@ def validate_config(cfg: PlannerConfig) -> PlannerConfig:
     Raises
     ------
     ConfigError
-        Listing every problem found, one per line.
+        Listing every problem found, separated by "; ".
     """
     problems = list(_problems(cfg))
     if problems:
@@ -144,7 +151,7 @@ def validate_config(cfg: PlannerConfig) -> PlannerConfig:
     return cfg
 
 
-_FIELD_TYPES = {f.name: f.type for f in fields(PlannerConfig)}
+_FIELD_NAMES = frozenset(f.name for f in fields(PlannerConfig))
 _DEFAULTS = PlannerConfig()
 
 
@@ -155,7 +162,7 @@ def config_from_mapping(values: Mapping[str, Any], base: PlannerConfig | None = 
     ignored). Integers are accepted where floats are expected.
     """
     base = base or _DEFAULTS
-    unknown = sorted(set(values) - set(_FIELD_TYPES))
+    unknown = sorted(set(values) - _FIELD_NAMES)
     if unknown:
         raise ConfigError(f"unknown configuration key(s): {', '.join(unknown)}")
     coerced = {}

@@ -115,8 +115,9 @@ class Grid:
                     raise MapError("grid values must lie in -1..100 "
                                    f"(got {int(arr.min())}..{int(arr.max())})")
                 arr = arr.astype(np.int8)
-        elif arr.size and arr.min() < -1:
-            raise MapError(f"grid values must lie in -1..100 (got {int(arr.min())})")
+        elif arr.size and (arr.min() < -1 or arr.max() > 100):
+            raise MapError("grid values must lie in -1..100 "
+                           f"(got {int(arr.min())}..{int(arr.max())})")
         if not 1 <= int(occupied_threshold) <= 100:
             raise MapError(f"occupied_threshold must be in 1..100, got {occupied_threshold}")
         if int(inflation_radius) < 0:
@@ -173,7 +174,10 @@ class Grid:
 
     def check_cell(self, x: int, y: int, what: str = "cell") -> Tuple[int, int]:
         """Return ``(x, y)`` as ints or raise :class:`OutOfBoundsError` naming ``what``."""
-        xi, yi = int(x), int(y)
+        try:
+            xi, yi = int(x), int(y)
+        except (TypeError, ValueError, OverflowError):
+            raise OutOfBoundsError(f"{what} ({x}, {y}) is not an integer cell") from None
         if xi != x or yi != y:
             raise OutOfBoundsError(f"{what} ({x}, {y}) is not an integer cell")
         if not self.in_bounds(xi, yi):
@@ -188,9 +192,9 @@ class Grid:
     def describe_cell(self, x: int, y: int) -> str:
         """Why a cell is blocked, in words (for error messages)."""
         v = int(self.values[y, x])
-        if v == UNKNOWN:
-            return "unknown (allow_unknown is off)" if not self.allow_unknown else "inflated obstacle"
-        if v >= self.occupied_threshold:
+        if v == UNKNOWN and not self.allow_unknown:
+            return "unknown (allow_unknown is off)"
+        if v != UNKNOWN and v >= self.occupied_threshold:
             return f"occupied (value {v} >= threshold {self.occupied_threshold})"
         if self.blocked[y, x]:
             return f"within the inflation radius ({self.inflation_radius} cells) of an obstacle"
@@ -238,6 +242,15 @@ class Grid:
             value = build()
             self._cache[key] = value
             return value
+
+    @property
+    def blocked_flat(self) -> np.ndarray:
+        """``uint8`` 1 = blocked, flat row-major: what the line-of-sight kernels read."""
+        def build():
+            a = np.ascontiguousarray(self.blocked.ravel().astype(np.uint8))
+            a.setflags(write=False)
+            return a
+        return self.cached("blocked_flat", build)
 
     @property
     def passable_flat(self) -> np.ndarray:

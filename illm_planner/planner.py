@@ -36,11 +36,11 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from .config import WAYPOINT_SOURCES, PlannerConfig, validate_config
-from .errors import ConfigError, GoalOccupiedError, InputError, LLMError, StartOccupiedError, StoreError
+from .errors import ConfigError, InputError, LLMError, StoreError
 from .grid import Grid
 from .learning import Verdict, qualifies
 from .llm_client import LLMClient, LLMConfig
-from .search import SearchResult, free_cells_near, plan_path
+from .search import SearchResult, check_query, plan_path
 from .sources import LLMSource, coarse_factor, coarse_waypoints
 from .store import FewShotStore
 from .waypoints import select_waypoints
@@ -196,16 +196,6 @@ class IllmPlanner:
             return []
 
     # -- planning ---------------------------------------------------------------
-    def _effective_goal(self, grid: Grid, goal: Cell, tolerance: float) -> Cell:
-        if not grid.blocked[goal[1], goal[0]]:
-            return goal
-        near = free_cells_near(grid, goal, tolerance) if tolerance > 0 else np.empty((0, 2))
-        if len(near) == 0:
-            raise GoalOccupiedError(
-                f"goal {tuple(goal)} is blocked: {grid.describe_cell(*goal)}"
-                + (f", and no free cell lies within tolerance {tolerance:g} cells" if tolerance > 0 else ""))
-        return int(near[0, 0]), int(near[0, 1])
-
     def plan(self, grid: Grid, start: Cell, goal: Cell, *, tolerance: float = 0.0,
              source: Optional[str] = None) -> PlanResult:
         """Plan from ``start`` to ``goal`` (cells) on ``grid``.
@@ -230,11 +220,8 @@ class IllmPlanner:
         if isinstance(tolerance, bool) or not isinstance(tolerance, Real) or not math.isfinite(tolerance) \
                 or tolerance < 0:
             raise InputError(f"tolerance must be a finite number of cells >= 0, got {tolerance!r}")
-        start = grid.check_cell(start[0], start[1], "start")
-        goal = grid.check_cell(goal[0], goal[1], "goal")
-        if grid.blocked[start[1], start[0]]:
-            raise StartOccupiedError(f"start {start} is blocked: {grid.describe_cell(*start)}")
-        target = self._effective_goal(grid, goal, tolerance)
+        # Checked before any LLM round trip, with the search's own rules.
+        start, goal, target = check_query(grid, start, goal, tolerance)
         wanted = source or cfg.waypoint_source
         if wanted == "auto":
             # An injected client counts as a configured LLM, like a base URL.

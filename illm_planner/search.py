@@ -25,18 +25,20 @@ Examples
 from __future__ import annotations
 
 import math
+import threading
 import time
+from numbers import Real
 from dataclasses import dataclass, field
-from typing import Iterable, Optional, Sequence, Tuple
+from typing import Iterable, Optional, Tuple
 
 import numpy as np
 
 from . import _kernels as K
-from .errors import (GoalOccupiedError, NoPathError, OutOfBoundsError, SearchLimitError,
+from .errors import (GoalOccupiedError, InputError, NoPathError, OutOfBoundsError, SearchLimitError,
                      StartOccupiedError)
 from .grid import Grid
 
-__all__ = ["SearchResult", "plan_path", "path_length", "warmup", "free_cells_near"]
+__all__ = ["SearchResult", "plan_path", "check_query", "path_length", "warmup", "free_cells_near"]
 
 Cell = Tuple[int, int]
 
@@ -157,6 +159,42 @@ def free_cells_near(grid: Grid, cell: Cell, radius: float) -> np.ndarray:
     return np.stack([xs[order], ys[order]], axis=1).astype(np.int32)
 
 
+def _check_query(grid: Grid, start, goal, tolerance: float):
+    """Checked start and goal cells, the goal to aim for, and the tolerance candidates.
+
+    Raises the errors :func:`plan_path` documents for start and goal.
+    """
+    sx, sy = _check_endpoint(grid, start, "start")
+    gx, gy = _check_endpoint(grid, goal, "goal")
+    if grid.blocked[sy, sx]:
+        raise StartOccupiedError(f"start ({sx}, {sy}) is blocked: {grid.describe_cell(sx, sy)}")
+    if not grid.blocked[gy, gx]:
+        return (sx, sy), (gx, gy), (gx, gy), None
+    candidates = free_cells_near(grid, (gx, gy), tolerance) if tolerance > 0 else np.empty((0, 2))
+    if len(candidates) == 0:
+        raise GoalOccupiedError(
+            f"goal ({gx}, {gy}) is blocked: {grid.describe_cell(gx, gy)}"
+            + (f", and no free cell lies within tolerance {tolerance:g} cells" if tolerance > 0 else ""))
+    return (sx, sy), (gx, gy), (int(candidates[0, 0]), int(candidates[0, 1])), candidates
+
+
+def check_query(grid: Grid, start, goal, tolerance: float = 0.0):
+    """Validate a query the way :func:`plan_path` does, without searching.
+
+    Returns
+    -------
+    start, goal, target : (int, int)
+        The checked cells, and the cell to aim for: the goal, or when it is
+        blocked the nearest free cell within ``tolerance``.
+
+    Raises
+    ------
+    OutOfBoundsError, StartOccupiedError, GoalOccupiedError
+    """
+    s, g, target, _ = _check_query(grid, start, goal, tolerance)
+    return s, g, target
+
+
 def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] = (),
               connectivity: int = 8, tolerance: float = 0.0, top_k: int = 100,
               max_expansions: int = 0, time_limit: Optional[float] = None,
@@ -171,9 +209,9 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     start, goal : (int, int)
         ``(x, y)`` cells.
     waypoints : iterable of (int, int), optional
-        Guiding waypoints in order. Empty: plain, optimal A*. Waypoints off
-        the map or blocked raise :class:`OutOfBoundsError` / are skipped by
-        the caller beforehand (see :mod:`illm_planner.waypoints`).
+        Guiding waypoints in order. Empty: plain, optimal A*. A waypoint off
+        the map raises :class:`OutOfBoundsError`; blocked ones and the start
+        itself are skipped.
     connectivity : {8, 4}
         8: diagonal moves without corner cutting; 4: orthogonal moves only.
     tolerance : float
@@ -182,9 +220,10 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     top_k : int
         Guided mode: OPEN entries re-scored at once when the target switches.
     max_expansions : int
-        Stop with :class:`SearchLimitError` after this many expansions (0: no limit).
+        Stop with :class:`SearchLimitError` after this many expansions (0 or less: no limit).
     time_limit : float, optional
-        Seconds of search after which :class:`SearchLimitError` is raised.
+        Seconds of search after which :class:`SearchLimitError` is raised
+        (None, 0 or less: no limit).
     rescore_all : bool
         Guided mode: re-score every OPEN entry on a target switch (LLM-A*'s
         behaviour, for comparisons) instead of the delayed top-k update.
@@ -228,51 +267,42 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         ``max_expansions`` or ``time_limit`` was reached first.
     """
     if connectivity not in (4, 8):
-        raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
+        raise InputError(f"connectivity must be 4 or 8, got {connectivity!r}")
     if top_k < 1:
-        raise ValueError(f"top_k must be >= 1, got {top_k}")
+        raise InputError(f"top_k must be >= 1, got {top_k}")
     if algorithm not in ("auto", "astar", "jps"):
-        raise ValueError(f"algorithm must be auto, astar or jps, got {algorithm!r}")
-    if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and tolerance >= 0):
-        raise ValueError(f"tolerance must be a finite number of cells >= 0, got {tolerance!r}")
+        raise InputError(f"algorithm must be auto, astar or jps, got {algorithm!r}")
+    if isinstance(tolerance, bool) or not isinstance(tolerance, Real) or not math.isfinite(tolerance) \
+            or tolerance < 0:
+        raise InputError(f"tolerance must be a finite number of cells >= 0, got {tolerance!r}")
+    tolerance = float(tolerance)
     if int(reach) != reach or reach < 0:
-        raise ValueError(f"reach must be an integer >= 0, got {reach!r}")
-    if not (math.isfinite(weight) and weight >= 1.0):
-        raise ValueError(f"weight must be a finite number >= 1, got {weight!r}")
+        raise InputError(f"reach must be an integer >= 0, got {reach!r}")
+    if isinstance(weight, bool) or not isinstance(weight, Real) or not (math.isfinite(weight) and weight >= 1.0):
+        raise InputError(f"weight must be a finite number >= 1, got {weight!r}")
     if guidance not in ("paper", "chain"):
-        raise ValueError(f"guidance must be paper or chain, got {guidance!r}")
+        raise InputError(f"guidance must be paper or chain, got {guidance!r}")
     if algorithm == "jps" and connectivity != 8:
-        raise ValueError("jump point search needs connectivity 8")
-    sx, sy = _check_endpoint(grid, start, "start")
-    gx, gy = _check_endpoint(grid, goal, "goal")
-    if grid.blocked[sy, sx]:
-        raise StartOccupiedError(f"start ({sx}, {sy}) is blocked: {grid.describe_cell(sx, sy)}")
+        raise InputError("jump point search needs connectivity 8")
+    (sx, sy), (gx, gy), goal_cell, candidates = _check_query(grid, start, goal, tolerance)
     wps = []
     for i, wp in enumerate(waypoints):
         wx, wy = _check_endpoint(grid, wp, f"waypoint {i}")
         if not grid.blocked[wy, wx] and (wx, wy) != (sx, sy):
             wps.append(wy * grid.width + wx)
+    if len(wps) >= K.GEN_MASK:
+        # Target generations are 12 bits in a heap entry; more switches would
+        # make stale entries look current.
+        raise InputError(f"at most {K.GEN_MASK - 1} waypoints, got {len(wps)}")
     if algorithm == "jps" and wps:
         # A jump only stops on the target current when it runs, so later
         # targets in already scanned space would be missed.
-        raise ValueError("jump point search plans without waypoints; use algorithm='astar'")
-    goal_cell = (gx, gy)
-    candidates = None
-    if grid.blocked[gy, gx]:
-        candidates = free_cells_near(grid, goal_cell, tolerance) if tolerance > 0 else np.empty((0, 2))
-        if len(candidates) == 0:
-            raise GoalOccupiedError(
-                f"goal ({gx}, {gy}) is blocked: {grid.describe_cell(gx, gy)}"
-                + (f", and no free cell lies within tolerance {tolerance:g} cells" if tolerance > 0 else ""))
-        goal_cell = (int(candidates[0, 0]), int(candidates[0, 1]))
+        raise InputError("jump point search plans without waypoints; use algorithm='astar'")
     warmup()
     t0 = time.perf_counter()
-    try:
-        return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
-                    time_limit, rescore_all, tolerance, (gx, gy), candidates, t0, algorithm, guidance,
-                    int(reach), float(weight))
-    except NoPathError:
-        raise
+    return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
+                time_limit, rescore_all, tolerance, (gx, gy), candidates, t0, algorithm, guidance,
+                int(reach), float(weight))
 
 
 def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
@@ -293,11 +323,11 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     s.gcost[start_i] = 0
     s.state[start_i] = 1
     s.parent[start_i] = 0
-    h0 = K._h(start[0], start[1], goal_cell[0], goal_cell[1], conn8)
+    h_wp = K._h(start[0], start[1], wps[0] % w, wps[0] // w, conn8) if guided else 0.0
     if guided and guidance == "chain":
-        h0 = weight * float(K._val(tail[0, 0], tail[0, 1]))
-    if guided:
-        h0 += K._h(start[0], start[1], wps[0] % w, wps[0] // w, conn8)
+        h0 = weight * (float(K._val(tail[0, 0], tail[0, 1])) + h_wp)
+    else:
+        h0 = K._h(start[0], start[1], goal_cell[0], goal_cell[1], conn8) + h_wp
     s.push_start(start_i, h0)
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
@@ -360,7 +390,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                         expansions=int(s.st[K.ST_EXP]), peak_open=int(s.st[K.ST_PEAK]),
                         search_time=elapsed, memory_bytes=int(max(s.peak_bytes, s._bytes())),
                         waypoints_reached=int(min(s.st[K.ST_REACHED], len(wps))),
-                        nodes_touched=int(np.count_nonzero(s.state)))
+                        nodes_touched=int(s.st[K.ST_TOUCHED]) + 1)
 
 
 _NO_TAIL = np.array([[-1, 0]], dtype=np.int64)
@@ -379,14 +409,25 @@ def _chain_tail(wps, goal_i, width, conn8):
 
 
 _WARM = False
+_WARM_LOCK = threading.Lock()
 
 
 def warmup() -> None:
-    """Compile (or load from the on-disk cache) every kernel once, on a tiny map."""
+    """Compile (or load from the on-disk cache) every kernel once, on a tiny map.
+
+    Thread-safe: a second caller waits for the first instead of timing a
+    compile as part of its own search.
+    """
     global _WARM
     if _WARM:
         return
-    _WARM = True
+    with _WARM_LOCK:
+        if not _WARM:
+            _warm_kernels()
+            _WARM = True
+
+
+def _warm_kernels() -> None:
     g = Grid(np.zeros((4, 4), dtype=np.int8))
     passable = g.passable_flat
     wp = np.array([5], dtype=np.int64)
@@ -410,10 +451,10 @@ def warmup() -> None:
                                     0, 1.0)
     K.trace_path(np.zeros(16, dtype=np.int8), 4, 0, 0)
     K.trace_jump_path(np.zeros(16, dtype=np.int32), 4, 0, 0)
-    K.string_pull(np.zeros(16, dtype=np.uint8), 4, np.zeros((2, 2), dtype=np.int64))
+    K.string_pull(g.blocked_flat, 4, np.zeros((2, 2), dtype=np.int64))  # read-only, as in use
     K.path_cost(np.zeros((2, 2), dtype=np.int64))
     # _run calls these two from Python for the start's f; without this their
     # first dispatch (a cache load) lands inside the first query's search time.
     K._h(0, 0, 1, 1, True)
     K._val(np.int64(0), np.int64(0))
-    K.supercover_free(np.zeros(16, dtype=np.uint8), 4, 0, 0, 3, 3)
+    K.supercover_free(g.blocked_flat, 4, 0, 0, 3, 3)

@@ -14,8 +14,6 @@
 
 from __future__ import annotations
 
-import math
-import time
 from dataclasses import dataclass, field
 from typing import List, Optional, Sequence, Tuple
 
@@ -23,7 +21,7 @@ import numpy as np
 
 from . import _kernels as K
 from .barriers import prompt_view
-from .errors import LLMError, NoPathError, OutOfBoundsError, PlanningError
+from .errors import LLMError, NoPathError, OutOfBoundsError
 from .grid import Grid
 from .llm_client import LLMClient
 from .prompt import build_messages
@@ -101,8 +99,7 @@ def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2) ->
         if f == 1:
             return []
         f //= 2
-    blocked_flat = cg.cached("blocked_flat", lambda: np.ascontiguousarray(cg.blocked.ravel().astype(np.uint8)))
-    corners = K.string_pull(blocked_flat, cg.width, coarse.astype(np.int64))
+    corners = K.string_pull(cg.blocked_flat, cg.width, coarse.astype(np.int64))
     out: List[Cell] = []
     for i in corners[1:-1]:
         cx, cy = int(coarse[i, 0]), int(coarse[i, 1])

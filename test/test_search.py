@@ -897,3 +897,18 @@ def test_jump_point_search_refuses_waypoints():
     g = Grid.from_blocked(np.zeros((6, 6), bool))
     with pytest.raises(ValueError, match="jump point search plans without waypoints"):
         plan_path(g, (0, 0), (5, 5), waypoints=[(2, 3)], algorithm="jps")
+
+
+@pytest.mark.parametrize("alg", ["astar", "jps"])
+def test_nodes_touched_counts_generated_cells(alg):
+    # A corridor: every cell is generated once, the start included.
+    g = Grid.from_blocked(np.zeros((1, 10), bool))
+    res = plan_path(g, (0, 0), (9, 0), algorithm=alg)
+    if alg == "astar":
+        assert res.nodes_touched == 10 and res.expansions == 10
+    else:
+        assert res.nodes_touched == 2  # start and the goal, one jump apart
+    big = Grid.from_blocked(random_lines(120, 4))
+    r = plan_path(big, (1, 1), (118, 118), algorithm=alg) if not big.blocked[1, 1] and not big.blocked[118, 118] else None
+    if r is not None:
+        assert r.expansions <= r.nodes_touched <= 120 * 120
