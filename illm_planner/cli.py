@@ -9,7 +9,7 @@ bench-guided  guided (coarse waypoints) vs plain search, and prompt building cos
 evaluate      the paper's tables and figures, reproduced and extended
 demo          the main job: the ROS 2 node answering a real plan request
 
-Exit codes: 0 ok, 2 bad input, 3 no path.
+Exit codes: 0 ok, 2 bad input, 3 no path, 4 the few-shot store could not be written.
 """
 
 from __future__ import annotations
@@ -23,12 +23,12 @@ import sys
 import time
 from typing import List, Optional
 
-from .errors import InputError, NoPathError, PlanningError, SearchLimitError, StartOccupiedError, \
-    GoalOccupiedError
+from .errors import (GoalOccupiedError, InputError, NoPathError, PlanningError, SearchLimitError,
+                     StartOccupiedError, StoreError)
 
 __all__ = ["main", "build_parser"]
 
-EXIT_OK, EXIT_INPUT, EXIT_NO_PATH = 0, 2, 3
+EXIT_OK, EXIT_INPUT, EXIT_NO_PATH, EXIT_STORE = 0, 2, 3, 4
 
 # Subcommands owned by other modules: name -> (module, help).
 _DELEGATED = {
@@ -260,7 +260,10 @@ def _add_bench_guided(sub):
 
 def _run_bench_guided(args) -> int:
     from .bench_guided import run_bench_guided
-    sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
+    try:
+        sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
+    except ValueError:
+        raise InputError(f"--sizes must be comma-separated integers, got {args.sizes!r}") from None
     return run_bench_guided(sizes, args.seeds, args.family)
 
 
@@ -299,6 +302,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     except InputError as exc:
         print(f"illm-planner {args.command}: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except StoreError as exc:
+        # Not "no path": the plan may be fine, the store could not be written.
+        print(f"illm-planner {args.command}: few-shot store: {exc}", file=sys.stderr)
+        return EXIT_STORE
     except PlanningError as exc:
         print(f"illm-planner {args.command}: {exc}", file=sys.stderr)
         return EXIT_NO_PATH

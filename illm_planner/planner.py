@@ -57,6 +57,7 @@ Cell = Tuple[int, int]
 # families (illm-planner bench-guided), 1.1 cuts expansions about 4x against
 # 1.0 for a few tenths of a percent of path length.
 COARSE_WEIGHT = 1.1
+MAX_COARSE_WAYPOINTS = 4000
 
 NODE_BYTES = 10
 OPEN_ENTRY_BYTES = 16
@@ -261,7 +262,10 @@ class IllmPlanner:
         elif wanted == "coarse":
             factor = coarse_factor(grid, cfg.coarse_extent)
             valid = raw = coarse_waypoints(grid, start, target, factor=factor)
-            selected = list(valid)
+            # A heap entry holds 12 bits of target generation; a sketch of a
+            # huge maze can have more corners, so keep an even subset.
+            step = -(-len(valid) // MAX_COARSE_WAYPOINTS) if valid else 1
+            selected = list(valid[step - 1::step]) if step > 1 else list(valid)
             guide = dict(guidance="chain", reach=factor, weight=COARSE_WEIGHT)
         else:
             selected = []

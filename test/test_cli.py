@@ -426,3 +426,19 @@ def test_bench_guided_prints_its_table(capsys):
     prow = lines[prompt + 2].split()
     assert prow[0] == "60" and len(prow) == 5 and int(prow[4]) <= int(prow[3])
     assert lines[-1].startswith("targets:")
+
+
+def test_store_that_cannot_be_written_exits_4_not_no_path(tmp_path, capsys):
+    from illm_planner.cli import main
+    store_dir = tmp_path / "a_directory"
+    store_dir.mkdir()
+    code = main(["train", "--teacher", "coarse", "--maps", "1", "--size", "60", "--theta-length", "1",
+                 "--theta-time", "1", "--theta-memory", "1", "--store", str(store_dir)])
+    assert code == 4
+    assert "few-shot store" in capsys.readouterr().err
+
+
+def test_bench_guided_refuses_bad_sizes(capsys):
+    from illm_planner.cli import main
+    assert main(["bench-guided", "--sizes", "abc"]) == 2
+    assert "--sizes must be comma-separated integers" in capsys.readouterr().err
