@@ -42,7 +42,10 @@ ST_PEAK = 4        # peak heap size
 ST_REACHED = 5     # waypoints reached
 ST_FOUND = 6       # cell index where the search stopped successfully, -1 otherwise
 ST_TOUCHED = 7     # cells generated (state left 0), the start excluded
-ST_LEN = 8
+ST_LAST = 8        # radix heap: last popped key
+ST_FREE = 9        # radix heap: head of the free list of pool slots
+ST_USED = 10       # radix heap: pool slots ever used
+ST_LEN = 11
 
 # Move codes 0..7: E, W, S, N, SE, SW, NE, NW (y grows "south", row order).
 DX = np.array([1, -1, 0, 0, 1, -1, 1, -1], dtype=np.int64)
@@ -803,3 +806,183 @@ def stamp_disk(blocked, radius, out):
                         xx = x + dx
                         if 0 <= xx < w and dx * dx + dy * dy <= r2:
                             out[yy, xx] = True
+
+
+# -- Plain mode: A* over a radix heap ------------------------------------------
+# With a consistent heuristic the popped f never decreases, so OPEN can be a
+# monotone radix heap (Ahuja et al.) over integer keys floor(f * 2**32):
+# a push is O(1) and a pop moves each entry down at most 64 buckets in its
+# life, instead of a log-depth sift on every operation. Distinct costs
+# a + b*sqrt2 on a grid differ by far more than 2**-32, so the order is
+# that of the exact costs; equal costs share a key and pop last-in first-out,
+# which is the same deepest-first tie-breaking as the heap.
+
+KEY_SCALE = float(2 ** 32)
+NBUCKETS = 66
+
+
+@njit(cache=True, inline="always")
+def _bitlen(x):
+    n = 0
+    if x >= (1 << 32):
+        x >>= 32
+        n += 32
+    if x >= (1 << 16):
+        x >>= 16
+        n += 16
+    if x >= (1 << 8):
+        x >>= 8
+        n += 8
+    if x >= (1 << 4):
+        x >>= 4
+        n += 4
+    if x >= (1 << 2):
+        x >>= 2
+        n += 2
+    if x >= (1 << 1):
+        x >>= 1
+        n += 1
+    return n + x
+
+
+@njit(cache=True, inline="always")
+def _radix_key(f, last):
+    k = np.int64(f * KEY_SCALE)
+    # Float rounding may put an equal-valued child one unit below the
+    # minimum; the radix heap needs keys >= the last popped one.
+    return k if k > last else last
+
+
+@njit(cache=True, nogil=True)
+def astar_radix_run(passable, width, height, goal, conn8, gcost, parent, state,
+                    rk, rc, rn, heads, st, budget, max_expansions):
+    """Plain A* (no waypoints) over a radix heap; same contract as astar_run.
+
+    ``rk``/``rc``/``rn`` are the entry pool (key, cell, next in bucket list),
+    ``heads`` the 66 bucket heads. ``st`` holds the scalars, including the
+    last popped key, the pool's free list and its high-water mark.
+    """
+    cap = rk.shape[0]
+    gx = goal % width
+    gy = goal // width
+    size = st[ST_HEAP]
+    exp = st[ST_EXP]
+    peak = st[ST_PEAK]
+    touched = st[ST_TOUCHED]
+    last = st[ST_LAST]
+    free = st[ST_FREE]
+    used = st[ST_USED]
+    done = 0
+    status = -1
+    while size > 0:
+        if free < 0 and used + 8 > cap:
+            status = HEAP_FULL
+            break
+        if done >= budget:
+            status = PAUSED
+            break
+        if max_expansions > 0 and exp >= max_expansions:
+            status = LIMIT
+            break
+        if heads[0] < 0:
+            b = 1
+            while heads[b] < 0:
+                b += 1
+            e = heads[b]
+            mn = rk[e]
+            while e >= 0:
+                if rk[e] < mn:
+                    mn = rk[e]
+                e = rn[e]
+            last = mn
+            e = heads[b]
+            heads[b] = -1
+            while e >= 0:
+                nxt = rn[e]
+                x = rk[e] ^ last
+                bb = 0 if x == 0 else _bitlen(x)
+                rn[e] = heads[bb]
+                heads[bb] = e
+                e = nxt
+        e = heads[0]
+        heads[0] = rn[e]
+        size -= 1
+        cur = rc[e]
+        rn[e] = free
+        free = e
+        if state[cur] == 2:
+            continue
+        state[cur] = 2
+        exp += 1
+        done += 1
+        if cur == goal:
+            st[ST_FOUND] = cur
+            status = FOUND
+            break
+        gcur = gcost[cur]
+        x0 = cur % width
+        y0 = cur // width
+        eok = x0 + 1 < width and passable[cur + 1] != 0
+        wok = x0 > 0 and passable[cur - 1] != 0
+        sok = y0 + 1 < height and passable[cur + width] != 0
+        nok = y0 > 0 and passable[cur - width] != 0
+        nmoves = 8 if conn8 else 4
+        for mv in range(nmoves):
+            if mv == 0:
+                ok = eok
+            elif mv == 1:
+                ok = wok
+            elif mv == 2:
+                ok = sok
+            elif mv == 3:
+                ok = nok
+            elif mv == 4:
+                ok = sok and eok and passable[cur + width + 1] != 0
+            elif mv == 5:
+                ok = sok and wok and passable[cur + width - 1] != 0
+            elif mv == 6:
+                ok = nok and eok and passable[cur - width + 1] != 0
+            else:
+                ok = nok and wok and passable[cur - width - 1] != 0
+            if not ok:
+                continue
+            nb = cur + DX[mv] + DY[mv] * width
+            sn = state[nb]
+            if sn == 2:
+                continue
+            ngp = gcur + (1 if mv < 4 else DIAG_STEP)
+            ga, gb = _unpack_g(ngp)
+            if sn == 1:
+                oa, ob = _unpack_g(gcost[nb])
+                if _val(ga, gb) >= _val(oa, ob):
+                    continue
+            else:
+                touched += 1
+            gcost[nb] = ngp
+            parent[nb] = mv
+            state[nb] = 1
+            ha, hb = _h2(x0 + DX[mv], y0 + DY[mv], gx, gy, conn8)
+            key = _radix_key(_val(ga + ha, gb + hb), last)
+            if free >= 0:
+                slot = free
+                free = rn[slot]
+            else:
+                slot = used
+                used += 1
+            rk[slot] = key
+            rc[slot] = nb
+            x = key ^ last
+            bb = 0 if x == 0 else _bitlen(x)
+            rn[slot] = heads[bb]
+            heads[bb] = slot
+            size += 1
+        if size > peak:
+            peak = size
+    st[ST_HEAP] = size
+    st[ST_EXP] = exp
+    st[ST_PEAK] = peak
+    st[ST_TOUCHED] = touched
+    st[ST_LAST] = last
+    st[ST_FREE] = free
+    st[ST_USED] = used
+    return EXHAUSTED if status < 0 else status

@@ -98,40 +98,57 @@ def path_length(path) -> float:
 class _Search:
     """One search's arrays; dense per-cell storage indexed by cell (O(1) CLOSED)."""
 
-    def __init__(self, grid: Grid, jps: bool = False):
+    def __init__(self, grid: Grid, jps: bool = False, radix: bool = False):
         cells = grid.width * grid.height
         self.state = np.zeros(cells, dtype=np.uint8)   # calloc: pages appear as touched
         self.gcost = np.empty(cells, dtype=np.int64)  # exact packed g, valid where state != 0
         # A* stores a move code; a jump spans many cells, so JPS stores the parent cell.
         self.parent = np.empty(cells, dtype=np.int32 if jps else np.int8)
+        self.radix = radix
         cap = max(1024, min(cells + 16, 1 << 16))
-        self._alloc_heap(cap)
+        # OPEN is either the 4-ary heap (f, packed key) or the radix heap's
+        # entry pool (key, cell, next) with its bucket heads.
+        self.queue = self._alloc(cap)
+        self.heads = np.full(K.NBUCKETS, -1, dtype=np.int64)
         self.st = np.zeros(K.ST_LEN, dtype=np.int64)
         self.st[K.ST_FOUND] = -1
         self.peak_bytes = self._bytes()
 
-    def _alloc_heap(self, cap):
-        self.hf = np.empty(cap, dtype=np.float64)
-        self.hp = np.empty(cap, dtype=np.int64)
+    def _alloc(self, cap):
+        if self.radix:
+            return (np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int32),
+                    np.empty(cap, dtype=np.int32))
+        return np.empty(cap, dtype=np.float64), np.empty(cap, dtype=np.int64)
 
     def grow(self):
-        n = int(self.st[K.ST_HEAP])
-        old = (self.hf, self.hp)
-        self._alloc_heap(2 * len(self.hf))
-        self.hf[:n] = old[0][:n]
-        self.hp[:n] = old[1][:n]
+        n = int(self.st[K.ST_USED] if self.radix else self.st[K.ST_HEAP])
+        old = self.queue
+        self.queue = self._alloc(2 * len(old[0]))
+        for new, o in zip(self.queue, old):
+            new[:n] = o[:n]
         # Both generations exist during the copy.
-        self.peak_bytes = max(self.peak_bytes, self._bytes() + old[0].nbytes + old[1].nbytes)
+        self.peak_bytes = max(self.peak_bytes, self._bytes() + sum(o.nbytes for o in old))
 
     def push_start(self, cell, h):
-        self.hf[0] = h
-        self.hp[0] = K._pack(cell, 0, h)
+        if self.radix:
+            rk, rc, rn = self.queue
+            rk[0] = int(h * K.KEY_SCALE)
+            rc[0] = cell
+            rn[0] = -1
+            self.heads[0] = 0
+            self.st[K.ST_LAST] = rk[0]
+            self.st[K.ST_FREE] = -1
+            self.st[K.ST_USED] = 1
+        else:
+            hf, hp = self.queue
+            hf[0] = h
+            hp[0] = K._pack(cell, 0, h)
         self.st[K.ST_HEAP] = 1
         self.st[K.ST_PEAK] = 1
 
     def _bytes(self):
-        return (self.state.nbytes + self.gcost.nbytes + self.parent.nbytes + self.hf.nbytes
-                + self.hp.nbytes)
+        return (self.state.nbytes + self.gcost.nbytes + self.parent.nbytes
+                + sum(a.nbytes for a in self.queue) + self.heads.nbytes)
 
 
 def _check_endpoint(grid: Grid, cell, what: str) -> Cell:
@@ -313,7 +330,9 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     if algorithm == "auto":
         algorithm = "astar"
     jps = algorithm == "jps"
-    s = _Search(grid, jps)
+    # Plain A* has monotone f: the radix heap serves it (its keys need f < 2**30).
+    radix = not jps and not wps and 3 * (grid.width + grid.height) * max(grid.width, grid.height) < 2 ** 30
+    s = _Search(grid, jps, radix)
     start_i = start[1] * w + start[0]
     goal_i = goal_cell[1] * w + goal_cell[0]
     wp_arr = np.asarray(wps, dtype=np.int64) if wps else np.zeros(1, dtype=np.int64)
@@ -331,12 +350,15 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     s.push_start(start_i, h0)
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
-        if jps:
+        if radix:
+            status = K.astar_radix_run(passable, w, grid.height, goal_i, conn8, s.gcost, s.parent,
+                                       s.state, *s.queue, s.heads, s.st, _BUDGET, max_expansions)
+        elif jps:
             status = K.jps_run(passable, w, grid.height, start_i, goal_i, s.gcost, s.parent, s.state,
-                               s.hf, s.hp, s.st, _BUDGET, max_expansions)
+                               *s.queue, s.st, _BUDGET, max_expansions)
         else:
             status = K.astar_run(passable, w, grid.height, goal_i, wp_arr, len(wps), conn8, guided,
-                                 s.gcost, s.parent, s.state, s.hf, s.hp, s.st,
+                                 s.gcost, s.parent, s.state, *s.queue, s.st,
                                  _BUDGET, max_expansions, top_k, rescore_all, tail, reach, weight)
         if status == K.FOUND:
             break
@@ -436,15 +458,22 @@ def _warm_kernels() -> None:
         for guided in (False, True):
             for rescore in (False, True):
                 for jps in ((False, True) if conn == 8 else (False,)):
+                    if not guided and not rescore and not jps:
+                        s = _Search(g, radix=True)
+                        s.gcost[0] = 0
+                        s.state[0] = 1
+                        s.push_start(0, 0.0)
+                        K.astar_radix_run(passable, 4, 4, 15, conn == 8, s.gcost, s.parent, s.state,
+                                          *s.queue, s.heads, s.st, 1 << 20, 0)
                     s = _Search(g, jps)
                     s.gcost[0] = 0
                     s.state[0] = 1
                     s.push_start(0, 0.0)
-                    args = (s.gcost, s.parent, s.state, s.hf, s.hp, s.st, 1 << 20, 0, 1, rescore,
+                    args = (s.gcost, s.parent, s.state, *s.queue, s.st, 1 << 20, 0, 1, rescore,
                             tail if guided else _NO_TAIL)
                     if jps:
                         if not guided and not rescore:
-                            K.jps_run(passable, 4, 4, 0, 15, s.gcost, s.parent, s.state, s.hf, s.hp,
+                            K.jps_run(passable, 4, 4, 0, 15, s.gcost, s.parent, s.state, *s.queue,
                                       s.st, 1 << 20, 0)
                     else:
                         K.astar_run(passable, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided, *args,

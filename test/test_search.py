@@ -606,14 +606,15 @@ def test_search_result_fields():
 @pytest.mark.parametrize("alg", ["astar", "jps"])
 def test_heap_growth_keeps_the_search_exact(monkeypatch, alg):
     # White-box: start OPEN at 16 entries so the kernel must hand back
-    # HEAP_FULL and resume in a reallocated heap many times over.
+    # HEAP_FULL and resume in a reallocated queue many times over (the radix
+    # pool for plain astar, the 4-ary heap for guided search and JPS).
     import illm_planner.search as search_mod
-    original = search_mod._Search._alloc_heap
+    original = search_mod._Search._alloc
 
     def tiny_first(self, cap):
-        original(self, cap if hasattr(self, "hf") else 16)
+        return original(self, cap if hasattr(self, "queue") else 16)
 
-    monkeypatch.setattr(search_mod._Search, "_alloc_heap", tiny_first)
+    monkeypatch.setattr(search_mod._Search, "_alloc", tiny_first)
     rng = np.random.default_rng(21)
     b = random_cells(rng, 40, 40, 0.2)
     b[0, 0] = False
@@ -626,7 +627,8 @@ def test_heap_growth_keeps_the_search_exact(monkeypatch, alg):
     assert res.peak_open > 16
     check_path(b, res, (0, 0), goal)
     assert_optimal(res.length, dist[gy, gx])
-    guided = plan_path(Grid.from_blocked(b), (0, 0), goal, waypoints=[(30, 5), (5, 30)], algorithm=alg)
+    guided = plan_path(Grid.from_blocked(b), (0, 0), goal, waypoints=[(30, 5), (5, 30)])
+    assert guided.peak_open > 16
     check_path(b, guided, (0, 0), goal)
 
 
