@@ -282,9 +282,12 @@ def _pop_min(hf, hp, n):
 
 
 @njit(cache=True, inline="always")
-def _stop_reason(n, cap, done, budget, exp, max_expansions):
-    """Why a run must return before its next pop (HEAP_FULL, PAUSED, LIMIT), or -1."""
-    if n + 9 > cap:
+def _stop_reason(full, done, budget, exp, max_expansions):
+    """Why a run must return before its next pop (HEAP_FULL, PAUSED, LIMIT), or -1.
+
+    ``full``: the queue has no room for the eight pushes one expansion may make.
+    """
+    if full:
         return HEAP_FULL
     if done >= budget:
         return PAUSED
@@ -347,7 +350,7 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
     done = 0
     status = -1
     while n > 0:
-        status = _stop_reason(n, cap, done, budget, exp, max_expansions)
+        status = _stop_reason(n + 9 > cap, done, budget, exp, max_expansions)
         if status >= 0:
             break
         f, p, n = _pop_min(hf, hp, n)
@@ -669,7 +672,7 @@ def jps_run(passable, width, height, start, goal, gcost, parent32, state, hf, hp
     done = 0
     status = -1
     while n > 0:
-        status = _stop_reason(n, cap, done, budget, exp, max_expansions)
+        status = _stop_reason(n + 9 > cap, done, budget, exp, max_expansions)
         if status >= 0:
             break
         f, p, n = _pop_min(hf, hp, n)
@@ -875,14 +878,8 @@ def astar_radix_run(passable, width, height, goal, conn8, gcost, parent, state,
     done = 0
     status = -1
     while size > 0:
-        if free < 0 and used + 8 > cap:
-            status = HEAP_FULL
-            break
-        if done >= budget:
-            status = PAUSED
-            break
-        if max_expansions > 0 and exp >= max_expansions:
-            status = LIMIT
+        status = _stop_reason(free < 0 and used + 8 > cap, done, budget, exp, max_expansions)
+        if status >= 0:
             break
         if heads[0] < 0:
             b = 1
