@@ -58,6 +58,13 @@ Cell = Tuple[int, int]
 # Expansions between two looks at the clock.
 _CLOCK_EVERY = 64
 
+
+def _check_deadline(deadline, expansions, time_limit, method):
+    """Raise SearchLimitError once past ``deadline`` (looked at every _CLOCK_EVERY expansions)."""
+    if deadline is not None and expansions % _CLOCK_EVERY == 0 and time.perf_counter() > deadline:
+        raise SearchLimitError(f"{method} stopped at the time limit of {time_limit:g} s "
+                               f"after {expansions} expansions")
+
 # (dx, dy, cost) of the 8 moves; orthogonal first (the order is irrelevant
 # for optimality, fixed for reproducible tie-breaking).
 _MOVES = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
@@ -174,10 +181,7 @@ def linear_astar(blocked, start, goal, *, time_limit: Optional[float] = None,
             return PyResult(path, length, expansions, time.perf_counter() - t0)
         closed.append(cur)
         expansions += 1
-        if deadline is not None and expansions % _CLOCK_EVERY == 0 \
-                and time.perf_counter() > deadline:
-            raise SearchLimitError(f"A* stopped at the time limit of {time_limit:g} s "
-                                   f"after {expansions} expansions")
+        _check_deadline(deadline, expansions, time_limit, "A*")
         cx, cy = cur
         gc = g[cur]
         for dx, dy, cost in _MOVES:
@@ -346,10 +350,7 @@ def llm_astar_py(width: int, height: int, segments: Tuple[Sequence, Sequence], s
                             waypoints_reached=reached)
         closed.append(cur)
         expansions += 1
-        if deadline is not None and expansions % _CLOCK_EVERY == 0 \
-                and time.perf_counter() > deadline:
-            raise SearchLimitError(f"LLM-A* stopped at the time limit of {time_limit:g} s "
-                                   f"after {expansions} expansions")
+        _check_deadline(deadline, expansions, time_limit, "LLM-A*")
         cx, cy = cur
         gc = g[cur]
         switched = False
