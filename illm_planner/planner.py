@@ -21,6 +21,10 @@ How each source guides the search:
     a few percent of optimal at a small fraction of the expansions.
 ``none``
     Plain Opt-A*, optimal.
+
+Lifetime: each thread that asks the LLM gets its own HTTP session (a
+``requests.Session`` keeps sockets open between calls). :meth:`IllmPlanner.close`
+closes them; a planner is also a context manager that closes on exit.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from .config import WAYPOINT_SOURCES, PlannerConfig, validate_config
-from .errors import ConfigError, InputError, LLMError, StoreError
+from .errors import ConfigError, InputError, LLMError, PlanningError, StoreError
 from .grid import Grid
 from .learning import Verdict, qualifies
 from .llm_client import LLMClient, LLMConfig
@@ -135,6 +139,16 @@ class LearnOutcome:
     store_size: Optional[int] = None
 
 
+@dataclass(eq=False)
+class _Session:
+    """One thread's LLM client, and whether a call is using it right now."""
+
+    thread: threading.Thread
+    client: LLMClient
+    busy: bool = False
+    closed: bool = False
+
+
 class IllmPlanner:
     """Plans on grids with the configured waypoint source; safe to call from several threads.
 
@@ -148,6 +162,14 @@ class IllmPlanner:
         A client given here is shared by all threads behind a lock; the
         default gives each thread its own (a requests.Session is not
         documented as thread-safe).
+
+    Notes
+    -----
+    :meth:`close` releases the HTTP sessions of the per-thread clients the
+    planner created (an ``llm`` given here belongs to the caller and stays
+    open). Closing never breaks a plan in flight: a session in use is closed
+    by its own call when that call returns. ``with IllmPlanner(cfg) as p:``
+    closes on exit.
     """
 
     def __init__(self, config: PlannerConfig, *, store: Optional[FewShotStore] = None,
@@ -159,6 +181,11 @@ class IllmPlanner:
         self._shared_llm = llm
         self._llm_lock = threading.Lock()
         self._local = threading.local()
+        # Guards the sessions, the count of running plans and the closed flag.
+        self._cond = threading.Condition()
+        self._sessions: List[_Session] = []
+        self._running = 0
+        self._closed = False
         self._llm_config = None
         if llm is None and config.llm_base_url:
             self._llm_config = LLMConfig(
@@ -180,12 +207,102 @@ class IllmPlanner:
                 src = LLMSource(self._shared_llm, max_extent=cfg.prompt_max_extent,
                                 max_segments=cfg.prompt_max_segments, snap_radius=cfg.snap_radius)
                 return src.waypoints(grid, start, goal, examples)
-        client = getattr(self._local, "client", None)
-        if client is None:
-            client = self._local.client = LLMClient(self._llm_config)
-        src = LLMSource(client, max_extent=cfg.prompt_max_extent,
-                        max_segments=cfg.prompt_max_segments, snap_radius=cfg.snap_radius)
-        return src.waypoints(grid, start, goal, examples)
+        session = self._checkout()
+        try:
+            src = LLMSource(session.client, max_extent=cfg.prompt_max_extent,
+                            max_segments=cfg.prompt_max_segments, snap_radius=cfg.snap_radius)
+            return src.waypoints(grid, start, goal, examples)
+        finally:
+            self._checkin(session)
+
+    def _checkout(self) -> _Session:
+        """This thread's session, created on first use, marked busy."""
+        stale: List[_Session] = []
+        with self._cond:
+            session = getattr(self._local, "session", None)
+            if session is None or session.closed:
+                # A thread that ended cannot use its session again: close it
+                # now instead of holding its sockets until close().
+                stale = [s for s in self._sessions if not s.busy and not s.thread.is_alive()]
+                for s in stale:
+                    s.closed = True
+                session = _Session(threading.current_thread(), LLMClient(self._llm_config))
+                self._sessions = [s for s in self._sessions if not s.closed] + [session]
+                self._local.session = session
+            session.busy = True
+        for s in stale:
+            s.client.close()
+        return session
+
+    def _checkin(self, session: _Session) -> None:
+        """End a call; after :meth:`close` the call closes the session it used."""
+        with self._cond:
+            session.busy = False
+            finish = self._closed and not session.closed
+            if finish:
+                session.closed = True
+                self._sessions.remove(session)
+        if finish:
+            session.client.close()
+
+    # -- lifetime ---------------------------------------------------------------
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` was called."""
+        return self._closed
+
+    def close(self, timeout: float = 0.0) -> bool:
+        """Refuse further plans and close the LLM sessions this planner created.
+
+        Idempotent. Sessions no call is using are closed at once; a plan in
+        flight finishes normally and its LLM call closes its own session when
+        it returns, so close() never has to wait for a slow LLM.
+
+        Parameters
+        ----------
+        timeout : float, default 0.0
+            Seconds to wait for the plans in flight to return (0: do not wait).
+
+        Returns
+        -------
+        bool
+            True when no plan is running any more, so every session the
+            planner created is closed; False when plans were still running
+            after ``timeout`` (their sessions close when they return).
+
+        Raises
+        ------
+        InputError
+            When ``timeout`` is not a finite number >= 0.
+
+        Notes
+        -----
+        An ``llm`` client passed to the constructor belongs to the caller and
+        is left open. :meth:`learn` needs no LLM and keeps working.
+        """
+        if isinstance(timeout, bool) or not isinstance(timeout, Real) or not math.isfinite(timeout) \
+                or timeout < 0:
+            raise InputError(f"close timeout must be a finite number of seconds >= 0, got {timeout!r}")
+        with self._cond:
+            self._closed = True
+            idle = [s for s in self._sessions if not s.busy]
+            for s in idle:
+                s.closed = True
+            self._sessions = [s for s in self._sessions if not s.closed]
+            busy = len(self._sessions)
+        for s in idle:
+            s.client.close()
+        if idle or busy:
+            log.debug("planner closed %d idle LLM session(s); %d in use close when their call returns",
+                      len(idle), busy)
+        with self._cond:
+            return self._cond.wait_for(lambda: self._running == 0, timeout)
+
+    def __enter__(self) -> "IllmPlanner":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def _examples(self) -> list:
         if self.store is None:
@@ -214,7 +331,23 @@ class IllmPlanner:
         OutOfBoundsError, StartOccupiedError, GoalOccupiedError, NoPathError, SearchLimitError
             As :func:`illm_planner.search.plan_path`. An LLM failure is never
             raised: it is a fallback, reported in :attr:`PlanResult.fallback`.
+        PlanningError
+            When the planner was closed (see :meth:`close`).
         """
+        with self._cond:
+            if self._closed:
+                raise PlanningError("this IllmPlanner is closed (close() was called): build a new one to plan")
+            self._running += 1
+        try:
+            return self._plan(grid, start, goal, tolerance, source)
+        finally:
+            with self._cond:
+                self._running -= 1
+                if self._running == 0:
+                    self._cond.notify_all()
+
+    def _plan(self, grid: Grid, start: Cell, goal: Cell, tolerance: float,
+              source: Optional[str]) -> PlanResult:
         cfg = self.config
         if source is not None and source not in WAYPOINT_SOURCES:
             raise ConfigError(f"source must be one of {', '.join(WAYPOINT_SOURCES)}, got {source!r}")

@@ -14,7 +14,11 @@ script is used up the server answers HTTP 500 with a JSON error, so a test
 that asks more often than it planned fails loudly. Every request is
 recorded (path, headers, body). The server runs in a daemon thread on a
 free port; leaving the ``with`` block stops it and wakes any reply that is
-still sleeping out its ``delay``.
+still sleeping out its ``delay`` or waiting for its ``gate``.
+
+:attr:`LLMServer.open_connections` counts the client connections the server
+still holds open (keep-alive included), so a test can see a client close
+its session; :meth:`LLMServer.wait_until` waits, bounded, for such a state.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import http.server
 import json
 import socket
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional
 
@@ -73,6 +78,11 @@ class Reply:
         connection, so the client cannot know the size in advance.
     hang_up : bool
         Close the connection without answering at all.
+    gate : threading.Event or None
+        Answer only once this event is set (after ``delay``), so a test
+        decides when a call in flight may finish; waits at most
+        ``gate_timeout`` seconds, then hangs up.
+    gate_timeout : float
     """
 
     status: int = 200
@@ -83,6 +93,8 @@ class Reply:
     chunk_delay: float = 0.0
     content_length: bool = True
     hang_up: bool = False
+    gate: Optional[threading.Event] = None
+    gate_timeout: float = 60.0
 
     def payload(self) -> bytes:
         if isinstance(self.body, bytes):
@@ -141,7 +153,10 @@ class LLMServer:
     """
 
     def __init__(self, replies=()):
-        self._lock = threading.Lock()
+        # Reentrant: a wait_until predicate reads the properties, which lock too.
+        self._lock = threading.RLock()
+        self._changed = threading.Condition(self._lock)
+        self._open = 0
         self._script: List[Reply] = []
         self._requests: List[Recorded] = []
         self._stop = threading.Event()
@@ -167,9 +182,30 @@ class LLMServer:
         with self._lock:
             return len(self._script)
 
+    @property
+    def open_connections(self) -> int:
+        """Client connections currently open on the server side."""
+        with self._lock:
+            return self._open
+
+    def wait_until(self, pred, timeout: float) -> bool:
+        """Wait at most ``timeout`` seconds for ``pred(server)`` to hold; its last value.
+
+        ``pred`` is re-checked whenever a request arrives or a connection
+        opens or closes.
+        """
+        with self._changed:
+            return bool(self._changed.wait_for(lambda: pred(self), timeout))
+
+    def _connection(self, delta: int) -> None:
+        with self._changed:
+            self._open += delta
+            self._changed.notify_all()
+
     def _next(self, rec: Recorded) -> Reply:
         with self._lock:
             self._requests.append(rec)
+            self._changed.notify_all()
             if self._script:
                 return self._script.pop(0)
         return Reply(500, {"error": {"message": "LLMServer: no scripted reply left"}})
@@ -206,6 +242,16 @@ class LLMServer:
             def log_message(self, format, *args):  # noqa: A002 - stdlib signature
                 pass
 
+            def setup(self):
+                super().setup()
+                owner._connection(+1)
+
+            def finish(self):
+                try:
+                    super().finish()
+                finally:
+                    owner._connection(-1)
+
             def _serve(self):
                 length = int(self.headers.get("Content-Length") or 0)
                 body = self.rfile.read(length) if length else b""
@@ -214,6 +260,13 @@ class LLMServer:
                 if reply.delay and owner._stop.wait(reply.delay):
                     self.close_connection = True
                     return
+                if reply.gate is not None:
+                    # Polled so that stopping the server also ends the wait.
+                    deadline = time.monotonic() + reply.gate_timeout
+                    while not reply.gate.wait(0.05):
+                        if owner._stop.is_set() or time.monotonic() > deadline:
+                            self.close_connection = True
+                            return
                 if reply.hang_up:
                     self.close_connection = True
                     return

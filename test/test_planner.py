@@ -24,7 +24,7 @@ from path_checks import assert_grid_path
 from illm_planner.baseline import dijkstra_reference
 from illm_planner.config import PlannerConfig
 from illm_planner.errors import (GoalOccupiedError, InputError, NoPathError,
-                                 OutOfBoundsError, StartOccupiedError)
+                                 OutOfBoundsError, PlanningError, StartOccupiedError)
 from illm_planner.generate import make_problem
 from illm_planner.grid import Grid
 from illm_planner.llm_client import LLMClient, LLMConfig
@@ -600,6 +600,175 @@ def test_llm_model_and_prompt_scale():
     assert "start: [1, 2]" in user and "goal: [28, 2]" in user
     # Prompt cell [15, 9] is fine block x 30..31, y 18..19: its centre cell is (30, 18).
     assert res.source == "llm" and res.waypoints_valid[0] == (30, 18)
+
+
+# -- close(): the per-thread LLM sessions ---------------------------------------------
+
+WAIT = 30.0  # bound of every wait below (2 shared cores)
+
+
+def open_connections(server, n):
+    """True once the server holds exactly ``n`` client connections open (bounded wait)."""
+    return server.wait_until(lambda s: s.open_connections == n, WAIT)
+
+
+class PlanThread(threading.Thread):
+    """Runs one plan; keeps the thread alive afterwards until ``release`` is set."""
+
+    def __init__(self, p, grid, start=WALL_START, goal=WALL_GOAL):
+        super().__init__(daemon=True)
+        self.p, self.grid, self.start_cell, self.goal_cell = p, grid, start, goal
+        self.result, self.error = None, None
+        self.done = threading.Event()
+        self.release = threading.Event()
+
+    def run(self):
+        try:
+            self.result = self.p.plan(self.grid, self.start_cell, self.goal_cell)
+        except Exception as exc:  # noqa: BLE001 - the test asserts on it
+            self.error = exc
+        finally:
+            self.done.set()
+        self.release.wait(WAIT)
+
+
+def test_close_closes_the_session_of_every_thread():
+    grid = Grid.from_blocked(WALL)
+    with llm_planner([GOOD, GOOD]) as (p, server):
+        worker = PlanThread(p, grid)
+        worker.start()
+        try:
+            assert worker.done.wait(WAIT) and worker.error is None
+            assert p.plan(grid, WALL_START, WALL_GOAL).source == "llm"
+            assert worker.result.source == "llm"
+            # Two threads, two keep-alive sessions, each holding a connection.
+            assert open_connections(server, 2), server.open_connections
+            assert p.close() is True
+            assert p.closed
+            assert open_connections(server, 0), f"{server.open_connections} connection(s) left open"
+        finally:
+            worker.release.set()
+            worker.join(WAIT)
+
+
+def test_session_of_an_ended_thread_is_closed_by_the_next_new_session():
+    grid = Grid.from_blocked(WALL)
+    with llm_planner([GOOD, GOOD]) as (p, server):
+        worker = PlanThread(p, grid)
+        worker.release.set()
+        worker.start()
+        worker.join(WAIT)
+        assert not worker.is_alive() and worker.error is None
+        assert p.plan(grid, WALL_START, WALL_GOAL).source == "llm"
+        # The ended thread's connection is closed, this thread's is kept for reuse.
+        assert open_connections(server, 1), server.open_connections
+        p.close()
+        assert open_connections(server, 0)
+
+
+def test_plan_in_flight_during_close_returns_its_result(tmp_path):
+    gate = threading.Event()
+    grid = Grid.from_blocked(WALL)
+    with llm_planner([Reply(body=chat_reply(GOOD), gate=gate)], store_path=str(tmp_path / "s.json"),
+                     theta_length=1.0, **RELAXED) as (p, server):
+        worker = PlanThread(p, grid)
+        worker.release.set()
+        worker.start()
+        try:
+            assert server.wait_until(lambda s: len(s.requests) == 1, WAIT), "the LLM was never asked"
+            # The call is waiting for the reply: close() must not cut it off.
+            assert p.close() is False
+            assert p.closed
+            with pytest.raises(PlanningError, match="closed"):
+                p.plan(grid, WALL_START, WALL_GOAL)
+            assert server.open_connections == 1
+            assert not worker.done.is_set()
+        finally:
+            gate.set()
+        assert worker.done.wait(WAIT)
+    assert worker.error is None, worker.error
+    res = worker.result
+    check_result(WALL, res, WALL_START, WALL_GOAL)
+    assert (res.source, res.fallback) == ("llm", None)
+    assert res.waypoints_selected == [(5, 10), (10, 12)]
+    assert p.close() is True
+    # learn() needs no LLM session: the node's learning worker may still call it.
+    assert p.learn(grid, WALL_START, WALL_GOAL, res).stored
+
+
+def test_in_flight_session_is_closed_when_its_call_returns():
+    # The call in flight gets a 500 after close() and retries: the retry still
+    # has its session (closing it under the call would let the retry reopen a
+    # connection nobody closes), and the call closes the session when it returns.
+    gate = threading.Event()
+    grid = Grid.from_blocked(WALL)
+    with llm_planner([Reply(500, gate=gate), GOOD]) as (p, server):
+        worker = PlanThread(p, grid)
+        worker.start()
+        try:
+            assert server.wait_until(lambda s: len(s.requests) == 1, WAIT)
+            closer_result = []
+            closer = threading.Thread(target=lambda: closer_result.append(p.close(timeout=WAIT)), daemon=True)
+            closer.start()
+            # close(timeout) waits for the plan in flight, which waits for the gate.
+            assert p.close(timeout=0.05) is False
+            assert closer.is_alive() and closer_result == []
+            gate.set()
+            closer.join(WAIT)
+            assert closer_result == [True]
+            assert worker.done.is_set() and worker.error is None
+            assert (worker.result.source, worker.result.fallback) == ("llm", None)
+            assert len(server.requests) == 2
+            # The worker thread is still alive: its call closed its own session.
+            assert worker.is_alive()
+            assert open_connections(server, 0), server.open_connections
+        finally:
+            gate.set()
+            worker.release.set()
+            worker.join(WAIT)
+
+
+def test_close_twice_and_as_a_context_manager():
+    grid = Grid.from_blocked(WALL)
+    with LLMServer([chat_reply(GOOD)]) as server:
+        with IllmPlanner(PlannerConfig(llm_base_url=server.url)) as p:
+            assert p.plan(grid, WALL_START, WALL_GOAL).source == "llm"
+            assert open_connections(server, 1)
+        assert p.closed
+        assert open_connections(server, 0)
+        assert p.close() is True and p.close(timeout=1.0) is True
+    # Every source is refused after close, not only the LLM.
+    for source in ("coarse", "none", "llm"):
+        with pytest.raises(PlanningError, match=r"closed.*close\(\)"):
+            p.plan(grid, WALL_START, WALL_GOAL, source=source)
+    # A planner without an LLM closes too.
+    q = planner(waypoint_source="coarse")
+    q.close()
+    q.close()
+    with pytest.raises(PlanningError, match="closed"):
+        q.plan(grid, WALL_START, WALL_GOAL)
+
+
+@pytest.mark.parametrize("timeout", [-1.0, float("nan"), float("inf"), "1", True, None])
+def test_close_refuses_a_bad_timeout(timeout):
+    p = planner()
+    with pytest.raises(InputError, match="close timeout"):
+        p.close(timeout=timeout)
+    assert not p.closed
+
+
+def test_close_leaves_an_injected_client_open():
+    grid = Grid.from_blocked(WALL)
+    with LLMServer([chat_reply(GOOD), chat_reply("hello")]) as server:
+        client = LLMClient(LLMConfig(server.url, "m"))
+        p = IllmPlanner(PlannerConfig(), llm=client)
+        assert p.plan(grid, WALL_START, WALL_GOAL).source == "llm"
+        assert p.close() is True
+        # The caller's client still holds its connection and still answers.
+        assert server.open_connections == 1
+        assert client.complete([{"role": "user", "content": "hi"}]).text == "hello"
+        client.close()
+        assert open_connections(server, 0)
 
 
 # -- incremental learning ---------------------------------------------------------
