@@ -34,6 +34,12 @@ pair are each one immutable object swapped by a single assignment: a plan
 reads both references once and finishes on what it started with. Learning
 runs on one worker thread fed by a bounded queue, after the response is
 built, so it never delays a plan.
+
+A planner replaced by a parameter change is closed (its LLM sessions
+released) as soon as no service call is using it: at once in the parameter
+callback when it is idle, else by the last call that was using it, when
+that call returns, so the callback never waits for a slow LLM. The planner
+in use is closed when the node is destroyed.
 """
 
 from __future__ import annotations
@@ -199,7 +205,9 @@ class IllmPlannerNode(Node):
     ----------
     planner_factory : callable, optional
         ``config -> planner`` with the :class:`~illm_planner.planner.IllmPlanner`
-        API; defaults to ``IllmPlanner(config)``. Tests pass a wrapper.
+        API; defaults to ``IllmPlanner(config)``. Tests pass a wrapper. A
+        planner with a ``close()`` is closed once replaced and unused, and
+        when the node is destroyed.
     **kwargs
         Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``,
         ``namespace``, ``cli_args`` ...).
@@ -219,6 +227,9 @@ class IllmPlannerNode(Node):
         except BaseException:
             # Leave no half-built node registered with the context.
             self._stop_learning_worker()
+            active = getattr(self, "_active", None)
+            if active is not None:
+                self._close_planner(active.planner)
             super().destroy_node()
             raise
         self.startup_seconds = time.perf_counter() - t0
@@ -232,6 +243,11 @@ class IllmPlannerNode(Node):
         self._planner_factory = planner_factory
         # Guards the (config, map) pair against a map and a parameter change racing.
         self._swap_lock = threading.Lock()
+        # Guards _users and every assignment of _active: which planner each
+        # running service call uses, so a replaced one is closed exactly once,
+        # when nothing uses it.
+        self._lease_lock = threading.Lock()
+        self._users: Dict[int, int] = {}  # id(planner) -> service calls using it
         self._map: Optional[MapState] = None
         self._map_cond = threading.Condition()
         self._maps_seen = 0
@@ -318,6 +334,36 @@ class IllmPlannerNode(Node):
         except (OSError, ValueError, TypeError) as exc:
             raise ConfigError(f"cannot build the planner from the configuration: {exc}") from exc
 
+    def _close_planner(self, planner) -> None:
+        """Close ``planner`` without waiting for its calls (a factory's object may have no close())."""
+        close = getattr(planner, "close", None)
+        if not callable(close):
+            return
+        try:
+            close()
+        except Exception as exc:  # noqa: BLE001 - a planner that fails to close must not stop the node
+            self.get_logger().warning(f"closing a planner failed: {type(exc).__name__}: {exc}")
+
+    def _lease_active(self) -> _Active:
+        """The current (config, planner), counted as in use until :meth:`_return_active`."""
+        with self._lease_lock:
+            active = self._active
+            key = id(active.planner)
+            self._users[key] = self._users.get(key, 0) + 1
+            return active
+
+    def _return_active(self, active: _Active) -> None:
+        """End a use; the last use of a replaced planner closes it."""
+        planner = active.planner
+        with self._lease_lock:
+            key = id(planner)
+            left = self._users.pop(key) - 1
+            if left:
+                self._users[key] = left
+            retired = left == 0 and self._active.planner is not planner
+        if retired:
+            self._close_planner(planner)
+
     @staticmethod
     def _warmup():
         # Load (or compile) the search kernels now, so the first request is not
@@ -403,7 +449,12 @@ class IllmPlannerNode(Node):
                 except InputError as exc:
                     return SetParametersResult(successful=False, reason=f"current map cannot use it: {exc}")
                 self._map = MapState(grid, current.header, current.generation)
-            self._active = _Active(config, planner)
+            with self._lease_lock:
+                self._active = _Active(config, planner)
+                # In use: the last call using it closes it (see _return_active).
+                retired = planner is not old.planner and id(old.planner) not in self._users
+        if retired:
+            self._close_planner(old.planner)
         self.get_logger().info("parameters updated: " + ", ".join(f"{k}={v!r}" for k, v in sorted(changes.items())))
         return SetParametersResult(successful=True)
 
@@ -457,9 +508,17 @@ class IllmPlannerNode(Node):
         return tol / grid.frame.resolution
 
     def _on_plan_path(self, request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
+        # Leased: a parameter change cannot close this planner under the call.
+        active = self._lease_active()
+        try:
+            return self._serve_plan(request, response, active)
+        finally:
+            self._return_active(active)
+
+    def _serve_plan(self, request: GetPlan.Request, response: GetPlan.Response,
+                    active: _Active) -> GetPlan.Response:
         t0 = time.perf_counter()
         current = self._map        # one read each: the plan finishes on what it started with
-        active = self._active
         stamp = self.get_clock().now().to_msg()
         response.plan.header.stamp = stamp
         response.plan.header.frame_id = (current.grid.frame.frame_id if current is not None
@@ -577,11 +636,16 @@ class IllmPlannerNode(Node):
             self.get_logger().warning(f"learning worker still busy after {timeout:.0f} s; leaving it")
 
     def destroy_node(self) -> None:
-        """Stop the learning worker (finishing the job in progress), then destroy the node."""
+        """Stop the learning worker (finishing the job in progress), close the planner, destroy the node.
+
+        A plan still in flight finishes: the planner closes its LLM session
+        when that call returns.
+        """
         if self._destroyed:
             return
         self._destroyed = True
         self._stop_learning_worker()
+        self._close_planner(self._active.planner)
         super().destroy_node()
 
 

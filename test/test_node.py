@@ -26,7 +26,7 @@ from illm_planner.grid import Frame, Grid
 from illm_planner.node import LATCHED_QOS, IllmPlannerNode
 from msg_adapters import DIAGNOSTIC_NAME, occupancy_grid_from_grid
 from ros_harness import (TIMEOUT, RosHarness, assert_path_collision_free, assert_path_matches_request,
-                         make_pose, msg_blocked, msg_cell_to_world, msg_world_to_cell)
+                         make_pose, msg_blocked, msg_cell_to_world, msg_world_to_cell, wait_future)
 
 REPO = FsPath(__file__).resolve().parents[1]
 
@@ -402,6 +402,84 @@ def test_invalid_parameter_set_is_rejected_with_a_reason(ros):
     res = ros.set_parameters({"select_count": 3})[0]
     assert res.successful, res.reason
     assert node.config.select_count == 3 and node.planner is not old_planner
+
+
+def recording_factory():
+    """A planner factory that keeps every real IllmPlanner it builds, oldest first."""
+    from illm_planner.planner import IllmPlanner
+
+    planners = []
+
+    def factory(cfg):
+        planners.append(IllmPlanner(cfg))
+        return planners[-1]
+
+    return planners, factory
+
+
+def test_parameter_change_closes_the_replaced_planner_and_destroy_closes_the_last(ros):
+    from llm_server import LLMServer, Reply, chat_reply
+
+    planners, factory = recording_factory()
+    with LLMServer([Reply(body=chat_reply(LLM_ANSWER)) for _ in range(2)]) as server:
+        node = ros.start_planner({"llm_base_url": server.url, "waypoint_source": "llm", "learning": False},
+                                 planner_factory=factory)
+        msg = make_map(warehouse_values())
+        ros.publish_map(msg)
+        assert node.wait_for_maps(1, TIMEOUT)
+        start, goal = pose_in_cell(msg, 4, 4), pose_in_cell(msg, 42, 30)
+        check_plan(ros.call(start, goal), msg, start, goal)
+        # The executor thread that asked keeps its keep-alive session open.
+        assert server.wait_until(lambda s: s.open_connections == 1, TIMEOUT)
+        first = planners[-1]
+        assert ros.set_parameters({"select_count": 3})[0].successful
+        assert len(planners) == 2 and node.planner is planners[1]
+        # Idle when replaced: closed at once, its connection with it.
+        assert first.closed and not planners[1].closed
+        assert server.wait_until(lambda s: s.open_connections == 0, TIMEOUT), server.open_connections
+        # An unchanged value rebuilds nothing and closes nothing.
+        assert ros.set_parameters({"select_count": 3})[0].successful
+        assert len(planners) == 2 and not planners[1].closed
+        check_plan(ros.call(start, goal), msg, start, goal)
+        assert len(server.requests) == 2
+        assert server.wait_until(lambda s: s.open_connections == 1, TIMEOUT)
+        ros.executor.remove_node(node)
+        node.destroy_node()
+        assert planners[1].closed
+        assert server.wait_until(lambda s: s.open_connections == 0, TIMEOUT), server.open_connections
+
+
+def test_parameter_change_during_an_llm_call_closes_the_old_planner_after_it(ros):
+    from llm_server import LLMServer, Reply, chat_reply
+
+    planners, factory = recording_factory()
+    gate = threading.Event()
+    with LLMServer([Reply(body=chat_reply(LLM_ANSWER), gate=gate)]) as server:
+        node = ros.start_planner({"llm_base_url": server.url, "waypoint_source": "llm", "learning": False},
+                                 planner_factory=factory)
+        diags = ros.subscribe(DiagnosticArray, "/diagnostics")
+        msg = make_map(warehouse_values())
+        ros.publish_map(msg)
+        assert node.wait_for_maps(1, TIMEOUT)
+        start, goal = pose_in_cell(msg, 4, 4), pose_in_cell(msg, 42, 30)
+        seen = diags.count()
+        try:
+            future = ros.client.call_async(ros.request(start, goal))
+            assert server.wait_until(lambda s: len(s.requests) == 1, TIMEOUT), "the LLM was never asked"
+            # The callback answers while the call waits for the LLM (it would time out
+            # if it waited for the call), and leaves the planner in use open.
+            assert ros.set_parameters({"select_count": 3})[0].successful
+            assert node.planner is planners[1]
+            assert not planners[0].closed and not future.done()
+        finally:
+            gate.set()
+        path = wait_future(future).plan
+        check_plan(path, msg, start, goal)
+        st, kv = diag_values(diags, seen)
+        assert kv["source"] == "llm" and kv["fallback"] == ""
+        # The call that used the old planner closed it on its way out.
+        assert planners[0].closed and not planners[1].closed
+        assert server.wait_until(lambda s: s.open_connections == 0, TIMEOUT), server.open_connections
 
 
 def test_robot_radius_change_reinflates_the_current_map(ros):
