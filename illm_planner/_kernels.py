@@ -5,16 +5,19 @@ the GIL (``nogil``): they touch only arrays their caller owns, so the node's
 concurrent requests search in parallel. The public wrapper is
 :mod:`illm_planner.search`. The search is *resumable*: all of its state
 lives in arrays the caller owns, and :func:`astar_run` returns after a
-budget of expansions or when the heap must grow, so the Python side can
+budget of expansions or when a store must grow, so the Python side can
 check a wall-clock deadline (numba has no clock) and reallocate without
 per-cell Python work.
 
-Storage per cell: ``g`` int64, the exact cost as (straight, diagonal) step
+Storage per node: ``g`` int64, the exact cost as (straight, diagonal) step
 counts packed in one word (valid only where ``state != 0``),
 ``parent`` int8 move code, ``state`` uint8 (0 unseen, 1 open, 2 closed:
-the O(1) "hash" CLOSED of the paper, addressed directly by cell index).
-OPEN is a 4-ary heap without decrease-key over two parallel arrays (``f``
-and a packed cell / target generation / tie key); stale entries are
+the O(1) "hash" CLOSED of the paper). The plain kernels (radix A*, JPS)
+index these by cell; :func:`astar_run` keeps them in 16 x 16 tiles
+allocated as the search reaches them, so its memory follows the explored
+area (see :func:`_slot`). OPEN is a 4-ary heap without decrease-key over
+two parallel arrays (``f`` and a packed cell / target generation / tie
+key), or for plain searches a monotone radix heap; stale entries are
 skipped when popped.
 """
 
@@ -31,6 +34,7 @@ EXHAUSTED = 1
 PAUSED = 2
 HEAP_FULL = 3
 LIMIT = 4
+TILES_FULL = 5
 
 
 # Scalar search state, kept in one int64 array so a run can be resumed.
@@ -45,7 +49,8 @@ ST_TOUCHED = 7     # cells generated (state left 0), the start excluded
 ST_LAST = 8        # radix heap: last popped key
 ST_FREE = 9        # radix heap: head of the free list of pool slots
 ST_USED = 10       # radix heap: pool slots ever used
-ST_LEN = 11
+ST_TILES = 11      # tiled storage: tiles in use
+ST_LEN = 12
 
 # Move codes 0..7: E, W, S, N, SE, SW, NE, NW (y grows "south", row order).
 DX = np.array([1, -1, 0, 0, 1, -1, 1, -1], dtype=np.int64)
@@ -177,6 +182,92 @@ def _pop(st, hf, hp):
     return f, p
 
 
+
+# -- Tiled node storage ---------------------------------------------------------
+# astar_run keeps g, parent and state in 16 x 16 tiles of cells, allocated
+# from a pool the first time the search touches a tile; ``tiles`` maps each
+# tile of the map to its pool index (-1: never touched). Memory then follows
+# the area the search explored, not the map (a guided search on a 4000^2
+# map touches a few hundred tiles of 62,500), and no time goes to page
+# faults in map-sized arrays; inside a tile, neighbours stay neighbours in
+# memory, which a hash table would lose. Cell (x, y) lives at slot
+# ``tiles[tile] << 8 | (y & 15) << 4 | (x & 15)``.
+TILE_BITS = 4
+TILE_SIZE = 1 << TILE_BITS
+TILE_CELLS = TILE_SIZE * TILE_SIZE
+TILE_MASK = TILE_SIZE - 1
+# One expansion touches a 3 x 3 block of cells: at most 4 tiles.
+TILES_PER_EXPANSION = 4
+
+
+@njit(cache=True, inline="always")
+def _tile_of(tiles, width, x, y):
+    return tiles[(y >> TILE_BITS) * ((width + TILE_MASK) >> TILE_BITS) + (x >> TILE_BITS)]
+
+
+@njit(cache=True, inline="always")
+def _slot(tiles, width, x, y):
+    """Storage slot of cell (x, y), or -1 when its tile was never touched (state 0)."""
+    t = _tile_of(tiles, width, x, y)
+    if t < 0:
+        return -1
+    return (t << (2 * TILE_BITS)) | ((y & TILE_MASK) << TILE_BITS) | (x & TILE_MASK)
+
+
+@njit(cache=True, inline="always")
+def _state(state, tiles, width, x, y):
+    sl = _slot(tiles, width, x, y)
+    return 0 if sl < 0 else state[sl]
+
+
+@njit(cache=True, inline="always")
+def _new_slot(tiles, width, x, y, st):
+    """Slot of (x, y), allocating its tile from the pool (the caller made room)."""
+    i = (y >> TILE_BITS) * ((width + TILE_MASK) >> TILE_BITS) + (x >> TILE_BITS)
+    t = tiles[i]
+    if t < 0:
+        t = st[ST_TILES]
+        tiles[i] = t
+        st[ST_TILES] = t + 1
+    return (t << (2 * TILE_BITS)) | ((y & TILE_MASK) << TILE_BITS) | (x & TILE_MASK)
+
+
+@njit(cache=True)
+def _ensure_tiles(tiles, width, height, x, y, st):
+    """Allocate every tile of the 3 x 3 cells around (x, y) (the caller made room).
+
+    Done once per expansion, and only on a tile's border, so the relaxation
+    of a neighbour never branches on allocation: in the hot loop that
+    branch cost more than the tiles save.
+    """
+    x0 = max(x - 1, 0)
+    x1 = min(x + 1, width - 1)
+    y0 = max(y - 1, 0)
+    y1 = min(y + 1, height - 1)
+    _new_slot(tiles, width, x0, y0, st)
+    _new_slot(tiles, width, x1, y0, st)
+    _new_slot(tiles, width, x0, y1, st)
+    _new_slot(tiles, width, x1, y1, st)
+
+
+@njit(cache=True, nogil=True)
+def seed_start(tiles, width, gcost, parent, state, st, x, y):
+    """Store the start (g = 0, open)."""
+    sl = _new_slot(tiles, width, x, y, st)
+    gcost[sl] = 0
+    parent[sl] = 0
+    state[sl] = 1
+
+
+@njit(cache=True, nogil=True)
+def states_of(tiles, width, state, cells):
+    """State (0 unseen, 1 open, 2 closed) of each cell index in ``cells``."""
+    out = np.empty(cells.shape[0], dtype=np.uint8)
+    for i in range(cells.shape[0]):
+        out[i] = _state(state, tiles, width, cells[i] % width, cells[i] // width)
+    return out
+
+
 @njit(cache=True)
 def _target_xy(st, wps, n_wp, goal, width):
     k = st[ST_WP]
@@ -213,7 +304,8 @@ def _tail(st, tail, n_wp):
 
 
 @njit(cache=True)
-def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8, tail, hw):
+def _advance_target(st, wps, n_wp, tiles, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8,
+                    tail, hw):
     """Move to the next waypoint not yet reached, then re-score OPEN.
 
     Only the top-k entries are re-scored now (the paper's delayed update);
@@ -223,7 +315,7 @@ def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, res
     st[ST_REACHED] += 1
     k = st[ST_WP] + 1
     # A waypoint the search already generated or expanded counts as reached.
-    while k < n_wp and state[wps[k]] != 0:
+    while k < n_wp and _state(state, tiles, width, wps[k] % width, wps[k] // width) != 0:
         k += 1
         st[ST_REACHED] += 1
     st[ST_WP] = k
@@ -237,7 +329,8 @@ def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, res
     if rescore_all:
         for i in range(size):
             c = hp[i] & CELL_MASK
-            f, h = _fval(c, gcost[c], width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
+            gp = gcost[_slot(tiles, width, c % width, c // width)]
+            f, h = _fval(c, gp, width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
             hf[i] = f
             hp[i] = _pack(c, gen, h)
         for i in range((size - 2) // 4, -1, -1):
@@ -250,13 +343,14 @@ def _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, res
     while cnt < m and st[ST_HEAP] > 0:
         f, p = _pop(st, hf, hp)
         c = p & CELL_MASK
-        if state[c] == 2:
+        if _state(state, tiles, width, c % width, c // width) == 2:
             continue
         cells[cnt] = c
         cnt += 1
     for i in range(cnt):
         c = cells[i]
-        f, h = _fval(c, gcost[c], width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
+        gp = gcost[_slot(tiles, width, c % width, c // width)]
+        f, h = _fval(c, gp, width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
         _push(st, hf, hp, f, _pack(c, gen, h))
 
 
@@ -297,20 +391,22 @@ def _stop_reason(full, done, budget, exp, max_expansions):
 
 
 @njit(cache=True, inline="always")
-def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw):
-    """Offer ``nb`` a path through the current cell; returns (heap size, 1 if ``nb`` is new)."""
-    sn = state[nb]
+def _relax(nb, mv, nx, ny, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen,
+           conn8, guided, ca, cb, hw):
+    """Offer ``nb`` = (nx, ny) a path through the current cell; returns (heap size, 1 if ``nb`` is new)."""
+    sl = _slot(tiles, width, nx, ny)  # allocated: see _ensure_tiles
+    sn = state[sl]
     if sn == 2:
         return n, 0
     ngp = gcur + (1 if mv < 4 else DIAG_STEP)
     ga, gb = _unpack_g(ngp)
     if sn == 1:
-        oa, ob = _unpack_g(gcost[nb])
+        oa, ob = _unpack_g(gcost[sl])
         if _val(ga, gb) >= _val(oa, ob):
             return n, 0
-    gcost[nb] = ngp
-    parent[nb] = mv
-    state[nb] = 1
+    gcost[sl] = ngp
+    parent[sl] = mv
+    state[sl] = 1
     if ca >= 0:
         ha, hb = ca, cb
     else:
@@ -327,16 +423,18 @@ def _relax(nb, mv, nx, ny, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty
 
 @njit(cache=True, nogil=True)
 def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
-              gcost, parent, state, hf, hp, st,
+              tiles, gcost, parent, state, hf, hp, st,
               budget, max_expansions, top_k, rescore_all, tail, reach, hw):
     """Run (or resume) A* until found, exhausted, budget spent or heap full.
 
     ``passable`` is flat uint8 (1 free). ``wps`` holds waypoint cell indices
-    in order. Returns a status code (FOUND, EXHAUSTED, PAUSED, HEAP_FULL, LIMIT).
+    in order. ``gcost``, ``parent`` and ``state`` are tiled (see :func:`_slot`).
+    Returns a status code (FOUND, EXHAUSTED, PAUSED, HEAP_FULL, TILES_FULL, LIMIT).
     Scalars live in locals in the loop (stores to the heap arrays would
     otherwise force reloads of ``st``) and are written back on return.
     """
     cap = hf.shape[0]
+    tile_room = state.shape[0] // TILE_CELLS - TILES_PER_EXPANSION
     gx = goal % width
     gy = goal // width
     tx, ty = _target_xy(st, wps, n_wp, goal, width)
@@ -351,28 +449,33 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
     status = -1
     while n > 0:
         status = _stop_reason(n + 9 > cap, done, budget, exp, max_expansions)
+        if status < 0 and st[ST_TILES] > tile_room:
+            status = TILES_FULL
         if status >= 0:
             break
         f, p, n = _pop_min(hf, hp, n)
         cur = p & CELL_MASK
-        if state[cur] == 2:
+        x = cur % width
+        y = cur // width
+        sl = _slot(tiles, width, x, y)
+        if state[sl] == 2:
             continue
-        gcur = gcost[cur]
+        gcur = gcost[sl]
         if guided and ((p >> CELL_BITS) & GEN_MASK) != (gen & GEN_MASK):
             # Delayed heuristic update: scored for an old target; re-score now.
             nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
             if n > 0 and nf > hf[0]:
                 n = _push_n(hf, hp, n, nf, _pack(cur, gen, h))
                 continue
-        state[cur] = 2
+        state[sl] = 2
         exp += 1
         done += 1
         if cur == goal:
             st[ST_FOUND] = cur
             status = FOUND
             break
-        x = cur % width
-        y = cur // width
+        if ((x + 1) & TILE_MASK) < 2 or ((y + 1) & TILE_MASK) < 2:
+            _ensure_tiles(tiles, width, height, x, y, st)
         e = x + 1 < width and passable[cur + 1] != 0
         w = x > 0 and passable[cur - 1] != 0
         s = y + 1 < height and passable[cur + width] != 0
@@ -382,7 +485,8 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
         # the path need not pass through its exact cell.
         if guided and wp_next >= 0 and abs(x - wp_next % width) <= reach and abs(y - wp_next // width) <= reach:
             st[ST_HEAP] = n
-            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8, tail, hw)
+            _advance_target(st, wps, n_wp, tiles, state, goal, width, gcost, hf, hp, top_k, rescore_all,
+                            conn8, tail, hw)
             n = st[ST_HEAP]
             gen = st[ST_GEN]
             tx, ty = _target_xy(st, wps, n_wp, goal, width)
@@ -390,36 +494,38 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
             wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
         n0 = n
         if e:
-            n, nw = _relax(cur + 1, 0, x + 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            n, nw = _relax(cur + 1, 0, x + 1, y, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
             touched += nw
         if w:
-            n, nw = _relax(cur - 1, 1, x - 1, y, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            n, nw = _relax(cur - 1, 1, x - 1, y, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
             touched += nw
         if s:
-            n, nw = _relax(cur + width, 2, x, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            n, nw = _relax(cur + width, 2, x, y + 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
             touched += nw
         if no:
-            n, nw = _relax(cur - width, 3, x, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            n, nw = _relax(cur - width, 3, x, y - 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
             touched += nw
         if conn8:
             if s and e and passable[cur + width + 1] != 0:
-                n, nw = _relax(cur + width + 1, 4, x + 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                n, nw = _relax(cur + width + 1, 4, x + 1, y + 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
                 touched += nw
             if s and w and passable[cur + width - 1] != 0:
-                n, nw = _relax(cur + width - 1, 5, x - 1, y + 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                n, nw = _relax(cur + width - 1, 5, x - 1, y + 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
                 touched += nw
             if no and e and passable[cur - width + 1] != 0:
-                n, nw = _relax(cur - width + 1, 6, x + 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                n, nw = _relax(cur - width + 1, 6, x + 1, y - 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
                 touched += nw
             if no and w and passable[cur - width - 1] != 0:
-                n, nw = _relax(cur - width - 1, 7, x - 1, y - 1, gcur, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                n, nw = _relax(cur - width - 1, 7, x - 1, y - 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
                 touched += nw
         if n > peak:
             peak = n
-        if guided and wp_next >= 0 and n > n0 and state[wp_next] == 1:
+        if guided and wp_next >= 0 and n > n0 and \
+                _state(state, tiles, width, wp_next % width, wp_next // width) == 1:
             # The current target was just generated as a neighbour: reached.
             st[ST_HEAP] = n
-            _advance_target(st, wps, n_wp, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8, tail, hw)
+            _advance_target(st, wps, n_wp, tiles, state, goal, width, gcost, hf, hp, top_k, rescore_all,
+                            conn8, tail, hw)
             n = st[ST_HEAP]
             gen = st[ST_GEN]
             tx, ty = _target_xy(st, wps, n_wp, goal, width)
@@ -433,23 +539,40 @@ def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
 
 
 @njit(cache=True, nogil=True)
-def trace_path(parent, width, start, end):
-    """Cells from ``start`` to ``end`` following parent move codes, as (N, 2) [x, y]."""
+def trace_path(parent, width, start, end, tiles):
+    """Cells from ``start`` to ``end`` following parent move codes, as (N, 2) [x, y].
+
+    ``parent`` is indexed by cell, or tiled (see :func:`_slot`) when
+    ``tiles`` is not empty.
+    """
     n = 1
-    c = end
-    while c != start:
-        mv = parent[c]
-        c = c - DX[mv] - DY[mv] * width
+    x = end % width
+    y = end // width
+    sx = start % width
+    sy = start // width
+    while x != sx or y != sy:
+        mv = parent[_parent_slot(tiles, width, x, y)]
+        x -= DX[mv]
+        y -= DY[mv]
         n += 1
     out = np.empty((n, 2), dtype=np.int32)
-    c = end
+    x = end % width
+    y = end // width
     for i in range(n - 1, -1, -1):
-        out[i, 0] = c % width
-        out[i, 1] = c // width
+        out[i, 0] = x
+        out[i, 1] = y
         if i > 0:
-            mv = parent[c]
-            c = c - DX[mv] - DY[mv] * width
+            mv = parent[_parent_slot(tiles, width, x, y)]
+            x -= DX[mv]
+            y -= DY[mv]
     return out
+
+
+@njit(cache=True)
+def _parent_slot(tiles, width, x, y):
+    if tiles.shape[0] == 0:
+        return y * width + x
+    return _slot(tiles, width, x, y)
 
 
 @njit(cache=True)

@@ -96,20 +96,36 @@ def path_length(path) -> float:
 
 
 class _Search:
-    """One search's arrays; dense per-cell storage indexed by cell (O(1) CLOSED)."""
+    """One search's arrays: OPEN, and g / parent / state per node.
+
+    The plain kernels (radix A*, JPS) store nodes densely, one entry per
+    map cell: they explore a large share of the map. :func:`K.astar_run`
+    (every guided search) stores them in 16 x 16 tiles taken from a pool
+    that starts small and doubles, so its memory follows the area it
+    explores (see ``_kernels._slot``).
+    """
 
     def __init__(self, grid: Grid, jps: bool = False, radix: bool = False):
         cells = grid.width * grid.height
-        self.state = np.zeros(cells, dtype=np.uint8)   # calloc: pages appear as touched
-        self.gcost = np.empty(cells, dtype=np.int64)  # exact packed g, valid where state != 0
+        self.tiled = not (jps or radix)
+        if self.tiled:
+            tw = (grid.width + K.TILE_MASK) >> K.TILE_BITS
+            th = (grid.height + K.TILE_MASK) >> K.TILE_BITS
+            self.tiles = np.full(tw * th, -1, dtype=np.int32)
+            slots = K.TILE_CELLS * (min(tw * th, _POOL_START_TILES) + K.TILES_PER_EXPANSION)
+        else:
+            self.tiles = _NO_TILES
+            slots = cells
+        self.state = np.zeros(slots, dtype=np.uint8)   # calloc: pages appear as touched
+        self.gcost = np.empty(slots, dtype=np.int64)  # exact packed g, valid where state != 0
         # A* stores a move code; a jump spans many cells, so JPS stores the parent cell.
-        self.parent = np.empty(cells, dtype=np.int32 if jps else np.int8)
+        self.parent = np.empty(slots, dtype=np.int32 if jps else np.int8)
         self.radix = radix
-        cap = max(1024, min(cells + 16, 1 << 16))
+        cap = max(1024, min(cells + 16, (1 << 12) if self.tiled else (1 << 16)))
         # OPEN is either the 4-ary heap (f, packed key) or the radix heap's
         # entry pool (key, cell, next) with its bucket heads.
         self.queue = self._alloc(cap)
-        self.heads = np.full(K.NBUCKETS, -1, dtype=np.int64)
+        self.heads = np.full(K.NBUCKETS, -1, dtype=np.int64) if radix else _NO_HEADS
         self.st = np.zeros(K.ST_LEN, dtype=np.int64)
         self.st[K.ST_FOUND] = -1
         self.peak_bytes = self._bytes()
@@ -129,7 +145,26 @@ class _Search:
         # Both generations exist during the copy.
         self.peak_bytes = max(self.peak_bytes, self._bytes() + sum(o.nbytes for o in old))
 
-    def push_start(self, cell, h):
+    def grow_tiles(self):
+        """Double the tile pool (the tile map keeps its pool indices)."""
+        old = (self.gcost, self.parent, self.state)
+        used = int(self.st[K.ST_TILES]) * K.TILE_CELLS
+        slots = 2 * len(self.state)
+        self.gcost = np.empty(slots, dtype=np.int64)
+        self.parent = np.empty(slots, dtype=old[1].dtype)
+        self.state = np.zeros(slots, dtype=np.uint8)
+        for new, o in zip((self.gcost, self.parent, self.state), old):
+            new[:used] = o[:used]
+        self.peak_bytes = max(self.peak_bytes, self._bytes() + sum(o.nbytes for o in old))
+
+    def push_start(self, cell, width, h):
+        if self.tiled:
+            K.seed_start(self.tiles, width, self.gcost, self.parent, self.state, self.st,
+                         cell % width, cell // width)
+        else:
+            self.gcost[cell] = 0
+            self.parent[cell] = 0
+            self.state[cell] = 1
         if self.radix:
             rk, rc, rn = self.queue
             rk[0] = int(h * K.KEY_SCALE)
@@ -146,9 +181,24 @@ class _Search:
         self.st[K.ST_HEAP] = 1
         self.st[K.ST_PEAK] = 1
 
+    def states(self, cells, width):
+        """State (0 unseen, 1 open, 2 closed) of each cell index in ``cells``."""
+        cells = np.asarray(cells, dtype=np.int64)
+        if not self.tiled:
+            return self.state[cells]
+        return K.states_of(self.tiles, width, self.state, cells)
+
     def _bytes(self):
-        return (self.state.nbytes + self.gcost.nbytes + self.parent.nbytes
+        return (self.tiles.nbytes + self.state.nbytes + self.gcost.nbytes + self.parent.nbytes
                 + sum(a.nbytes for a in self.queue) + self.heads.nbytes)
+
+
+# A tiled search's pool starts at 64 tiles of 16 x 16 cells (164 KB) and doubles.
+_POOL_START_TILES = 64
+_NO_TILES = np.zeros(0, dtype=np.int32)
+# Radix keys are floor(f * 2**32) in an int64, so f must stay below 2**30.
+_RADIX_LIMIT = 2 ** 30
+_NO_HEADS = np.zeros(0, dtype=np.int64)
 
 
 def _check_endpoint(grid: Grid, cell, what: str) -> Cell:
@@ -331,7 +381,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
         algorithm = "astar"
     jps = algorithm == "jps"
     # Plain A* has monotone f: the radix heap serves it (its keys need f < 2**30).
-    radix = not jps and not wps and 3 * (grid.width + grid.height) * max(grid.width, grid.height) < 2 ** 30
+    radix = not jps and not wps and 3 * (grid.width + grid.height) * max(grid.width, grid.height) < _RADIX_LIMIT
     s = _Search(grid, jps, radix)
     start_i = start[1] * w + start[0]
     goal_i = goal_cell[1] * w + goal_cell[0]
@@ -339,15 +389,12 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     guided = len(wps) > 0
     conn8 = connectivity == 8
     tail = _chain_tail(wps, goal_i, w, conn8) if guided and guidance == "chain" else _NO_TAIL
-    s.gcost[start_i] = 0
-    s.state[start_i] = 1
-    s.parent[start_i] = 0
     h_wp = K._h(start[0], start[1], wps[0] % w, wps[0] // w, conn8) if guided else 0.0
     if guided and guidance == "chain":
         h0 = weight * (float(K._val(tail[0, 0], tail[0, 1])) + h_wp)
     else:
         h0 = K._h(start[0], start[1], goal_cell[0], goal_cell[1], conn8) + h_wp
-    s.push_start(start_i, h0)
+    s.push_start(start_i, w, h0)
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
         if radix:
@@ -358,12 +405,14 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                                *s.queue, s.st, _BUDGET, max_expansions)
         else:
             status = K.astar_run(passable, w, grid.height, goal_i, wp_arr, len(wps), conn8, guided,
-                                 s.gcost, s.parent, s.state, *s.queue, s.st,
-                                 _BUDGET, max_expansions, top_k, rescore_all, tail, reach, weight)
+                                 s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st, _BUDGET, max_expansions, top_k, rescore_all, tail, reach, weight)
         if status == K.FOUND:
             break
         if status == K.HEAP_FULL:
             s.grow()
+            continue
+        if status == K.TILES_FULL:
+            s.grow_tiles()
             continue
         if status == K.PAUSED:
             if deadline is not None and time.perf_counter() > deadline:
@@ -388,7 +437,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                 candidates = free_cells_near(grid, requested_goal, tolerance)
             if len(candidates):
                 idx = candidates[:, 1].astype(np.int64) * w + candidates[:, 0]
-                closed = np.nonzero(s.state[idx] == 2)[0]
+                closed = np.nonzero(s.states(idx, w) == 2)[0]
                 if len(closed):
                     c = candidates[closed[0]]
                     goal_i = int(c[1]) * w + int(c[0])
@@ -406,7 +455,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     if jps:
         path = K.trace_jump_path(s.parent, w, start_i, goal_i)
     else:
-        path = K.trace_path(s.parent, w, start_i, goal_i)
+        path = K.trace_path(s.parent, w, start_i, goal_i, s.tiles)
     elapsed = time.perf_counter() - t0
     return SearchResult(path=path, length=path_length(path), goal=goal_cell,
                         expansions=int(s.st[K.ST_EXP]), peak_open=int(s.st[K.ST_PEAK]),
@@ -454,31 +503,26 @@ def _warm_kernels() -> None:
     passable = g.passable_flat
     wp = np.array([5], dtype=np.int64)
     tail = _chain_tail([5], 15, 4, True)
+    s = _Search(g, radix=True)
+    s.push_start(0, 4, 0.0)
+    K.astar_radix_run(passable, 4, 4, 15, True, s.gcost, s.parent, s.state, *s.queue, s.heads, s.st,
+                      1 << 20, 0)
+    K.trace_path(s.parent, 4, 0, 15, s.tiles)
+    s.states([15], 4)
+    s = _Search(g, jps=True)
+    s.push_start(0, 4, 0.0)
+    K.jps_run(passable, 4, 4, 0, 15, s.gcost, s.parent, s.state, *s.queue, s.st, 1 << 20, 0)
     for conn in (8, 4):
         for guided in (False, True):
             for rescore in (False, True):
-                for jps in ((False, True) if conn == 8 else (False,)):
-                    if not guided and not rescore and not jps:
-                        s = _Search(g, radix=True)
-                        s.gcost[0] = 0
-                        s.state[0] = 1
-                        s.push_start(0, 0.0)
-                        K.astar_radix_run(passable, 4, 4, 15, conn == 8, s.gcost, s.parent, s.state,
-                                          *s.queue, s.heads, s.st, 1 << 20, 0)
-                    s = _Search(g, jps)
-                    s.gcost[0] = 0
-                    s.state[0] = 1
-                    s.push_start(0, 0.0)
-                    args = (s.gcost, s.parent, s.state, *s.queue, s.st, 1 << 20, 0, 1, rescore,
-                            tail if guided else _NO_TAIL)
-                    if jps:
-                        if not guided and not rescore:
-                            K.jps_run(passable, 4, 4, 0, 15, s.gcost, s.parent, s.state, *s.queue,
-                                      s.st, 1 << 20, 0)
-                    else:
-                        K.astar_run(passable, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided, *args,
-                                    0, 1.0)
-    K.trace_path(np.zeros(16, dtype=np.int8), 4, 0, 0)
+                s = _Search(g)
+                s.push_start(0, 4, 0.0)
+                K.astar_run(passable, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided,
+                            s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st,
+                            1 << 20, 0, 1, rescore, tail if guided else _NO_TAIL, 0, 1.0)
+    K.trace_path(s.parent, 4, 0, 15, s.tiles)
+    s.states([15], 4)
+    s.grow_tiles()
     K.trace_jump_path(np.zeros(16, dtype=np.int32), 4, 0, 0)
     K.string_pull(g.blocked_flat, 4, np.zeros((2, 2), dtype=np.int64))  # read-only, as in use
     K.path_cost(np.zeros((2, 2), dtype=np.int64))

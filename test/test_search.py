@@ -914,3 +914,59 @@ def test_nodes_touched_counts_generated_cells(alg):
     r = plan_path(big, (1, 1), (118, 118), algorithm=alg) if not big.blocked[1, 1] and not big.blocked[118, 118] else None
     if r is not None:
         assert r.expansions <= r.nodes_touched <= 120 * 120
+
+
+# -- tiled node storage (every astar_run search: guided ones, huge plain maps) --
+
+@pytest.mark.parametrize("shape", [(23, 37), (50, 50), (70, 17)])
+@pytest.mark.parametrize("conn", [8, 4])
+def test_tiled_heap_search_is_exact_with_a_growing_pool(monkeypatch, shape, conn):
+    # White-box: with the radix heap disabled, plain searches run the tiled
+    # heap kernel (as they do on maps too large for radix keys), and a pool
+    # of one tile makes it hand back TILES_FULL and regrow many times over,
+    # on sizes that are not multiples of the 16-cell tile.
+    import illm_planner.search as search_mod
+    monkeypatch.setattr(search_mod, "_RADIX_LIMIT", 0)
+    monkeypatch.setattr(search_mod, "_POOL_START_TILES", 1)
+    rng = np.random.default_rng(shape[0] * 100 + shape[1] + conn)
+    h, w = shape
+    b = random_cells(rng, h, w, 0.25)
+    cells = free_cells(b)
+    for start in pick(rng, cells, 3):
+        dist = dijkstra_reference(b, start, connectivity=conn)
+        for goal in pick(rng, cells, 6):
+            if not math.isfinite(dist[goal[1], goal[0]]):
+                with pytest.raises(NoPathError):
+                    plan_path(Grid.from_blocked(b), start, goal, connectivity=conn)
+                continue
+            res = plan_path(Grid.from_blocked(b), start, goal, connectivity=conn)
+            check_path(b, res, start, goal, conn)
+            assert_optimal(res.length, dist[goal[1], goal[0]])
+
+
+def test_guided_search_is_the_same_whatever_the_pool_size(monkeypatch):
+    import illm_planner.search as search_mod
+    b = lines_map(np.random.default_rng(5), n=96, count=60)
+    g = Grid.from_blocked(b)
+    cells = free_cells(b)
+    start, goal = cells[0], cells[-1]
+    wps = [c for c in cells if c[0] == 60][:1] + [c for c in cells if c[1] == 70][:1]
+    big = plan_path(g, start, goal, waypoints=wps)
+    monkeypatch.setattr(search_mod, "_POOL_START_TILES", 1)
+    small = plan_path(g, start, goal, waypoints=wps)
+    check_path(b, small, start, goal)
+    assert np.array_equal(small.path, big.path)
+    assert (small.expansions, small.nodes_touched) == (big.expansions, big.nodes_touched)
+
+
+def test_guided_memory_follows_the_explored_area_not_the_map():
+    # 2000 x 2000 cells: dense per-cell storage would be >= 20 MB (10 B a
+    # cell). A guided search across a 100-cell corner of it stores only the
+    # tiles it touched.
+    g = Grid.from_blocked(np.zeros((2000, 2000), dtype=bool))
+    guided = plan_path(g, (10, 10), (110, 90), waypoints=[(60, 20)])
+    assert guided.waypoints_reached == 1
+    assert guided.memory_bytes < 1_000_000
+    plain = plan_path(g, (10, 10), (110, 90))
+    assert plain.length == pytest.approx(80 * S2 + 20, rel=1e-12)
+    assert plain.memory_bytes >= 2000 * 2000 * 10
