@@ -30,8 +30,9 @@ Measurement rules (the same for every method):
 * memory: peak of :mod:`tracemalloc` over a *second*, traced run of the
   same search (tracing slows plain Python down, so times come from the
   untraced run). numpy arrays are traced; the compiled search allocates
-  nothing else but its returned path. (Its arrays are dense, one entry per
-  map cell, so its memory hardly depends on how much it explores.)
+  nothing else but its returned path. (Plain Opt-A* stores one entry per
+  map cell; a guided search stores the 16 x 16 tiles it explores, so its
+  memory follows how much of the map it searched.)
 * path length: % of the Opt-A* length on the same problem, lengths counted
   exactly as ``a + b * sqrt(2)`` so equal-cost paths compare equal;
 * every path is checked (connected, collision-free, no corner cutting);

@@ -70,10 +70,11 @@ OPEN_ENTRY_BYTES = 16
 def search_memory_bytes(result: SearchResult) -> int:
     """Memory of a search counted per node touched, as a hash-based CLOSED would hold it.
 
-    ``SearchResult.memory_bytes`` counts the dense arrays actually allocated,
-    which are the same size for every search on one map; this figure grows
-    with the part of the map the search explores, which is what the paper's
-    memory threshold and tables measure.
+    ``SearchResult.memory_bytes`` counts the arrays actually allocated:
+    one entry per map cell for a plain search, 16 x 16 tiles for a guided
+    one. This figure counts both the same way, per node touched, so the
+    learning threshold compares a guided search with its plain baseline on
+    what each explored, not on their storage layouts.
     """
     return int(result.nodes_touched * NODE_BYTES + result.peak_open * OPEN_ENTRY_BYTES)
 
