@@ -121,7 +121,7 @@ class _Search:
         # A* stores a move code; a jump spans many cells, so JPS stores the parent cell.
         self.parent = np.empty(slots, dtype=np.int32 if jps else np.int8)
         self.radix = radix
-        cap = max(1024, min(cells + 16, (1 << 12) if self.tiled else (1 << 16)))
+        cap = 1024 if self.tiled else max(1024, min(cells + 16, 1 << 16))
         # OPEN is either the 4-ary heap (f, packed key) or the radix heap's
         # entry pool (key, cell, next) with its bucket heads.
         self.queue = self._alloc(cap)
@@ -193,8 +193,8 @@ class _Search:
                 + sum(a.nbytes for a in self.queue) + self.heads.nbytes)
 
 
-# A tiled search's pool starts at 64 tiles of 16 x 16 cells (164 KB) and doubles.
-_POOL_START_TILES = 64
+# A tiled search's pool starts at 8 (+4) tiles of 16 x 16 cells (31 KB) and doubles.
+_POOL_START_TILES = 8
 _NO_TILES = np.zeros(0, dtype=np.int32)
 # Radix keys are floor(f * 2**32) in an int64, so f must stay below 2**30.
 _RADIX_LIMIT = 2 ** 30
