@@ -433,3 +433,21 @@ def test_partial_time_outs_are_lower_bounds(tmp_path):
     assert "103.00 (1 t/o)" in cells
     speed = (tmp_path / "speedup_lines.md").read_text()
     assert ">= 30,500x" in speed
+
+
+def test_guided_memory_is_below_opt_astar_on_a_larger_map(tmp_path):
+    # The paper's memory claim: iLLM-A* explores a small part of the map and
+    # (with tiled storage) allocates for that part only, while plain Opt-A*
+    # stores every cell. Same accounting (tracemalloc peak) for both.
+    out = tmp_path / "mem"
+    argv = ["--sizes", "200", "--runs", "2", "--methods", "opt,llm,illm", "--source", "coarse",
+            "--out", str(out), "--quiet", "--no-figures"]
+    assert ev.run(parse(argv)) == 0
+    rows = read_rows(out)
+    for run in ("0", "1"):
+        mem = {r["method"]: float(r["mem_bytes"]) for r in rows if r["run"] == run and r["status"] == "ok"}
+        assert set(mem) == {"opt", "llm", "illm"}
+        # 200 x 200 cells at >= 10 bytes each for the dense search
+        assert mem["opt"] >= 200 * 200 * 10
+        assert mem["illm"] < 0.5 * mem["opt"]
+        assert mem["llm"] < 0.5 * mem["opt"]
