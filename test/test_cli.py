@@ -417,11 +417,13 @@ def test_bench_guided_prints_its_table(capsys):
     assert lines[0].startswith("guided search with coarse waypoints vs plain Opt-A*")
     head = lines.index(next(line for line in lines if line.split()[:3] == ["N", "plain", "exp"]))
     row = lines[head + 1].split()
-    assert row[0] == "60" and len(row) == 10
+    assert row[0] == "60" and len(row) == 12
     plain_exp, guided_exp = float(row[1]), float(row[2])
     assert plain_exp > 0 and guided_exp > 0
     assert row[3] == f"{plain_exp / guided_exp:.1f}x"
-    assert float(row[8]) >= 100.0 - 1e-9, "a guided path cannot beat the optimum"
+    plain_mb, guided_mb = float(row[8]), float(row[9])
+    assert plain_mb >= 60 * 60 * 10 / 1e6 and guided_mb > 0
+    assert float(row[10]) >= 100.0 - 1e-9, "a guided path cannot beat the optimum"
     prompt = lines.index(next(line for line in lines if line.startswith("prompt cost")))
     prow = lines[prompt + 2].split()
     assert prow[0] == "60" and len(prow) == 5 and int(prow[4]) <= int(prow[3])
