@@ -21,7 +21,7 @@ import numpy as np
 
 from . import _kernels as K
 from .barriers import prompt_view
-from .errors import LLMError, NoPathError, OutOfBoundsError
+from .errors import LLMError, NoPathError, OutOfBoundsError, SearchLimitError
 from .grid import Grid
 from .llm_client import LLMClient
 from .prompt import build_messages
@@ -63,6 +63,32 @@ def _nearest_free(grid: Grid, cell: Cell, radius: float) -> Optional[Cell]:
     return (int(near[0, 0]), int(near[0, 1])) if len(near) else None
 
 
+# Expansions the greedy sketch may spend per coarse cell of start-goal
+# distance before it counts as flooding (on the paper's line maps it needs
+# about 3; around a giant cross, 200).
+SKETCH_GREEDY_BUDGET = 8
+
+
+def _sketch(cg: Grid, cs: Cell, ce: Cell) -> np.ndarray:
+    """A start-to-goal path on the coarse map: greedy when that is cheap, else optimal.
+
+    A weighted search (the paper's ``f = g + 2h`` once the goal is the
+    target) finds a sketch through scattered walls in a few expansions per
+    cell of distance. Behind a large concave wall it explores the whole
+    hollow first and then takes whichever side it reaches, often the long
+    one (10 % over optimal on the cross maps). After its budget, plain
+    Opt-A* plans the sketch instead: on such maps it is about as fast (its
+    radix heap is several times cheaper per expansion) and optimal on the
+    coarse map, which brings the guided path from 105 % to about 100.5 %.
+    """
+    distance = max(abs(cs[0] - ce[0]), abs(cs[1] - ce[1]))
+    try:
+        return plan_path(cg, cs, ce, waypoints=[ce],
+                         max_expansions=SKETCH_GREEDY_BUDGET * distance + 1024).path
+    except SearchLimitError:
+        return plan_path(cg, cs, ce).path
+
+
 def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2) -> List[Cell]:
     """Corner waypoints of a taut coarse path from ``start`` to ``goal``.
 
@@ -90,9 +116,7 @@ def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2) ->
         ce = _nearest_free(cg, (goal[0] // f, goal[1] // f), 2)
         if cs is not None and ce is not None:
             try:
-                # The coarse plan is a sketch: a weighted search (the paper's
-                # f = g + 2h once the goal is the target) is enough and cheap.
-                coarse = plan_path(cg, cs, ce, waypoints=[ce]).path
+                coarse = _sketch(cg, cs, ce)
                 break
             except NoPathError:
                 pass

@@ -930,3 +930,40 @@ def test_first_plan_after_warmup_compiles_nothing():
     assert proc.returncode == 0, proc.stderr
     new = json.loads(proc.stdout.strip().splitlines()[-1])
     assert new == {}, f"kernels specialised during the first plan (cost counted in search_ms): {new}"
+
+
+# -- the coarse sketch behind a large concave wall ------------------------------------
+
+def test_coarse_sketch_falls_back_to_an_optimal_search_when_the_greedy_one_floods():
+    import illm_planner.sources as sources
+    from illm_planner.errors import SearchLimitError
+    from illm_planner.search import path_length, plan_path
+    # A cup open towards the start, the goal behind its back wall: the
+    # greedy sketch fills the whole cup before it finds a way round.
+    b = np.zeros((160, 160), dtype=bool)
+    b[30:130, 100] = True
+    b[30, 40:101] = True
+    b[129, 40:101] = True
+    g = Grid.from_blocked(b)
+    s, t = (20, 75), (140, 60)
+    budget = sources.SKETCH_GREEDY_BUDGET * 120 + 1024
+    with pytest.raises(SearchLimitError):
+        plan_path(g, s, t, waypoints=[t], max_expansions=budget)
+    sketch = sources._sketch(g, s, t)
+    assert_grid_path(b, sketch, 8)
+    assert tuple(sketch[0]) == s and tuple(sketch[-1]) == t
+    assert math.isclose(plan_path(g, s, t).length, path_length(sketch), rel_tol=1e-12)
+
+
+@pytest.mark.parametrize("family,seed", [("cross", 2), ("bars", 1)])
+def test_coarse_source_goes_round_giant_walls_on_the_short_side(family, seed):
+    # With only the greedy sketch these two maps came out 104.3 % and
+    # 104.6 % of optimal: it went round the giant obstacle the long way.
+    p = make_problem(family, 600, seed)
+    g = p.to_grid()
+    from illm_planner.search import plan_path
+    optimal = plan_path(g, p.start, p.goal).length
+    res = IllmPlanner(PlannerConfig(waypoint_source="coarse")).plan(g, p.start, p.goal)
+    assert res.source == "coarse" and res.waypoints_selected
+    assert_grid_path(p.blocked, res.path, 8)
+    assert res.length <= 1.015 * optimal
