@@ -638,6 +638,8 @@ def _waypoints(ctx: _Context, opt_path) -> dict:
                     out["valid_noincl"] = list(out["valid"])
         except LLMError as exc:
             out["error"] = f"LLMError: {exc}"
+            if exc.latency_s is not None:
+                out["llm_ms"] = out["source_ms"] = exc.latency_s * 1e3
     return out
 
 

@@ -101,7 +101,8 @@ class PlanResult:
     dropped : dict
         Waypoints dropped or moved, by reason.
     llm_ms : float or None
-        LLM round trip, when an LLM was asked.
+        LLM round trip, when an LLM answered (an unusable answer included;
+        None when it never answered).
     search_ms, expansions, memory_bytes, node_memory_bytes
         Of the final search (see :class:`~illm_planner.search.SearchResult`
         and :func:`search_memory_bytes`).
@@ -376,6 +377,8 @@ class IllmPlanner:
                 got = self._llm_waypoints(grid, start, target)
             except LLMError as exc:
                 fallback = f"LLM failed: {exc}"
+                if exc.latency_s is not None:
+                    llm_ms = exc.latency_s * 1e3
                 wanted = cfg.fallback_source
                 log.warning("waypoint source llm failed, falling back to %s: %s", wanted, exc)
             else:

@@ -190,12 +190,21 @@ class LLMSource:
         Raises
         ------
         LLMError
-            The server failed, or the answer held no usable waypoint.
+            The server failed, or the answer held no usable waypoint (then
+            its ``latency_s`` is the round trip of that answer).
         """
         view = prompt_view(grid, self.max_extent, self.max_segments)
         query = view.query(start, goal)
         messages = build_messages(query, list(examples), view.dropped)
         reply = self.client.complete(messages, timeout=timeout)
+        try:
+            return self._read_reply(reply, view, query, messages, grid, start, goal)
+        except LLMError as exc:
+            # The answer was unusable but it came: its round trip is still reported.
+            exc.latency_s = reply.latency_s
+            raise
+
+    def _read_reply(self, reply, view, query, messages, grid, start, goal) -> "LLMWaypoints":
         parsed = parse_reply(reply.text)
 
         def to_cell(px, py):

@@ -461,6 +461,8 @@ def test_llm_selection_settings(selection, count, expected):
 def test_llm_prose_only():
     res, reqs = plan_wall(["I am sorry, I cannot plan a path on this map."])
     assert_fell_back(res, "no waypoint list")
+    # It answered, uselessly: what that answer cost is still reported.
+    assert res.llm_ms is not None and res.llm_ms > 0
     assert len(reqs) == 1
     assert_prompt_carries_the_map(reqs[0])
 
@@ -576,6 +578,7 @@ def test_llm_closed_port():
     res = p.plan(Grid.from_blocked(WALL), WALL_START, WALL_GOAL)
     check_result(WALL, res, WALL_START, WALL_GOAL)
     assert_fell_back(res, "connection")
+    assert res.llm_ms is None   # no answer came
 
 
 def test_llm_failure_with_fallback_none_is_optimal():
