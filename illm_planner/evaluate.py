@@ -26,7 +26,8 @@ waypoint-selection study (start / uniform / random / goal x 1..4 waypoints).
 Measurement rules (the same for every method):
 
 * search time: the method's own clock around the search (map conversion
-  and the waypoint source excluded; the source's time is its own column);
+  and the waypoint source excluded; the source's time is its own column),
+  the median of five runs for a compiled search;
 * memory: peak of :mod:`tracemalloc` over a *second*, traced run of the
   same search (tracing slows plain Python down, so times come from the
   untraced run). numpy arrays are traced; the compiled search allocates
@@ -53,6 +54,7 @@ import functools
 import json
 import math
 import os
+import statistics
 import sys
 import time
 import tracemalloc
@@ -507,20 +509,33 @@ def _traced_peak(call, timeout: float) -> Optional[int]:
         tracemalloc.stop()
 
 
+# Timed runs of a compiled search; its time is their median. One run of a
+# search that takes a fraction of a millisecond is at the mercy of a single
+# scheduler hiccup on a shared machine; the plain-Python ones take seconds.
+COMPILED_REPEATS = 5
+
+
 def _measure(call, timeout: float, compiled: bool = False) -> dict:
-    """Measure ``call(time_limit)``: time from an untraced run, peak memory from a traced one.
+    """Measure ``call(time_limit)``: time from untraced runs, peak memory from a traced one.
 
     ``call`` returns ``(path, expansions, search_time, extra_dict)``. A
-    compiled search runs traced first, so its timed run finds the kernels
-    and caches warm as a long-running planner would; a plain-Python search
-    is timed first, because the traced run is the slower one (tracing costs
+    compiled search runs traced first, so its timed runs find the kernels
+    and caches warm as a long-running planner would, and its time is the
+    median of :data:`COMPILED_REPEATS` runs; a plain-Python search is timed
+    once, first, because the traced run is the slower one (tracing costs
     plain Python about 20 %) and it gets three times the limit.
     """
     mem = None
     try:
         if compiled:
             mem = _traced_peak(call, timeout)
-        path, expansions, search_time, extra = call(timeout)
+            times = []
+            for _ in range(COMPILED_REPEATS):
+                path, expansions, search_time, extra = call(timeout)
+                times.append(search_time)
+            search_time = statistics.median(times)
+        else:
+            path, expansions, search_time, extra = call(timeout)
     except SearchLimitError as exc:
         return {"status": "timeout", "error": str(exc), "limit_s": float(timeout)}
     except (PlanningError, ValueError) as exc:

@@ -451,3 +451,19 @@ def test_guided_memory_is_below_opt_astar_on_a_larger_map(tmp_path):
         assert mem["opt"] >= 200 * 200 * 10
         assert mem["illm"] < 0.5 * mem["opt"]
         assert mem["llm"] < 0.5 * mem["opt"]
+
+
+def test_a_compiled_search_is_timed_by_the_median_of_its_runs():
+    times = iter([9.0, 5.0, 1.0, 3.0, 2.0, 4.0])   # the first, traced run is not timed
+
+    def call(_limit):
+        return [(0, 0), (1, 0)], 2, next(times), {}
+    res = ev._measure(call, 10.0, compiled=True)
+    assert ev.COMPILED_REPEATS == 5
+    assert res["status"] == "ok" and res["time_s"] == 3.0
+
+    once = iter([7.0, 99.0])                         # plain Python: timed first, once
+
+    def py_call(_limit):
+        return [(0, 0), (1, 0)], 2, next(once), {}
+    assert ev._measure(py_call, 10.0, compiled=False)["time_s"] == 7.0
