@@ -63,24 +63,32 @@ def _nearest_free(grid: Grid, cell: Cell, radius: float) -> Optional[Cell]:
     return (int(near[0, 0]), int(near[0, 1])) if len(near) else None
 
 
-# Expansions the greedy sketch may spend per coarse cell of start-goal
-# distance before it counts as flooding (on the paper's line maps it needs
-# about 3; around a giant cross, 200).
+# A coarse map this small is sketched optimally: its plain Opt-A* costs
+# at most a few milliseconds (512 x 512: about 3 ms), and an optimal sketch
+# puts the guided path at about 100.5 % of optimal instead of 102-104 %.
+OPTIMAL_SKETCH_CELLS = 512 * 512
+# On larger coarse maps, expansions the greedy sketch may spend per coarse
+# cell of start-goal distance before it counts as flooding (on the paper's
+# line maps it needs about 3; around a giant cross, 200).
 SKETCH_GREEDY_BUDGET = 8
 
 
 def _sketch(cg: Grid, cs: Cell, ce: Cell) -> np.ndarray:
-    """A start-to-goal path on the coarse map: greedy when that is cheap, else optimal.
+    """A start-to-goal path on the coarse map: optimal, or greedy where that is much cheaper.
 
-    A weighted search (the paper's ``f = g + 2h`` once the goal is the
-    target) finds a sketch through scattered walls in a few expansions per
-    cell of distance. Behind a large concave wall it explores the whole
-    hollow first and then takes whichever side it reaches, often the long
-    one (10 % over optimal on the cross maps). After its budget, plain
+    Small coarse maps get plain Opt-A* (see :data:`OPTIMAL_SKETCH_CELLS`).
+    On large ones a weighted search (the paper's ``f = g + 2h`` once the
+    goal is the target) finds a sketch through scattered walls in a few
+    expansions per cell of distance, where the optimal one would cost tens
+    of milliseconds. Behind a large concave wall, though, it explores the
+    whole hollow first and then takes whichever side it reaches, often the
+    long one (10 % over optimal on the cross maps). After its budget, plain
     Opt-A* plans the sketch instead: on such maps it is about as fast (its
     radix heap is several times cheaper per expansion) and optimal on the
     coarse map, which brings the guided path from 105 % to about 100.5 %.
     """
+    if cg.width * cg.height <= OPTIMAL_SKETCH_CELLS:
+        return plan_path(cg, cs, ce).path
     distance = max(abs(cs[0] - ce[0]), abs(cs[1] - ce[1]))
     try:
         return plan_path(cg, cs, ce, waypoints=[ce],

@@ -937,10 +937,12 @@ def test_first_plan_after_warmup_compiles_nothing():
 
 # -- the coarse sketch behind a large concave wall ------------------------------------
 
-def test_coarse_sketch_falls_back_to_an_optimal_search_when_the_greedy_one_floods():
+def test_coarse_sketch_falls_back_to_an_optimal_search_when_the_greedy_one_floods(monkeypatch):
     import illm_planner.sources as sources
     from illm_planner.errors import SearchLimitError
     from illm_planner.search import path_length, plan_path
+    # As if the map were large: small coarse maps are sketched optimally anyway.
+    monkeypatch.setattr(sources, "OPTIMAL_SKETCH_CELLS", 0)
     # A cup open towards the start, the goal behind its back wall: the
     # greedy sketch fills the whole cup before it finds a way round.
     b = np.zeros((160, 160), dtype=bool)
@@ -958,10 +960,15 @@ def test_coarse_sketch_falls_back_to_an_optimal_search_when_the_greedy_one_flood
     assert math.isclose(plan_path(g, s, t).length, path_length(sketch), rel_tol=1e-12)
 
 
+@pytest.mark.parametrize("optimal_cells", [0, 512 * 512])
 @pytest.mark.parametrize("family,seed", [("cross", 2), ("bars", 1)])
-def test_coarse_source_goes_round_giant_walls_on_the_short_side(family, seed):
+def test_coarse_source_goes_round_giant_walls_on_the_short_side(monkeypatch, family, seed, optimal_cells):
     # With only the greedy sketch these two maps came out 104.3 % and
     # 104.6 % of optimal: it went round the giant obstacle the long way.
+    # Both the greedy sketch with its fallback (as on a large map) and the
+    # small-map optimal sketch must go the short way.
+    import illm_planner.sources as sources
+    monkeypatch.setattr(sources, "OPTIMAL_SKETCH_CELLS", optimal_cells)
     p = make_problem(family, 600, seed)
     g = p.to_grid()
     from illm_planner.search import plan_path
@@ -970,3 +977,14 @@ def test_coarse_source_goes_round_giant_walls_on_the_short_side(family, seed):
     assert res.source == "coarse" and res.waypoints_selected
     assert_grid_path(p.blocked, res.path, 8)
     assert res.length <= 1.015 * optimal
+
+
+def test_small_coarse_maps_are_sketched_optimally():
+    import illm_planner.sources as sources
+    from illm_planner.search import path_length, plan_path
+    p = make_problem("lines", 300, 4)
+    g = Grid.from_blocked(pooled_blocked(p.to_grid(), 2))
+    s = next(c for c in [(p.start[0] // 2 + dx, p.start[1] // 2) for dx in range(3)] if g.is_free(*c))
+    t = next(c for c in [(p.goal[0] // 2 + dx, p.goal[1] // 2) for dx in range(3)] if g.is_free(*c))
+    assert g.width * g.height <= sources.OPTIMAL_SKETCH_CELLS
+    assert math.isclose(path_length(sources._sketch(g, s, t)), plan_path(g, s, t).length, rel_tol=1e-12)
