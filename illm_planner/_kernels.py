@@ -182,7 +182,6 @@ def _pop(st, hf, hp):
     return f, p
 
 
-
 # -- Tiled node storage ---------------------------------------------------------
 # astar_run keeps g, parent and state in 16 x 16 tiles of cells, allocated
 # from a pool the first time the search touches a tile; ``tiles`` maps each
@@ -201,17 +200,24 @@ TILES_PER_EXPANSION = 4
 
 
 @njit(cache=True, inline="always")
-def _tile_of(tiles, width, x, y):
-    return tiles[(y >> TILE_BITS) * ((width + TILE_MASK) >> TILE_BITS) + (x >> TILE_BITS)]
+def _tile_index(width, x, y):
+    """Index in ``tiles`` of the tile holding cell (x, y)."""
+    return (y >> TILE_BITS) * ((width + TILE_MASK) >> TILE_BITS) + (x >> TILE_BITS)
+
+
+@njit(cache=True, inline="always")
+def _slot_in(t, x, y):
+    """Slot of cell (x, y) in pool tile ``t``."""
+    return (t << (2 * TILE_BITS)) | ((y & TILE_MASK) << TILE_BITS) | (x & TILE_MASK)
 
 
 @njit(cache=True, inline="always")
 def _slot(tiles, width, x, y):
     """Storage slot of cell (x, y), or -1 when its tile was never touched (state 0)."""
-    t = _tile_of(tiles, width, x, y)
+    t = tiles[_tile_index(width, x, y)]
     if t < 0:
         return -1
-    return (t << (2 * TILE_BITS)) | ((y & TILE_MASK) << TILE_BITS) | (x & TILE_MASK)
+    return _slot_in(t, x, y)
 
 
 @njit(cache=True, inline="always")
@@ -223,13 +229,13 @@ def _state(state, tiles, width, x, y):
 @njit(cache=True, inline="always")
 def _new_slot(tiles, width, x, y, st):
     """Slot of (x, y), allocating its tile from the pool (the caller made room)."""
-    i = (y >> TILE_BITS) * ((width + TILE_MASK) >> TILE_BITS) + (x >> TILE_BITS)
+    i = _tile_index(width, x, y)
     t = tiles[i]
     if t < 0:
         t = st[ST_TILES]
         tiles[i] = t
         st[ST_TILES] = t + 1
-    return (t << (2 * TILE_BITS)) | ((y & TILE_MASK) << TILE_BITS) | (x & TILE_MASK)
+    return _slot_in(t, x, y)
 
 
 @njit(cache=True)
@@ -425,7 +431,7 @@ def _relax(nb, mv, nx, ny, gcur, tiles, width, gcost, parent, state, hf, hp, n, 
 def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
               tiles, gcost, parent, state, hf, hp, st,
               budget, max_expansions, top_k, rescore_all, tail, reach, hw):
-    """Run (or resume) A* until found, exhausted, budget spent or heap full.
+    """Run (or resume) A* until found, exhausted, budget spent or a store full.
 
     ``passable`` is flat uint8 (1 free). ``wps`` holds waypoint cell indices
     in order. ``gcost``, ``parent`` and ``state`` are tiled (see :func:`_slot`).

@@ -4,8 +4,9 @@ On paper-style maps, the planner's guided search with the built-in
 ``coarse`` waypoints against plain Opt-A* on the same query in the same
 process: expansions, search ms, source ms (the coarse sketch), the
 search's allocated memory (MB: the plain search's per-cell arrays, the
-guided search's tiles) and path length as % of optimal; then barrier extraction plus prompt building time
-(what the ``llm`` source pays before its HTTP call) per size.
+guided search's tiles) and path length as % of optimal; then barrier
+extraction plus prompt building time (what the ``llm`` source pays
+before its HTTP call) per size.
 """
 
 from __future__ import annotations

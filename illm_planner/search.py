@@ -107,6 +107,7 @@ class _Search:
 
     def __init__(self, grid: Grid, jps: bool = False, radix: bool = False):
         cells = grid.width * grid.height
+        self.width = grid.width
         self.tiled = not (jps or radix)
         if self.tiled:
             tw = (grid.width + K.TILE_MASK) >> K.TILE_BITS
@@ -157,10 +158,10 @@ class _Search:
             new[:used] = o[:used]
         self.peak_bytes = max(self.peak_bytes, self._bytes() + sum(o.nbytes for o in old))
 
-    def push_start(self, cell, width, h):
+    def push_start(self, cell, h):
         if self.tiled:
-            K.seed_start(self.tiles, width, self.gcost, self.parent, self.state, self.st,
-                         cell % width, cell // width)
+            w = self.width
+            K.seed_start(self.tiles, w, self.gcost, self.parent, self.state, self.st, cell % w, cell // w)
         else:
             self.gcost[cell] = 0
             self.parent[cell] = 0
@@ -181,12 +182,12 @@ class _Search:
         self.st[K.ST_HEAP] = 1
         self.st[K.ST_PEAK] = 1
 
-    def states(self, cells, width):
+    def states(self, cells):
         """State (0 unseen, 1 open, 2 closed) of each cell index in ``cells``."""
         cells = np.asarray(cells, dtype=np.int64)
         if not self.tiled:
             return self.state[cells]
-        return K.states_of(self.tiles, width, self.state, cells)
+        return K.states_of(self.tiles, self.width, self.state, cells)
 
     def _bytes(self):
         return (self.tiles.nbytes + self.state.nbytes + self.gcost.nbytes + self.parent.nbytes
@@ -394,7 +395,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
         h0 = weight * (float(K._val(tail[0, 0], tail[0, 1])) + h_wp)
     else:
         h0 = K._h(start[0], start[1], goal_cell[0], goal_cell[1], conn8) + h_wp
-    s.push_start(start_i, w, h0)
+    s.push_start(start_i, h0)
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
         if radix:
@@ -405,7 +406,8 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                                *s.queue, s.st, _BUDGET, max_expansions)
         else:
             status = K.astar_run(passable, w, grid.height, goal_i, wp_arr, len(wps), conn8, guided,
-                                 s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st, _BUDGET, max_expansions, top_k, rescore_all, tail, reach, weight)
+                                 s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st, _BUDGET,
+                                 max_expansions, top_k, rescore_all, tail, reach, weight)
         if status == K.FOUND:
             break
         if status == K.HEAP_FULL:
@@ -437,7 +439,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                 candidates = free_cells_near(grid, requested_goal, tolerance)
             if len(candidates):
                 idx = candidates[:, 1].astype(np.int64) * w + candidates[:, 0]
-                closed = np.nonzero(s.states(idx, w) == 2)[0]
+                closed = np.nonzero(s.states(idx) == 2)[0]
                 if len(closed):
                     c = candidates[closed[0]]
                     goal_i = int(c[1]) * w + int(c[0])
@@ -504,24 +506,24 @@ def _warm_kernels() -> None:
     wp = np.array([5], dtype=np.int64)
     tail = _chain_tail([5], 15, 4, True)
     s = _Search(g, radix=True)
-    s.push_start(0, 4, 0.0)
+    s.push_start(0, 0.0)
     K.astar_radix_run(passable, 4, 4, 15, True, s.gcost, s.parent, s.state, *s.queue, s.heads, s.st,
                       1 << 20, 0)
     K.trace_path(s.parent, 4, 0, 15, s.tiles)
-    s.states([15], 4)
+    s.states([15])
     s = _Search(g, jps=True)
-    s.push_start(0, 4, 0.0)
+    s.push_start(0, 0.0)
     K.jps_run(passable, 4, 4, 0, 15, s.gcost, s.parent, s.state, *s.queue, s.st, 1 << 20, 0)
     for conn in (8, 4):
         for guided in (False, True):
             for rescore in (False, True):
                 s = _Search(g)
-                s.push_start(0, 4, 0.0)
+                s.push_start(0, 0.0)
                 K.astar_run(passable, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided,
                             s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st,
                             1 << 20, 0, 1, rescore, tail if guided else _NO_TAIL, 0, 1.0)
     K.trace_path(s.parent, 4, 0, 15, s.tiles)
-    s.states([15], 4)
+    s.states([15])
     s.grow_tiles()
     K.trace_jump_path(np.zeros(16, dtype=np.int32), 4, 0, 0)
     K.string_pull(g.blocked_flat, 4, np.zeros((2, 2), dtype=np.int64))  # read-only, as in use
