@@ -14,6 +14,8 @@ from glob import glob
 from setuptools import setup
 
 PACKAGE = "illm_planner"
+# Sub-packages, bottom layer first (README "Layout").
+LAYERS = ("core", "guidance", "ros", "evaluation")
 
 install_requires = [
     "numpy>=1.24",
@@ -30,7 +32,7 @@ if not os.environ.get("ROS_DISTRO"):
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=[PACKAGE, "msg_adapters"],
+    packages=[PACKAGE] + [f"{PACKAGE}.{layer}" for layer in LAYERS] + ["msg_adapters"],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
@@ -53,7 +55,7 @@ setup(
     python_requires=">=3.10",
     entry_points={
         "console_scripts": [
-            "illm_planner_node = illm_planner.node:main",
+            "illm_planner_node = illm_planner.ros.node:main",
             "illm-planner = illm_planner.cli:main",
         ],
     },

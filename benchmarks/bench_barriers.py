@@ -9,7 +9,7 @@ milliseconds (best of several runs) for
 
 Maps follow the paper's evaluation: ``3 * (N / 50)^2`` one-cell-wide lines,
 lengths 10..50, horizontal or vertical at random, from
-``illm_planner.generate.random_lines``; an inline generator of the same
+``illm_planner.evaluation.generate.random_lines``; an inline generator of the same
 family stands in when that module is absent.
 """
 
@@ -22,8 +22,8 @@ import numpy as np
 # Run from a checkout without installing the package.
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from illm_planner.barriers import barriers_from_grid, prompt_view  # noqa: E402
-from illm_planner.prompt import build_messages  # noqa: E402
+from illm_planner.guidance.barriers import barriers_from_grid, prompt_view  # noqa: E402
+from illm_planner.guidance.prompt import build_messages  # noqa: E402
 
 
 def inline_random_lines(n: int, seed: int = 0) -> np.ndarray:
@@ -46,7 +46,7 @@ def inline_random_lines(n: int, seed: int = 0) -> np.ndarray:
 
 
 try:
-    from illm_planner.generate import random_lines  # noqa: E402
+    from illm_planner.evaluation.generate import random_lines  # noqa: E402
 except ImportError:
     random_lines = inline_random_lines
 

@@ -7,7 +7,7 @@ Run: ``.venv/bin/python benchmarks/bench_node.py [--calls 20] [--size 1000]``. P
   random-line map with the ``coarse`` waypoint source (target <= 50 ms);
 * ``conversion``: median milliseconds of ``grid_from_occupancy_grid`` on a
   4000 x 4000 ``OccupancyGrid`` over 10 runs (target <= 150 ms);
-* ``start-up``: seconds from launching ``python -m illm_planner.node`` to its
+* ``start-up``: seconds from launching ``python -m illm_planner.ros.node`` to its
   "ready" log line (target <= 3 s).
 
 The round trip is measured with the node in its own process, as a
@@ -44,8 +44,8 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from illm_planner.grid import Frame, Grid  # noqa: E402
-from illm_planner.node import MAP_QOS, IllmPlannerNode  # noqa: E402
+from illm_planner.core.grid import Frame, Grid  # noqa: E402
+from illm_planner.ros.node import MAP_QOS, IllmPlannerNode  # noqa: E402
 from msg_adapters import grid_from_occupancy_grid, occupancy_grid_from_grid, quaternion_from_yaw  # noqa: E402
 
 TIMEOUT = 120.0
@@ -55,7 +55,7 @@ def _problem_grid(n: int):
     """A paper-style random-line map with far-apart start and goal."""
     frame = Frame(0.05, -10.0, -20.0, 0.0, "map")
     try:
-        from illm_planner.generate import make_problem
+        from illm_planner.evaluation.generate import make_problem
 
         p = make_problem("lines", n, 0)
         return Grid.from_blocked(p.blocked, frame=frame), p.start, p.goal
@@ -138,7 +138,7 @@ def bench_round_trip(n: int, calls: int):
     grid, start, goal = _problem_grid(n)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "illm_planner.node", "--ros-args", *NODE_PARAMS],
+    proc = subprocess.Popen([sys.executable, "-m", "illm_planner.ros.node", "--ros-args", *NODE_PARAMS],
                             cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     client = None
     try:

@@ -20,11 +20,17 @@ import json
 import logging
 import statistics
 import sys
-import time
 from typing import List, Optional
 
-from .errors import (GoalOccupiedError, InputError, NoPathError, PlanningError, SearchLimitError,
-                     StartOccupiedError, StoreError)
+from .core.errors import (
+    GoalOccupiedError,
+    InputError,
+    NoPathError,
+    PlanningError,
+    SearchLimitError,
+    StartOccupiedError,
+    StoreError,
+)
 
 __all__ = ["main", "build_parser"]
 
@@ -32,9 +38,9 @@ EXIT_OK, EXIT_INPUT, EXIT_NO_PATH, EXIT_STORE = 0, 2, 3, 4
 
 # Subcommands owned by other modules: name -> (module, help).
 _DELEGATED = {
-    "bench-search": ("illm_planner.bench", "Opt-A* speed and memory on paper-style maps"),
-    "evaluate": ("illm_planner.evaluate", "reproduce the paper's tables and figures"),
-    "demo": ("illm_planner.demo", "run the ROS 2 node on a built-in map and call it"),
+    "bench-search": ("illm_planner.evaluation.bench", "Opt-A* speed and memory on paper-style maps"),
+    "evaluate": ("illm_planner.evaluation.evaluate", "reproduce the paper's tables and figures"),
+    "demo": ("illm_planner.ros.demo", "run the ROS 2 node on a built-in map and call it"),
 }
 
 
@@ -100,7 +106,7 @@ def _add_plan(sub):
 
 def _queries(args):
     if args.scen:
-        from .maps import load_scenarios
+        from .core.maps import load_scenarios
         scen = load_scenarios(args.scen)
         if args.limit:
             scen = scen[: args.limit]
@@ -111,9 +117,9 @@ def _queries(args):
 
 
 def _run_plan(args) -> int:
-    from .maps import load_map
+    from .core.maps import load_map
+    from .core.search import warmup
     from .planner import IllmPlanner
-    from .search import warmup
     if args.repeat < 1:
         raise InputError(f"--repeat must be >= 1, got {args.repeat}")
     if args.limit < 0:
@@ -206,9 +212,9 @@ def _add_train(sub):
 
 def _run_train(args) -> int:
     from .config import PlannerConfig, config_from_env, config_from_mapping
-    from .generate import make_problem
+    from .core.search import warmup
+    from .evaluation.generate import make_problem
     from .planner import IllmPlanner
-    from .search import warmup
     from .train import coarse_episode
     if args.maps < 1 or args.size < 20:
         raise InputError("--maps must be >= 1 and --size >= 20")
@@ -259,7 +265,7 @@ def _add_bench_guided(sub):
 
 
 def _run_bench_guided(args) -> int:
-    from .bench_guided import run_bench_guided
+    from .evaluation.bench_guided import run_bench_guided
     try:
         sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     except ValueError:

@@ -1,7 +1,7 @@
 """The iLLM-A* planner: waypoint source, selection, Opt-A*, incremental learning.
 
 No ROS here: the node (and the CLI, and the evaluation) hand a
-:class:`~illm_planner.grid.Grid` and two cells to :meth:`IllmPlanner.plan`
+:class:`~illm_planner.core.grid.Grid` and two cells to :meth:`IllmPlanner.plan`
 and get a :class:`PlanResult` back.
 
 How each source guides the search:
@@ -40,14 +40,14 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from .config import WAYPOINT_SOURCES, PlannerConfig, validate_config
-from .errors import ConfigError, InputError, LLMError, PlanningError, StoreError
-from .grid import Grid
-from .learning import Verdict, qualifies
-from .llm_client import LLMClient, LLMConfig
-from .search import SearchResult, check_query, plan_path
-from .sources import LLMSource, coarse_factor, coarse_waypoints
-from .store import FewShotStore
-from .waypoints import select_waypoints
+from .core.errors import ConfigError, InputError, LLMError, PlanningError, StoreError
+from .core.grid import Grid
+from .core.search import SearchResult, check_query, plan_path
+from .guidance.learning import Verdict, qualifies
+from .guidance.llm_client import LLMClient, LLMConfig
+from .guidance.sources import LLMSource, coarse_factor, coarse_waypoints
+from .guidance.store import FewShotStore
+from .guidance.waypoints import select_waypoints
 
 __all__ = ["IllmPlanner", "PlanResult", "LearnOutcome", "search_memory_bytes"]
 
@@ -104,7 +104,7 @@ class PlanResult:
         LLM round trip, when an LLM answered (an unusable answer included;
         None when it never answered).
     search_ms, expansions, memory_bytes, node_memory_bytes
-        Of the final search (see :class:`~illm_planner.search.SearchResult`
+        Of the final search (see :class:`~illm_planner.core.search.SearchResult`
         and :func:`search_memory_bytes`).
     source_ms : float
         Time spent producing waypoints (LLM call or coarse sketch).
@@ -331,7 +331,7 @@ class IllmPlanner:
         Raises
         ------
         OutOfBoundsError, StartOccupiedError, GoalOccupiedError, NoPathError, SearchLimitError
-            As :func:`illm_planner.search.plan_path`. An LLM failure is never
+            As :func:`illm_planner.core.search.plan_path`. An LLM failure is never
             raised: it is a fallback, reported in :attr:`PlanResult.fallback`.
         PlanningError
             When the planner was closed (see :meth:`close`).

@@ -13,12 +13,12 @@ of plain Opt-A*'s time and memory. Each stored episode says ``"source":
 
 from __future__ import annotations
 
-from .barriers import prompt_view
-from .learning import qualifies
+from .core.search import plan_path
+from .guidance.barriers import prompt_view
+from .guidance.learning import qualifies
+from .guidance.sources import coarse_factor, coarse_waypoints
+from .guidance.waypoints import clean_waypoints, select_waypoints
 from .planner import IllmPlanner, LearnOutcome, search_memory_bytes
-from .search import plan_path
-from .sources import coarse_factor, coarse_waypoints
-from .waypoints import clean_waypoints, select_waypoints
 
 __all__ = ["coarse_episode"]
 

@@ -2,14 +2,23 @@
 
 Pure functions: no node, no executor, no TF. This is the only package that
 imports ROS message types on behalf of the planning core; ``illm_planner``
-itself (except ``illm_planner.node`` and the demo) never does.
+itself (except ``illm_planner.ros.node`` and the demo) never does.
 """
 
-from .occupancy import (grid_from_occupancy_grid, occupancy_grid_from_grid, quaternion_from_yaw,
-                        yaw_from_quaternion)
+from .occupancy import (
+                        grid_from_occupancy_grid,
+                        occupancy_grid_from_grid,
+                        quaternion_from_yaw,
+                        yaw_from_quaternion,
+)
 from .poses import FrameMismatchError, cell_from_pose, cells_from_path, path_from_cells, pose_frame
-from .viz import (DIAGNOSTIC_NAME, WAYPOINT_NAMESPACES, diagnostics_from_failure,
-                  diagnostics_from_result, markers_from_waypoints)
+from .viz import (
+                        DIAGNOSTIC_NAME,
+                        WAYPOINT_NAMESPACES,
+                        diagnostics_from_failure,
+                        diagnostics_from_result,
+                        markers_from_waypoints,
+)
 
 __all__ = [
     "grid_from_occupancy_grid",

@@ -1,4 +1,4 @@
-"""``nav_msgs/OccupancyGrid`` <-> :class:`illm_planner.grid.Grid`.
+"""``nav_msgs/OccupancyGrid`` <-> :class:`illm_planner.core.grid.Grid`.
 
 The message is validated field by field before any array is built, so a
 malformed map is refused with the field and its value instead of turning
@@ -16,8 +16,8 @@ import numpy as np
 from geometry_msgs.msg import Quaternion
 from nav_msgs.msg import OccupancyGrid
 
-from illm_planner.errors import MapError
-from illm_planner.grid import Frame, Grid
+from illm_planner.core.errors import MapError
+from illm_planner.core.grid import Frame, Grid
 
 from ._common import to_time_msg
 

@@ -15,8 +15,8 @@ from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from nav_msgs.msg import Path
 from std_msgs.msg import Header
 
-from illm_planner.errors import InputError, OutOfBoundsError
-from illm_planner.grid import Grid
+from illm_planner.core.errors import InputError, OutOfBoundsError
+from illm_planner.core.grid import Grid
 
 from ._common import to_time_msg
 

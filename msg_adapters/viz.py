@@ -10,7 +10,7 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from illm_planner.grid import Grid
+from illm_planner.core.grid import Grid
 
 from ._common import to_time_msg
 

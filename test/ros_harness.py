@@ -21,7 +21,7 @@ from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
-from illm_planner.node import LATCHED_QOS, MAP_QOS, IllmPlannerNode
+from illm_planner.ros.node import LATCHED_QOS, MAP_QOS, IllmPlannerNode
 from msg_adapters import quaternion_from_yaw
 
 SERVICE = "/illm_planner/plan_path"

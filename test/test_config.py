@@ -5,7 +5,7 @@ import dataclasses
 import pytest
 
 from illm_planner.config import PlannerConfig, config_from_env, config_from_mapping, validate_config
-from illm_planner.errors import ConfigError
+from illm_planner.core.errors import ConfigError
 
 
 def test_defaults_are_valid_and_frozen():

@@ -1,6 +1,6 @@
 """IllmPlanner: waypoint sources, fallbacks, errors, tolerance, coarse waypoints, incremental learning.
 
-No rclpy. Ground truth for lengths is :func:`illm_planner.baseline.dijkstra_reference`
+No rclpy. Ground truth for lengths is :func:`illm_planner.evaluation.baseline.dijkstra_reference`
 (plain-Python Dijkstra, same motion model). The ``llm`` source talks to a real
 HTTP server on 127.0.0.1 (``test/llm_server.py``) scripted per test with the
 cases of issue 3 section 8; every case must still give a valid path and say
@@ -21,16 +21,16 @@ import pytest
 from llm_server import LLMServer, Reply, chat_reply, free_port
 from path_checks import assert_grid_path
 
-from illm_planner.baseline import dijkstra_reference
+from illm_planner.evaluation.baseline import dijkstra_reference
 from illm_planner.config import PlannerConfig
-from illm_planner.errors import (GoalOccupiedError, InputError, NoPathError,
+from illm_planner.core.errors import (GoalOccupiedError, InputError, NoPathError,
                                  OutOfBoundsError, PlanningError, StartOccupiedError)
-from illm_planner.generate import make_problem
-from illm_planner.grid import Grid
-from illm_planner.llm_client import LLMClient, LLMConfig
+from illm_planner.evaluation.generate import make_problem
+from illm_planner.core.grid import Grid
+from illm_planner.guidance.llm_client import LLMClient, LLMConfig
 from illm_planner.planner import IllmPlanner, LearnOutcome, PlanResult
-from illm_planner.sources import coarse_factor, coarse_waypoints, pooled_blocked
-from illm_planner.store import FewShotStore
+from illm_planner.guidance.sources import coarse_factor, coarse_waypoints, pooled_blocked
+from illm_planner.guidance.store import FewShotStore
 from illm_planner.train import coarse_episode
 
 
@@ -902,11 +902,11 @@ def test_coarse_teacher_episode(tmp_path):
 _JIT_PROBE = r"""
 import json
 import numpy as np
-from illm_planner import _kernels as K
+from illm_planner.core import _kernels as K
 from illm_planner.config import PlannerConfig
-from illm_planner.grid import Grid
+from illm_planner.core.grid import Grid
 from illm_planner.planner import IllmPlanner
-from illm_planner.search import warmup
+from illm_planner.core.search import warmup
 
 def counts():
     return {n: len(f.overloads) for n, f in vars(K).items() if hasattr(f, "overloads")}
@@ -938,9 +938,9 @@ def test_first_plan_after_warmup_compiles_nothing():
 # -- the coarse sketch behind a large concave wall ------------------------------------
 
 def test_coarse_sketch_falls_back_to_an_optimal_search_when_the_greedy_one_floods(monkeypatch):
-    import illm_planner.sources as sources
-    from illm_planner.errors import SearchLimitError
-    from illm_planner.search import path_length, plan_path
+    import illm_planner.guidance.sources as sources
+    from illm_planner.core.errors import SearchLimitError
+    from illm_planner.core.search import path_length, plan_path
     # As if the map were large: small coarse maps are sketched optimally anyway.
     monkeypatch.setattr(sources, "OPTIMAL_SKETCH_CELLS", 0)
     # A cup open towards the start, the goal behind its back wall: the
@@ -967,11 +967,11 @@ def test_coarse_source_goes_round_giant_walls_on_the_short_side(monkeypatch, fam
     # 104.6 % of optimal: it went round the giant obstacle the long way.
     # Both the greedy sketch with its fallback (as on a large map) and the
     # small-map optimal sketch must go the short way.
-    import illm_planner.sources as sources
+    import illm_planner.guidance.sources as sources
     monkeypatch.setattr(sources, "OPTIMAL_SKETCH_CELLS", optimal_cells)
     p = make_problem(family, 600, seed)
     g = p.to_grid()
-    from illm_planner.search import plan_path
+    from illm_planner.core.search import plan_path
     optimal = plan_path(g, p.start, p.goal).length
     res = IllmPlanner(PlannerConfig(waypoint_source="coarse")).plan(g, p.start, p.goal)
     assert res.source == "coarse" and res.waypoints_selected
@@ -980,8 +980,8 @@ def test_coarse_source_goes_round_giant_walls_on_the_short_side(monkeypatch, fam
 
 
 def test_small_coarse_maps_are_sketched_optimally():
-    import illm_planner.sources as sources
-    from illm_planner.search import path_length, plan_path
+    import illm_planner.guidance.sources as sources
+    from illm_planner.core.search import path_length, plan_path
     p = make_problem("lines", 300, 4)
     g = Grid.from_blocked(pooled_blocked(p.to_grid(), 2))
     s = next(c for c in [(p.start[0] // 2 + dx, p.start[1] // 2) for dx in range(3)] if g.is_free(*c))

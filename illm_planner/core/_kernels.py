@@ -1,0 +1,1133 @@
+"""Compiled hot loops of the search, over flat arrays only.
+
+Everything here is numba ``njit(cache=True)``, and the entry points release
+the GIL (``nogil``): they touch only arrays their caller owns, so the node's
+concurrent requests search in parallel. The public wrapper is
+:mod:`illm_planner.core.search`. The search is *resumable*: all of its state
+lives in arrays the caller owns, and :func:`astar_run` returns after a
+budget of expansions or when a store must grow, so the Python side can
+check a wall-clock deadline (numba has no clock) and reallocate without
+per-cell Python work.
+
+Storage per node: ``g`` int64, the exact cost as (straight, diagonal) step
+counts packed in one word (valid only where ``state != 0``),
+``parent`` int8 move code, ``state`` uint8 (0 unseen, 1 open, 2 closed:
+the O(1) "hash" CLOSED of the paper). The plain kernels (radix A*, JPS)
+index these by cell; :func:`astar_run` keeps them in 16 x 16 tiles
+allocated as the search reaches them, so its memory follows the explored
+area (see :func:`_slot`). OPEN is a 4-ary heap without decrease-key over
+two parallel arrays (``f`` and a packed cell / target generation / tie
+key), or for plain searches a monotone radix heap; stale entries are
+skipped when popped.
+
+Map of this module (one module because its parts share the inlined helpers):
+
+==========================  ===================================================
+status codes, ``ST_*``       what :func:`astar_run` returns; its resumable state
+heuristics, exact costs      ``_h``/``_h2`` (octile / Manhattan), ``_val``,
+                             ``_unpack_g``: costs as packed step counts
+4-ary heap                   ``_pack``, ``_sift_*``, ``_push``/``_pop``
+tiled storage                ``TILE_*``, ``_slot``, ``_ensure_tiles``,
+                             ``seed_start``, ``states_of``
+guided A*                    ``_fval``, ``_advance_target`` (delayed top-k
+                             update), ``_relax``, :func:`astar_run`,
+                             :func:`trace_path`, :func:`path_cost`
+segment tests                :func:`supercover_free`, :func:`string_pull`
+jump point search            ``_jump*``, :func:`jps_run`,
+                             :func:`trace_jump_path`
+map helpers                  :func:`stamp_disk` (robot-radius inflation)
+radix heap plain A*          ``_radix_key``, :func:`astar_radix_run`
+==========================  ===================================================
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+SQRT2 = math.sqrt(2.0)
+
+# Status codes returned by astar_run.
+FOUND = 0
+EXHAUSTED = 1
+PAUSED = 2
+HEAP_FULL = 3
+LIMIT = 4
+TILES_FULL = 5
+
+
+# Scalar search state, kept in one int64 array so a run can be resumed.
+ST_HEAP = 0        # heap size
+ST_EXP = 1         # expansions so far
+ST_WP = 2          # index of the current target waypoint (== n_wp: target is the goal)
+ST_GEN = 3         # target generation (increments on every target switch)
+ST_PEAK = 4        # peak heap size
+ST_REACHED = 5     # waypoints reached
+ST_FOUND = 6       # cell index where the search stopped successfully, -1 otherwise
+ST_TOUCHED = 7     # cells generated (state left 0), the start excluded
+ST_LAST = 8        # radix heap: last popped key
+ST_FREE = 9        # radix heap: head of the free list of pool slots
+ST_USED = 10       # radix heap: pool slots ever used
+ST_TILES = 11      # tiled storage: tiles in use
+ST_LEN = 12
+
+# Move codes 0..7: E, W, S, N, SE, SW, NE, NW (y grows "south", row order).
+DX = np.array([1, -1, 0, 0, 1, -1, 1, -1], dtype=np.int64)
+DY = np.array([0, 0, 1, -1, 1, 1, -1, -1], dtype=np.int64)
+
+
+@njit(cache=True, inline="always")
+def _h2(x, y, gx, gy, conn8):
+    """Heuristic as an exact pair (straight steps, diagonal steps)."""
+    dx = abs(x - gx)
+    dy = abs(y - gy)
+    if not conn8:
+        return dx + dy, 0
+    if dx > dy:
+        return dx - dy, dy
+    return dy - dx, dx
+
+
+@njit(cache=True, inline="always")
+def _h(x, y, gx, gy, conn8):
+    a, b = _h2(x, y, gx, gy, conn8)
+    return a + b * SQRT2
+
+
+@njit(cache=True, inline="always")
+def _val(a, b):
+    # Every cost is a + b*sqrt(2) with integer a, b, evaluated one way only:
+    # equal costs then give bit-identical floats, so ties are real ties and
+    # the tie-breaking below works (summing floats in path order would not).
+    return a + b * SQRT2
+
+
+@njit(cache=True, inline="always")
+def _unpack_g(gp):
+    return gp & 0xFFFFFFFF, gp >> 32
+
+
+# g is stored exactly, packed in an int64: straight steps in the low 32 bits,
+# diagonal steps in the high 32 bits. A diagonal move adds DIAG_STEP.
+DIAG_STEP = 1 << 32
+
+
+# A heap entry is (f, packed): packed = hq << 44 | gen << 32 | cell, with hq the
+# integer part of the entry's heuristic. Equal f values are popped smallest-h
+# (deepest) first: on open grids that removes most of the ties octile A*
+# would otherwise expand. Tie order never affects correctness, so the
+# quantisation is harmless.
+CELL_BITS = 32
+GEN_BITS = 12
+GEN_MASK = (1 << GEN_BITS) - 1
+CELL_MASK = (1 << CELL_BITS) - 1
+HQ_MAX = (1 << (63 - CELL_BITS - GEN_BITS)) - 1
+
+
+@njit(cache=True, inline="always")
+def _pack(cell, gen, h):
+    hq = int(h)
+    if hq > HQ_MAX:
+        hq = HQ_MAX
+    return (hq << (CELL_BITS + GEN_BITS)) | ((gen & GEN_MASK) << CELL_BITS) | cell
+
+
+@njit(cache=True)
+def _sift_up(pos, hf, hp):
+    f = hf[pos]
+    p = hp[pos]
+    while pos > 0:
+        parent = (pos - 1) >> 2
+        pf = hf[parent]
+        if pf < f or (pf == f and hp[parent] <= p):
+            break
+        hf[pos] = pf
+        hp[pos] = hp[parent]
+        pos = parent
+    hf[pos] = f
+    hp[pos] = p
+
+
+@njit(cache=True)
+def _sift_down(pos, size, hf, hp):
+    # 4-ary heap: half the levels of a binary heap, children in one cache line.
+    f = hf[pos]
+    p = hp[pos]
+    while True:
+        first = 4 * pos + 1
+        if first >= size:
+            break
+        best = first
+        bf = hf[first]
+        bp = hp[first]
+        last = min(first + 4, size)
+        for c in range(first + 1, last):
+            cf = hf[c]
+            if cf < bf or (cf == bf and hp[c] < bp):
+                best = c
+                bf = cf
+                bp = hp[c]
+        if f < bf or (f == bf and p <= bp):
+            break
+        hf[pos] = bf
+        hp[pos] = bp
+        pos = best
+    hf[pos] = f
+    hp[pos] = p
+
+
+@njit(cache=True)
+def _push(st, hf, hp, f, packed):
+    n = st[ST_HEAP]
+    hf[n] = f
+    hp[n] = packed
+    st[ST_HEAP] = n + 1
+    _sift_up(n, hf, hp)
+    if n + 1 > st[ST_PEAK]:
+        st[ST_PEAK] = n + 1
+
+
+@njit(cache=True)
+def _pop(st, hf, hp):
+    """Remove the minimum; returns its (f, packed)."""
+    n = st[ST_HEAP] - 1
+    f = hf[0]
+    p = hp[0]
+    st[ST_HEAP] = n
+    if n > 0:
+        hf[0] = hf[n]
+        hp[0] = hp[n]
+        _sift_down(0, n, hf, hp)
+    return f, p
+
+
+# -- Tiled node storage ---------------------------------------------------------
+# astar_run keeps g, parent and state in 16 x 16 tiles of cells, allocated
+# from a pool the first time the search touches a tile; ``tiles`` maps each
+# tile of the map to its pool index (-1: never touched). Memory then follows
+# the area the search explored, not the map (a guided search on a 4000^2
+# map touches a few hundred tiles of 62,500), and no time goes to page
+# faults in map-sized arrays; inside a tile, neighbours stay neighbours in
+# memory, which a hash table would lose. Cell (x, y) lives at slot
+# ``tiles[tile] << 8 | (y & 15) << 4 | (x & 15)``.
+TILE_BITS = 4
+TILE_SIZE = 1 << TILE_BITS
+TILE_CELLS = TILE_SIZE * TILE_SIZE
+TILE_MASK = TILE_SIZE - 1
+# One expansion touches a 3 x 3 block of cells: at most 4 tiles.
+TILES_PER_EXPANSION = 4
+
+
+@njit(cache=True, inline="always")
+def _tile_index(width, x, y):
+    """Index in ``tiles`` of the tile holding cell (x, y)."""
+    return (y >> TILE_BITS) * ((width + TILE_MASK) >> TILE_BITS) + (x >> TILE_BITS)
+
+
+@njit(cache=True, inline="always")
+def _slot_in(t, x, y):
+    """Slot of cell (x, y) in pool tile ``t``."""
+    return (t << (2 * TILE_BITS)) | ((y & TILE_MASK) << TILE_BITS) | (x & TILE_MASK)
+
+
+@njit(cache=True, inline="always")
+def _slot(tiles, width, x, y):
+    """Storage slot of cell (x, y), or -1 when its tile was never touched (state 0)."""
+    t = tiles[_tile_index(width, x, y)]
+    if t < 0:
+        return -1
+    return _slot_in(t, x, y)
+
+
+@njit(cache=True, inline="always")
+def _state(state, tiles, width, x, y):
+    sl = _slot(tiles, width, x, y)
+    return 0 if sl < 0 else state[sl]
+
+
+@njit(cache=True, inline="always")
+def _new_slot(tiles, width, x, y, st):
+    """Slot of (x, y), allocating its tile from the pool (the caller made room)."""
+    i = _tile_index(width, x, y)
+    t = tiles[i]
+    if t < 0:
+        t = st[ST_TILES]
+        tiles[i] = t
+        st[ST_TILES] = t + 1
+    return _slot_in(t, x, y)
+
+
+@njit(cache=True)
+def _ensure_tiles(tiles, width, height, x, y, st):
+    """Allocate every tile of the 3 x 3 cells around (x, y) (the caller made room).
+
+    Done once per expansion, and only on a tile's border, so the relaxation
+    of a neighbour never branches on allocation: in the hot loop that
+    branch cost more than the tiles save.
+    """
+    x0 = max(x - 1, 0)
+    x1 = min(x + 1, width - 1)
+    y0 = max(y - 1, 0)
+    y1 = min(y + 1, height - 1)
+    _new_slot(tiles, width, x0, y0, st)
+    _new_slot(tiles, width, x1, y0, st)
+    _new_slot(tiles, width, x0, y1, st)
+    _new_slot(tiles, width, x1, y1, st)
+
+
+@njit(cache=True, nogil=True)
+def seed_start(tiles, width, gcost, parent, state, st, x, y):
+    """Store the start (g = 0, open)."""
+    sl = _new_slot(tiles, width, x, y, st)
+    gcost[sl] = 0
+    parent[sl] = 0
+    state[sl] = 1
+
+
+@njit(cache=True, nogil=True)
+def states_of(tiles, width, state, cells):
+    """State (0 unseen, 1 open, 2 closed) of each cell index in ``cells``."""
+    out = np.empty(cells.shape[0], dtype=np.uint8)
+    for i in range(cells.shape[0]):
+        out[i] = _state(state, tiles, width, cells[i] % width, cells[i] // width)
+    return out
+
+
+@njit(cache=True)
+def _target_xy(st, wps, n_wp, goal, width):
+    k = st[ST_WP]
+    t = goal if k >= n_wp else wps[k]
+    return t % width, t // width
+
+
+@njit(cache=True)
+def _fval(cell, gp, width, gx, gy, tx, ty, conn8, guided, ca, cb, hw):
+    """(f, h) of a cell with packed exact g ``gp``; ``(ca, cb)`` is the chain tail or (-1, 0)."""
+    x = cell % width
+    y = cell // width
+    if ca >= 0:
+        ha, hb = ca, cb
+    else:
+        ha, hb = _h2(x, y, gx, gy, conn8)
+    if guided:
+        ta, tb = _h2(x, y, tx, ty, conn8)
+        ha += ta
+        hb += tb
+    ga, gb = _unpack_g(gp)
+    if guided and ca >= 0:
+        return _val(ga, gb) + hw * _val(ha, hb), _val(ha, hb)
+    return _val(ga + ha, gb + hb), _val(ha, hb)
+
+
+@njit(cache=True)
+def _tail(st, tail, n_wp):
+    """Chain tail of the current phase, or (-1, 0) for the paper's h(s, goal) term."""
+    if tail[0, 0] < 0:
+        return -1, 0
+    k = min(st[ST_WP], n_wp)
+    return tail[k, 0], tail[k, 1]
+
+
+@njit(cache=True)
+def _advance_target(st, wps, n_wp, tiles, state, goal, width, gcost, hf, hp, top_k, rescore_all, conn8,
+                    tail, hw):
+    """Move to the next waypoint not yet reached, then re-score OPEN.
+
+    Only the top-k entries are re-scored now (the paper's delayed update);
+    the rest carry an old generation and are re-scored when popped. With
+    ``rescore_all`` every entry is re-scored and the heap rebuilt (LLM-A*).
+    """
+    st[ST_REACHED] += 1
+    k = st[ST_WP] + 1
+    # A waypoint the search already generated or expanded counts as reached.
+    while k < n_wp and _state(state, tiles, width, wps[k] % width, wps[k] // width) != 0:
+        k += 1
+        st[ST_REACHED] += 1
+    st[ST_WP] = k
+    st[ST_GEN] += 1
+    gen = st[ST_GEN]
+    gx = goal % width
+    gy = goal // width
+    tx, ty = _target_xy(st, wps, n_wp, goal, width)
+    ca, cb = _tail(st, tail, n_wp)
+    size = st[ST_HEAP]
+    if rescore_all:
+        for i in range(size):
+            c = hp[i] & CELL_MASK
+            gp = gcost[_slot(tiles, width, c % width, c // width)]
+            f, h = _fval(c, gp, width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
+            hf[i] = f
+            hp[i] = _pack(c, gen, h)
+        for i in range((size - 2) // 4, -1, -1):
+            _sift_down(i, size, hf, hp)
+        return
+    # Pop up to top_k live entries, re-score them, push them back.
+    m = min(top_k, size)
+    cells = np.empty(m, dtype=np.int64)
+    cnt = 0
+    while cnt < m and st[ST_HEAP] > 0:
+        f, p = _pop(st, hf, hp)
+        c = p & CELL_MASK
+        if _state(state, tiles, width, c % width, c // width) == 2:
+            continue
+        cells[cnt] = c
+        cnt += 1
+    for i in range(cnt):
+        c = cells[i]
+        gp = gcost[_slot(tiles, width, c % width, c // width)]
+        f, h = _fval(c, gp, width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
+        _push(st, hf, hp, f, _pack(c, gen, h))
+
+
+@njit(cache=True, inline="always")
+def _push_n(hf, hp, n, f, packed):
+    hf[n] = f
+    hp[n] = packed
+    _sift_up(n, hf, hp)
+    return n + 1
+
+
+@njit(cache=True, inline="always")
+def _pop_min(hf, hp, n):
+    """Remove the heap's minimum; returns (f, packed entry, new size)."""
+    f = hf[0]
+    p = hp[0]
+    n -= 1
+    if n > 0:
+        hf[0] = hf[n]
+        hp[0] = hp[n]
+        _sift_down(0, n, hf, hp)
+    return f, p, n
+
+
+@njit(cache=True, inline="always")
+def _stop_reason(full, done, budget, exp, max_expansions):
+    """Why a run must return before its next pop (HEAP_FULL, PAUSED, LIMIT), or -1.
+
+    ``full``: the queue has no room for the eight pushes one expansion may make.
+    """
+    if full:
+        return HEAP_FULL
+    if done >= budget:
+        return PAUSED
+    if max_expansions > 0 and exp >= max_expansions:
+        return LIMIT
+    return -1
+
+
+@njit(cache=True, inline="always")
+def _relax(nb, mv, nx, ny, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen,
+           conn8, guided, ca, cb, hw):
+    """Offer ``nb`` = (nx, ny) a path through the current cell; returns (heap size, 1 if ``nb`` is new)."""
+    sl = _slot(tiles, width, nx, ny)  # allocated: see _ensure_tiles
+    sn = state[sl]
+    if sn == 2:
+        return n, 0
+    ngp = gcur + (1 if mv < 4 else DIAG_STEP)
+    ga, gb = _unpack_g(ngp)
+    if sn == 1:
+        oa, ob = _unpack_g(gcost[sl])
+        if _val(ga, gb) >= _val(oa, ob):
+            return n, 0
+    gcost[sl] = ngp
+    parent[sl] = mv
+    state[sl] = 1
+    if ca >= 0:
+        ha, hb = ca, cb
+    else:
+        ha, hb = _h2(nx, ny, gx, gy, conn8)
+    if guided:
+        ta, tb = _h2(nx, ny, tx, ty, conn8)
+        ha += ta
+        hb += tb
+    new = 1 if sn == 0 else 0
+    if guided and ca >= 0:
+        return _push_n(hf, hp, n, _val(ga, gb) + hw * _val(ha, hb), _pack(nb, gen, _val(ha, hb))), new
+    return _push_n(hf, hp, n, _val(ga + ha, gb + hb), _pack(nb, gen, _val(ha, hb))), new
+
+
+@njit(cache=True, nogil=True)
+def astar_run(passable, width, height, goal, wps, n_wp, conn8, guided,
+              tiles, gcost, parent, state, hf, hp, st,
+              budget, max_expansions, top_k, rescore_all, tail, reach, hw):
+    """Run (or resume) A* until found, exhausted, budget spent or a store full.
+
+    ``passable`` is flat uint8 (1 free). ``wps`` holds waypoint cell indices
+    in order. ``gcost``, ``parent`` and ``state`` are tiled (see :func:`_slot`).
+    Returns a status code (FOUND, EXHAUSTED, PAUSED, HEAP_FULL, TILES_FULL, LIMIT).
+    Scalars live in locals in the loop (stores to the heap arrays would
+    otherwise force reloads of ``st``) and are written back on return.
+    """
+    cap = hf.shape[0]
+    tile_room = state.shape[0] // TILE_CELLS - TILES_PER_EXPANSION
+    gx = goal % width
+    gy = goal // width
+    tx, ty = _target_xy(st, wps, n_wp, goal, width)
+    ca, cb = _tail(st, tail, n_wp)
+    n = st[ST_HEAP]
+    exp = st[ST_EXP]
+    peak = st[ST_PEAK]
+    gen = st[ST_GEN]
+    wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
+    touched = st[ST_TOUCHED]
+    done = 0
+    status = -1
+    while n > 0:
+        status = _stop_reason(n + 9 > cap, done, budget, exp, max_expansions)
+        if status < 0 and st[ST_TILES] > tile_room:
+            status = TILES_FULL
+        if status >= 0:
+            break
+        f, p, n = _pop_min(hf, hp, n)
+        cur = p & CELL_MASK
+        x = cur % width
+        y = cur // width
+        sl = _slot(tiles, width, x, y)
+        if state[sl] == 2:
+            continue
+        gcur = gcost[sl]
+        if guided and ((p >> CELL_BITS) & GEN_MASK) != (gen & GEN_MASK):
+            # Delayed heuristic update: scored for an old target; re-score now.
+            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
+            if n > 0 and nf > hf[0]:
+                n = _push_n(hf, hp, n, nf, _pack(cur, gen, h))
+                continue
+        state[sl] = 2
+        exp += 1
+        done += 1
+        if cur == goal:
+            st[ST_FOUND] = cur
+            status = FOUND
+            break
+        if ((x + 1) & TILE_MASK) < 2 or ((y + 1) & TILE_MASK) < 2:
+            _ensure_tiles(tiles, width, height, x, y, st)
+        e = x + 1 < width and passable[cur + 1] != 0
+        w = x > 0 and passable[cur - 1] != 0
+        s = y + 1 < height and passable[cur + width] != 0
+        no = y > 0 and passable[cur - width] != 0
+        # The target counts as reached when an expanded cell is within
+        # ``reach`` cells of it (Chebyshev): a waypoint marks a region, so
+        # the path need not pass through its exact cell.
+        if guided and wp_next >= 0 and abs(x - wp_next % width) <= reach and abs(y - wp_next // width) <= reach:
+            st[ST_HEAP] = n
+            _advance_target(st, wps, n_wp, tiles, state, goal, width, gcost, hf, hp, top_k, rescore_all,
+                            conn8, tail, hw)
+            n = st[ST_HEAP]
+            gen = st[ST_GEN]
+            tx, ty = _target_xy(st, wps, n_wp, goal, width)
+            ca, cb = _tail(st, tail, n_wp)
+            wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
+        n0 = n
+        if e:
+            n, nw = _relax(cur + 1, 0, x + 1, y, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            touched += nw
+        if w:
+            n, nw = _relax(cur - 1, 1, x - 1, y, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            touched += nw
+        if s:
+            n, nw = _relax(cur + width, 2, x, y + 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            touched += nw
+        if no:
+            n, nw = _relax(cur - width, 3, x, y - 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+            touched += nw
+        if conn8:
+            if s and e and passable[cur + width + 1] != 0:
+                n, nw = _relax(cur + width + 1, 4, x + 1, y + 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                touched += nw
+            if s and w and passable[cur + width - 1] != 0:
+                n, nw = _relax(cur + width - 1, 5, x - 1, y + 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                touched += nw
+            if no and e and passable[cur - width + 1] != 0:
+                n, nw = _relax(cur - width + 1, 6, x + 1, y - 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                touched += nw
+            if no and w and passable[cur - width - 1] != 0:
+                n, nw = _relax(cur - width - 1, 7, x - 1, y - 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw)
+                touched += nw
+        if n > peak:
+            peak = n
+        if guided and wp_next >= 0 and n > n0 and \
+                _state(state, tiles, width, wp_next % width, wp_next // width) == 1:
+            # The current target was just generated as a neighbour: reached.
+            st[ST_HEAP] = n
+            _advance_target(st, wps, n_wp, tiles, state, goal, width, gcost, hf, hp, top_k, rescore_all,
+                            conn8, tail, hw)
+            n = st[ST_HEAP]
+            gen = st[ST_GEN]
+            tx, ty = _target_xy(st, wps, n_wp, goal, width)
+            ca, cb = _tail(st, tail, n_wp)
+            wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
+    st[ST_HEAP] = n
+    st[ST_EXP] = exp
+    st[ST_TOUCHED] = touched
+    st[ST_PEAK] = max(peak, st[ST_PEAK])
+    return EXHAUSTED if status < 0 else status
+
+
+@njit(cache=True, nogil=True)
+def trace_path(parent, width, start, end, tiles):
+    """Cells from ``start`` to ``end`` following parent move codes, as (N, 2) [x, y].
+
+    ``parent`` is indexed by cell, or tiled (see :func:`_slot`) when
+    ``tiles`` is not empty.
+    """
+    n = 1
+    x = end % width
+    y = end // width
+    sx = start % width
+    sy = start // width
+    while x != sx or y != sy:
+        mv = parent[_parent_slot(tiles, width, x, y)]
+        x -= DX[mv]
+        y -= DY[mv]
+        n += 1
+    out = np.empty((n, 2), dtype=np.int32)
+    x = end % width
+    y = end // width
+    for i in range(n - 1, -1, -1):
+        out[i, 0] = x
+        out[i, 1] = y
+        if i > 0:
+            mv = parent[_parent_slot(tiles, width, x, y)]
+            x -= DX[mv]
+            y -= DY[mv]
+    return out
+
+
+@njit(cache=True)
+def _parent_slot(tiles, width, x, y):
+    if tiles.shape[0] == 0:
+        return y * width + x
+    return _slot(tiles, width, x, y)
+
+
+@njit(cache=True)
+def path_cost(path):
+    total = 0.0
+    for i in range(1, path.shape[0]):
+        dx = abs(path[i, 0] - path[i - 1, 0])
+        dy = abs(path[i, 1] - path[i - 1, 1])
+        if dx == 1 and dy == 1:
+            total += SQRT2
+        else:
+            total += math.sqrt(dx * dx + dy * dy)
+    return total
+
+
+@njit(cache=True)
+def supercover_free(blocked_flat, width, x0, y0, x1, y1):
+    """Exact test of the cells a segment between two cell centres passes through.
+
+    Walks the supercover (every cell the open segment touches, both cells at
+    a corner crossing), so a segment that grazes a wall corner is a collision.
+    """
+    dx = x1 - x0
+    dy = y1 - y0
+    nx = abs(dx)
+    ny = abs(dy)
+    sx = 1 if dx > 0 else -1
+    sy = 1 if dy > 0 else -1
+    x = x0
+    y = y0
+    if blocked_flat[y * width + x]:
+        return False
+    ix = 0
+    iy = 0
+    while ix < nx or iy < ny:
+        # Compare (0.5 + ix) / nx with (0.5 + iy) / ny without division.
+        d = (1 + 2 * ix) * ny - (1 + 2 * iy) * nx
+        if d == 0:
+            # Exactly through a corner: both side cells are touched.
+            if blocked_flat[y * width + x + sx] or blocked_flat[(y + sy) * width + x]:
+                return False
+            x += sx
+            y += sy
+            ix += 1
+            iy += 1
+        elif d < 0:
+            x += sx
+            ix += 1
+        else:
+            y += sy
+            iy += 1
+        if blocked_flat[y * width + x]:
+            return False
+    return True
+
+
+# -- Jump point search --------------------------------------------------------
+# Plain mode on 8-connected grids: Harabor & Grastien's jump point search in
+# its no-corner-cutting form. It expands only "jump points" and skips the
+# runs of symmetric cells between them, so it finds the same optimal cost as
+# A* with a small fraction of the heap operations. Parents are cell indices
+# (int32) because a jump spans many cells.
+
+
+@njit(cache=True, inline="always")
+def _free(passable, width, height, x, y):
+    return 0 <= x < width and 0 <= y < height and passable[y * width + x] != 0
+
+
+@njit(cache=True)
+def _jump_straight(passable, width, height, x, y, dx, dy, goal, target):
+    """Straight ray from (x, y): ``(cell, steps)`` of the next jump point or ``(-1, 0)``."""
+    steps = 0
+    while True:
+        x += dx
+        y += dy
+        if not _free(passable, width, height, x, y):
+            return -1, 0
+        steps += 1
+        c = y * width + x
+        if c == goal or c == target:
+            return c, steps
+        # Forced neighbour: a cell beside us that could not be reached
+        # diagonally from behind, because the cell behind it is blocked.
+        if dx != 0:
+            if (_free(passable, width, height, x, y - 1) and not _free(passable, width, height, x - dx, y - 1)) or \
+               (_free(passable, width, height, x, y + 1) and not _free(passable, width, height, x - dx, y + 1)):
+                return c, steps
+        else:
+            if (_free(passable, width, height, x - 1, y) and not _free(passable, width, height, x - 1, y - dy)) or \
+               (_free(passable, width, height, x + 1, y) and not _free(passable, width, height, x + 1, y - dy)):
+                return c, steps
+
+
+@njit(cache=True)
+def _jump(passable, width, height, x, y, dx, dy, goal, target):
+    """Cells from (x, y) in direction (dx, dy) to the next jump point.
+
+    Returns ``(cell, steps)``, or ``(-1, 0)`` when the ray hits an obstacle
+    first. The goal and the current target always stop a jump.
+    """
+    if dx == 0 or dy == 0:
+        return _jump_straight(passable, width, height, x, y, dx, dy, goal, target)
+    steps = 0
+    while True:
+        nx = x + dx
+        ny = y + dy
+        if not _free(passable, width, height, nx, ny):
+            return -1, 0
+        if passable[y * width + nx] == 0 or passable[ny * width + x] == 0:
+            return -1, 0
+        x = nx
+        y = ny
+        steps += 1
+        c = y * width + x
+        if c == goal or c == target:
+            return c, steps
+        # A diagonal step is a jump point when a straight ray from it finds one.
+        if _jump_straight(passable, width, height, x, y, dx, 0, goal, target)[0] >= 0:
+            return c, steps
+        if _jump_straight(passable, width, height, x, y, 0, dy, goal, target)[0] >= 0:
+            return c, steps
+
+
+@njit(cache=True)
+def _jps_dirs(passable, width, height, x, y, px, py, out):
+    """Directions worth jumping in from (x, y) reached from (px, py); count written to ``out``."""
+    k = 0
+    if px < 0:
+        for ddx in (-1, 0, 1):
+            for ddy in (-1, 0, 1):
+                if ddx != 0 or ddy != 0:
+                    out[k, 0] = ddx
+                    out[k, 1] = ddy
+                    k += 1
+        return k
+    dx = 0 if x == px else (1 if x > px else -1)
+    dy = 0 if y == py else (1 if y > py else -1)
+    if dx != 0 and dy != 0:
+        fy = _free(passable, width, height, x, y + dy)
+        fx = _free(passable, width, height, x + dx, y)
+        if fy:
+            out[k, 0] = 0
+            out[k, 1] = dy
+            k += 1
+        if fx:
+            out[k, 0] = dx
+            out[k, 1] = 0
+            k += 1
+        if fx and fy:
+            out[k, 0] = dx
+            out[k, 1] = dy
+            k += 1
+    elif dx != 0:
+        nxt = _free(passable, width, height, x + dx, y)
+        up = _free(passable, width, height, x, y - 1)
+        down = _free(passable, width, height, x, y + 1)
+        if nxt:
+            out[k, 0] = dx
+            out[k, 1] = 0
+            k += 1
+            if up:
+                out[k, 0] = dx
+                out[k, 1] = -1
+                k += 1
+            if down:
+                out[k, 0] = dx
+                out[k, 1] = 1
+                k += 1
+        if up:
+            out[k, 0] = 0
+            out[k, 1] = -1
+            k += 1
+        if down:
+            out[k, 0] = 0
+            out[k, 1] = 1
+            k += 1
+    else:
+        nxt = _free(passable, width, height, x, y + dy)
+        left = _free(passable, width, height, x - 1, y)
+        right = _free(passable, width, height, x + 1, y)
+        if nxt:
+            out[k, 0] = 0
+            out[k, 1] = dy
+            k += 1
+            if left:
+                out[k, 0] = -1
+                out[k, 1] = dy
+                k += 1
+            if right:
+                out[k, 0] = 1
+                out[k, 1] = dy
+                k += 1
+        if left:
+            out[k, 0] = -1
+            out[k, 1] = 0
+            k += 1
+        if right:
+            out[k, 0] = 1
+            out[k, 1] = 0
+            k += 1
+    return k
+
+
+@njit(cache=True, nogil=True)
+def jps_run(passable, width, height, start, goal, gcost, parent32, state, hf, hp, st,
+            budget, max_expansions):
+    """Plain jump point search with the heap, exact costs and limits of astar_run.
+
+    Plain only: a jump stops on the goal, so a waypoint switched to after
+    the space around it was scanned would never be found.
+    """
+    cap = hf.shape[0]
+    gx = goal % width
+    gy = goal // width
+    dirs = np.empty((8, 2), dtype=np.int64)
+    n = st[ST_HEAP]
+    exp = st[ST_EXP]
+    peak = st[ST_PEAK]
+    done = 0
+    status = -1
+    while n > 0:
+        status = _stop_reason(n + 9 > cap, done, budget, exp, max_expansions)
+        if status >= 0:
+            break
+        f, p, n = _pop_min(hf, hp, n)
+        cur = p & CELL_MASK
+        if state[cur] == 2:
+            continue
+        gcur = gcost[cur]
+        state[cur] = 2
+        exp += 1
+        done += 1
+        if cur == goal:
+            st[ST_FOUND] = cur
+            status = FOUND
+            break
+        x = cur % width
+        y = cur // width
+        if cur == start:
+            px = -1
+            py = -1
+        else:
+            pc = parent32[cur]
+            px = pc % width
+            py = pc // width
+        nd = _jps_dirs(passable, width, height, x, y, px, py, dirs)
+        for i in range(nd):
+            ddx = dirs[i, 0]
+            ddy = dirs[i, 1]
+            jp, steps = _jump(passable, width, height, x, y, ddx, ddy, goal, -1)
+            if jp < 0:
+                continue
+            sj = state[jp]
+            if sj == 2:
+                continue
+            ngp = gcur + steps * (DIAG_STEP if (ddx != 0 and ddy != 0) else 1)
+            ga, gb = _unpack_g(ngp)
+            if sj == 1:
+                oa, ob = _unpack_g(gcost[jp])
+                if _val(ga, gb) >= _val(oa, ob):
+                    continue
+            gcost[jp] = ngp
+            parent32[jp] = cur
+            if sj == 0:
+                st[ST_TOUCHED] += 1
+            state[jp] = 1
+            ha, hb = _h2(jp % width, jp // width, gx, gy, True)
+            n = _push_n(hf, hp, n, _val(ga + ha, gb + hb), _pack(jp, 0, _val(ha, hb)))
+        if n > peak:
+            peak = n
+    st[ST_HEAP] = n
+    st[ST_EXP] = exp
+    st[ST_PEAK] = max(peak, st[ST_PEAK])
+    return EXHAUSTED if status < 0 else status
+
+
+@njit(cache=True, nogil=True)
+def trace_jump_path(parent32, width, start, end):
+    """Expand a chain of jump points into every cell, as (N, 2) [x, y]."""
+    # Count cells first: each hop contributes max(|dx|, |dy|) cells.
+    total = 1
+    c = end
+    while c != start:
+        pc = parent32[c]
+        total += max(abs(c % width - pc % width), abs(c // width - pc // width))
+        c = pc
+    out = np.empty((total, 2), dtype=np.int32)
+    i = total - 1
+    c = end
+    out[i, 0] = c % width
+    out[i, 1] = c // width
+    while c != start:
+        pc = parent32[c]
+        x = c % width
+        y = c // width
+        px = pc % width
+        py = pc // width
+        sx = 0 if px == x else (1 if px > x else -1)
+        sy = 0 if py == y else (1 if py > y else -1)
+        while x != px or y != py:
+            x += sx
+            y += sy
+            i -= 1
+            out[i, 0] = x
+            out[i, 1] = y
+        c = pc
+    return out
+
+
+@njit(cache=True, nogil=True)
+def string_pull(blocked_flat, width, path):
+    """Indices of the corners of ``path`` after greedy line-of-sight shortcutting.
+
+    From each corner, the path is followed as far as the segment from the
+    corner stays free (exact supercover test); the last visible cell becomes
+    the next corner. First and last cells are always kept.
+    """
+    n = path.shape[0]
+    out = np.empty(n, dtype=np.int64)
+    k = 0
+    out[k] = 0
+    k += 1
+    a = 0
+    while a < n - 1:
+        j = a + 1
+        while j + 1 < n and supercover_free(blocked_flat, width, path[a, 0], path[a, 1],
+                                            path[j + 1, 0], path[j + 1, 1]):
+            j += 1
+        out[k] = j
+        k += 1
+        a = j
+    return out[:k]
+
+
+@njit(cache=True, nogil=True)
+def stamp_disk(blocked, radius, out):
+    """Mark every cell within ``radius`` of an obstacle cell that touches free space.
+
+    Interior obstacle cells (all four neighbours blocked) add nothing a
+    boundary cell's disk does not already cover, so only boundary cells stamp.
+    """
+    h, w = blocked.shape
+    r2 = radius * radius
+    for y in range(h):
+        for x in range(w):
+            if not blocked[y, x]:
+                continue
+            out[y, x] = True
+            if (x > 0 and not blocked[y, x - 1]) or (x + 1 < w and not blocked[y, x + 1]) or \
+               (y > 0 and not blocked[y - 1, x]) or (y + 1 < h and not blocked[y + 1, x]):
+                for dy in range(-radius, radius + 1):
+                    yy = y + dy
+                    if yy < 0 or yy >= h:
+                        continue
+                    for dx in range(-radius, radius + 1):
+                        xx = x + dx
+                        if 0 <= xx < w and dx * dx + dy * dy <= r2:
+                            out[yy, xx] = True
+
+
+# -- Plain mode: A* over a radix heap ------------------------------------------
+# With a consistent heuristic the popped f never decreases, so OPEN can be a
+# monotone radix heap (Ahuja et al.) over integer keys floor(f * 2**32):
+# a push is O(1) and a pop moves each entry down at most 64 buckets in its
+# life, instead of a log-depth sift on every operation. Distinct costs
+# a + b*sqrt2 on a grid differ by far more than 2**-32, so the order is
+# that of the exact costs; equal costs share a key and pop last-in first-out,
+# which is the same deepest-first tie-breaking as the heap.
+
+KEY_SCALE = float(2 ** 32)
+NBUCKETS = 66
+
+
+@njit(cache=True, inline="always")
+def _bitlen(x):
+    n = 0
+    if x >= (1 << 32):
+        x >>= 32
+        n += 32
+    if x >= (1 << 16):
+        x >>= 16
+        n += 16
+    if x >= (1 << 8):
+        x >>= 8
+        n += 8
+    if x >= (1 << 4):
+        x >>= 4
+        n += 4
+    if x >= (1 << 2):
+        x >>= 2
+        n += 2
+    if x >= (1 << 1):
+        x >>= 1
+        n += 1
+    return n + x
+
+
+@njit(cache=True, inline="always")
+def _radix_key(f, last):
+    k = np.int64(f * KEY_SCALE)
+    # Float rounding may put an equal-valued child one unit below the
+    # minimum; the radix heap needs keys >= the last popped one.
+    return k if k > last else last
+
+
+@njit(cache=True, nogil=True)
+def astar_radix_run(passable, width, height, goal, conn8, gcost, parent, state,
+                    rk, rc, rn, heads, st, budget, max_expansions):
+    """Plain A* (no waypoints) over a radix heap; same contract as astar_run.
+
+    ``rk``/``rc``/``rn`` are the entry pool (key, cell, next in bucket list),
+    ``heads`` the 66 bucket heads. ``st`` holds the scalars, including the
+    last popped key, the pool's free list and its high-water mark.
+    """
+    cap = rk.shape[0]
+    gx = goal % width
+    gy = goal // width
+    size = st[ST_HEAP]
+    exp = st[ST_EXP]
+    peak = st[ST_PEAK]
+    touched = st[ST_TOUCHED]
+    last = st[ST_LAST]
+    free = st[ST_FREE]
+    used = st[ST_USED]
+    done = 0
+    status = -1
+    while size > 0:
+        status = _stop_reason(free < 0 and used + 8 > cap, done, budget, exp, max_expansions)
+        if status >= 0:
+            break
+        if heads[0] < 0:
+            b = 1
+            while heads[b] < 0:
+                b += 1
+            e = heads[b]
+            mn = rk[e]
+            while e >= 0:
+                if rk[e] < mn:
+                    mn = rk[e]
+                e = rn[e]
+            last = mn
+            e = heads[b]
+            heads[b] = -1
+            while e >= 0:
+                nxt = rn[e]
+                x = rk[e] ^ last
+                bb = 0 if x == 0 else _bitlen(x)
+                rn[e] = heads[bb]
+                heads[bb] = e
+                e = nxt
+        e = heads[0]
+        heads[0] = rn[e]
+        size -= 1
+        cur = rc[e]
+        rn[e] = free
+        free = e
+        if state[cur] == 2:
+            continue
+        state[cur] = 2
+        exp += 1
+        done += 1
+        if cur == goal:
+            st[ST_FOUND] = cur
+            status = FOUND
+            break
+        gcur = gcost[cur]
+        x0 = cur % width
+        y0 = cur // width
+        eok = x0 + 1 < width and passable[cur + 1] != 0
+        wok = x0 > 0 and passable[cur - 1] != 0
+        sok = y0 + 1 < height and passable[cur + width] != 0
+        nok = y0 > 0 and passable[cur - width] != 0
+        nmoves = 8 if conn8 else 4
+        for mv in range(nmoves):
+            if mv == 0:
+                ok = eok
+            elif mv == 1:
+                ok = wok
+            elif mv == 2:
+                ok = sok
+            elif mv == 3:
+                ok = nok
+            elif mv == 4:
+                ok = sok and eok and passable[cur + width + 1] != 0
+            elif mv == 5:
+                ok = sok and wok and passable[cur + width - 1] != 0
+            elif mv == 6:
+                ok = nok and eok and passable[cur - width + 1] != 0
+            else:
+                ok = nok and wok and passable[cur - width - 1] != 0
+            if not ok:
+                continue
+            nb = cur + DX[mv] + DY[mv] * width
+            sn = state[nb]
+            if sn == 2:
+                continue
+            ngp = gcur + (1 if mv < 4 else DIAG_STEP)
+            ga, gb = _unpack_g(ngp)
+            if sn == 1:
+                oa, ob = _unpack_g(gcost[nb])
+                if _val(ga, gb) >= _val(oa, ob):
+                    continue
+            else:
+                touched += 1
+            gcost[nb] = ngp
+            parent[nb] = mv
+            state[nb] = 1
+            ha, hb = _h2(x0 + DX[mv], y0 + DY[mv], gx, gy, conn8)
+            key = _radix_key(_val(ga + ha, gb + hb), last)
+            if free >= 0:
+                slot = free
+                free = rn[slot]
+            else:
+                slot = used
+                used += 1
+            rk[slot] = key
+            rc[slot] = nb
+            x = key ^ last
+            bb = 0 if x == 0 else _bitlen(x)
+            rn[slot] = heads[bb]
+            heads[bb] = slot
+            size += 1
+        if size > peak:
+            peak = size
+    st[ST_HEAP] = size
+    st[ST_EXP] = exp
+    st[ST_PEAK] = peak
+    st[ST_TOUCHED] = touched
+    st[ST_LAST] = last
+    st[ST_FREE] = free
+    st[ST_USED] = used
+    return EXHAUSTED if status < 0 else status

@@ -1,0 +1,541 @@
+"""Opt-A*: the optimised A* of iLLM-A*, plain (optimal) or guided by waypoints.
+
+Motion model: 8-connected with costs 1 and sqrt(2) and no corner cutting (a
+diagonal move needs both orthogonal neighbours free), or 4-connected.
+Heuristic: octile (Manhattan for 4-connected), so plain mode is optimal.
+
+Guided mode is the paper's search: ``f = g + h(s, goal) + h(s, target)``
+with ``target`` the current waypoint; the target advances, in order, when
+the search generates or expands it; then the top-k OPEN entries are
+re-scored at once and the others lazily when popped. Waypoints only attract:
+the goal test is the goal itself, so a guided path is always a connected,
+collision-free path, just not necessarily the shortest.
+
+Examples
+--------
+>>> import numpy as np
+>>> from illm_planner.core.grid import Grid
+>>> from illm_planner.core.search import plan_path
+>>> blocked = np.zeros((5, 5), bool); blocked[1:4, 2] = True
+>>> r = plan_path(Grid.from_blocked(blocked), (0, 2), (4, 2))
+>>> r.path[0].tolist(), r.path[-1].tolist(), round(r.length, 3)
+([0, 2], [4, 2], 4.828)
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from numbers import Real
+from typing import Iterable, Optional, Tuple
+
+import numpy as np
+
+from . import _kernels as K
+from .errors import (
+    GoalOccupiedError,
+    InputError,
+    NoPathError,
+    OutOfBoundsError,
+    SearchLimitError,
+    StartOccupiedError,
+)
+from .grid import Grid
+
+__all__ = ["SearchResult", "plan_path", "check_query", "path_length", "warmup", "free_cells_near"]
+
+Cell = Tuple[int, int]
+
+# Expansions between two looks at the clock: ~1-5 ms of work.
+_BUDGET = 1 << 15
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Outcome of one search.
+
+    Attributes
+    ----------
+    path : ndarray of int32, shape (N, 2)
+        ``[x, y]`` cells from the start to :attr:`goal`, both included.
+    length : float
+        Path cost (sum of 1 and sqrt(2) steps).
+    goal : tuple of int
+        The cell reached: the requested goal, or the nearest reachable free
+        cell within tolerance.
+    expansions : int
+        Nodes moved to CLOSED.
+    peak_open : int
+        Largest OPEN size (heap entries, stale ones included).
+    search_time : float
+        Seconds spent in the search (validation and JIT compilation excluded).
+    memory_bytes : int
+        Bytes allocated for the search's arrays at their peak.
+    waypoints_reached : int
+        How many guiding waypoints the search reached before the goal.
+    nodes_touched : int
+        Cells the search generated (OPEN or CLOSED at the end): what a
+        hash-based CLOSED/OPEN would have had to store.
+    """
+
+    path: np.ndarray = field(repr=False)
+    length: float
+    goal: Cell
+    expansions: int
+    peak_open: int
+    search_time: float
+    memory_bytes: int
+    waypoints_reached: int = 0
+    nodes_touched: int = 0
+
+    @property
+    def search_ms(self) -> float:
+        return self.search_time * 1e3
+
+
+def path_length(path) -> float:
+    """Length of a cell path, each step costing its Euclidean length."""
+    p = np.asarray(path, dtype=np.int64).reshape(-1, 2)
+    return float(K.path_cost(p)) if len(p) > 1 else 0.0
+
+
+class _Search:
+    """One search's arrays: OPEN, and g / parent / state per node.
+
+    The plain kernels (radix A*, JPS) store nodes densely, one entry per
+    map cell: they explore a large share of the map. :func:`K.astar_run`
+    (every guided search) stores them in 16 x 16 tiles taken from a pool
+    that starts small and doubles, so its memory follows the area it
+    explores (see ``_kernels._slot``).
+    """
+
+    def __init__(self, grid: Grid, jps: bool = False, radix: bool = False):
+        cells = grid.width * grid.height
+        self.width = grid.width
+        self.tiled = not (jps or radix)
+        if self.tiled:
+            tw = (grid.width + K.TILE_MASK) >> K.TILE_BITS
+            th = (grid.height + K.TILE_MASK) >> K.TILE_BITS
+            self.tiles = np.full(tw * th, -1, dtype=np.int32)
+            slots = K.TILE_CELLS * (min(tw * th, _POOL_START_TILES) + K.TILES_PER_EXPANSION)
+        else:
+            self.tiles = _NO_TILES
+            slots = cells
+        self.state = np.zeros(slots, dtype=np.uint8)   # calloc: pages appear as touched
+        self.gcost = np.empty(slots, dtype=np.int64)  # exact packed g, valid where state != 0
+        # A* stores a move code; a jump spans many cells, so JPS stores the parent cell.
+        self.parent = np.empty(slots, dtype=np.int32 if jps else np.int8)
+        self.radix = radix
+        cap = 1024 if self.tiled else max(1024, min(cells + 16, 1 << 16))
+        # OPEN is either the 4-ary heap (f, packed key) or the radix heap's
+        # entry pool (key, cell, next) with its bucket heads.
+        self.queue = self._alloc(cap)
+        self.heads = np.full(K.NBUCKETS, -1, dtype=np.int64) if radix else _NO_HEADS
+        self.st = np.zeros(K.ST_LEN, dtype=np.int64)
+        self.st[K.ST_FOUND] = -1
+        self.peak_bytes = self._bytes()
+
+    def _alloc(self, cap):
+        if self.radix:
+            return (np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int32),
+                    np.empty(cap, dtype=np.int32))
+        return np.empty(cap, dtype=np.float64), np.empty(cap, dtype=np.int64)
+
+    def grow(self):
+        n = int(self.st[K.ST_USED] if self.radix else self.st[K.ST_HEAP])
+        old = self.queue
+        self.queue = self._alloc(2 * len(old[0]))
+        for new, o in zip(self.queue, old):
+            new[:n] = o[:n]
+        # Both generations exist during the copy.
+        self.peak_bytes = max(self.peak_bytes, self._bytes() + sum(o.nbytes for o in old))
+
+    def grow_tiles(self):
+        """Double the tile pool (the tile map keeps its pool indices)."""
+        old = (self.gcost, self.parent, self.state)
+        used = int(self.st[K.ST_TILES]) * K.TILE_CELLS
+        slots = 2 * len(self.state)
+        self.gcost = np.empty(slots, dtype=np.int64)
+        self.parent = np.empty(slots, dtype=old[1].dtype)
+        self.state = np.zeros(slots, dtype=np.uint8)
+        for new, o in zip((self.gcost, self.parent, self.state), old):
+            new[:used] = o[:used]
+        self.peak_bytes = max(self.peak_bytes, self._bytes() + sum(o.nbytes for o in old))
+
+    def push_start(self, cell, h):
+        if self.tiled:
+            w = self.width
+            K.seed_start(self.tiles, w, self.gcost, self.parent, self.state, self.st, cell % w, cell // w)
+        else:
+            self.gcost[cell] = 0
+            self.parent[cell] = 0
+            self.state[cell] = 1
+        if self.radix:
+            rk, rc, rn = self.queue
+            rk[0] = int(h * K.KEY_SCALE)
+            rc[0] = cell
+            rn[0] = -1
+            self.heads[0] = 0
+            self.st[K.ST_LAST] = rk[0]
+            self.st[K.ST_FREE] = -1
+            self.st[K.ST_USED] = 1
+        else:
+            hf, hp = self.queue
+            hf[0] = h
+            hp[0] = K._pack(cell, 0, h)
+        self.st[K.ST_HEAP] = 1
+        self.st[K.ST_PEAK] = 1
+
+    def states(self, cells):
+        """State (0 unseen, 1 open, 2 closed) of each cell index in ``cells``."""
+        cells = np.asarray(cells, dtype=np.int64)
+        if not self.tiled:
+            return self.state[cells]
+        return K.states_of(self.tiles, self.width, self.state, cells)
+
+    def _bytes(self):
+        return (self.tiles.nbytes + self.state.nbytes + self.gcost.nbytes + self.parent.nbytes
+                + sum(a.nbytes for a in self.queue) + self.heads.nbytes)
+
+
+# A tiled search's pool starts at 8 (+4) tiles of 16 x 16 cells (31 KB) and doubles.
+_POOL_START_TILES = 8
+_NO_TILES = np.zeros(0, dtype=np.int32)
+# Radix keys are floor(f * 2**32) in an int64, so f must stay below 2**30.
+_RADIX_LIMIT = 2 ** 30
+_NO_HEADS = np.zeros(0, dtype=np.int64)
+
+
+def _check_endpoint(grid: Grid, cell, what: str) -> Cell:
+    try:
+        x, y = cell
+    except (TypeError, ValueError):
+        raise OutOfBoundsError(f"{what} must be an (x, y) cell, got {cell!r}") from None
+    return grid.check_cell(x, y, what)
+
+
+def free_cells_near(grid: Grid, cell: Cell, radius: float) -> np.ndarray:
+    """Free cells within Euclidean ``radius`` of ``cell``, nearest first, as (K, 2) [x, y].
+
+    Ties are broken by row then column, so the order is deterministic.
+    """
+    x, y = cell
+    r = int(math.floor(radius))
+    x0, x1 = max(0, x - r), min(grid.width - 1, x + r)
+    y0, y1 = max(0, y - r), min(grid.height - 1, y + r)
+    ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+    d2 = (xs - x) ** 2 + (ys - y) ** 2
+    ok = (d2 <= radius * radius) & ~grid.blocked[y0:y1 + 1, x0:x1 + 1]
+    xs, ys, d2 = xs[ok], ys[ok], d2[ok]
+    order = np.lexsort((xs, ys, d2))
+    return np.stack([xs[order], ys[order]], axis=1).astype(np.int32)
+
+
+def _check_query(grid: Grid, start, goal, tolerance: float):
+    """Checked start and goal cells, the goal to aim for, and the tolerance candidates.
+
+    Raises the errors :func:`plan_path` documents for start and goal.
+    """
+    sx, sy = _check_endpoint(grid, start, "start")
+    gx, gy = _check_endpoint(grid, goal, "goal")
+    if grid.blocked[sy, sx]:
+        raise StartOccupiedError(f"start ({sx}, {sy}) is blocked: {grid.describe_cell(sx, sy)}")
+    if not grid.blocked[gy, gx]:
+        return (sx, sy), (gx, gy), (gx, gy), None
+    candidates = free_cells_near(grid, (gx, gy), tolerance) if tolerance > 0 else np.empty((0, 2))
+    if len(candidates) == 0:
+        raise GoalOccupiedError(
+            f"goal ({gx}, {gy}) is blocked: {grid.describe_cell(gx, gy)}"
+            + (f", and no free cell lies within tolerance {tolerance:g} cells" if tolerance > 0 else ""))
+    return (sx, sy), (gx, gy), (int(candidates[0, 0]), int(candidates[0, 1])), candidates
+
+
+def check_query(grid: Grid, start, goal, tolerance: float = 0.0):
+    """Validate a query the way :func:`plan_path` does, without searching.
+
+    Returns
+    -------
+    start, goal, target : (int, int)
+        The checked cells, and the cell to aim for: the goal, or when it is
+        blocked the nearest free cell within ``tolerance``.
+
+    Raises
+    ------
+    OutOfBoundsError, StartOccupiedError, GoalOccupiedError
+    """
+    s, g, target, _ = _check_query(grid, start, goal, tolerance)
+    return s, g, target
+
+
+def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] = (),
+              connectivity: int = 8, tolerance: float = 0.0, top_k: int = 100,
+              max_expansions: int = 0, time_limit: Optional[float] = None,
+              rescore_all: bool = False, algorithm: str = "auto",
+              guidance: str = "paper", reach: int = 0, weight: float = 1.0) -> SearchResult:
+    """Plan a path on ``grid`` from ``start`` to ``goal`` with Opt-A*.
+
+    Parameters
+    ----------
+    grid : Grid
+        The map; ``grid.blocked`` cells are never entered.
+    start, goal : (int, int)
+        ``(x, y)`` cells.
+    waypoints : iterable of (int, int), optional
+        Guiding waypoints in order. Empty: plain, optimal A*. A waypoint off
+        the map raises :class:`OutOfBoundsError`; blocked ones and the start
+        itself are skipped.
+    connectivity : {8, 4}
+        8: diagonal moves without corner cutting; 4: orthogonal moves only.
+    tolerance : float
+        In cells. When the goal is blocked or unreachable, plan to the
+        reachable free cell nearest the goal within this radius instead.
+    top_k : int
+        Guided mode: OPEN entries re-scored at once when the target switches.
+    max_expansions : int
+        Stop with :class:`SearchLimitError` after this many expansions (0 or less: no limit).
+    time_limit : float, optional
+        Seconds of search after which :class:`SearchLimitError` is raised
+        (None, 0 or less: no limit).
+    rescore_all : bool
+        Guided mode: re-score every OPEN entry on a target switch (LLM-A*'s
+        behaviour, for comparisons) instead of the delayed top-k update.
+    guidance : {"paper", "chain"}
+        Guided mode's heuristic. ``paper``: ``g + h(s, goal) + h(s, target)``,
+        the iLLM-A* formula (greedy: once the goal is the target it is
+        weighted A* with weight 2). ``chain``: ``g + h(s, target) + h(target,
+        next) + ... + h(last, goal)``, an admissible estimate of the cost of
+        a path through the remaining waypoints, so the path is near-optimal
+        when the waypoints lie near an optimal path (the ``coarse`` source).
+    weight : float
+        ``chain`` guidance only: f = g + weight * h_chain. 1 keeps the
+        heuristic admissible; a little more (the coarse source uses 1.1)
+        cuts expansions several-fold for a percent or so of length.
+    reach : int
+        Guided mode (``astar``): a waypoint counts as reached when the search
+        expands a cell within this many cells of it (Chebyshev distance), not
+        only the waypoint itself; 0 is the paper's rule.
+    algorithm : {"auto", "astar", "jps"}
+        ``astar`` expands cell by cell (the paper's Opt-A*); ``jps`` is jump
+        point search, the same optimal cost with far fewer heap operations
+        (8-connected only). Its straight-line scans make it slower than A*
+        on open maps with scattered walls (the paper's maps), faster on
+        mazes and rooms, so ``auto`` means ``astar``.
+
+    Returns
+    -------
+    SearchResult
+
+    Raises
+    ------
+    OutOfBoundsError
+        Start, goal or a waypoint is off the map.
+    StartOccupiedError
+        The start cell is blocked.
+    GoalOccupiedError
+        The goal is blocked and no free cell lies within ``tolerance``.
+    NoPathError
+        The goal (and every free cell within tolerance) is unreachable.
+    SearchLimitError
+        ``max_expansions`` or ``time_limit`` was reached first.
+    """
+    if connectivity not in (4, 8):
+        raise InputError(f"connectivity must be 4 or 8, got {connectivity!r}")
+    if top_k < 1:
+        raise InputError(f"top_k must be >= 1, got {top_k}")
+    if algorithm not in ("auto", "astar", "jps"):
+        raise InputError(f"algorithm must be auto, astar or jps, got {algorithm!r}")
+    if isinstance(tolerance, bool) or not isinstance(tolerance, Real) or not math.isfinite(tolerance) \
+            or tolerance < 0:
+        raise InputError(f"tolerance must be a finite number of cells >= 0, got {tolerance!r}")
+    tolerance = float(tolerance)
+    if int(reach) != reach or reach < 0:
+        raise InputError(f"reach must be an integer >= 0, got {reach!r}")
+    if isinstance(weight, bool) or not isinstance(weight, Real) or not (math.isfinite(weight) and weight >= 1.0):
+        raise InputError(f"weight must be a finite number >= 1, got {weight!r}")
+    if guidance not in ("paper", "chain"):
+        raise InputError(f"guidance must be paper or chain, got {guidance!r}")
+    if algorithm == "jps" and connectivity != 8:
+        raise InputError("jump point search needs connectivity 8")
+    (sx, sy), (gx, gy), goal_cell, candidates = _check_query(grid, start, goal, tolerance)
+    wps = []
+    for i, wp in enumerate(waypoints):
+        wx, wy = _check_endpoint(grid, wp, f"waypoint {i}")
+        if not grid.blocked[wy, wx] and (wx, wy) != (sx, sy):
+            wps.append(wy * grid.width + wx)
+    if len(wps) >= K.GEN_MASK:
+        # Target generations are 12 bits in a heap entry; more switches would
+        # make stale entries look current.
+        raise InputError(f"at most {K.GEN_MASK - 1} waypoints, got {len(wps)}")
+    if algorithm == "jps" and wps:
+        # A jump only stops on the target current when it runs, so later
+        # targets in already scanned space would be missed.
+        raise InputError("jump point search plans without waypoints; use algorithm='astar'")
+    warmup()
+    t0 = time.perf_counter()
+    return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
+                time_limit, rescore_all, tolerance, (gx, gy), candidates, t0, algorithm, guidance,
+                int(reach), float(weight))
+
+
+def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
+         rescore_all, tolerance, requested_goal, candidates, t0, algorithm, guidance="paper", reach=0,
+         weight=1.0):
+    w = grid.width
+    passable = grid.passable_flat
+    if algorithm == "auto":
+        algorithm = "astar"
+    jps = algorithm == "jps"
+    # Plain A* has monotone f: the radix heap serves it (its keys need f < 2**30).
+    radix = not jps and not wps and 3 * (grid.width + grid.height) * max(grid.width, grid.height) < _RADIX_LIMIT
+    s = _Search(grid, jps, radix)
+    start_i = start[1] * w + start[0]
+    goal_i = goal_cell[1] * w + goal_cell[0]
+    wp_arr = np.asarray(wps, dtype=np.int64) if wps else np.zeros(1, dtype=np.int64)
+    guided = len(wps) > 0
+    conn8 = connectivity == 8
+    tail = _chain_tail(wps, goal_i, w, conn8) if guided and guidance == "chain" else _NO_TAIL
+    h_wp = K._h(start[0], start[1], wps[0] % w, wps[0] // w, conn8) if guided else 0.0
+    if guided and guidance == "chain":
+        h0 = weight * (float(K._val(tail[0, 0], tail[0, 1])) + h_wp)
+    else:
+        h0 = K._h(start[0], start[1], goal_cell[0], goal_cell[1], conn8) + h_wp
+    s.push_start(start_i, h0)
+    deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
+    while True:
+        if radix:
+            status = K.astar_radix_run(passable, w, grid.height, goal_i, conn8, s.gcost, s.parent,
+                                       s.state, *s.queue, s.heads, s.st, _BUDGET, max_expansions)
+        elif jps:
+            status = K.jps_run(passable, w, grid.height, start_i, goal_i, s.gcost, s.parent, s.state,
+                               *s.queue, s.st, _BUDGET, max_expansions)
+        else:
+            status = K.astar_run(passable, w, grid.height, goal_i, wp_arr, len(wps), conn8, guided,
+                                 s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st, _BUDGET,
+                                 max_expansions, top_k, rescore_all, tail, reach, weight)
+        if status == K.FOUND:
+            break
+        if status == K.HEAP_FULL:
+            s.grow()
+            continue
+        if status == K.TILES_FULL:
+            s.grow_tiles()
+            continue
+        if status == K.PAUSED:
+            if deadline is not None and time.perf_counter() > deadline:
+                raise SearchLimitError(
+                    f"search from {start} to {goal_cell} stopped at the time limit of {time_limit:g} s "
+                    f"after {int(s.st[K.ST_EXP])} expansions")
+            continue
+        if status == K.LIMIT:
+            raise SearchLimitError(
+                f"search from {start} to {goal_cell} stopped at max_expansions={max_expansions}")
+        # EXHAUSTED: every cell reachable from the start is CLOSED. With a
+        # tolerance, the nearest closed candidate near the goal is reachable,
+        # and (plain mode, consistent heuristic) its parent chain is optimal.
+        if tolerance > 0:
+            if jps:
+                # JPS closes only jump points, so CLOSED cannot tell which
+                # candidates are reachable: settle it with cell-by-cell A*.
+                return _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions,
+                            time_limit, rescore_all, tolerance, requested_goal, candidates, t0,
+                            "astar", guidance, reach, weight)
+            if candidates is None:
+                candidates = free_cells_near(grid, requested_goal, tolerance)
+            if len(candidates):
+                idx = candidates[:, 1].astype(np.int64) * w + candidates[:, 0]
+                closed = np.nonzero(s.states(idx) == 2)[0]
+                if len(closed):
+                    c = candidates[closed[0]]
+                    goal_i = int(c[1]) * w + int(c[0])
+                    goal_cell = (int(c[0]), int(c[1]))
+                    if not guided:
+                        break
+                    # A guided search's parents are not optimal: search again, plainly.
+                    return _run(grid, start, goal_cell, [], connectivity, top_k, max_expansions,
+                                time_limit, False, 0.0, goal_cell, None, t0, "auto")
+            raise NoPathError(
+                f"no path from {start} to goal {requested_goal} or any free cell within "
+                f"tolerance {tolerance:g} cells ({int(s.st[K.ST_EXP])} cells reachable)")
+        raise NoPathError(f"no path from {start} to {goal_cell}: the goal is not reachable "
+                          f"({int(s.st[K.ST_EXP])} cells reachable from the start)")
+    if jps:
+        path = K.trace_jump_path(s.parent, w, start_i, goal_i)
+    else:
+        path = K.trace_path(s.parent, w, start_i, goal_i, s.tiles)
+    elapsed = time.perf_counter() - t0
+    return SearchResult(path=path, length=path_length(path), goal=goal_cell,
+                        expansions=int(s.st[K.ST_EXP]), peak_open=int(s.st[K.ST_PEAK]),
+                        search_time=elapsed, memory_bytes=int(max(s.peak_bytes, s._bytes())),
+                        waypoints_reached=int(min(s.st[K.ST_REACHED], len(wps))),
+                        nodes_touched=int(s.st[K.ST_TOUCHED]) + 1)
+
+
+_NO_TAIL = np.array([[-1, 0]], dtype=np.int64)
+
+
+def _chain_tail(wps, goal_i, width, conn8):
+    """``tail[k]``: exact octile cost from waypoint k through the later ones to the goal."""
+    pts = list(wps) + [goal_i]
+    tail = np.zeros((len(wps) + 1, 2), dtype=np.int64)
+    for k in range(len(wps) - 1, -1, -1):
+        a, b = pts[k], pts[k + 1]
+        da, db = K._h2(a % width, a // width, b % width, b // width, conn8)
+        tail[k, 0] = tail[k + 1, 0] + da
+        tail[k, 1] = tail[k + 1, 1] + db
+    return tail
+
+
+_WARM = False
+_WARM_LOCK = threading.Lock()
+
+
+def warmup() -> None:
+    """Compile (or load from the on-disk cache) every kernel once, on a tiny map.
+
+    Thread-safe: a second caller waits for the first instead of timing a
+    compile as part of its own search.
+    """
+    global _WARM
+    if _WARM:
+        return
+    with _WARM_LOCK:
+        if not _WARM:
+            _warm_kernels()
+            _WARM = True
+
+
+def _warm_kernels() -> None:
+    g = Grid(np.zeros((4, 4), dtype=np.int8))
+    passable = g.passable_flat
+    wp = np.array([5], dtype=np.int64)
+    tail = _chain_tail([5], 15, 4, True)
+    s = _Search(g, radix=True)
+    s.push_start(0, 0.0)
+    K.astar_radix_run(passable, 4, 4, 15, True, s.gcost, s.parent, s.state, *s.queue, s.heads, s.st,
+                      1 << 20, 0)
+    K.trace_path(s.parent, 4, 0, 15, s.tiles)
+    s.states([15])
+    s = _Search(g, jps=True)
+    s.push_start(0, 0.0)
+    K.jps_run(passable, 4, 4, 0, 15, s.gcost, s.parent, s.state, *s.queue, s.st, 1 << 20, 0)
+    for conn in (8, 4):
+        for guided in (False, True):
+            for rescore in (False, True):
+                s = _Search(g)
+                s.push_start(0, 0.0)
+                K.astar_run(passable, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided,
+                            s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st,
+                            1 << 20, 0, 1, rescore, tail if guided else _NO_TAIL, 0, 1.0)
+    K.trace_path(s.parent, 4, 0, 15, s.tiles)
+    s.states([15])
+    s.grow_tiles()
+    K.trace_jump_path(np.zeros(16, dtype=np.int32), 4, 0, 0)
+    K.string_pull(g.blocked_flat, 4, np.zeros((2, 2), dtype=np.int64))  # read-only, as in use
+    K.path_cost(np.zeros((2, 2), dtype=np.int64))
+    # _run calls these two from Python for the start's f; without this their
+    # first dispatch (a cache load) lands inside the first query's search time.
+    K._h(0, 0, 1, 1, True)
+    K._val(np.int64(0), np.int64(0))
+    K.supercover_free(g.blocked_flat, 4, 0, 0, 3, 3)

@@ -1,0 +1,252 @@
+"""``EvalConfig``: everything one evaluation run depends on, and the CLI flags that build it."""
+
+import argparse
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Tuple
+
+from ..core.errors import ConfigError
+from .catalog import (
+    ABLATION_METHODS,
+    DEFAULT_PY_TIMEOUT,
+    DEFAULT_SIZES,
+    LABELS,
+    MAIN_METHODS,
+    METHODS,
+    PY_METHODS,
+    SELECTION_METHODS,
+    SOURCES,
+)
+from .methods import SimulatedParams
+
+SQRT2 = math.sqrt(2.0)
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Everything one evaluation run depends on (written to ``config.json``)."""
+
+    families: Tuple[str, ...] = ("lines",)
+    sizes: Tuple[int, ...] = DEFAULT_SIZES
+    runs: int = 30
+    methods: Tuple[str, ...] = METHODS
+    source: str = "coarse"
+    jobs: int = 1
+    out: str = "out/eval"
+    seed: int = 0
+    astar_timeout: float = DEFAULT_PY_TIMEOUT
+    py_timeout: float = DEFAULT_PY_TIMEOUT
+    py_runs: int = 0
+    astar_runs: int = 0
+    give_up: float = 0.5
+    time_limit: float = 600.0
+    top_k: int = 100
+    scen: Optional[str] = None
+    simulated: SimulatedParams = SimulatedParams()
+    llm_url: str = ""
+    llm_model: str = ""
+    llm_timeout: float = 60.0
+    store: str = ""
+    figures: bool = True
+    progress: bool = True
+
+    @property
+    def py_run_count(self) -> int:
+        """Runs per size LLM-A* (py) and w/o Opt-A* get (0 in the flag: all)."""
+        return self.runs if self.py_runs <= 0 else min(self.py_runs, self.runs)
+
+    @property
+    def astar_run_count(self) -> int:
+        """Runs per size the plain-Python A* gets (0 in the flag: as LLM-A* (py))."""
+        return self.py_run_count if self.astar_runs <= 0 else min(self.astar_runs, self.runs)
+
+    def run_count(self, method: str) -> int:
+        """Problems per size ``method`` runs on."""
+        if method == "astar":
+            return self.astar_run_count
+        return self.py_run_count if method in PY_METHODS else self.runs
+
+    def source_label(self) -> str:
+        """How the tables name the waypoint source."""
+        if self.source == "simulated":
+            return self.simulated.describe()
+        if self.source == "coarse":
+            return ("coarse waypoints (no LLM): corners of a taut path on a max-pooled copy "
+                    "of the map (illm_planner.guidance.sources.coarse_waypoints)")
+        return f"llm: model {self.llm_model!r} (few-shot store: {self.store or 'none'})"
+
+
+def _parse_sizes(text: str) -> Tuple[int, ...]:
+    sizes = []
+    for part in str(text).split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if ":" in part:  # start:stop:step, stop included
+            bits = part.split(":")
+            if len(bits) != 3:
+                raise ConfigError(f"--sizes range {part!r} must be start:stop:step")
+            a, b, c = (int(v) for v in bits)
+            if c <= 0:
+                raise ConfigError(f"--sizes range {part!r}: step must be > 0")
+            sizes.extend(range(a, b + 1, c))
+            continue
+        try:
+            sizes.append(int(part))
+        except ValueError:
+            raise ConfigError(f"--sizes: {part!r} is not an integer map size") from None
+    if not sizes:
+        raise ConfigError("--sizes: give at least one map size, e.g. 50,100,150")
+    from .generate import MIN_SIZE
+    bad = [s for s in sizes if s < MIN_SIZE]
+    if bad:
+        raise ConfigError(f"--sizes: map sizes must be >= {MIN_SIZE}, got {bad}")
+    return tuple(sorted(set(sizes)))
+
+
+def _parse_methods(text: str) -> Tuple[str, ...]:
+    if text is None or str(text).strip().lower() in ("", "all"):
+        return METHODS
+    by_name = {v.lower(): k for k, v in LABELS.items()}
+    by_name.update({k: k for k in LABELS})
+    groups = {"main": MAIN_METHODS, "ablation": ABLATION_METHODS, "selection": SELECTION_METHODS}
+    chosen = []
+    for part in str(text).split(","):
+        p = part.strip().lower()
+        if not p:
+            continue
+        if p in groups:
+            chosen.extend(groups[p])
+        elif p in by_name or p.replace("-", "_") in by_name:
+            chosen.append(by_name.get(p) or by_name[p.replace("-", "_")])
+        else:
+            raise ConfigError(f"--methods: unknown method {part.strip()!r}; choose from "
+                              f"{', '.join(k for k in LABELS if not k.startswith('sel_'))}, "
+                              f"main, ablation, selection, all")
+    # Opt-A* is the reference every path length is measured against.
+    chosen = set(chosen) | {"opt"}
+    return tuple(k for k in METHODS if k in chosen)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``evaluate`` flags to ``parser``."""
+    g = parser.add_argument_group("workload")
+    g.add_argument("--family", default="lines", choices=("lines", "cross", "bars", "all"),
+                   help="map family (default lines; all = lines, cross and bars)")
+    g.add_argument("--sizes", default=",".join(map(str, DEFAULT_SIZES)),
+                   help="comma list of edge lengths N, or start:stop:step (default 50..450 step 50)")
+    g.add_argument("--runs", type=int, default=30, help="problems per size (default 30)")
+    g.add_argument("--seed", type=int, default=0, help="base seed; run r uses problem seed SEED + r")
+    g.add_argument("--scen", metavar="FILE", default=None,
+                   help="MovingAI .scen file (its .map next to it) instead of the map families; "
+                        "--runs problems evenly spread over the file")
+    m = parser.add_argument_group("methods")
+    m.add_argument("--methods", default="all",
+                   help="comma list of: " + ", ".join(k for k in LABELS if not k.startswith("sel_"))
+                        + "; or main, ablation, selection, all (default). Opt-A* always runs.")
+    m.add_argument("--source", default="coarse", choices=SOURCES,
+                   help="waypoint source of the guided methods (default coarse; simulated is an "
+                        "LLM stand-in, not an LLM)")
+    m.add_argument("--astar-timeout", type=float, default=DEFAULT_PY_TIMEOUT,
+                   help="seconds per run for the plain-Python A* (default 60; the paper used 600)")
+    m.add_argument("--py-timeout", type=float, default=DEFAULT_PY_TIMEOUT,
+                   help="seconds per run for LLM-A* (py) and w/o Opt-A* (default 60)")
+    m.add_argument("--py-runs", type=int, default=0,
+                   help="run the plain-Python methods on only the first K problems per size "
+                        "(default 0: all)")
+    m.add_argument("--astar-runs", type=int, default=0,
+                   help="run the plain-Python A* on only the first K problems per size "
+                        "(default 0: as --py-runs)")
+    m.add_argument("--give-up", type=float, default=0.5,
+                   help="a plain-Python method is not run on larger sizes once this fraction of "
+                        "its runs at one size hit the time limit (default 0.5)")
+    m.add_argument("--time-limit", type=float, default=600.0,
+                   help="seconds per run for the compiled searches (default 600)")
+    m.add_argument("--top-k", type=int, default=100, help="iLLM-A* delayed-update k (default 100)")
+    s = parser.add_argument_group("simulated source (an LLM stand-in, not an LLM)")
+    s.add_argument("--sim-noise", type=float, default=SimulatedParams.noise,
+                   help="std of the waypoint offset, fraction of N (default %(default)s)")
+    s.add_argument("--sim-outlier", type=float, default=SimulatedParams.p_outlier,
+                   help="probability a waypoint is an outlier (default %(default)s)")
+    s.add_argument("--sim-redundant", type=float, default=SimulatedParams.p_redundant,
+                   help="probability of one redundant waypoint (default %(default)s)")
+    l = parser.add_argument_group("llm source")
+    l.add_argument("--llm-url", default=os.environ.get("ILLM_LLM_BASE_URL", ""),
+                   help="OpenAI-compatible base URL (default $ILLM_LLM_BASE_URL)")
+    l.add_argument("--model", default=os.environ.get("ILLM_LLM_MODEL", ""),
+                   help="model name (default $ILLM_LLM_MODEL)")
+    l.add_argument("--llm-timeout", type=float, default=60.0, help="seconds per LLM request")
+    l.add_argument("--store", default="", help="few-shot store (JSON) for the learned prompt")
+    o = parser.add_argument_group("output")
+    o.add_argument("--tabulate", nargs="+", metavar="DIR", default=None,
+                   help="run nothing: rebuild the tables and figures from the runs.csv of earlier "
+                        "--out directories (for a (family, N, run, method) in several, the last "
+                        "one wins); give the flags those runs were made with")
+    o.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    o.add_argument("--out", default="out/eval", help="output directory (default out/eval)")
+    o.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    o.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def config_from_args(args: argparse.Namespace) -> EvalConfig:
+    """Validate the parsed flags into an :class:`EvalConfig`.
+
+    Raises
+    ------
+    ConfigError
+        Naming the flag and the reason.
+    """
+    problems = []
+    if args.runs < 1:
+        problems.append(f"--runs must be >= 1, got {args.runs}")
+    if args.jobs < 1:
+        problems.append(f"--jobs must be >= 1, got {args.jobs}")
+    if args.seed < 0:
+        problems.append(f"--seed must be >= 0, got {args.seed}")
+    for flag in ("astar_timeout", "py_timeout", "time_limit"):
+        v = getattr(args, flag)
+        if not (math.isfinite(v) and v > 0):
+            problems.append(f"--{flag.replace('_', '-')} must be a positive number of seconds, got {v}")
+    if args.top_k < 1:
+        problems.append(f"--top-k must be >= 1, got {args.top_k}")
+    if args.py_runs < 0:
+        problems.append(f"--py-runs must be >= 0, got {args.py_runs}")
+    if not (0 < args.give_up <= 1):
+        problems.append(f"--give-up must be a fraction in (0, 1], got {args.give_up}")
+    if args.astar_runs < 0:
+        problems.append(f"--astar-runs must be >= 0, got {args.astar_runs}")
+    for flag in ("sim_noise", "sim_outlier", "sim_redundant"):
+        v = getattr(args, flag)
+        if not (math.isfinite(v) and v >= 0) or (flag != "sim_noise" and v > 1):
+            problems.append(f"--{flag.replace('_', '-')} out of range: {v}")
+    if args.source == "llm" and not (args.llm_url and args.model):
+        problems.append("--source llm needs --llm-url and --model (or ILLM_LLM_BASE_URL / ILLM_LLM_MODEL)")
+    if args.scen is not None and not Path(args.scen).is_file():
+        problems.append(f"--scen: no such file {args.scen!r}")
+    if args.store and args.source != "llm":
+        problems.append("--store only applies to --source llm")
+    try:
+        sizes = _parse_sizes(args.sizes)
+    except ConfigError as exc:
+        problems.append(str(exc))
+        sizes = DEFAULT_SIZES
+    try:
+        methods = _parse_methods(args.methods)
+    except ConfigError as exc:
+        problems.append(str(exc))
+        methods = METHODS
+    if problems:
+        raise ConfigError("invalid evaluate options: " + "; ".join(problems))
+    families = ("lines", "cross", "bars") if args.family == "all" else (args.family,)
+    return EvalConfig(
+        families=families, sizes=sizes, runs=args.runs, methods=methods, source=args.source,
+        jobs=args.jobs, out=args.out, seed=args.seed, astar_timeout=args.astar_timeout,
+        py_timeout=args.py_timeout, py_runs=args.py_runs, astar_runs=args.astar_runs,
+        give_up=args.give_up, time_limit=args.time_limit,
+        top_k=args.top_k, scen=args.scen,
+        simulated=SimulatedParams(noise=args.sim_noise, p_outlier=args.sim_outlier,
+                                  p_redundant=args.sim_redundant),
+        llm_url=args.llm_url, llm_model=args.model, llm_timeout=args.llm_timeout,
+        store=args.store, figures=not args.no_figures, progress=not args.quiet)
+
