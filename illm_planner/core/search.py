@@ -44,7 +44,7 @@ from .errors import (
 )
 from .grid import Grid
 
-__all__ = ["SearchResult", "plan_path", "check_query", "path_length", "warmup", "free_cells_near"]
+__all__ = ["SearchResult", "plan_path", "check_query", "path_length", "warmup", "nearest_free_cell"]
 
 Cell = Tuple[int, int]
 
@@ -188,13 +188,6 @@ class _Search:
         self.st[K.ST_HEAP] = 1
         self.st[K.ST_PEAK] = 1
 
-    def states(self, cells):
-        """State (0 unseen, 1 open, 2 closed) of each cell index in ``cells``."""
-        cells = np.asarray(cells, dtype=np.int64)
-        if not self.tiled:
-            return self.state[cells]
-        return K.states_of(self.tiles, self.width, self.state, cells)
-
     def _bytes(self):
         return (self.tiles.nbytes + self.state.nbytes + self.gcost.nbytes + self.parent.nbytes
                 + sum(a.nbytes for a in self.queue) + self.heads.nbytes)
@@ -216,25 +209,54 @@ def _check_endpoint(grid: Grid, cell, what: str) -> Cell:
     return grid.check_cell(x, y, what)
 
 
-def free_cells_near(grid: Grid, cell: Cell, radius: float) -> np.ndarray:
-    """Free cells within Euclidean ``radius`` of ``cell``, nearest first, as (K, 2) [x, y].
+# Cells the tolerance scan examines between two looks at the clock.
+_RING_BUDGET = 1 << 20
 
-    Ties are broken by row then column, so the order is deterministic.
+
+def _nearest(grid: Grid, cell: Cell, radius: float, search: "Optional[_Search]" = None,
+             deadline: Optional[float] = None) -> Optional[Cell]:
+    """Nearest free cell (or, given ``search``, nearest CLOSED cell) within ``radius`` of ``cell``.
+
+    Scans outwards from ``cell`` a band of rings at a time
+    (:func:`K.nearest_ring`) and stops at the first band beyond the best
+    cell found, so it costs about the area out to the answer, never more
+    than the map whatever ``radius`` is, and constant memory. Raises
+    :class:`SearchLimitError` past ``deadline`` (``time.perf_counter``).
     """
     x, y = cell
-    r = int(math.floor(radius))
-    x0, x1 = max(0, x - r), min(grid.width - 1, x + r)
-    y0, y1 = max(0, y - r), min(grid.height - 1, y + r)
-    ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
-    d2 = (xs - x) ** 2 + (ys - y) ** 2
-    ok = (d2 <= radius * radius) & ~grid.blocked[y0:y1 + 1, x0:x1 + 1]
-    xs, ys, d2 = xs[ok], ys[ok], d2[ok]
-    order = np.lexsort((xs, ys, d2))
-    return np.stack([xs[order], ys[order]], axis=1).astype(np.int32)
+    if not radius >= 0:
+        return None
+    reach = max(x, grid.width - 1 - x, y, grid.height - 1 - y)
+    r_max = int(min(math.floor(radius), reach))
+    nr = np.zeros(K.NR_LEN, dtype=np.int64)
+    nr[K.NR_BEST] = -1
+    if search is None:
+        cells, tiles, want = grid.passable_flat, _NO_TILES, 1
+    else:
+        cells, tiles, want = search.state, search.tiles, 2
+    while not K.nearest_ring(cells, tiles, want, grid.width, grid.height, x, y,
+                             float(radius) * float(radius), r_max, nr, _RING_BUDGET):
+        if deadline is not None and time.perf_counter() > deadline:
+            raise SearchLimitError(
+                f"goal tolerance search around ({x}, {y}) stopped at the time limit after "
+                f"{int(nr[K.NR_SEEN])} cells")
+    best = int(nr[K.NR_BEST])
+    return None if best < 0 else (best % grid.width, best // grid.width)
 
 
-def _check_query(grid: Grid, start, goal, tolerance: float):
-    """Checked start and goal cells, the goal to aim for, and the tolerance candidates.
+def nearest_free_cell(grid: Grid, cell: Cell, radius: float) -> Optional[Cell]:
+    """The free cell nearest ``cell`` within Euclidean ``radius``, or None.
+
+    Ties go to the lower row, then the lower column, so the answer is
+    deterministic. Costs about the area out to that cell (bounded by the
+    map, whatever ``radius`` is) and constant memory.
+    """
+    x, y = grid.check_cell(*cell)
+    return _nearest(grid, (x, y), float(radius))
+
+
+def _check_query(grid: Grid, start, goal, tolerance: float, deadline: Optional[float] = None):
+    """Checked start and goal cells, and the goal to aim for.
 
     Raises the errors :func:`plan_path` documents for start and goal.
     """
@@ -243,13 +265,13 @@ def _check_query(grid: Grid, start, goal, tolerance: float):
     if grid.blocked[sy, sx]:
         raise StartOccupiedError(f"start ({sx}, {sy}) is blocked: {grid.describe_cell(sx, sy)}")
     if not grid.blocked[gy, gx]:
-        return (sx, sy), (gx, gy), (gx, gy), None
-    candidates = free_cells_near(grid, (gx, gy), tolerance) if tolerance > 0 else np.empty((0, 2))
-    if len(candidates) == 0:
+        return (sx, sy), (gx, gy), (gx, gy)
+    target = _nearest(grid, (gx, gy), tolerance, deadline=deadline) if tolerance > 0 else None
+    if target is None:
         raise GoalOccupiedError(
             f"goal ({gx}, {gy}) is blocked: {grid.describe_cell(gx, gy)}"
             + (f", and no free cell lies within tolerance {tolerance:g} cells" if tolerance > 0 else ""))
-    return (sx, sy), (gx, gy), (int(candidates[0, 0]), int(candidates[0, 1])), candidates
+    return (sx, sy), (gx, gy), target
 
 
 def check_query(grid: Grid, start, goal, tolerance: float = 0.0):
@@ -265,8 +287,7 @@ def check_query(grid: Grid, start, goal, tolerance: float = 0.0):
     ------
     OutOfBoundsError, StartOccupiedError, GoalOccupiedError
     """
-    s, g, target, _ = _check_query(grid, start, goal, tolerance)
-    return s, g, target
+    return _check_query(grid, start, goal, tolerance)
 
 
 def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] = (),
@@ -291,6 +312,8 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     tolerance : float
         In cells. When the goal is blocked or unreachable, plan to the
         reachable free cell nearest the goal within this radius instead.
+        Finding it costs about the area out to that cell (at most the map),
+        however large the radius, and counts against ``time_limit``.
     top_k : int
         Guided mode: OPEN entries re-scored at once when the target switches.
     max_expansions : int
@@ -358,7 +381,8 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         raise InputError(f"guidance must be paper or chain, got {guidance!r}")
     if algorithm == "jps" and connectivity != 8:
         raise InputError("jump point search needs connectivity 8")
-    (sx, sy), (gx, gy), goal_cell, candidates = _check_query(grid, start, goal, tolerance)
+    check_deadline = None if time_limit is None or time_limit <= 0 else time.perf_counter() + time_limit
+    (sx, sy), (gx, gy), goal_cell = _check_query(grid, start, goal, tolerance, check_deadline)
     wps = []
     for i, wp in enumerate(waypoints):
         wx, wy = _check_endpoint(grid, wp, f"waypoint {i}")
@@ -375,12 +399,12 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     warmup()
     t0 = time.perf_counter()
     return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
-                time_limit, rescore_all, tolerance, (gx, gy), candidates, t0, algorithm, guidance,
+                time_limit, rescore_all, tolerance, (gx, gy), t0, algorithm, guidance,
                 int(reach), float(weight))
 
 
 def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
-         rescore_all, tolerance, requested_goal, candidates, t0, algorithm, guidance="paper", reach=0,
+         rescore_all, tolerance, requested_goal, t0, algorithm, guidance="paper", reach=0,
          weight=1.0):
     w = grid.width
     passable = grid.passable_flat
@@ -439,22 +463,17 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                 # JPS closes only jump points, so CLOSED cannot tell which
                 # candidates are reachable: settle it with cell-by-cell A*.
                 return _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions,
-                            time_limit, rescore_all, tolerance, requested_goal, candidates, t0,
+                            time_limit, rescore_all, tolerance, requested_goal, t0,
                             "astar", guidance, reach, weight)
-            if candidates is None:
-                candidates = free_cells_near(grid, requested_goal, tolerance)
-            if len(candidates):
-                idx = candidates[:, 1].astype(np.int64) * w + candidates[:, 0]
-                closed = np.nonzero(s.states(idx) == 2)[0]
-                if len(closed):
-                    c = candidates[closed[0]]
-                    goal_i = int(c[1]) * w + int(c[0])
-                    goal_cell = (int(c[0]), int(c[1]))
-                    if not guided:
-                        break
-                    # A guided search's parents are not optimal: search again, plainly.
-                    return _run(grid, start, goal_cell, [], connectivity, top_k, max_expansions,
-                                time_limit, False, 0.0, goal_cell, None, t0, "auto")
+            c = _nearest(grid, requested_goal, tolerance, s, deadline)
+            if c is not None:
+                goal_i = c[1] * w + c[0]
+                goal_cell = c
+                if not guided:
+                    break
+                # A guided search's parents are not optimal: search again, plainly.
+                return _run(grid, start, goal_cell, [], connectivity, top_k, max_expansions,
+                            time_limit, False, 0.0, goal_cell, t0, "auto")
             raise NoPathError(
                 f"no path from {start} to goal {requested_goal} or any free cell within "
                 f"tolerance {tolerance:g} cells ({int(s.st[K.ST_EXP])} cells reachable)")
@@ -516,7 +535,6 @@ def _warm_kernels() -> None:
     K.astar_radix_run(passable, 4, 4, 15, True, s.gcost, s.parent, s.state, *s.queue, s.heads, s.st,
                       1 << 20, 0)
     K.trace_path(s.parent, 4, 0, 15, s.tiles)
-    s.states([15])
     s = _Search(g, jps=True)
     s.push_start(0, 0.0)
     K.jps_run(passable, 4, 4, 0, 15, s.gcost, s.parent, s.state, *s.queue, s.st, 1 << 20, 0)
@@ -529,7 +547,6 @@ def _warm_kernels() -> None:
                             s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st,
                             1 << 20, 0, 1, rescore, tail if guided else _NO_TAIL, 0, 1.0)
     K.trace_path(s.parent, 4, 0, 15, s.tiles)
-    s.states([15])
     s.grow_tiles()
     K.trace_jump_path(np.zeros(16, dtype=np.int32), 4, 0, 0)
     K.string_pull(g.blocked_flat, 4, np.zeros((2, 2), dtype=np.int64))  # read-only, as in use
@@ -539,3 +556,7 @@ def _warm_kernels() -> None:
     K._h(0, 0, 1, 1, True)
     K._val(np.int64(0), np.int64(0))
     K.supercover_free(g.blocked_flat, 4, 0, 0, 3, 3)
+    # The tolerance scan, over the map and over a dense and a tiled search's CLOSED.
+    _nearest(g, (0, 0), 1.0)
+    _nearest(g, (0, 0), 1.0, _Search(g, radix=True))
+    _nearest(g, (0, 0), 1.0, _Search(g))

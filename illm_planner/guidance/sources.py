@@ -22,7 +22,7 @@ import numpy as np
 from ..core import _kernels as K
 from ..core.errors import LLMError, NoPathError, OutOfBoundsError, SearchLimitError
 from ..core.grid import Grid
-from ..core.search import free_cells_near, plan_path
+from ..core.search import nearest_free_cell, plan_path
 from .barriers import prompt_view
 from .llm_client import LLMClient
 from .prompt import build_messages
@@ -59,8 +59,7 @@ def _coarse_grid(grid: Grid, factor: int) -> Grid:
 def _nearest_free(grid: Grid, cell: Cell, radius: float) -> Optional[Cell]:
     if grid.is_free(*cell):
         return cell
-    near = free_cells_near(grid, cell, radius)
-    return (int(near[0, 0]), int(near[0, 1])) if len(near) else None
+    return nearest_free_cell(grid, cell, radius)
 
 
 # A coarse map this small is sketched optimally: its plain Opt-A* costs

@@ -18,7 +18,7 @@ from illm_planner.core.errors import (GoalOccupiedError, NoPathError, OutOfBound
 from illm_planner.evaluation.generate import make_problem, random_lines
 from illm_planner.core.grid import Grid
 from illm_planner.core.maps import load_movingai_map, load_scenarios
-from illm_planner.core.search import SearchResult, free_cells_near, path_length, plan_path
+from illm_planner.core.search import SearchResult, nearest_free_cell, path_length, plan_path
 
 S2 = math.sqrt(2.0)
 # (connectivity, algorithm) pairs; jump point search exists for 8-connected only.
@@ -530,12 +530,34 @@ def test_guided_search_with_tolerance_returns_optimal_path_to_nearest_reachable(
     assert_optimal(res.length, dist[5, 2])
 
 
-def test_free_cells_near_orders_by_distance_then_row_then_column():
+def test_nearest_free_cell_orders_by_distance_then_row_then_column():
     b = np.zeros((7, 7), dtype=bool)
-    b[3, 4] = True
-    cells = free_cells_near(Grid.from_blocked(b), (3, 3), 1.5).tolist()
-    assert cells == [[3, 3], [3, 2], [2, 3], [3, 4], [2, 2], [4, 2], [2, 4], [4, 4]]
-    assert free_cells_near(Grid.from_blocked(b), (4, 3), 0.5).tolist() == []
+    b[3, 3] = True
+    g = Grid.from_blocked(b)
+    assert nearest_free_cell(g, (3, 3), 1.5) == (3, 2)      # four at distance 1: lowest row
+    b[2, 3] = True
+    assert nearest_free_cell(Grid.from_blocked(b), (3, 3), 1.5) == (2, 3)   # then lowest column
+    b[2:5, 2:5] = True
+    g = Grid.from_blocked(b)
+    assert nearest_free_cell(g, (3, 3), 1.0) is None
+    assert nearest_free_cell(g, (3, 3), 2.0) == (3, 1)
+    assert nearest_free_cell(g, (4, 3), 0.5) is None
+    assert nearest_free_cell(g, (0, 0), 0.0) == (0, 0)
+
+
+def test_nearest_free_cell_against_brute_force():
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        h, w = (int(v) for v in rng.integers(1, 30, size=2))
+        b = rng.random((h, w)) < rng.uniform(0.3, 0.99)
+        g = Grid.from_blocked(b)
+        cx, cy = int(rng.integers(w)), int(rng.integers(h))
+        r = float(rng.choice([0.0, 1.0, 2.5, 7.3, 1e9]))
+        ys, xs = np.nonzero(~b)
+        keys = sorted(((x - cx) ** 2 + (y - cy) ** 2, y, x) for x, y in zip(xs.tolist(), ys.tolist())
+                      if (x - cx) ** 2 + (y - cy) ** 2 <= r * r)
+        expected = (keys[0][2], keys[0][1]) if keys else None
+        assert nearest_free_cell(g, (cx, cy), r) == expected
 
 
 # -- grid policy: unknown, threshold, inflation ---------------------------------
