@@ -6,6 +6,7 @@ it printed through ``capsys``; maps and scenario files are written to
 """
 
 import json
+import os
 import re
 import statistics
 
@@ -432,10 +433,10 @@ def test_bench_guided_prints_its_table(capsys):
 
 def test_store_that_cannot_be_written_exits_4_not_no_path(tmp_path, capsys):
     from illm_planner.cli import main
-    store_dir = tmp_path / "a_directory"
-    store_dir.mkdir()
+    not_a_dir = tmp_path / "a_file"
+    not_a_dir.write_text("")
     code = main(["train", "--teacher", "coarse", "--maps", "1", "--size", "60", "--theta-length", "1",
-                 "--theta-time", "1", "--theta-memory", "1", "--store", str(store_dir)])
+                 "--theta-time", "1", "--theta-memory", "1", "--store", str(not_a_dir / "store.json")])
     assert code == 4
     assert "few-shot store" in capsys.readouterr().err
 
@@ -444,3 +445,30 @@ def test_bench_guided_refuses_bad_sizes(capsys):
     from illm_planner.cli import main
     assert main(["bench-guided", "--sizes", "abc"]) == 2
     assert "--sizes must be comma-separated integers" in capsys.readouterr().err
+
+
+# -- unbounded reads (issue 12, item 7) ---------------------------------------------------
+
+def _cli(*argv, timeout=60):
+    """The CLI in its own process: a read that blocks must fail the test, not hang it."""
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "illm_planner.cli", *map(str, argv)],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("kind", ["fifo", "directory", "/dev/zero"])
+def test_store_path_that_is_not_a_regular_file_exits_2(tmp_path, map_file, kind):
+    if kind == "fifo":
+        store = tmp_path / "store.json"
+        os.mkfifo(store)
+    elif kind == "directory":
+        store = tmp_path / "store.json"
+        store.mkdir()
+    else:
+        store = kind
+    with LLMServer([chat_reply("Generated Path: [[0, 7], [5, 1], [9, 0]]")]) as server:
+        r = _cli("plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0, "--waypoints", "llm",
+                 "--llm-url", server.url, "--store", store)
+    assert r.returncode == 2, r.stderr
+    assert "not a regular file" in r.stderr and "Traceback" not in r.stderr

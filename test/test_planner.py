@@ -23,7 +23,7 @@ from path_checks import assert_grid_path
 
 from illm_planner.evaluation.baseline import dijkstra_reference
 from illm_planner.config import PlannerConfig
-from illm_planner.core.errors import (GoalOccupiedError, InputError, NoPathError,
+from illm_planner.core.errors import (GoalOccupiedError, InputError, NoPathError, StoreError,
                                  OutOfBoundsError, PlanningError, StartOccupiedError)
 from illm_planner.evaluation.generate import make_problem
 from illm_planner.core.grid import Grid
@@ -988,3 +988,39 @@ def test_small_coarse_maps_are_sketched_optimally():
     t = next(c for c in [(p.goal[0] // 2 + dx, p.goal[1] // 2) for dx in range(3)] if g.is_free(*c))
     assert g.width * g.height <= sources.OPTIMAL_SKETCH_CELLS
     assert math.isclose(path_length(sources._sketch(g, s, t)), plan_path(g, s, t).length, rel_tol=1e-12)
+
+
+# -- a poisoned few-shot store never stops planning (issue 12, item 6) -------------------
+
+def _example(start, **extra):
+    ep = {"start": start, "goal": [18, 6], "size": [20, 14], "horizontal": [[3, 13, 17]],
+          "vertical": [[10, 2, 11]], "path": [start, [10, 12], [18, 6]], "source": "llm",
+          "created": "2025-01-01T00:00:00+00:00"}
+    ep.update(extra)
+    return ep
+
+
+@pytest.mark.parametrize("poison", [
+    _example([25, 3]),                                         # start off its own map
+    _example([2, 6], horizontal=[[1, 2, 3]] * 100_000),        # a huge episode
+], ids=["start-off-map", "huge"])
+def test_a_poisoned_store_file_costs_its_bad_example_not_the_llm(tmp_path, poison):
+    path = tmp_path / "store.json"
+    path.write_text(json.dumps({"schema": 1, "episodes": [_example([1, 1]), poison]}))
+    with llm_planner([GOOD], store_path=str(path)) as (p, server):
+        res = p.plan(Grid.from_blocked(WALL), WALL_START, WALL_GOAL)
+        reqs = server.requests
+    check_result(WALL, res, WALL_START, WALL_GOAL)
+    assert (res.source, res.fallback) == ("llm", None)
+    user = reqs[0].json["messages"][-1]["content"]
+    # The good example is shown, the bad one is not, and the prompt stays small.
+    assert "Example 1" in user and "Example 2" not in user and "start: [1, 1]" in user
+    assert len(user) < 10_000
+    assert [p.name for p in tmp_path.iterdir() if ".corrupt-" in p.name]
+
+
+def test_learning_never_stores_an_example_the_prompt_cannot_show(tmp_path):
+    store = FewShotStore(tmp_path / "store.json")
+    with pytest.raises(StoreError, match="off the map"):
+        store.append(_example([20, 3]))
+    assert store.load() == []

@@ -9,7 +9,12 @@ oldest. Several processes (a ROS node, an evaluation run) may share one
 file: every read-modify-write holds an exclusive ``flock`` on a sibling
 ``<name>.lock`` file, and the file is replaced atomically, so no append is
 lost and no reader ever sees half a file. A file that cannot be understood
-is moved aside (bytes untouched) rather than overwritten.
+is moved aside (bytes untouched) rather than overwritten; so is one holding
+an episode the prompt could not use (its start off its own map, too many
+segments, ...), and the good episodes go on without it. The same rules
+(:func:`validate_episode`) guard ``append``, so what is stored stays
+usable. Only regular files are read, never more than
+:data:`MAX_STORE_BYTES`, and a FIFO never blocks the reader.
 """
 
 from __future__ import annotations
@@ -24,14 +29,17 @@ import logging
 import math
 import os
 import pathlib
+import re
+import stat
 import tempfile
 import time
 from numbers import Real
-from typing import List, Optional
+from typing import List, Optional, Tuple
 
 from ..core.errors import ConfigError, StoreError
 
-__all__ = ["SCHEMA_VERSION", "REQUIRED_KEYS", "METRIC_KEYS", "FewShotStore", "validate_episode"]
+__all__ = ["SCHEMA_VERSION", "REQUIRED_KEYS", "METRIC_KEYS", "MAX_EPISODE_SEGMENTS", "MAX_EPISODE_PATH",
+           "MAX_EPISODE_BYTES", "MAX_STORE_BYTES", "FewShotStore", "validate_episode"]
 
 _log = logging.getLogger(__name__)
 
@@ -40,6 +48,19 @@ SCHEMA_VERSION = 1
 REQUIRED_KEYS = ("start", "goal", "size", "horizontal", "vertical", "path", "source", "created")
 #: Optional numeric keys (ratios against the Opt-A* baseline).
 METRIC_KEYS = ("length_ratio", "time_ratio", "memory_ratio")
+#: An episode's size limits. Every stored episode goes into every prompt,
+#: so one huge episode would cost each plan its bytes twice over (read and
+#: sent). A prompt carries at most ``prompt_max_segments`` barriers (300 by
+#: default) and a path of a handful of waypoints; these leave ample room.
+MAX_EPISODE_SEGMENTS = 2048
+MAX_EPISODE_PATH = 1024
+MAX_EPISODE_BYTES = 64 * 1024
+#: Largest store file read: 1000 episodes (the largest capacity) at the
+#: episode limit. Anything bigger was not written by this module.
+MAX_STORE_BYTES = 1000 * MAX_EPISODE_BYTES
+# A store write's temporary file (tempfile.mkstemp's 8 random characters)
+# left by a crash is removed once it is this old and the lock is free.
+STALE_TMP_SECONDS = 60.0
 
 
 class _Invalid(Exception):
@@ -53,6 +74,12 @@ def _is_number(v) -> bool:
 def _check_pair(v, what: str):
     if not (isinstance(v, (list, tuple)) and len(v) == 2 and all(_is_number(c) for c in v)):
         raise StoreError(f"{what} must be a pair of finite numbers [x, y], got {v!r:.80}")
+
+
+def _check_on_map(v, size, what: str):
+    # The prompt's rule (prompt._inside): a point of an N x M map lies in [0, N) x [0, M).
+    if not (0 <= v[0] < size[0] and 0 <= v[1] < size[1]):
+        raise StoreError(f"{what} {list(v)!r:.80} is off the map of size {list(size)}")
 
 
 def _check_segments(v, what: str):
@@ -75,7 +102,11 @@ def validate_episode(episode) -> dict:
         [x, y]), ``source`` (non-empty str such as ``"llm"`` or
         ``"coarse"``), ``created`` (ISO 8601 str); optional
         ``length_ratio``, ``time_ratio``, ``memory_ratio`` (finite numbers
-        >= 0, or None). Other JSON-serialisable keys are kept.
+        >= 0, or None). Other JSON-serialisable keys are kept. The rules of
+        the prompt that will show it apply: ``start``, ``goal`` and every
+        path point lie on the map (``[0, width) x [0, height)``); at most
+        :data:`MAX_EPISODE_SEGMENTS` barrier segments, :data:`MAX_EPISODE_PATH`
+        path points and :data:`MAX_EPISODE_BYTES` bytes of JSON.
 
     Returns
     -------
@@ -100,13 +131,22 @@ def validate_episode(episode) -> dict:
         and all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size))
     if not size_ok:
         raise StoreError(f"episode 'size' must be a positive int or [width, height], got {size!r:.80}")
+    dims = (size, size) if isinstance(size, int) else tuple(size)
+    _check_on_map(episode["start"], dims, "episode 'start'")
+    _check_on_map(episode["goal"], dims, "episode 'goal'")
     _check_segments(episode["horizontal"], "episode 'horizontal'")
     _check_segments(episode["vertical"], "episode 'vertical'")
+    segments = len(episode["horizontal"]) + len(episode["vertical"])
+    if segments > MAX_EPISODE_SEGMENTS:
+        raise StoreError(f"episode has {segments} barrier segments, at most {MAX_EPISODE_SEGMENTS}")
     path = episode["path"]
     if not isinstance(path, (list, tuple)) or not path:
         raise StoreError("episode 'path' must be a non-empty list of [x, y]")
+    if len(path) > MAX_EPISODE_PATH:
+        raise StoreError(f"episode 'path' has {len(path)} points, at most {MAX_EPISODE_PATH}")
     for i, p in enumerate(path):
         _check_pair(p, f"episode 'path'[{i}]")
+        _check_on_map(p, dims, f"episode 'path'[{i}]")
     if not (isinstance(episode["source"], str) and episode["source"].strip()):
         raise StoreError(f"episode 'source' must be a non-empty string, got {episode['source']!r:.80}")
     created = episode["created"]
@@ -122,21 +162,32 @@ def validate_episode(episode) -> dict:
             raise StoreError(f"episode {k!r} must be a finite number >= 0 or null, got {v!r:.80}")
     try:
         # The round trip both proves serialisability and detaches the copy.
-        return json.loads(json.dumps(episode, allow_nan=False))
+        text = json.dumps(episode, allow_nan=False)
+        clean = json.loads(text)
     except (TypeError, ValueError) as exc:
         raise StoreError(f"episode is not JSON-serialisable: {exc}") from None
+    except RecursionError:
+        raise StoreError("episode is nested too deeply to store") from None
+    if len(text) > MAX_EPISODE_BYTES:
+        raise StoreError(f"episode is {len(text)} bytes as JSON, at most {MAX_EPISODE_BYTES}")
+    return clean
 
 
 def _reject_constant(name):
     raise ValueError(f"non-finite number {name} in JSON")
 
 
-def _decode(data: bytes) -> List[dict]:
-    """Episodes of a store file's bytes, or :class:`_Invalid` saying why not."""
+def _decode(data: bytes) -> Tuple[List[dict], List[str]]:
+    """Valid episodes of a store file's bytes, and why each other one was skipped.
+
+    Raises :class:`_Invalid` when the file as a whole is not a store.
+    """
     try:
         doc = json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
     except (UnicodeDecodeError, ValueError) as exc:
         raise _Invalid(f"not valid JSON ({exc})") from None
+    except RecursionError:
+        raise _Invalid("JSON nested too deeply") from None
     if not isinstance(doc, dict):
         raise _Invalid(f"top level is a {type(doc).__name__}, not an object")
     schema = doc.get("schema")
@@ -145,13 +196,21 @@ def _decode(data: bytes) -> List[dict]:
     episodes = doc.get("episodes")
     if not isinstance(episodes, list):
         raise _Invalid(f"'episodes' is a {type(episodes).__name__}, not a list")
-    out = []
+    out, skipped = [], []
     for i, ep in enumerate(episodes):
         try:
             out.append(validate_episode(ep))
         except StoreError as exc:
-            raise _Invalid(f"episode {i}: {exc}") from None
-    return out
+            skipped.append(f"episode {i}: {exc}")
+    return out, skipped
+
+
+def _decode_all(data: bytes) -> List[dict]:
+    """The episodes of a store that must be wholly valid (a seed)."""
+    episodes, skipped = _decode(data)
+    if skipped:
+        raise _Invalid("; ".join(skipped))
+    return episodes
 
 
 def _encode(episodes: List[dict]) -> bytes:
@@ -161,6 +220,52 @@ def _encode(episodes: List[dict]) -> bytes:
     text = '{"schema": %d, "episodes": [\n%s\n]}\n' % (SCHEMA_VERSION, body) if lines else \
         '{"schema": %d, "episodes": []}\n' % SCHEMA_VERSION
     return text.encode("utf-8")
+
+
+class _NotRegular(Exception):
+    """Internal: the path names something that is not a regular file."""
+
+
+class _TooBig(Exception):
+    """Internal: a regular file larger than any store."""
+
+
+def _read_regular(path: pathlib.Path, limit: int) -> bytes:
+    """A regular file's bytes, at most ``limit`` of them.
+
+    Opened non-blocking and checked with ``fstat`` before any read, so a
+    FIFO, a device (``/dev/zero`` never ends) or a directory is refused
+    instead of read forever or waited on. Raises FileNotFoundError /
+    OSError as the OS does, :class:`_NotRegular` or :class:`_TooBig`.
+    """
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | getattr(os, "O_NOCTTY", 0))
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise _NotRegular(_file_kind(st.st_mode))
+        if st.st_size > limit:
+            raise _TooBig(st.st_size)
+        chunks, total = [], 0
+        while True:
+            chunk = os.read(fd, min(1 << 20, limit + 1 - total))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            total += len(chunk)
+            if total > limit:     # grew while we read
+                raise _TooBig(total)
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
 
 
 def _utc_now_iso() -> str:
@@ -187,18 +292,23 @@ class FewShotStore:
     Raises
     ------
     ConfigError
-        ``capacity`` < 1 or ``lock_timeout`` <= 0.
+        ``capacity`` < 1 or ``lock_timeout`` <= 0, or ``path`` exists but is
+        not a regular file (a FIFO, a device, a directory).
     StoreError
         ``seed_path`` cannot be read or is not a valid store.
 
     Notes
     -----
-    Content that is not a valid store (bad JSON or UTF-8, another schema
-    version, malformed episodes) is renamed to
-    ``<name>.corrupt-<UTC timestamp>`` with a warning, never deleted or
-    overwritten; the store then continues from the seed or empty. An OS
-    error reading or writing (permissions, disk full) raises
-    :class:`StoreError` instead, because moving the file would not help.
+    Content that is not a valid store (bad JSON or UTF-8, nesting too deep,
+    another schema version, larger than :data:`MAX_STORE_BYTES`) is renamed
+    to ``<name>.corrupt-<UTC timestamp>`` with a warning, never deleted or
+    overwritten; the store then continues from the seed or empty. A valid
+    store holding episodes :func:`validate_episode` refuses is renamed the
+    same way and rewritten with the good ones, each skipped one logged with
+    its reason. An OS error reading or writing (permissions, disk full), or
+    a path that stopped being a regular file, raises :class:`StoreError`
+    instead, because moving the file would not help. Opening removes the
+    temporary files a crashed write left (see ``_remove_stale_temporaries``).
     """
 
     def __init__(self, path, capacity: int = 10, seed_path=None, *, lock_timeout: float = 10.0):
@@ -210,17 +320,31 @@ class FewShotStore:
         self._capacity = capacity
         self._lock_timeout = float(lock_timeout)
         self._lock_path = self._path.with_name(self._path.name + ".lock")
+        try:
+            mode = os.stat(self._path).st_mode
+        except OSError:
+            mode = None     # missing (an empty store) or unreachable (load says why)
+        if mode is not None and not stat.S_ISREG(mode):
+            # A FIFO would block every read, /dev/zero never ends: refuse the path itself.
+            raise ConfigError(f"few-shot store path {str(self._path)!r} is not a regular file "
+                              f"({_file_kind(mode)})")
         self._seed: List[dict] = []
         self._seed_path = None if seed_path is None else pathlib.Path(os.fspath(seed_path))
         if self._seed_path is not None:
             try:
-                data = self._seed_path.read_bytes()
+                data = _read_regular(self._seed_path, MAX_STORE_BYTES)
+            except _NotRegular as exc:
+                raise StoreError(f"cannot read seed store {self._seed_path}: not a regular file ({exc})") from None
+            except _TooBig as exc:
+                raise StoreError(f"cannot read seed store {self._seed_path}: {exc} bytes, more than "
+                                 f"any store ({MAX_STORE_BYTES})") from None
             except OSError as exc:
                 raise StoreError(f"cannot read seed store {self._seed_path}: {exc.strerror or exc}") from None
             try:
-                self._seed = _decode(data)
+                self._seed = _decode_all(data)
             except _Invalid as exc:
                 raise StoreError(f"seed store {self._seed_path} is not a valid store: {exc}") from None
+        self._remove_stale_temporaries()
 
     # -- properties -----------------------------------------------------------
     @property
@@ -259,16 +383,18 @@ class FewShotStore:
             The file exists but cannot be read, or the lock timed out.
         """
         # Writers replace the file atomically, so an unlocked read sees a
-        # whole old or a whole new file; only a corrupt-looking file needs
+        # whole old or a whole new file; only a file that needs repair takes
         # the lock, to re-check it before moving it aside.
         try:
-            data = self._path.read_bytes()
-        except FileNotFoundError:
+            data = self._read_file()
+        except _TooBig:
+            data = b""      # decided again under the lock
+        if data is None:
             return copy.deepcopy(self._seed)[-self._capacity:]
-        except OSError as exc:
-            raise StoreError(f"cannot read few-shot store {self._path}: {exc.strerror or exc}") from None
         try:
-            return _decode(data)[-self._capacity:]
+            episodes, skipped = _decode(data)
+            if not skipped:
+                return episodes[-self._capacity:]
         except _Invalid:
             pass
         with self._locked():
@@ -335,21 +461,92 @@ class FewShotStore:
         finally:
             os.close(fd)
 
-    def _read_locked(self) -> List[dict]:
+    def _read_file(self) -> Optional[bytes]:
+        """The store file's bytes, or None when it does not exist.
+
+        Raises :class:`StoreError` when it cannot be read or is not a
+        regular file (never moved aside: renaming a device or a FIFO
+        someone pointed the store at is not ours to do), :class:`_TooBig`
+        when it is larger than any store.
+        """
         try:
-            data = self._path.read_bytes()
+            return _read_regular(self._path, MAX_STORE_BYTES)
         except FileNotFoundError:
-            return copy.deepcopy(self._seed)
+            return None
+        except _NotRegular as exc:
+            raise StoreError(f"cannot read few-shot store {self._path}: not a regular file ({exc})") from None
         except OSError as exc:
             raise StoreError(f"cannot read few-shot store {self._path}: {exc.strerror or exc}") from None
+
+    def _read_locked(self) -> List[dict]:
+        continuing = f"from the seed {self._seed_path}" if self._seed_path else "empty"
         try:
-            return _decode(data)
+            data = self._read_file()
+        except _TooBig as exc:
+            aside = self._quarantine()
+            _log.warning("few-shot store %s is %s bytes, more than any store (%d); moved it to %s "
+                         "unread and continuing %s", self._path, exc, MAX_STORE_BYTES, aside.name, continuing)
+            return copy.deepcopy(self._seed)
+        if data is None:
+            return copy.deepcopy(self._seed)
+        try:
+            episodes, skipped = _decode(data)
         except _Invalid as exc:
             aside = self._quarantine()
             _log.warning("few-shot store %s is corrupt (%s); moved it to %s and continuing %s",
-                         self._path, exc, aside.name,
-                         f"from the seed {self._seed_path}" if self._seed_path else "empty")
+                         self._path, exc, aside.name, continuing)
             return copy.deepcopy(self._seed)
+        if skipped:
+            # The original bytes go aside whole; the store keeps its good episodes.
+            aside = self._quarantine()
+            _log.warning("few-shot store %s: skipped %d episode(s) the prompt cannot use (%s); "
+                         "the original file is kept as %s", self._path, len(skipped),
+                         "; ".join(skipped), aside.name)
+            if not episodes:
+                return copy.deepcopy(self._seed)
+            self._write_locked(episodes)
+        return episodes
+
+    def _remove_stale_temporaries(self) -> None:
+        """Delete the temporary files crashed writes of this store left behind.
+
+        Only names :meth:`_write_locked` makes (``.<name>.<8 random>.tmp``),
+        only regular files older than :data:`STALE_TMP_SECONDS`, and only
+        while holding the store's lock, taken without waiting: a writer
+        holds it for as long as its temporary file exists.
+        """
+        pattern = re.compile(re.escape(f".{self._path.name}.") + r"[a-z0-9_]{8}\.tmp")
+        directory = self._path.parent
+        try:
+            names = [n for n in os.listdir(directory) if pattern.fullmatch(n)]
+        except OSError:
+            return
+        if not names:
+            return
+        try:
+            fd = os.open(self._lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        except OSError:
+            return
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                return      # a write is in progress, or the lock is unusable: leave them
+            try:
+                now = time.time()
+                for name in names:
+                    p = directory / name
+                    try:
+                        st = os.lstat(p)
+                        if stat.S_ISREG(st.st_mode) and now - st.st_mtime > STALE_TMP_SECONDS:
+                            os.unlink(p)
+                            _log.info("removed %s, left by an interrupted write of %s", name, self._path)
+                    except OSError:
+                        continue
+            finally:
+                fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
 
     def _quarantine(self) -> pathlib.Path:
         """Rename the store file to ``<name>.corrupt-<UTC timestamp>`` (unique)."""

@@ -4,15 +4,21 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import stat
+import threading
+import time
+import tracemalloc
 
 import pytest
 
 from illm_planner.core.errors import ConfigError, StoreError
-from illm_planner.guidance.store import SCHEMA_VERSION, FewShotStore, validate_episode
+from illm_planner.guidance.store import (MAX_EPISODE_BYTES, MAX_EPISODE_PATH, MAX_EPISODE_SEGMENTS,
+                                         MAX_STORE_BYTES, SCHEMA_VERSION, FewShotStore, validate_episode)
 
 
 def episode(i, **extra):
-    ep = {"start": [i, 0], "goal": [50, 50], "size": 64,
+    # The map is large enough for every start a test uses (up to 1019).
+    ep = {"start": [i, 0], "goal": [50, 50], "size": 2048,
           "horizontal": [[10, 0, 20]], "vertical": [[30, 5, 40]],
           "path": [[i, 0], [25, 25], [50, 50]], "source": "llm",
           "created": "2025-01-01T00:00:00+00:00"}
@@ -181,9 +187,9 @@ def test_malformed_episodes_are_rejected_and_nothing_is_written(tmp_path, bad, m
 
 
 def test_validate_episode_accepts_tuples_and_sizes_and_extra_keys():
-    ep = validate_episode(dict(episode(0), start=(1.5, 2), size=[64, 32], map="room-1",
+    ep = validate_episode(dict(episode(0), start=(1.5, 2), size=[64, 52], map="room-1",
                                length_ratio=None))
-    assert ep["start"] == [1.5, 2] and ep["size"] == [64, 32] and ep["map"] == "room-1"
+    assert ep["start"] == [1.5, 2] and ep["size"] == [64, 52] and ep["map"] == "room-1"
 
 
 def test_capacity_and_timeout_are_checked():
@@ -196,7 +202,11 @@ def test_capacity_and_timeout_are_checked():
 
 def test_unreadable_path_is_a_store_error(tmp_path):
     (tmp_path / "fs.json").mkdir()
+    with pytest.raises(ConfigError, match="not a regular file .a directory"):
+        FewShotStore(tmp_path / "fs.json")
+    (tmp_path / "fs.json").rmdir()
     store = FewShotStore(tmp_path / "fs.json")
+    (tmp_path / "fs.json").mkdir()                   # turned into a directory after opening
     with pytest.raises(StoreError, match="cannot read"):
         store.load()
     assert (tmp_path / "fs.json").is_dir()
@@ -247,3 +257,184 @@ def test_concurrent_writers_in_two_processes_lose_nothing(tmp_path):
     assert [s for s in got if s < 1000] == list(range(20))
     assert [s for s in got if s >= 1000] == list(range(1000, 1020))
     assert not [n for n in os.listdir(tmp_path) if n.endswith(".tmp")]
+
+
+# -- poisoned stores (issue 12, item 6) ----------------------------------------------
+
+def _write_store(path, episodes):
+    path.write_text(json.dumps({"schema": SCHEMA_VERSION, "episodes": episodes}))
+
+
+def _aside(tmp_path):
+    return [p for p in tmp_path.iterdir() if ".corrupt-" in p.name]
+
+
+@pytest.mark.parametrize("bad, message", [
+    (dict(episode(0), start=[2048, 0]), "'start'.*off the map"),
+    (dict(episode(0), goal=[5, -1]), "'goal'.*off the map"),
+    (dict(episode(0), size=[64, 32], start=[10, 32]), "'start'.*off the map"),
+    (dict(episode(0), path=[[0, 0], [4000, 1]]), r"'path'\[1\].*off the map"),
+    (dict(episode(0), horizontal=[[1, 2, 3]] * (MAX_EPISODE_SEGMENTS + 1)), "segments"),
+    (dict(episode(0), path=[[1, 1]] * (MAX_EPISODE_PATH + 1)), "path"),
+    (dict(episode(0), note="x" * MAX_EPISODE_BYTES), "bytes"),
+])
+def test_append_refuses_what_the_prompt_cannot_use(tmp_path, bad, message):
+    store = FewShotStore(tmp_path / "fs.json")
+    with pytest.raises(StoreError, match=message):
+        store.append(bad)
+    assert not store.path.exists()
+
+
+def test_deeply_nested_extra_key_is_refused_on_append(tmp_path):
+    nested = []
+    for _ in range(100_000):
+        nested = [nested]
+    with pytest.raises(StoreError):
+        FewShotStore(tmp_path / "fs.json").append(dict(episode(0), note=nested))
+
+
+def test_a_bad_episode_on_load_is_skipped_with_its_reason_and_kept_aside(tmp_path, caplog):
+    path = tmp_path / "fs.json"
+    _write_store(path, [episode(1), dict(episode(2), start=[5000, 0]), episode(3)])
+    original = path.read_bytes()
+    store = FewShotStore(path)
+    with caplog.at_level(logging.WARNING, logger="illm_planner.guidance.store"):
+        assert starts(store.load()) == [1, 3]
+    (aside,) = _aside(tmp_path)
+    assert aside.read_bytes() == original           # nothing lost
+    assert any("episode 1" in r.message and "off the map" in r.message for r in caplog.records)
+    # The store file now holds the good episodes only; loading again is quiet.
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="illm_planner.guidance.store"):
+        assert starts(store.load()) == [1, 3]
+    assert not caplog.records and len(_aside(tmp_path)) == 1
+    assert starts(store.append(episode(4))) == [1, 3, 4]
+
+
+def test_oversized_episode_on_load_is_skipped(tmp_path):
+    path = tmp_path / "fs.json"
+    huge = dict(episode(2), horizontal=[[1, 2, 3]] * 100_000)
+    _write_store(path, [episode(1), huge])
+    assert starts(FewShotStore(path).load()) == [1]
+    assert len(_aside(tmp_path)) == 1
+
+
+def test_deeply_nested_file_is_quarantined(tmp_path):
+    path = tmp_path / "fs.json"
+    content = b'{"schema": 1, "episodes": ' + b"[" * 200_000 + b"]" * 200_000 + b"}"
+    path.write_bytes(content)
+    assert FewShotStore(path).load() == []
+    (aside,) = _aside(tmp_path)
+    assert aside.read_bytes() == content and not path.exists()
+
+
+# -- what the store path may be (issue 12, item 7) -------------------------------
+
+def _bounded(fn, timeout=10.0):
+    """Run ``fn`` in a thread; fail (instead of hanging the suite) when it does not return."""
+    out = {}
+
+    def target():
+        try:
+            out["value"] = fn()
+        except BaseException as exc:  # noqa: BLE001 - handed to the test
+            out["error"] = exc
+    t = threading.Thread(target=target, daemon=True)
+    t.start()
+    t.join(timeout)
+    assert not t.is_alive(), f"call did not return within {timeout} s"
+    if "error" in out:
+        raise out["error"]
+    return out.get("value")
+
+
+@pytest.mark.parametrize("device", ["/dev/zero", "/dev/full", "/dev/null"])
+def test_a_device_as_store_path_is_refused_up_front(device):
+    if not os.path.exists(device):
+        pytest.skip(f"{device} does not exist here")
+    with pytest.raises(ConfigError, match="not a regular file"):
+        _bounded(lambda: FewShotStore(device))
+
+
+def test_a_fifo_as_store_path_never_blocks(tmp_path):
+    fifo = tmp_path / "fs.json"
+    os.mkfifo(fifo)
+    with pytest.raises(ConfigError, match="not a regular file"):
+        _bounded(lambda: FewShotStore(fifo))
+
+
+def test_a_store_file_replaced_by_a_fifo_is_a_store_error_not_a_hang(tmp_path):
+    path = tmp_path / "fs.json"
+    store = FewShotStore(path)
+    store.append(episode(1))
+    path.unlink()
+    os.mkfifo(path)
+    with pytest.raises(StoreError, match="not a regular file"):
+        _bounded(store.load)
+    with pytest.raises(StoreError, match="not a regular file"):
+        _bounded(lambda: store.append(episode(2)))
+    assert stat.S_ISFIFO(os.stat(path).st_mode)      # never moved aside or replaced
+    assert not _aside(tmp_path)
+
+
+def test_a_fifo_seed_is_a_store_error(tmp_path):
+    seed = tmp_path / "seed.json"
+    os.mkfifo(seed)
+    with pytest.raises(StoreError, match="not a regular file"):
+        _bounded(lambda: FewShotStore(tmp_path / "fs.json", seed_path=seed))
+
+
+def test_a_store_file_over_the_size_cap_is_moved_aside_unread(tmp_path):
+    path = tmp_path / "fs.json"
+    with open(path, "wb") as f:
+        f.truncate(MAX_STORE_BYTES + 1)              # sparse: no real disk use
+    store = FewShotStore(path)
+    tracemalloc.start()
+    try:
+        assert store.load() == []
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1024 * 1024, f"reading an oversized store allocated {peak} bytes"
+    (aside,) = _aside(tmp_path)
+    assert aside.stat().st_size == MAX_STORE_BYTES + 1
+
+
+# -- orphan temporary files (issue 12, item 11) ------------------------------------
+
+def test_stale_temporary_files_of_a_crashed_write_are_removed_on_open(tmp_path):
+    path = tmp_path / "fs.json"
+    FewShotStore(path).append(episode(1))
+    old = time.time() - 3600
+    orphan = tmp_path / ".fs.json.ab12_xyz.tmp"         # what mkstemp names a write in progress
+    orphan.write_bytes(b'{"schema": 1, "episo')
+    os.utime(orphan, (old, old))
+    fresh = tmp_path / ".fs.json.cd34_xyz.tmp"          # could be a write in progress elsewhere
+    fresh.write_bytes(b"{")
+    foreign = tmp_path / ".other.json.ef56_xyz.tmp"     # another file's: not ours to touch
+    foreign.write_bytes(b"{")
+    os.utime(foreign, (old, old))
+    unrelated = tmp_path / ".fs.json.notes.tmp.bak"
+    unrelated.write_bytes(b"keep")
+    os.utime(unrelated, (old, old))
+    store = FewShotStore(path)
+    assert not orphan.exists()
+    assert fresh.exists() and foreign.exists() and unrelated.exists()
+    assert starts(store.load()) == [1]
+
+
+def test_temporary_files_are_left_alone_while_another_process_holds_the_lock(tmp_path):
+    import fcntl
+    path = tmp_path / "fs.json"
+    FewShotStore(path).append(episode(1))
+    orphan = tmp_path / ".fs.json.ab12_xyz.tmp"
+    orphan.write_bytes(b"{")
+    old = time.time() - 3600
+    os.utime(orphan, (old, old))
+    fd = os.open(str(path) + ".lock", os.O_RDWR)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        _bounded(lambda: FewShotStore(path))         # does not wait for the lock either
+        assert orphan.exists()
+    finally:
+        os.close(fd)
