@@ -104,10 +104,11 @@ def _add_plan(sub):
     p.set_defaults(func=_run_plan)
 
 
-def _queries(args):
+def _queries(args, grid):
     if args.scen:
-        from .core.maps import load_scenarios
+        from .core.maps import check_scenarios, load_scenarios
         scen = load_scenarios(args.scen)
+        check_scenarios(scen, grid, args.scen)
         if args.limit:
             scen = scen[: args.limit]
         return [(s.start, s.goal, s.optimal) for s in scen]
@@ -126,7 +127,7 @@ def _run_plan(args) -> int:
         raise InputError(f"--limit must be >= 0 (0: every problem), got {args.limit}")
     cfg = _config_from_args(args)
     grid = load_map(args.map, allow_unknown=args.allow_unknown, inflation_radius=args.inflate)
-    queries = _queries(args)
+    queries = _queries(args, grid)
     planner = IllmPlanner(cfg)
     warmup()
     worst = EXIT_OK

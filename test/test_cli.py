@@ -472,3 +472,11 @@ def test_store_path_that_is_not_a_regular_file_exits_2(tmp_path, map_file, kind)
                  "--llm-url", server.url, "--store", store)
     assert r.returncode == 2, r.stderr
     assert "not a regular file" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_scen_for_another_map_size_exits_2(capsys, map_file, tmp_path):
+    scen = tmp_path / "other.scen"
+    scen.write_text("version 1\n0\tsmall.map\t64\t64\t0\t7\t9\t0\t12.0\n")
+    rc, out, err = run(capsys, "plan", "--map", map_file, "--scen", scen, "--waypoints", "none")
+    assert rc == 2 and out == ""
+    assert "64 x 64 map" in err and "10 x 8" in err

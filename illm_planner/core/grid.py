@@ -22,9 +22,12 @@ import numpy as np
 
 from .errors import MapError, OutOfBoundsError
 
-__all__ = ["Frame", "Grid", "inflate"]
+__all__ = ["Frame", "Grid", "inflate", "MAX_ORIGIN_M"]
 
 UNKNOWN = -1
+#: Largest map origin coordinate accepted, in metres (Earth-scale UTM
+#: coordinates are below 1e7; a double still resolves 1e-7 m at 1e9).
+MAX_ORIGIN_M = 1e9
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,11 @@ class Frame:
         for name in ("origin_x", "origin_y", "origin_yaw"):
             if not math.isfinite(getattr(self, name)):
                 raise MapError(f"{name} must be finite, got {getattr(self, name)!r}")
+        for name in ("origin_x", "origin_y"):
+            v = getattr(self, name)
+            if abs(v) > MAX_ORIGIN_M:
+                raise MapError(f"{name} {v!r} m is beyond +-{MAX_ORIGIN_M:g} m: no map lies there, and "
+                               "cell <-> world conversions would lose all precision or overflow")
 
 
 def inflate(blocked: np.ndarray, radius: int) -> np.ndarray:
@@ -222,6 +230,10 @@ class Grid:
         c, s = math.cos(f.origin_yaw), math.sin(f.origin_yaw)
         gx = (c * dx + s * dy) / f.resolution
         gy = (-s * dx + c * dy) / f.resolution
+        if not (math.isfinite(gx) and math.isfinite(gy)):
+            # A point so far away its cell index overflows: off the map, not an error of ours.
+            raise OutOfBoundsError(f"{what} ({wx:.6g}, {wy:.6g}) in frame {f.frame_id!r} is off the map: "
+                                   f"too far from its origin")
         x, y = math.floor(gx), math.floor(gy)
         if not self.in_bounds(x, y):
             raise OutOfBoundsError(

@@ -15,14 +15,19 @@ stand. ``map_server`` images are flipped (the bottom image row becomes grid
 row 0), as ``nav_msgs/OccupancyGrid`` requires.
 
 Every failure raises :class:`~illm_planner.core.errors.MapError` naming the file
-and the problem (for text formats, also the line).
+and the problem (for text formats, also the line). Only regular files are
+read (a FIFO or a device such as ``/dev/zero`` is refused before the first
+byte, never waited on or read forever), no file beyond its format's size
+cap, and no map beyond :data:`MAX_MAP_CELLS` cells.
 """
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import re
+import stat
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +47,9 @@ __all__ = [
     "load_map",
     "save_map_server_yaml",
     "read_pgm",
+    "check_scenarios",
     "GRID_KWARGS",
+    "MAX_MAP_CELLS",
 ]
 
 PathLike = Union[str, os.PathLike]
@@ -54,6 +61,15 @@ OCCUPIED = 100
 FREE = 0
 UNKNOWN = -1
 
+#: Largest map a loader builds: 2**30 cells (32768 x 32768). A grid keeps
+#: about three bytes per cell, a plain search eleven more.
+MAX_MAP_CELLS = 1 << 30
+# Largest file read, per kind: map data (an image, a .map, an .npy of
+# int64 at the cell limit), and the small text files around it.
+_MAX_DATA_BYTES = 8 * MAX_MAP_CELLS + (1 << 20)
+_MAX_YAML_BYTES = 1 << 20
+_MAX_SCEN_BYTES = 1 << 29
+
 
 def _check_grid_kwargs(grid_kwargs: dict) -> dict:
     bad = sorted(set(grid_kwargs) - set(GRID_KWARGS))
@@ -63,16 +79,58 @@ def _check_grid_kwargs(grid_kwargs: dict) -> dict:
     return grid_kwargs
 
 
-def _read_bytes(path: Path, what: str) -> bytes:
-    """Read a whole file, turning OS errors into :class:`MapError` naming the file."""
+def _open_regular(path: Path, what: str, limit: int):
+    """An open binary file object of a regular file no larger than ``limit`` bytes.
+
+    Opened non-blocking and checked with ``fstat`` before anything is read,
+    so a FIFO (which would block the open), a device (``/dev/zero`` never
+    ends) or a directory is refused with :class:`MapError`.
+    """
     try:
-        return path.read_bytes()
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | getattr(os, "O_NOCTTY", 0))
     except FileNotFoundError:
         raise MapError(f"{what} {str(path)!r} does not exist") from None
-    except IsADirectoryError:
-        raise MapError(f"{what} {str(path)!r} is a directory, not a file") from None
     except OSError as exc:
         raise MapError(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise MapError(f"{what} {str(path)!r} is a directory, not a file")
+        if not stat.S_ISREG(st.st_mode):
+            raise MapError(f"{what} {str(path)!r} is not a regular file ({_file_kind(st.st_mode)})")
+        if st.st_size > limit:
+            raise MapError(f"{what} {str(path)!r} is {st.st_size} bytes, more than the "
+                           f"{limit} this loader reads")
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _read_bytes(path: Path, what: str, limit: int = _MAX_DATA_BYTES) -> bytes:
+    """Read a whole regular file, turning OS errors into :class:`MapError` naming the file."""
+    with _open_regular(path, what, limit) as f:
+        try:
+            data = f.read(limit + 1)
+        except OSError as exc:
+            raise MapError(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from None
+    if len(data) > limit:   # grew while we read
+        raise MapError(f"{what} {str(path)!r} is more than the {limit} bytes this loader reads")
+    return data
+
+
+def _check_cells(path: Path, width: int, height: int, what: str) -> None:
+    if width * height > MAX_MAP_CELLS:
+        raise MapError(f"{path}: {what} {width} x {height} has {width * height} cells, more than "
+                       f"the {MAX_MAP_CELLS} a map may have")
 
 
 # ---------------------------------------------------------------------------
@@ -167,6 +225,7 @@ def load_movingai_map(path: PathLike, **grid_kwargs) -> Grid:
         if key not in header:
             raise MapError(f"{p}: header has no '{key}' line before 'map' (line {body_start})")
     h, w = header["height"], header["width"]
+    _check_cells(p, w, h, "map size")
     rows = lines[body_start:]
     # Blank lines after the last row are harmless; anything else must match.
     while len(rows) > h and rows[-1].strip() == b"":
@@ -248,7 +307,7 @@ def load_scenarios(path: PathLike) -> List[Scenario]:
         gives the file, line number and the offending field).
     """
     p = Path(path)
-    data = _read_bytes(p, "scenario file")
+    data = _read_bytes(p, "scenario file", _MAX_SCEN_BYTES)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -292,6 +351,23 @@ def load_scenarios(path: PathLike) -> List[Scenario]:
             raise MapError(f"{p}: line {i}: optimal length must be finite and >= 0, got {optimal}")
         out.append(Scenario(bucket, fields[1], width, height, (sx, sy), (gx, gy), optimal))
     return out
+
+
+def check_scenarios(scenarios, grid: Grid, path: PathLike = "scenario file") -> None:
+    """Refuse scenarios made for another map size than ``grid``'s.
+
+    A MovingAI scenario names the width and height of its map; one of a
+    different size would plan on cells that mean something else.
+
+    Raises
+    ------
+    MapError
+        Naming the first mismatching problem (1-based), its size and the map's.
+    """
+    for i, sc in enumerate(scenarios):
+        if (sc.width, sc.height) != (grid.width, grid.height):
+            raise MapError(f"{path}: problem {i + 1} is for a {sc.width} x {sc.height} map "
+                           f"({sc.map_name!r}), but the map is {grid.width} x {grid.height}")
 
 
 # ---------------------------------------------------------------------------
@@ -367,6 +443,7 @@ def _parse_pgm(data: bytes, p: Path) -> Tuple[np.ndarray, int]:
     magic, w, h, maxval, pos = _pgm_header(data, p)
     if magic not in (b"P5", b"P2"):
         raise MapError(f"image {str(p)!r}: bad PGM magic {magic[:10]!r}")
+    _check_cells(p, w, h, "PGM size")
     count = w * h
     if magic == b"P5":
         dtype = np.dtype(">u2") if maxval > 255 else np.dtype(np.uint8)
@@ -411,7 +488,8 @@ def _read_image(path: Path):
         raise MapError(f"image {str(path)!r} is not a PGM; reading {path.suffix or 'this'} images "
                        "needs Pillow (pip install pillow), which is not installed") from None
     try:
-        with Image.open(path) as img:
+        with Image.open(io.BytesIO(data)) as img:
+            _check_cells(path, img.width, img.height, "image size")
             img.load()
             mode = img.mode
             if mode == "P":
@@ -443,13 +521,29 @@ def _read_image(path: Path):
 _MODES = ("trinary", "scale", "raw")
 
 
+# A number as YAML 1.2 writes it. PyYAML follows YAML 1.1, where a float
+# needs a dot, so it reads ``5e-2`` as a string; nav2_map_server (yaml-cpp)
+# reads it as 0.05, and so does this loader.
+_YAML_FLOAT = re.compile(r"[-+]?(\.[0-9]+|[0-9]+(\.[0-9]*)?)([eE][-+]?[0-9]+)?")
+
+
+def _as_number(v):
+    """``v`` as a float when it is a number or a string spelling one, else None."""
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, (int, float)):
+        return float(v)
+    if isinstance(v, str) and _YAML_FLOAT.fullmatch(v.strip()):
+        return float(v)
+    return None
+
+
 def _yaml_number(path: Path, doc: dict, key: str) -> float:
     if key not in doc:
         raise MapError(f"{path}: required key '{key}' is missing")
-    v = doc[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise MapError(f"{path}: '{key}' must be a number, got {v!r}")
-    v = float(v)
+    v = _as_number(doc[key])
+    if v is None:
+        raise MapError(f"{path}: '{key}' must be a number, got {doc[key]!r:.80}")
     if not math.isfinite(v):
         raise MapError(f"{path}: '{key}' must be finite, got {v}")
     return v
@@ -520,7 +614,7 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
     import yaml  # pyyaml is a declared dependency; imported here to keep module import light
 
     p = Path(path)
-    raw = _read_bytes(p, "map YAML")
+    raw = _read_bytes(p, "map YAML", _MAX_YAML_BYTES)
     try:
         doc = yaml.safe_load(raw)
     except yaml.YAMLError as exc:
@@ -545,12 +639,9 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
     origin = doc.get("origin")
     if not isinstance(origin, (list, tuple)) or len(origin) != 3:
         raise MapError(f"{p}: 'origin' must be a list [x, y, yaw], got {origin!r}")
-    try:
-        ox, oy, oyaw = (float(v) for v in origin)
-        if any(isinstance(v, bool) for v in origin):
-            raise TypeError
-    except (TypeError, ValueError):
-        raise MapError(f"{p}: 'origin' entries must be numbers, got {origin!r}") from None
+    ox, oy, oyaw = (_as_number(v) for v in origin)
+    if None in (ox, oy, oyaw):
+        raise MapError(f"{p}: 'origin' entries must be numbers, got {origin!r:.80}")
     if not all(math.isfinite(v) for v in (ox, oy, oyaw)):
         raise MapError(f"{p}: 'origin' entries must be finite, got {origin!r}")
 
@@ -582,7 +673,10 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
     values = _occupancy_from_image(shade, alpha, mode=mode, negate=bool(negate),
                                    occupied_thresh=occ_th, free_thresh=free_th)
     values = np.ascontiguousarray(values[::-1])  # bottom image row is grid row 0
-    frame = Frame(resolution, ox, oy, oyaw, "map")
+    try:
+        frame = Frame(resolution, ox, oy, oyaw, "map")
+    except MapError as exc:
+        raise MapError(f"{p}: {exc}") from None
     return Grid(values, frame=frame, **_check_grid_kwargs(grid_kwargs))
 
 
@@ -686,20 +780,15 @@ def load_npy(path: PathLike, **grid_kwargs) -> Grid:
     Raises
     ------
     MapError
-        Missing or unreadable file, pickled objects, not 2-D, a float or
-        other non-integer dtype, or values outside -1..100.
+        Missing, unreadable or not a regular file, a zip archive (``.npz``),
+        a malformed or truncated header, pickled objects, not 2-D, more than
+        :data:`MAX_MAP_CELLS` cells, a float or other non-integer dtype, or
+        values outside -1..100. The header is checked before any data is
+        allocated.
     """
     p = Path(path)
-    if not p.is_file():
-        raise MapError(f"numpy map {str(p)!r} does not exist" if not p.exists()
-                       else f"numpy map {str(p)!r} is not a file")
-    try:
-        arr = np.load(p, allow_pickle=False)
-    except ValueError as exc:
-        raise MapError(f"numpy map {str(p)!r} cannot be read without pickle "
-                       f"(object arrays are refused): {exc}") from None
-    except (OSError, EOFError) as exc:
-        raise MapError(f"numpy map {str(p)!r} is not a valid .npy file: {exc}") from None
+    with _open_regular(p, "numpy map", _MAX_DATA_BYTES) as f:
+        arr = _read_npy(f, p)
     if not isinstance(arr, np.ndarray):
         raise MapError(f"numpy map {str(p)!r} holds {type(arr).__name__}, expected one array")
     if arr.ndim != 2 or 0 in arr.shape:
@@ -715,6 +804,44 @@ def load_npy(path: PathLike, **grid_kwargs) -> Grid:
         raise MapError(f"numpy map {str(p)!r}: dtype {arr.dtype} not supported "
                        "(use int8 occupancy -1..100 or bool)")
     return Grid(values, **_check_grid_kwargs(grid_kwargs))
+
+
+def _read_npy(f, p: Path) -> np.ndarray:
+    """The array of an open ``.npy`` file, its header checked before any data is allocated."""
+    fmt = np.lib.format
+    head = f.read(6)
+    f.seek(0)
+    if head.startswith(b"PK"):
+        raise MapError(f"numpy map {str(p)!r} is a zip archive (an .npz?), not a single .npy array")
+    if head != fmt.MAGIC_PREFIX:
+        raise MapError(f"numpy map {str(p)!r} is not a .npy file (no NumPy magic)")
+    try:
+        version = fmt.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = fmt.read_array_header_1_0(f)
+        elif version == (2, 0):
+            shape, fortran, dtype = fmt.read_array_header_2_0(f)
+        else:
+            raise ValueError(f"format version {version} is not supported")
+    except Exception as exc:  # noqa: BLE001 - numpy's header parser raises ValueError, SyntaxError, TokenError...
+        raise MapError(f"numpy map {str(p)!r} has a malformed .npy header: "
+                       f"{type(exc).__name__}: {exc}") from None
+    if dtype.hasobject:
+        raise MapError(f"numpy map {str(p)!r} holds Python objects: it cannot be read without "
+                       "pickle (object arrays are refused)")
+    if len(shape) != 2 or 0 in shape:
+        raise MapError(f"numpy map {str(p)!r} must be a non-empty 2-D array, got shape {shape}")
+    _check_cells(p, shape[1], shape[0], "array shape")
+    need = shape[0] * shape[1] * dtype.itemsize
+    have = os.fstat(f.fileno()).st_size - f.tell()
+    if have < need:
+        raise MapError(f"numpy map {str(p)!r} is truncated: its header says {shape} of {dtype} "
+                       f"({need} bytes), the file holds {have}")
+    f.seek(0)
+    try:
+        return np.load(f, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        raise MapError(f"numpy map {str(p)!r} is not a valid .npy file: {exc}") from None
 
 
 _LOADERS = {

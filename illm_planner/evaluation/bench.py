@@ -45,7 +45,7 @@ import numpy as np
 from ..core import search
 from ..core.errors import PlanningError
 from ..core.grid import Grid
-from ..core.maps import load_movingai_map, load_scenarios
+from ..core.maps import check_scenarios, load_movingai_map, load_scenarios
 from .baseline import heapq_astar
 from .generate import MIN_SIZE, make_problem
 
@@ -248,6 +248,7 @@ def bench_scen(path, *, limit=0, algorithms=ALGORITHMS, tcod_path=None) -> dict:
         map_file = _scen_map_path(scen_path, map_name)
         map_files.append(str(map_file))
         grid = load_movingai_map(map_file)
+        check_scenarios(group, grid, scen_path)
         graph = tcod_graph(tcod_path, grid.blocked) if tcod_path is not None else None
         for sc in group:
             for alg in algorithms:

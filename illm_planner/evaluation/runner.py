@@ -41,7 +41,7 @@ def family_code(family: str) -> int:
 
 @functools.lru_cache(maxsize=4)
 def load_scen(path: str):
-    from ..core.maps import load_movingai_map, load_scenarios
+    from ..core.maps import check_scenarios, load_movingai_map, load_scenarios
     scens = load_scenarios(path)
     if not scens:
         raise InputError(f"{path}: no scenarios")
@@ -49,7 +49,9 @@ def load_scen(path: str):
     name = scens[0].map_name
     for cand in (base / name, base / Path(name).name):
         if cand.is_file():
-            return load_movingai_map(cand), scens
+            grid = load_movingai_map(cand)
+            check_scenarios(scens, grid, path)
+            return grid, scens
     raise InputError(f"{path}: its map {name!r} is not next to it (looked in {base})")
 
 

@@ -96,3 +96,24 @@ def test_off_map_and_non_cells_are_refused():
 def test_bad_frames_are_refused(bad):
     with pytest.raises(MapError):
         Frame(**bad)
+
+
+# -- absurd frames and far points (issue 12, item 11) ----------------------------------
+
+def test_an_absurd_origin_is_refused_with_its_value():
+    from illm_planner.core.grid import MAX_ORIGIN_M
+    for kw in ({"origin_x": 1e308}, {"origin_y": -1e10}):
+        with pytest.raises(MapError, match="origin_. .* m is beyond"):
+            Frame(**kw)
+    Frame(origin_x=-MAX_ORIGIN_M, origin_y=5e6)      # UTM-scale origins stay fine
+
+
+@pytest.mark.parametrize("frame, point", [
+    (Frame(resolution=0.05), (1e308, 0.0)),
+    (Frame(resolution=1e-300), (1.0, 1.0)),
+    (Frame(resolution=0.05, origin_x=-1e9), (1e308, -1e308)),
+])
+def test_world_to_cell_of_a_point_too_far_to_index_is_off_the_map(frame, point):
+    g = Grid(np.zeros((4, 4), np.int8), frame=frame)
+    with pytest.raises(OutOfBoundsError, match="off the map"):
+        g.world_to_cell(*point, "start")

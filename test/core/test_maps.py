@@ -384,3 +384,141 @@ def test_movingai_benchmark_maze(movingai_dir):
     assert all(s.map_name == "maze-128-128-10.map" and (s.width, s.height) == (128, 128) for s in sc)
     # Row order: every scenario's start and goal are free cells as (x, y).
     assert all(g.is_free(*s.start) and g.is_free(*s.goal) for s in sc)
+
+
+# -- unbounded reads (issue 12, item 7) -----------------------------------------------
+
+import os  # noqa: E402
+import threading  # noqa: E402
+
+from illm_planner.core.maps import MAX_MAP_CELLS, check_scenarios  # noqa: E402
+
+
+def _bounded(fn, timeout=10.0):
+    """Run ``fn`` in a thread; fail (instead of hanging the suite) when it does not return."""
+    out = {}
+
+    def target():
+        try:
+            out["value"] = fn()
+        except BaseException as exc:  # noqa: BLE001 - handed to the test
+            out["error"] = exc
+    t = threading.Thread(target=target, daemon=True)
+    t.start()
+    t.join(timeout)
+    assert not t.is_alive(), f"call did not return within {timeout} s"
+    if "error" in out:
+        raise out["error"]
+    return out.get("value")
+
+
+@pytest.mark.parametrize("device", ["/dev/zero", "/dev/full"])
+def test_yaml_image_that_is_a_device_is_refused(tmp_path, device):
+    if not os.path.exists(device):
+        pytest.skip(f"{device} does not exist here")
+    p = write_yaml(tmp_path / "m.yaml", device)
+    with pytest.raises(MapError, match="not a regular file .a character device"):
+        _bounded(lambda: load_map_server_yaml(p))
+
+
+@pytest.mark.parametrize("name", ["m.pgm", "m.yaml", "m.map", "m.npy", "m.scen"])
+def test_a_fifo_is_refused_without_blocking(tmp_path, name):
+    fifo = tmp_path / name
+    os.mkfifo(fifo)
+    if name == "m.pgm":
+        target = write_yaml(tmp_path / "x.yaml", "m.pgm")
+    else:
+        target = fifo
+    loader = load_scenarios if name.endswith(".scen") else load_map
+    with pytest.raises(MapError, match="not a regular file .a FIFO"):
+        _bounded(lambda: loader(target))
+
+
+def _npy_header(path, shape, descr="|i1", data=b""):
+    with open(path, "wb") as f:
+        np.lib.format.write_array_header_1_0(f, {"descr": descr, "fortran_order": False, "shape": shape})
+        f.write(data)
+    return path
+
+
+def test_npy_header_claiming_a_huge_shape_is_refused_before_allocating(tmp_path):
+    p = _npy_header(tmp_path / "huge.npy", (10 ** 10, 10 ** 10), data=b"\0" * 100)
+    with pytest.raises(MapError, match="more than the .* a map may have"):
+        load_npy(p)
+
+
+def test_npy_header_larger_than_its_data_is_truncated(tmp_path):
+    p = _npy_header(tmp_path / "t.npy", (1000, 1000), data=b"\0" * 100)
+    with pytest.raises(MapError, match="truncated"):
+        load_npy(p)
+
+
+def test_npy_malformed_header(tmp_path):
+    p = tmp_path / "bad.npy"
+    p.write_bytes(np.lib.format.MAGIC_PREFIX + b"\x01\x00\x10\x00{'descr': nonsense}\n")
+    with pytest.raises(MapError, match="malformed .npy header"):
+        load_npy(p)
+
+
+@pytest.mark.parametrize("content", [b"PK\x03\x04not really a zip", None], ids=["broken-zip", "npz"])
+def test_zip_named_npy_is_a_map_error(tmp_path, content):
+    p = tmp_path / "z.npy"
+    if content is None:
+        np.savez(tmp_path / "real.npz", a=np.zeros((3, 3), np.int8))
+        os.rename(tmp_path / "real.npz", p)
+    else:
+        p.write_bytes(content)
+    with pytest.raises(MapError, match="zip archive"):
+        load_npy(p)
+
+
+def test_map_header_claiming_too_many_cells_is_refused(tmp_path):
+    p = tmp_path / "big.map"
+    p.write_text("type octile\nheight 100000\nwidth 100000\nmap\n....\n")
+    with pytest.raises(MapError, match="more than the .* a map may have"):
+        load_movingai_map(p)
+
+
+def test_pgm_header_claiming_too_many_cells_is_refused(tmp_path):
+    (tmp_path / "m.pgm").write_bytes(b"P5\n100000 100000\n255\n\x00\x00")
+    with pytest.raises(MapError, match="more than the .* a map may have"):
+        load_map_server_yaml(write_yaml(tmp_path / "m.yaml", "m.pgm"))
+    assert MAX_MAP_CELLS < 100000 * 100000
+
+
+# -- smaller map issues (issue 12, item 11) --------------------------------------------
+
+@pytest.mark.parametrize("spelling, value", [("5e-2", 0.05), ("5E-2", 0.05), ("1e0", 1.0), ("'0.1'", 0.1)])
+def test_yaml_resolution_in_exponent_form_is_read_like_nav2(tmp_path, spelling, value):
+    write_pgm(tmp_path / "m.pgm", ASYM)
+    g = load_map_server_yaml(write_yaml(tmp_path / "m.yaml", "m.pgm", resolution=spelling,
+                                        origin="[-1e1, 2.5e0, 0]", free_thresh="1.96e-1"))
+    assert g.frame.resolution == pytest.approx(value)
+    assert (g.frame.origin_x, g.frame.origin_y) == (-10.0, 2.5)
+
+
+@pytest.mark.parametrize("spelling", ["'fast'", "'1,5'", "'nan'", "'1e999'"])
+def test_yaml_resolution_strings_that_are_no_finite_number_are_refused(tmp_path, spelling):
+    write_pgm(tmp_path / "m.pgm", ASYM)
+    with pytest.raises(MapError, match="'resolution' must be"):
+        load_map_server_yaml(write_yaml(tmp_path / "m.yaml", "m.pgm", resolution=spelling))
+
+
+@pytest.mark.parametrize("origin", ["[1e308, 0, 0]", "[0, -1e12, 0]"])
+def test_yaml_absurd_origin_is_refused(tmp_path, origin):
+    write_pgm(tmp_path / "m.pgm", ASYM)
+    p = write_yaml(tmp_path / "m.yaml", "m.pgm", origin=origin)
+    with pytest.raises(MapError, match="origin") as ei:
+        load_map_server_yaml(p)
+    assert str(p) in str(ei.value)
+
+
+def test_scenarios_for_another_map_size_are_refused(tmp_path):
+    p = tmp_path / "m.scen"
+    p.write_text("version 1\n0\tm.map\t64\t64\t0\t0\t1\t1\t1.41421356\n"
+                 "0\tm.map\t10\t8\t0\t0\t1\t1\t1.41421356\n")
+    grid = Grid(np.zeros((8, 10), np.int8))
+    scens = load_scenarios(p)
+    with pytest.raises(MapError, match=r"problem 1 is for a 64 x 64 map .* but the map is 10 x 8"):
+        check_scenarios(scens, grid, p)
+    check_scenarios(scens[1:], grid, p)
