@@ -7,6 +7,7 @@ map's is refused (the node has no TF buffer, and silently treating an
 
 from __future__ import annotations
 
+import math
 from typing import Sequence, Tuple
 
 import numpy as np
@@ -15,7 +16,7 @@ from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from nav_msgs.msg import Path
 from std_msgs.msg import Header
 
-from illm_planner.core.errors import InputError, OutOfBoundsError
+from illm_planner.core.errors import InputError, OutOfBoundsError, short_repr
 from illm_planner.core.grid import Grid
 
 from ._common import to_time_msg
@@ -47,17 +48,28 @@ def cell_from_pose(pose_stamped: PoseStamped, grid: Grid, what: str = "pose") ->
     Raises
     ------
     FrameMismatchError
-        The pose names another frame; the message names both frames.
+        The pose names another frame; the message names both frames (cut
+        to a readable length).
     OutOfBoundsError
         The position is not finite or lies off the map.
+    InputError
+        The height or the orientation has a non-finite component: a NaN
+        there would be copied into the path (the goal's orientation is its
+        last pose's).
     """
     frame = pose_frame(pose_stamped, grid)
     if frame != grid.frame.frame_id:
         raise FrameMismatchError(
-            f"{what} is in frame {frame!r} but the map is in frame {grid.frame.frame_id!r} "
-            "(the planner does not transform poses)")
+            f"{what} is in frame {short_repr(frame)} but the map is in frame "
+            f"{short_repr(grid.frame.frame_id)} (the planner does not transform poses)")
     p = pose_stamped.pose.position
-    return grid.world_to_cell(float(p.x), float(p.y), what)
+    cell = grid.world_to_cell(float(p.x), float(p.y), what)
+    if not math.isfinite(float(p.z)):
+        raise InputError(f"{what} position z={p.z} is not finite")
+    q = pose_stamped.pose.orientation
+    if not all(math.isfinite(float(c)) for c in (q.x, q.y, q.z, q.w)):
+        raise InputError(f"{what} orientation (x={q.x}, y={q.y}, z={q.z}, w={q.w}) is not finite")
+    return cell
 
 
 # -- fast message construction --------------------------------------------------
@@ -152,7 +164,15 @@ def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseS
         of the cell actually reached, so the path never ends inside an
         obstacle. Every pose but the last faces the next pose (world
         coordinates already include the map's yaw); the last keeps the goal's
-        orientation. A single-cell path gives two poses, start and goal.
+        orientation, normalised. A goal quaternion of all zeros (no
+        orientation given) makes the last pose face the way the path arrives,
+        as Nav2's planners do with ``use_final_approach_orientation``. A
+        single-cell path gives two poses, start and goal.
+
+    Raises
+    ------
+    InputError
+        No cells, or a goal orientation that is not finite.
     """
     pts = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
     if len(pts) == 0:
@@ -184,10 +204,20 @@ def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseS
     qz, qw = np.sin(half).tolist(), np.cos(half).tolist()
     still = ((dx == 0.0) & (dy == 0.0)).tolist()
     go = goal_pose.pose.orientation
+    gq = (float(go.x), float(go.y), float(go.z), float(go.w))
+    if not all(math.isfinite(c) for c in gq):
+        raise InputError(f"goal orientation (x={go.x}, y={go.y}, z={go.z}, w={go.w}) is not finite")
+    norm = math.sqrt(sum(c * c for c in gq))
     orientations = [None] * n
-    orientations[-1] = _quaternion(float(go.x), float(go.y), float(go.z), float(go.w))
+    if norm > 0.0:
+        orientations[-1] = _quaternion(*(c / norm for c in gq))
     for i in range(n - 2, -1, -1):
         orientations[i] = orientations[i + 1] if still[i] else _quaternion(0.0, 0.0, qz[i], qw[i])
+    # Without a goal orientation the end faces the way of the last move,
+    # and a path without any move faces nowhere in particular (identity).
+    for i in range(n):
+        if orientations[i] is None:
+            orientations[i] = orientations[i - 1] if i > 0 else _quaternion(0.0, 0.0, 0.0, 1.0)
 
     t = to_time_msg(stamp)
     frame_id = grid.frame.frame_id

@@ -138,14 +138,25 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
     return arr
 
 
+# Longest failure reason copied into a diagnostics message: a reason built
+# from what a client sent must not turn /diagnostics into an echo of it.
+MAX_REASON_CHARS = 1000
+
+
 def diagnostics_from_failure(reason: str, stamp=None) -> DiagnosticArray:
-    """An ERROR ``DiagnosticStatus`` for a plan request that produced no path."""
+    """An ERROR ``DiagnosticStatus`` for a plan request that produced no path.
+
+    The reason is cut to :data:`MAX_REASON_CHARS` characters.
+    """
+    reason = str(reason)
+    if len(reason) > MAX_REASON_CHARS:
+        reason = reason[:MAX_REASON_CHARS] + f"... ({len(reason)} characters)"
     st = DiagnosticStatus()
     st.name = DIAGNOSTIC_NAME
     st.hardware_id = HARDWARE_ID
     st.level = DiagnosticStatus.ERROR
     st.message = f"no plan: {reason}"
-    st.values = [KeyValue(key="failure", value=str(reason))]
+    st.values = [KeyValue(key="failure", value=reason)]
     arr = DiagnosticArray()
     arr.header.stamp = to_time_msg(stamp)
     arr.status = [st]

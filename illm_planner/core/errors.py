@@ -19,6 +19,7 @@ __all__ = [
     "ConfigError",
     "LLMError",
     "StoreError",
+    "short_repr",
 ]
 
 
@@ -75,3 +76,17 @@ class LLMError(PlanningError):
 
 class StoreError(PlanningError):
     """The few-shot store could not be read or written."""
+
+
+def short_repr(value, limit: int = 64) -> str:
+    """``repr(value)`` for a message, cut to about ``limit`` characters.
+
+    Error messages and logs echo what a client sent (a frame id, a path);
+    a 10 kB frame id would otherwise be copied whole into every log line
+    and diagnostics message that names it.
+    """
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    size = f" ({len(value)} characters)" if isinstance(value, (str, bytes)) else ""
+    return text[:limit] + "..." + size

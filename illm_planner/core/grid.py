@@ -20,7 +20,7 @@ from typing import Tuple
 
 import numpy as np
 
-from .errors import MapError, OutOfBoundsError
+from .errors import MapError, OutOfBoundsError, short_repr
 
 __all__ = ["Frame", "Grid", "inflate", "MAX_ORIGIN_M"]
 
@@ -174,7 +174,7 @@ class Grid:
 
     def __repr__(self) -> str:
         return (f"Grid({self.width}x{self.height}, blocked={int(self.blocked.sum())}, "
-                f"res={self.frame.resolution}, frame={self.frame.frame_id!r})")
+                f"res={self.frame.resolution}, frame={short_repr(self.frame.frame_id)})")
 
     # -- cell queries ---------------------------------------------------------
     def in_bounds(self, x: int, y: int) -> bool:
@@ -232,12 +232,12 @@ class Grid:
         gy = (-s * dx + c * dy) / f.resolution
         if not (math.isfinite(gx) and math.isfinite(gy)):
             # A point so far away its cell index overflows: off the map, not an error of ours.
-            raise OutOfBoundsError(f"{what} ({wx:.6g}, {wy:.6g}) in frame {f.frame_id!r} is off the map: "
-                                   f"too far from its origin")
+            raise OutOfBoundsError(f"{what} ({wx:.6g}, {wy:.6g}) in frame {short_repr(f.frame_id)} is off "
+                                   "the map: too far from its origin")
         x, y = math.floor(gx), math.floor(gy)
         if not self.in_bounds(x, y):
             raise OutOfBoundsError(
-                f"{what} ({wx:.3f}, {wy:.3f}) in frame {f.frame_id!r} is off the map: cell ({x}, {y}) "
+                f"{what} ({wx:.3f}, {wy:.3f}) in frame {short_repr(f.frame_id)} is off the map: cell ({x}, {y}) "
                 f"outside {self.width} x {self.height}")
         return int(x), int(y)
 

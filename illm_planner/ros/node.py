@@ -75,7 +75,7 @@ from msg_adapters import (
 )
 
 from ..config import PlannerConfig, config_from_mapping
-from ..core.errors import ConfigError, InputError, PlanningError
+from ..core.errors import ConfigError, InputError, PlanningError, short_repr
 from ..core.grid import Grid
 
 __all__ = ["IllmPlannerNode", "NoMapError", "MapState", "MAP_QOS", "LATCHED_QOS", "NODE_NAME",
@@ -484,7 +484,7 @@ class IllmPlannerNode(Node):
                 self._map = MapState(grid, msg.header, generation)
             self.get_logger().info(
                 f"map {generation} accepted: {grid.width} x {grid.height} cells at {grid.frame.resolution:g} m, "
-                f"frame {grid.frame.frame_id!r}, origin ({grid.frame.origin_x:g}, {grid.frame.origin_y:g}, "
+                f"frame {short_repr(grid.frame.frame_id)}, origin ({grid.frame.origin_x:g}, {grid.frame.origin_y:g}, "
                 f"yaw {grid.frame.origin_yaw:g}), inflation {radius} cells, "
                 f"{(time.perf_counter() - t0) * 1e3:.1f} ms")
         except InputError as exc:

@@ -351,3 +351,61 @@ def test_path_messages_are_ordinary_messages():
     path.poses[1].pose.position.x = 99.0
     path.poses[1].header.frame_id = "other"
     assert path.poses[2].pose.position.x != 99.0 and path.poses[2].header.frame_id == "map"
+
+
+# --------------------------------------------------------------------------- hostile requests (issue 12, item 11)
+class TestHostileRequests:
+    grid = Grid(np.zeros((5, 5), dtype=np.int8), frame=Frame(1.0, 0.0, 0.0, 0.0, "map"))
+
+    @pytest.mark.parametrize("q", [Quaternion(x=0.0, y=0.0, z=float("nan"), w=1.0),
+                                   Quaternion(x=0.0, y=0.0, z=0.0, w=float("inf"))], ids=["nan", "inf"])
+    def test_a_non_finite_goal_orientation_is_refused(self, q):
+        with pytest.raises(InputError, match="goal orientation .*not finite"):
+            cell_from_pose(pose(2.5, 2.5, q=q), self.grid, "goal")
+
+    def test_a_non_finite_height_is_refused(self):
+        p = pose(2.5, 2.5)
+        p.pose.position.z = float("nan")
+        with pytest.raises(InputError, match="start position .*not finite"):
+            cell_from_pose(p, self.grid, "start")
+
+    def test_no_nan_ever_reaches_the_path(self):
+        goal = pose(2.5, 0.5, q=Quaternion(x=0.0, y=0.0, z=float("nan"), w=1.0))
+        with pytest.raises(InputError, match="not finite"):
+            path_from_cells([(0, 0), (1, 0), (2, 0)], self.grid, pose(0.5, 0.5), goal)
+
+    def test_a_zero_goal_quaternion_means_arrive_in_the_travel_direction(self):
+        goal = pose(2.5, 2.5, q=Quaternion(x=0.0, y=0.0, z=0.0, w=0.0))
+        assert cell_from_pose(goal, self.grid, "goal") == (2, 2)
+        path = path_from_cells([(0, 0), (1, 1), (2, 2)], self.grid, pose(0.5, 0.5), goal)
+        assert yaw_of(path.poses[-1].pose.orientation) == pytest.approx(math.pi / 4)
+        same = path_from_cells([(2, 2)], self.grid, pose(2.5, 2.5), goal)
+        assert [p.pose.orientation.w for p in same.poses] == [1.0, 1.0]      # nowhere to face: identity
+
+    def test_a_goal_quaternion_off_unit_length_is_normalised(self):
+        goal = pose(2.5, 0.5, q=Quaternion(x=0.0, y=0.0, z=0.0, w=3.0))
+        path = path_from_cells([(0, 0), (1, 0), (2, 0)], self.grid, pose(0.5, 0.5), goal)
+        assert path.poses[-1].pose.orientation.w == pytest.approx(1.0)
+
+    def test_a_huge_frame_id_is_not_echoed_whole(self):
+        frame = "x" * 10_000
+        with pytest.raises(FrameMismatchError) as ei:
+            cell_from_pose(pose(2.5, 2.5, frame=frame), self.grid, "goal")
+        assert len(str(ei.value)) < 400 and "10000 characters" in str(ei.value)
+
+    def test_a_huge_map_frame_id_is_not_echoed_whole(self):
+        g = Grid(np.zeros((5, 5), dtype=np.int8), frame=Frame(1.0, 0.0, 0.0, 0.0, "m" * 10_000))
+        with pytest.raises(OutOfBoundsError) as ei:
+            cell_from_pose(pose(50.0, 2.5, frame=""), g, "goal")
+        assert len(str(ei.value)) < 400
+
+    def test_failure_diagnostics_cap_the_reason(self):
+        st = diagnostics_from_failure("boom " + "y" * 50_000).status[0]
+        assert len(st.message) < 2000 and len(st.values[0].value) < 2000
+        assert st.message.startswith("no plan: boom")
+
+    def test_a_map_with_an_absurd_origin_is_rejected_naming_it(self):
+        msg = make_msg(VALUES)
+        msg.info.origin.position.x = 1e308
+        with pytest.raises(MapError, match="origin_x 1e\\+308 m is beyond"):
+            grid_from_occupancy_grid(msg)
