@@ -3,7 +3,7 @@
 Supported inputs:
 
 * MovingAI ``.map`` files (Sturtevant's grid benchmarks) and their ``.scen``
-  scenario lists;
+  scenario lists (implemented in :mod:`illm_planner.core.movingai`, re-exported here);
 * ROS ``map_server`` YAML files with a PGM (own parser) or PNG (Pillow,
   optional) image, interpreted like ``nav2_map_server``'s ``map_io``;
 * ``.npy`` arrays of occupancy values (-1..100) or booleans.
@@ -27,16 +27,17 @@ import io
 import math
 import os
 import re
-import stat
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Tuple, Union
+from typing import Tuple
 
 import numpy as np
 
+from ._mapio import (FREE, GRID_KWARGS, MAX_DATA_BYTES, MAX_MAP_CELLS, MAX_YAML_BYTES, OCCUPIED, UNKNOWN,
+                     PathLike, check_cells, check_grid_kwargs, open_map_file, read_map_file)
 from .errors import MapError
 from .grid import Frame, Grid
+from .movingai import Scenario, check_scenarios, load_movingai_map, load_scenarios
 
 __all__ = [
     "Scenario",
@@ -51,324 +52,6 @@ __all__ = [
     "GRID_KWARGS",
     "MAX_MAP_CELLS",
 ]
-
-PathLike = Union[str, os.PathLike]
-
-#: Keyword arguments the loaders forward to :class:`Grid`.
-GRID_KWARGS = ("occupied_threshold", "allow_unknown", "inflation_radius")
-
-OCCUPIED = 100
-FREE = 0
-UNKNOWN = -1
-
-#: Largest map a loader builds: 2**30 cells (32768 x 32768). A grid keeps
-#: about three bytes per cell, a plain search eleven more.
-MAX_MAP_CELLS = 1 << 30
-# Largest file read, per kind: map data (an image, a .map, an .npy of
-# int64 at the cell limit), and the small text files around it.
-_MAX_DATA_BYTES = 8 * MAX_MAP_CELLS + (1 << 20)
-_MAX_YAML_BYTES = 1 << 20
-_MAX_SCEN_BYTES = 1 << 29
-
-
-def _check_grid_kwargs(grid_kwargs: dict) -> dict:
-    bad = sorted(set(grid_kwargs) - set(GRID_KWARGS))
-    if bad:
-        raise TypeError(f"unexpected map loader argument(s) {', '.join(bad)}; "
-                        f"accepted: {', '.join(GRID_KWARGS)}")
-    return grid_kwargs
-
-
-def _open_regular(path: Path, what: str, limit: int):
-    """An open binary file object of a regular file no larger than ``limit`` bytes.
-
-    Opened non-blocking and checked with ``fstat`` before anything is read,
-    so a FIFO (which would block the open), a device (``/dev/zero`` never
-    ends) or a directory is refused with :class:`MapError`.
-    """
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | getattr(os, "O_NOCTTY", 0))
-    except FileNotFoundError:
-        raise MapError(f"{what} {str(path)!r} does not exist") from None
-    except OSError as exc:
-        raise MapError(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from None
-    try:
-        st = os.fstat(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise MapError(f"{what} {str(path)!r} is a directory, not a file")
-        if not stat.S_ISREG(st.st_mode):
-            raise MapError(f"{what} {str(path)!r} is not a regular file ({_file_kind(st.st_mode)})")
-        if st.st_size > limit:
-            raise MapError(f"{what} {str(path)!r} is {st.st_size} bytes, more than the "
-                           f"{limit} this loader reads")
-        return os.fdopen(fd, "rb")
-    except BaseException:
-        os.close(fd)
-        raise
-
-
-def _file_kind(mode: int) -> str:
-    for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
-                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
-        if test(mode):
-            return name
-    return "not a regular file"
-
-
-def _read_bytes(path: Path, what: str, limit: int = _MAX_DATA_BYTES) -> bytes:
-    """Read a whole regular file, turning OS errors into :class:`MapError` naming the file."""
-    with _open_regular(path, what, limit) as f:
-        try:
-            data = f.read(limit + 1)
-        except OSError as exc:
-            raise MapError(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from None
-    if len(data) > limit:   # grew while we read
-        raise MapError(f"{what} {str(path)!r} is more than the {limit} bytes this loader reads")
-    return data
-
-
-def _check_cells(path: Path, width: int, height: int, what: str) -> None:
-    if width * height > MAX_MAP_CELLS:
-        raise MapError(f"{path}: {what} {width} x {height} has {width * height} cells, more than "
-                       f"the {MAX_MAP_CELLS} a map may have")
-
-
-# ---------------------------------------------------------------------------
-# MovingAI .map
-# ---------------------------------------------------------------------------
-
-# Byte -> 0 passable, 1 blocked, 2 not a terrain character.
-_TERRAIN = np.full(256, 2, dtype=np.uint8)
-for _c in b".GS":
-    _TERRAIN[_c] = 0
-for _c in b"@OTW":
-    _TERRAIN[_c] = 1
-del _c
-
-
-def _split_lines(data: bytes) -> List[bytes]:
-    """Lines without their terminators; tolerates CRLF files."""
-    lines = data.split(b"\n")
-    if lines and lines[-1] == b"":
-        lines.pop()
-    return [ln[:-1] if ln.endswith(b"\r") else ln for ln in lines]
-
-
-def _header_int(path: Path, lineno: int, key: str, value: str) -> int:
-    try:
-        n = int(value)
-    except ValueError:
-        raise MapError(f"{path}: line {lineno}: '{key}' needs an integer, got {value!r}") from None
-    if n <= 0:
-        raise MapError(f"{path}: line {lineno}: '{key}' must be > 0, got {n}")
-    return n
-
-
-def load_movingai_map(path: PathLike, **grid_kwargs) -> Grid:
-    """Load a MovingAI ``.map`` benchmark map.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The ``.map`` file: a header ``type octile``, ``height H``,
-        ``width W``, ``map``, then ``H`` lines of ``W`` characters.
-    **grid_kwargs
-        ``occupied_threshold``, ``allow_unknown``, ``inflation_radius``,
-        forwarded to :class:`Grid`.
-
-    Returns
-    -------
-    Grid
-        ``.``, ``G``, ``S`` are free (value 0); ``@``, ``O``, ``T``, ``W``
-        are blocked (value 100). Grid row ``y`` is text line ``y`` of the
-        map body (not flipped), so a scenario's ``(x, y)`` is a grid cell.
-        The frame is the default one (1 m cells, origin 0).
-
-    Raises
-    ------
-    MapError
-        Missing file, missing or malformed header, wrong number of rows,
-        a row of the wrong width, or a character that is no terrain; the
-        message names the file and the line.
-    """
-    p = Path(path)
-    data = _read_bytes(p, "MovingAI map")
-    lines = _split_lines(data)
-    header = {}
-    body_start = None
-    for i, raw in enumerate(lines):
-        lineno = i + 1
-        try:
-            text = raw.decode("ascii").strip()
-        except UnicodeDecodeError:
-            raise MapError(f"{p}: line {lineno}: header is not ASCII text") from None
-        if text == "map":
-            body_start = i + 1
-            break
-        parts = text.split()
-        if len(parts) != 2 or parts[0] not in ("type", "height", "width"):
-            raise MapError(f"{p}: line {lineno}: expected a header line 'type octile', 'height H', "
-                           f"'width W' or 'map', got {text[:60]!r}")
-        key, value = parts
-        if key in header:
-            raise MapError(f"{p}: line {lineno}: header '{key}' given twice")
-        if key == "type":
-            if value != "octile":
-                raise MapError(f"{p}: line {lineno}: map type {value!r} is not supported "
-                               "(only 'octile')")
-            header[key] = value
-        else:
-            header[key] = _header_int(p, lineno, key, value)
-    if body_start is None:
-        raise MapError(f"{p}: no 'map' line: header incomplete (is this a MovingAI .map file?)")
-    for key in ("type", "height", "width"):
-        if key not in header:
-            raise MapError(f"{p}: header has no '{key}' line before 'map' (line {body_start})")
-    h, w = header["height"], header["width"]
-    _check_cells(p, w, h, "map size")
-    rows = lines[body_start:]
-    # Blank lines after the last row are harmless; anything else must match.
-    while len(rows) > h and rows[-1].strip() == b"":
-        rows.pop()
-    if len(rows) != h:
-        raise MapError(f"{p}: header says height {h} but the map has {len(rows)} row(s) "
-                       f"(lines {body_start + 1}..{body_start + len(rows)})")
-    for i, row in enumerate(rows):
-        if len(row) != w:
-            raise MapError(f"{p}: line {body_start + i + 1}: row {i} has {len(row)} characters, "
-                           f"header says width {w}")
-    chars = np.frombuffer(b"".join(rows), dtype=np.uint8).reshape(h, w)
-    kind = _TERRAIN[chars]
-    bad = np.flatnonzero(kind == 2)
-    if bad.size:
-        y, x = divmod(int(bad[0]), w)
-        ch = bytes([chars[y, x]])
-        raise MapError(f"{p}: line {body_start + y + 1}, column {x + 1}: {ch!r} is not a terrain "
-                       f"character (passable: . G S; blocked: @ O T W); {bad.size} such cell(s)")
-    values = np.where(kind == 1, OCCUPIED, FREE).astype(np.int8)
-    return Grid(values, **_check_grid_kwargs(grid_kwargs))
-
-
-# ---------------------------------------------------------------------------
-# MovingAI .scen
-# ---------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class Scenario:
-    """One problem of a MovingAI ``.scen`` file.
-
-    Attributes
-    ----------
-    bucket : int
-        Difficulty bucket (optimal length // 4 in the standard sets).
-    map_name : str
-        The map file name as written in the scenario file.
-    width, height : int
-        Map size the scenario was made for.
-    start, goal : tuple of int
-        ``(x, y)`` cells; use them on the grid from :func:`load_movingai_map`.
-    optimal : float
-        Optimal 8-connected no-corner-cutting length (1 and sqrt(2) moves).
-    """
-
-    bucket: int
-    map_name: str
-    width: int
-    height: int
-    start: Tuple[int, int]
-    goal: Tuple[int, int]
-    optimal: float
-
-
-_VERSION_RE = re.compile(r"^version\s+1(\.0+)?$")
-
-
-def load_scenarios(path: PathLike) -> List[Scenario]:
-    """Parse a MovingAI ``.scen`` file.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        A file whose first line is ``version 1`` (``version 1.0`` accepted)
-        followed by one problem per line:
-        ``bucket map width height start_x start_y goal_x goal_y optimal``.
-        Fields are tab separated; a map name containing spaces is kept when
-        the line is tab separated, or rebuilt from the middle fields otherwise.
-
-    Returns
-    -------
-    list of Scenario
-        In file order. Blank lines are skipped.
-
-    Raises
-    ------
-    MapError
-        Missing file, missing version line, or a malformed line (the message
-        gives the file, line number and the offending field).
-    """
-    p = Path(path)
-    data = _read_bytes(p, "scenario file", _MAX_SCEN_BYTES)
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise MapError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    lines = text.splitlines()
-    if not lines or not _VERSION_RE.match(lines[0].strip()):
-        first = lines[0].strip()[:60] if lines else "<empty file>"
-        raise MapError(f"{p}: line 1: expected 'version 1', got {first!r}")
-    out: List[Scenario] = []
-    for i, line in enumerate(lines[1:], start=2):
-        if not line.strip():
-            continue
-        fields = line.rstrip("\r\n").split("\t")
-        if len(fields) != 9:
-            parts = line.split()
-            if len(parts) < 9:
-                raise MapError(f"{p}: line {i}: expected 9 fields (bucket map width height "
-                               f"start_x start_y goal_x goal_y optimal), got {len(parts)}")
-            fields = [parts[0], " ".join(parts[1:-7])] + parts[-7:]
-        fields = [f.strip() for f in fields]
-        names = ("bucket", "width", "height", "start_x", "start_y", "goal_x", "goal_y")
-        ints = []
-        for name, value in zip(names, [fields[0]] + fields[2:8]):
-            try:
-                ints.append(int(value))
-            except ValueError:
-                raise MapError(f"{p}: line {i}: {name} must be an integer, got {value!r}") from None
-        try:
-            optimal = float(fields[8])
-        except ValueError:
-            raise MapError(f"{p}: line {i}: optimal length must be a number, "
-                           f"got {fields[8]!r}") from None
-        bucket, width, height, sx, sy, gx, gy = ints
-        if width <= 0 or height <= 0:
-            raise MapError(f"{p}: line {i}: map size {width} x {height} must be positive")
-        for what, (x, y) in (("start", (sx, sy)), ("goal", (gx, gy))):
-            if not (0 <= x < width and 0 <= y < height):
-                raise MapError(f"{p}: line {i}: {what} ({x}, {y}) lies outside the "
-                               f"{width} x {height} map")
-        if not (math.isfinite(optimal) and optimal >= 0):
-            raise MapError(f"{p}: line {i}: optimal length must be finite and >= 0, got {optimal}")
-        out.append(Scenario(bucket, fields[1], width, height, (sx, sy), (gx, gy), optimal))
-    return out
-
-
-def check_scenarios(scenarios, grid: Grid, path: PathLike = "scenario file") -> None:
-    """Refuse scenarios made for another map size than ``grid``'s.
-
-    A MovingAI scenario names the width and height of its map; one of a
-    different size would plan on cells that mean something else.
-
-    Raises
-    ------
-    MapError
-        Naming the first mismatching problem (1-based), its size and the map's.
-    """
-    for i, sc in enumerate(scenarios):
-        if (sc.width, sc.height) != (grid.width, grid.height):
-            raise MapError(f"{path}: problem {i + 1} is for a {sc.width} x {sc.height} map "
-                           f"({sc.map_name!r}), but the map is {grid.width} x {grid.height}")
-
 
 # ---------------------------------------------------------------------------
 # Images: PGM (own parser), others via Pillow
@@ -433,7 +116,7 @@ def read_pgm(path: PathLike) -> Tuple[np.ndarray, int]:
         Missing file, not a P2/P5 PGM, truncated data or samples above maxval.
     """
     p = Path(path)
-    return _parse_pgm(_read_bytes(p, "map image"), p)
+    return _parse_pgm(read_map_file(p, "map image"), p)
 
 
 def _parse_pgm(data: bytes, p: Path) -> Tuple[np.ndarray, int]:
@@ -443,7 +126,7 @@ def _parse_pgm(data: bytes, p: Path) -> Tuple[np.ndarray, int]:
     magic, w, h, maxval, pos = _pgm_header(data, p)
     if magic not in (b"P5", b"P2"):
         raise MapError(f"image {str(p)!r}: bad PGM magic {magic[:10]!r}")
-    _check_cells(p, w, h, "PGM size")
+    check_cells(p, w, h, "PGM size")
     count = w * h
     if magic == b"P5":
         dtype = np.dtype(">u2") if maxval > 255 else np.dtype(np.uint8)
@@ -478,7 +161,7 @@ def _read_image(path: Path):
     greyscale images); ``alpha`` is ``None`` for images without alpha,
     else the opacity in 0..1 (1 = opaque), the convention PNG uses.
     """
-    data = _read_bytes(path, "map image")
+    data = read_map_file(path, "map image")
     if data[:2] in (b"P5", b"P2"):
         pixels, maxval = _parse_pgm(data, path)
         return pixels.astype(np.float64) / maxval, None
@@ -489,7 +172,7 @@ def _read_image(path: Path):
                        "needs Pillow (pip install pillow), which is not installed") from None
     try:
         with Image.open(io.BytesIO(data)) as img:
-            _check_cells(path, img.width, img.height, "image size")
+            check_cells(path, img.width, img.height, "image size")
             img.load()
             mode = img.mode
             if mode == "P":
@@ -614,7 +297,7 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
     import yaml  # pyyaml is a declared dependency; imported here to keep module import light
 
     p = Path(path)
-    raw = _read_bytes(p, "map YAML", _MAX_YAML_BYTES)
+    raw = read_map_file(p, "map YAML", MAX_YAML_BYTES)
     try:
         doc = yaml.safe_load(raw)
     except yaml.YAMLError as exc:
@@ -677,7 +360,7 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
         frame = Frame(resolution, ox, oy, oyaw, "map")
     except MapError as exc:
         raise MapError(f"{p}: {exc}") from None
-    return Grid(values, frame=frame, **_check_grid_kwargs(grid_kwargs))
+    return Grid(values, frame=frame, **check_grid_kwargs(grid_kwargs))
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
@@ -787,7 +470,7 @@ def load_npy(path: PathLike, **grid_kwargs) -> Grid:
         allocated.
     """
     p = Path(path)
-    with _open_regular(p, "numpy map", _MAX_DATA_BYTES) as f:
+    with open_map_file(p, "numpy map", MAX_DATA_BYTES) as f:
         arr = _read_npy(f, p)
     if not isinstance(arr, np.ndarray):
         raise MapError(f"numpy map {str(p)!r} holds {type(arr).__name__}, expected one array")
@@ -803,7 +486,7 @@ def load_npy(path: PathLike, **grid_kwargs) -> Grid:
     else:
         raise MapError(f"numpy map {str(p)!r}: dtype {arr.dtype} not supported "
                        "(use int8 occupancy -1..100 or bool)")
-    return Grid(values, **_check_grid_kwargs(grid_kwargs))
+    return Grid(values, **check_grid_kwargs(grid_kwargs))
 
 
 def _read_npy(f, p: Path) -> np.ndarray:
@@ -831,7 +514,7 @@ def _read_npy(f, p: Path) -> np.ndarray:
                        "pickle (object arrays are refused)")
     if len(shape) != 2 or 0 in shape:
         raise MapError(f"numpy map {str(p)!r} must be a non-empty 2-D array, got shape {shape}")
-    _check_cells(p, shape[1], shape[0], "array shape")
+    check_cells(p, shape[1], shape[0], "array shape")
     need = shape[0] * shape[1] * dtype.itemsize
     have = os.fstat(f.fileno()).st_size - f.tell()
     if have < need:
@@ -873,7 +556,7 @@ def load_map(path: PathLike, **grid_kwargs) -> Grid:
         Unknown extension, or whatever the chosen loader raises.
     """
     p = Path(path)
-    _check_grid_kwargs(grid_kwargs)
+    check_grid_kwargs(grid_kwargs)
     loader = _LOADERS.get(p.suffix.lower())
     if loader is None:
         raise MapError(f"map {str(p)!r}: unknown extension {p.suffix or '(none)'!r}; "

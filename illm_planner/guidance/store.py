@@ -37,6 +37,7 @@ from numbers import Real
 from typing import List, Optional, Tuple
 
 from ..core.errors import ConfigError, StoreError
+from ..core.files import FileTooLargeError, NotRegularFileError, file_kind, read_regular
 
 __all__ = ["SCHEMA_VERSION", "REQUIRED_KEYS", "METRIC_KEYS", "MAX_EPISODE_SEGMENTS", "MAX_EPISODE_PATH",
            "MAX_EPISODE_BYTES", "MAX_STORE_BYTES", "FewShotStore", "validate_episode"]
@@ -222,52 +223,6 @@ def _encode(episodes: List[dict]) -> bytes:
     return text.encode("utf-8")
 
 
-class _NotRegular(Exception):
-    """Internal: the path names something that is not a regular file."""
-
-
-class _TooBig(Exception):
-    """Internal: a regular file larger than any store."""
-
-
-def _read_regular(path: pathlib.Path, limit: int) -> bytes:
-    """A regular file's bytes, at most ``limit`` of them.
-
-    Opened non-blocking and checked with ``fstat`` before any read, so a
-    FIFO, a device (``/dev/zero`` never ends) or a directory is refused
-    instead of read forever or waited on. Raises FileNotFoundError /
-    OSError as the OS does, :class:`_NotRegular` or :class:`_TooBig`.
-    """
-    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | getattr(os, "O_NOCTTY", 0))
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise _NotRegular(_file_kind(st.st_mode))
-        if st.st_size > limit:
-            raise _TooBig(st.st_size)
-        chunks, total = [], 0
-        while True:
-            chunk = os.read(fd, min(1 << 20, limit + 1 - total))
-            if not chunk:
-                break
-            chunks.append(chunk)
-            total += len(chunk)
-            if total > limit:     # grew while we read
-                raise _TooBig(total)
-        return b"".join(chunks)
-    finally:
-        os.close(fd)
-
-
-def _file_kind(mode: int) -> str:
-    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"),
-                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
-                       (stat.S_ISSOCK, "a socket")):
-        if test(mode):
-            return name
-    return "not a regular file"
-
-
 def _utc_now_iso() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
@@ -327,16 +282,17 @@ class FewShotStore:
         if mode is not None and not stat.S_ISREG(mode):
             # A FIFO would block every read, /dev/zero never ends: refuse the path itself.
             raise ConfigError(f"few-shot store path {str(self._path)!r} is not a regular file "
-                              f"({_file_kind(mode)})")
+                              f"({file_kind(mode)})")
         self._seed: List[dict] = []
         self._seed_path = None if seed_path is None else pathlib.Path(os.fspath(seed_path))
         if self._seed_path is not None:
             try:
-                data = _read_regular(self._seed_path, MAX_STORE_BYTES)
-            except _NotRegular as exc:
-                raise StoreError(f"cannot read seed store {self._seed_path}: not a regular file ({exc})") from None
-            except _TooBig as exc:
-                raise StoreError(f"cannot read seed store {self._seed_path}: {exc} bytes, more than "
+                data = read_regular(self._seed_path, MAX_STORE_BYTES)
+            except NotRegularFileError as exc:
+                raise StoreError(f"cannot read seed store {self._seed_path}: not a regular file "
+                                 f"({exc.kind})") from None
+            except FileTooLargeError as exc:
+                raise StoreError(f"cannot read seed store {self._seed_path}: {exc.size} bytes, more than "
                                  f"any store ({MAX_STORE_BYTES})") from None
             except OSError as exc:
                 raise StoreError(f"cannot read seed store {self._seed_path}: {exc.strerror or exc}") from None
@@ -387,7 +343,7 @@ class FewShotStore:
         # the lock, to re-check it before moving it aside.
         try:
             data = self._read_file()
-        except _TooBig:
+        except FileTooLargeError:
             data = b""      # decided again under the lock
         if data is None:
             return copy.deepcopy(self._seed)[-self._capacity:]
@@ -466,15 +422,17 @@ class FewShotStore:
 
         Raises :class:`StoreError` when it cannot be read or is not a
         regular file (never moved aside: renaming a device or a FIFO
-        someone pointed the store at is not ours to do), :class:`_TooBig`
+        someone pointed the store at is not ours to do), :class:`FileTooLargeError`
         when it is larger than any store.
         """
         try:
-            return _read_regular(self._path, MAX_STORE_BYTES)
+            return read_regular(self._path, MAX_STORE_BYTES)
         except FileNotFoundError:
             return None
-        except _NotRegular as exc:
-            raise StoreError(f"cannot read few-shot store {self._path}: not a regular file ({exc})") from None
+        except NotRegularFileError as exc:
+            raise StoreError(f"cannot read few-shot store {self._path}: not a regular file ({exc.kind})") from None
+        except FileTooLargeError:
+            raise
         except OSError as exc:
             raise StoreError(f"cannot read few-shot store {self._path}: {exc.strerror or exc}") from None
 
@@ -482,10 +440,10 @@ class FewShotStore:
         continuing = f"from the seed {self._seed_path}" if self._seed_path else "empty"
         try:
             data = self._read_file()
-        except _TooBig as exc:
+        except FileTooLargeError as exc:
             aside = self._quarantine()
-            _log.warning("few-shot store %s is %s bytes, more than any store (%d); moved it to %s "
-                         "unread and continuing %s", self._path, exc, MAX_STORE_BYTES, aside.name, continuing)
+            _log.warning("few-shot store %s is %d bytes, more than any store (%d); moved it to %s "
+                         "unread and continuing %s", self._path, exc.size, MAX_STORE_BYTES, aside.name, continuing)
             return copy.deepcopy(self._seed)
         if data is None:
             return copy.deepcopy(self._seed)

@@ -1,0 +1,74 @@
+"""What every map loader shares: the cell limit, bounded reads, loader keywords.
+
+Private to :mod:`illm_planner.core.maps` and :mod:`illm_planner.core.movingai`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Union
+
+from .errors import MapError
+from .files import FileTooLargeError, NotRegularFileError, open_regular
+
+PathLike = Union[str, os.PathLike]
+
+#: Keyword arguments the loaders forward to :class:`Grid`.
+GRID_KWARGS = ("occupied_threshold", "allow_unknown", "inflation_radius")
+
+OCCUPIED = 100
+FREE = 0
+UNKNOWN = -1
+
+#: Largest map a loader builds: 2**30 cells (32768 x 32768). A grid keeps
+#: about three bytes per cell, a plain search eleven more.
+MAX_MAP_CELLS = 1 << 30
+# Largest file read, per kind: map data (an image, a .map, an .npy of
+# int64 at the cell limit), and the small text files around it.
+MAX_DATA_BYTES = 8 * MAX_MAP_CELLS + (1 << 20)
+MAX_YAML_BYTES = 1 << 20
+MAX_SCEN_BYTES = 1 << 29
+
+
+def check_grid_kwargs(grid_kwargs: dict) -> dict:
+    bad = sorted(set(grid_kwargs) - set(GRID_KWARGS))
+    if bad:
+        raise TypeError(f"unexpected map loader argument(s) {', '.join(bad)}; "
+                        f"accepted: {', '.join(GRID_KWARGS)}")
+    return grid_kwargs
+
+
+def open_map_file(path: Path, what: str, limit: int):
+    """:func:`files.open_regular`, its errors as :class:`MapError` naming the file."""
+    try:
+        return open_regular(path, limit)
+    except FileNotFoundError:
+        raise MapError(f"{what} {str(path)!r} does not exist") from None
+    except NotRegularFileError as exc:
+        if exc.kind == "a directory":
+            raise MapError(f"{what} {str(path)!r} is a directory, not a file") from None
+        raise MapError(f"{what} {str(path)!r} is not a regular file ({exc.kind})") from None
+    except FileTooLargeError as exc:
+        raise MapError(f"{what} {str(path)!r} is {exc.size} bytes, more than the {limit} "
+                       "this loader reads") from None
+    except OSError as exc:
+        raise MapError(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from None
+
+
+def read_map_file(path: Path, what: str, limit: int = MAX_DATA_BYTES) -> bytes:
+    """Read a whole regular file, turning OS errors into :class:`MapError` naming the file."""
+    with open_map_file(path, what, limit) as f:
+        try:
+            data = f.read(limit + 1)
+        except OSError as exc:
+            raise MapError(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from None
+    if len(data) > limit:   # grew while we read
+        raise MapError(f"{what} {str(path)!r} is more than the {limit} bytes this loader reads")
+    return data
+
+
+def check_cells(path: Path, width: int, height: int, what: str) -> None:
+    if width * height > MAX_MAP_CELLS:
+        raise MapError(f"{path}: {what} {width} x {height} has {width * height} cells, more than "
+                       f"the {MAX_MAP_CELLS} a map may have")
