@@ -189,6 +189,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _matplotlib_available() -> bool:
+    try:
+        import matplotlib  # noqa: F401 - the `plot` extra
+    except ImportError:
+        return False
+    return True
+
+
 def config_from_args(args: argparse.Namespace) -> EvalConfig:
     """Validate the parsed flags into an :class:`EvalConfig`.
 
@@ -236,6 +244,10 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
     except ConfigError as exc:
         problems.append(str(exc))
         methods = METHODS
+    if not args.no_figures and not _matplotlib_available():
+        # Said now, not after the whole run when the figures are drawn.
+        problems.append("the figures need matplotlib, which is not installed: "
+                        "pip install 'illm_planner[plot]', or pass --no-figures for the tables alone")
     if problems:
         raise ConfigError("invalid evaluate options: " + "; ".join(problems))
     families = ("lines", "cross", "bars") if args.family == "all" else (args.family,)

@@ -468,3 +468,19 @@ def test_a_compiled_search_is_timed_by_the_median_of_its_runs():
     def py_call(_limit):
         return [(0, 0), (1, 0)], 2, next(once), {}
     assert runner._measure(py_call, 10.0, compiled=False)["time_s"] == 7.0
+
+
+# -- without matplotlib (issue 12, item 11) ---------------------------------------------
+
+def test_figures_without_matplotlib_are_refused_before_any_work(tmp_path, monkeypatch, capsys):
+    import sys
+    monkeypatch.setitem(sys.modules, "matplotlib", None)     # import matplotlib -> ImportError
+    out = tmp_path / "out"
+    argv = ["--sizes", "50", "--runs", "1", "--methods", "opt", "--out", str(out), "--quiet"]
+    assert ev.run(parse(argv)) == 2
+    err = capsys.readouterr().err
+    assert "matplotlib" in err and "illm_planner[plot]" in err and "--no-figures" in err
+    assert not (out / "runs.csv").exists()                  # nothing was computed
+    # Without figures the same run works.
+    assert ev.run(parse(argv + ["--no-figures"])) == 0
+    assert (out / "runs.csv").exists()
