@@ -480,3 +480,29 @@ def test_scen_for_another_map_size_exits_2(capsys, map_file, tmp_path):
     rc, out, err = run(capsys, "plan", "--map", map_file, "--scen", scen, "--waypoints", "none")
     assert rc == 2 and out == ""
     assert "64 x 64 map" in err and "10 x 8" in err
+
+
+@pytest.mark.parametrize("case", ["image-dev-zero", "npy-huge-header", "zip-named-npy", "map-fifo"])
+def test_hostile_map_files_exit_2_with_a_reason(tmp_path, case):
+    if case == "image-dev-zero":
+        path = tmp_path / "m.yaml"
+        path.write_text("image: /dev/zero\nresolution: 5e-2\norigin: [0, 0, 0]\n"
+                        "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+        needle = "not a regular file (a character device)"
+    elif case == "npy-huge-header":
+        path = tmp_path / "m.npy"
+        with open(path, "wb") as f:
+            np.lib.format.write_array_header_1_0(
+                f, {"descr": "|i1", "fortran_order": False, "shape": (10 ** 10, 10 ** 10)})
+        needle = "a map may have"
+    elif case == "zip-named-npy":
+        path = tmp_path / "m.npy"
+        path.write_bytes(b"PK\x03\x04garbage")
+        needle = "zip archive"
+    else:
+        path = tmp_path / "m.map"
+        os.mkfifo(path)
+        needle = "not a regular file (a FIFO)"
+    r = _cli("plan", "--map", path, "--start", 0, 0, "--goal", 1, 1, "--waypoints", "none")
+    assert r.returncode == 2, r.stderr
+    assert needle in r.stderr and "Traceback" not in r.stderr
