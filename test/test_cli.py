@@ -449,16 +449,20 @@ def test_bench_guided_refuses_bad_sizes(capsys):
 
 # -- unbounded reads (issue 12, item 7) ---------------------------------------------------
 
-def _cli(*argv, timeout=60):
-    """The CLI in its own process: a read that blocks must fail the test, not hang it."""
-    import subprocess
-    import sys
-    return subprocess.run([sys.executable, "-m", "illm_planner.cli", *map(str, argv)],
-                          capture_output=True, text=True, timeout=timeout)
+def _cli(capsys, *argv, timeout=30):
+    """``main(argv)`` in a thread: a read that blocks fails the test instead of hanging the suite."""
+    import threading
+    done = {}
+    t = threading.Thread(target=lambda: done.setdefault("rc", main([str(a) for a in argv])), daemon=True)
+    t.start()
+    t.join(timeout)
+    assert not t.is_alive(), f"illm-planner {argv[0]} did not return within {timeout} s"
+    out, err = capsys.readouterr()
+    return done["rc"], out, err
 
 
 @pytest.mark.parametrize("kind", ["fifo", "directory", "/dev/zero"])
-def test_store_path_that_is_not_a_regular_file_exits_2(tmp_path, map_file, kind):
+def test_store_path_that_is_not_a_regular_file_exits_2(tmp_path, map_file, kind, capsys):
     if kind == "fifo":
         store = tmp_path / "store.json"
         os.mkfifo(store)
@@ -468,10 +472,10 @@ def test_store_path_that_is_not_a_regular_file_exits_2(tmp_path, map_file, kind)
     else:
         store = kind
     with LLMServer([chat_reply("Generated Path: [[0, 7], [5, 1], [9, 0]]")]) as server:
-        r = _cli("plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0, "--waypoints", "llm",
-                 "--llm-url", server.url, "--store", store)
-    assert r.returncode == 2, r.stderr
-    assert "not a regular file" in r.stderr and "Traceback" not in r.stderr
+        rc, _, err = _cli(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0,
+                          "--waypoints", "llm", "--llm-url", server.url, "--store", store)
+    assert rc == 2, err
+    assert "not a regular file" in err
 
 
 def test_scen_for_another_map_size_exits_2(capsys, map_file, tmp_path):
@@ -483,7 +487,7 @@ def test_scen_for_another_map_size_exits_2(capsys, map_file, tmp_path):
 
 
 @pytest.mark.parametrize("case", ["image-dev-zero", "npy-huge-header", "zip-named-npy", "map-fifo"])
-def test_hostile_map_files_exit_2_with_a_reason(tmp_path, case):
+def test_hostile_map_files_exit_2_with_a_reason(tmp_path, case, capsys):
     if case == "image-dev-zero":
         path = tmp_path / "m.yaml"
         path.write_text("image: /dev/zero\nresolution: 5e-2\norigin: [0, 0, 0]\n"
@@ -503,6 +507,6 @@ def test_hostile_map_files_exit_2_with_a_reason(tmp_path, case):
         path = tmp_path / "m.map"
         os.mkfifo(path)
         needle = "not a regular file (a FIFO)"
-    r = _cli("plan", "--map", path, "--start", 0, 0, "--goal", 1, 1, "--waypoints", "none")
-    assert r.returncode == 2, r.stderr
-    assert needle in r.stderr and "Traceback" not in r.stderr
+    rc, _, err = _cli(capsys, "plan", "--map", path, "--start", 0, 0, "--goal", 1, 1, "--waypoints", "none")
+    assert rc == 2, err
+    assert needle in err

@@ -1002,7 +1002,7 @@ def _example(start, **extra):
 
 @pytest.mark.parametrize("poison", [
     _example([25, 3]),                                         # start off its own map
-    _example([2, 6], horizontal=[[1, 2, 3]] * 100_000),        # a huge episode
+    _example([2, 6], horizontal=[[1, 2, 3]] * 5000),           # a huge episode
 ], ids=["start-off-map", "huge"])
 def test_a_poisoned_store_file_costs_its_bad_example_not_the_llm(tmp_path, poison):
     path = tmp_path / "store.json"

@@ -86,6 +86,8 @@ def _check_on_map(v, size, what: str):
 def _check_segments(v, what: str):
     if not isinstance(v, (list, tuple)):
         raise StoreError(f"{what} must be a list of [a, b, c] segments, got {type(v).__name__}")
+    if len(v) > MAX_EPISODE_SEGMENTS:
+        raise StoreError(f"{what} has {len(v)} barrier segments, at most {MAX_EPISODE_SEGMENTS}")
     for i, seg in enumerate(v):
         if not (isinstance(seg, (list, tuple)) and len(seg) == 3 and all(_is_number(c) for c in seg)):
             raise StoreError(f"{what}[{i}] must be three finite numbers, got {seg!r:.80}")
@@ -106,7 +108,7 @@ def validate_episode(episode) -> dict:
         >= 0, or None). Other JSON-serialisable keys are kept. The rules of
         the prompt that will show it apply: ``start``, ``goal`` and every
         path point lie on the map (``[0, width) x [0, height)``); at most
-        :data:`MAX_EPISODE_SEGMENTS` barrier segments, :data:`MAX_EPISODE_PATH`
+        :data:`MAX_EPISODE_SEGMENTS` segments per direction, :data:`MAX_EPISODE_PATH`
         path points and :data:`MAX_EPISODE_BYTES` bytes of JSON.
 
     Returns
@@ -137,9 +139,6 @@ def validate_episode(episode) -> dict:
     _check_on_map(episode["goal"], dims, "episode 'goal'")
     _check_segments(episode["horizontal"], "episode 'horizontal'")
     _check_segments(episode["vertical"], "episode 'vertical'")
-    segments = len(episode["horizontal"]) + len(episode["vertical"])
-    if segments > MAX_EPISODE_SEGMENTS:
-        raise StoreError(f"episode has {segments} barrier segments, at most {MAX_EPISODE_SEGMENTS}")
     path = episode["path"]
     if not isinstance(path, (list, tuple)) or not path:
         raise StoreError("episode 'path' must be a non-empty list of [x, y]")

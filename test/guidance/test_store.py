@@ -313,7 +313,7 @@ def test_a_bad_episode_on_load_is_skipped_with_its_reason_and_kept_aside(tmp_pat
 
 def test_oversized_episode_on_load_is_skipped(tmp_path):
     path = tmp_path / "fs.json"
-    huge = dict(episode(2), horizontal=[[1, 2, 3]] * 100_000)
+    huge = dict(episode(2), horizontal=[[1, 2, 3]] * (MAX_EPISODE_SEGMENTS + 1))
     _write_store(path, [episode(1), huge])
     assert starts(FewShotStore(path).load()) == [1]
     assert len(_aside(tmp_path)) == 1
