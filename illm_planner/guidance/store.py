@@ -121,6 +121,14 @@ def validate_episode(episode) -> dict:
     StoreError
         Naming the first offending key and why.
     """
+    try:
+        return _validate_episode(episode)
+    except RecursionError:
+        # From repr() or json on a value nested thousands deep.
+        raise StoreError("episode is nested too deeply to store") from None
+
+
+def _validate_episode(episode) -> dict:
     if not isinstance(episode, dict):
         raise StoreError(f"an episode must be a dict, got {type(episode).__name__}")
     missing = [k for k in REQUIRED_KEYS if k not in episode]
@@ -166,8 +174,6 @@ def validate_episode(episode) -> dict:
         clean = json.loads(text)
     except (TypeError, ValueError) as exc:
         raise StoreError(f"episode is not JSON-serialisable: {exc}") from None
-    except RecursionError:
-        raise StoreError("episode is nested too deeply to store") from None
     if len(text) > MAX_EPISODE_BYTES:
         raise StoreError(f"episode is {len(text)} bytes as JSON, at most {MAX_EPISODE_BYTES}")
     return clean

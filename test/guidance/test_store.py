@@ -285,12 +285,13 @@ def test_append_refuses_what_the_prompt_cannot_use(tmp_path, bad, message):
     assert not store.path.exists()
 
 
-def test_deeply_nested_extra_key_is_refused_on_append(tmp_path):
+@pytest.mark.parametrize("key", ["note", "start", "horizontal"])
+def test_deeply_nested_values_are_refused_on_append(tmp_path, key):
     nested = []
     for _ in range(100_000):
         nested = [nested]
-    with pytest.raises(StoreError):
-        FewShotStore(tmp_path / "fs.json").append(dict(episode(0), note=nested))
+    with pytest.raises(StoreError, match="nested too deeply"):
+        FewShotStore(tmp_path / "fs.json").append(dict(episode(0), **{key: nested}))
 
 
 def test_a_bad_episode_on_load_is_skipped_with_its_reason_and_kept_aside(tmp_path, caplog):
