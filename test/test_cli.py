@@ -6,6 +6,7 @@ it printed through ``capsys``; maps and scenario files are written to
 """
 
 import json
+import os
 import re
 import statistics
 
@@ -432,10 +433,10 @@ def test_bench_guided_prints_its_table(capsys):
 
 def test_store_that_cannot_be_written_exits_4_not_no_path(tmp_path, capsys):
     from illm_planner.cli import main
-    store_dir = tmp_path / "a_directory"
-    store_dir.mkdir()
+    not_a_dir = tmp_path / "a_file"
+    not_a_dir.write_text("")
     code = main(["train", "--teacher", "coarse", "--maps", "1", "--size", "60", "--theta-length", "1",
-                 "--theta-time", "1", "--theta-memory", "1", "--store", str(store_dir)])
+                 "--theta-time", "1", "--theta-memory", "1", "--store", str(not_a_dir / "store.json")])
     assert code == 4
     assert "few-shot store" in capsys.readouterr().err
 
@@ -444,3 +445,68 @@ def test_bench_guided_refuses_bad_sizes(capsys):
     from illm_planner.cli import main
     assert main(["bench-guided", "--sizes", "abc"]) == 2
     assert "--sizes must be comma-separated integers" in capsys.readouterr().err
+
+
+# -- unbounded reads (issue 12, item 7) ---------------------------------------------------
+
+def _cli(capsys, *argv, timeout=30):
+    """``main(argv)`` in a thread: a read that blocks fails the test instead of hanging the suite."""
+    import threading
+    done = {}
+    t = threading.Thread(target=lambda: done.setdefault("rc", main([str(a) for a in argv])), daemon=True)
+    t.start()
+    t.join(timeout)
+    assert not t.is_alive(), f"illm-planner {argv[0]} did not return within {timeout} s"
+    out, err = capsys.readouterr()
+    return done["rc"], out, err
+
+
+@pytest.mark.parametrize("kind", ["fifo", "directory", "/dev/zero"])
+def test_store_path_that_is_not_a_regular_file_exits_2(tmp_path, map_file, kind, capsys):
+    if kind == "fifo":
+        store = tmp_path / "store.json"
+        os.mkfifo(store)
+    elif kind == "directory":
+        store = tmp_path / "store.json"
+        store.mkdir()
+    else:
+        store = kind
+    with LLMServer([chat_reply("Generated Path: [[0, 7], [5, 1], [9, 0]]")]) as server:
+        rc, _, err = _cli(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0,
+                          "--waypoints", "llm", "--llm-url", server.url, "--store", store)
+    assert rc == 2, err
+    assert "not a regular file" in err
+
+
+def test_scen_for_another_map_size_exits_2(capsys, map_file, tmp_path):
+    scen = tmp_path / "other.scen"
+    scen.write_text("version 1\n0\tsmall.map\t64\t64\t0\t7\t9\t0\t12.0\n")
+    rc, out, err = run(capsys, "plan", "--map", map_file, "--scen", scen, "--waypoints", "none")
+    assert rc == 2 and out == ""
+    assert "64 x 64 map" in err and "10 x 8" in err
+
+
+@pytest.mark.parametrize("case", ["image-dev-zero", "npy-huge-header", "zip-named-npy", "map-fifo"])
+def test_hostile_map_files_exit_2_with_a_reason(tmp_path, case, capsys):
+    if case == "image-dev-zero":
+        path = tmp_path / "m.yaml"
+        path.write_text("image: /dev/zero\nresolution: 5e-2\norigin: [0, 0, 0]\n"
+                        "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+        needle = "not a regular file (a character device)"
+    elif case == "npy-huge-header":
+        path = tmp_path / "m.npy"
+        with open(path, "wb") as f:
+            np.lib.format.write_array_header_1_0(
+                f, {"descr": "|i1", "fortran_order": False, "shape": (10 ** 10, 10 ** 10)})
+        needle = "a map may have"
+    elif case == "zip-named-npy":
+        path = tmp_path / "m.npy"
+        path.write_bytes(b"PK\x03\x04garbage")
+        needle = "zip archive"
+    else:
+        path = tmp_path / "m.map"
+        os.mkfifo(path)
+        needle = "not a regular file (a FIFO)"
+    rc, _, err = _cli(capsys, "plan", "--map", path, "--start", 0, 0, "--goal", 1, 1, "--waypoints", "none")
+    assert rc == 2, err
+    assert needle in err

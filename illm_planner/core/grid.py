@@ -20,11 +20,14 @@ from typing import Tuple
 
 import numpy as np
 
-from .errors import MapError, OutOfBoundsError
+from .errors import MapError, OutOfBoundsError, short_repr
 
-__all__ = ["Frame", "Grid", "inflate"]
+__all__ = ["Frame", "Grid", "inflate", "MAX_ORIGIN_M"]
 
 UNKNOWN = -1
+#: Largest map origin coordinate accepted, in metres (Earth-scale UTM
+#: coordinates are below 1e7; a double still resolves 1e-7 m at 1e9).
+MAX_ORIGIN_M = 1e9
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,11 @@ class Frame:
         for name in ("origin_x", "origin_y", "origin_yaw"):
             if not math.isfinite(getattr(self, name)):
                 raise MapError(f"{name} must be finite, got {getattr(self, name)!r}")
+        for name in ("origin_x", "origin_y"):
+            v = getattr(self, name)
+            if abs(v) > MAX_ORIGIN_M:
+                raise MapError(f"{name} {v!r} m is beyond +-{MAX_ORIGIN_M:g} m: no map lies there, and "
+                               "cell <-> world conversions would lose all precision or overflow")
 
 
 def inflate(blocked: np.ndarray, radius: int) -> np.ndarray:
@@ -166,7 +174,7 @@ class Grid:
 
     def __repr__(self) -> str:
         return (f"Grid({self.width}x{self.height}, blocked={int(self.blocked.sum())}, "
-                f"res={self.frame.resolution}, frame={self.frame.frame_id!r})")
+                f"res={self.frame.resolution}, frame={short_repr(self.frame.frame_id)})")
 
     # -- cell queries ---------------------------------------------------------
     def in_bounds(self, x: int, y: int) -> bool:
@@ -222,10 +230,14 @@ class Grid:
         c, s = math.cos(f.origin_yaw), math.sin(f.origin_yaw)
         gx = (c * dx + s * dy) / f.resolution
         gy = (-s * dx + c * dy) / f.resolution
+        if not (math.isfinite(gx) and math.isfinite(gy)):
+            # A point so far away its cell index overflows: off the map, not an error of ours.
+            raise OutOfBoundsError(f"{what} ({wx:.6g}, {wy:.6g}) in frame {short_repr(f.frame_id)} is off "
+                                   "the map: too far from its origin")
         x, y = math.floor(gx), math.floor(gy)
         if not self.in_bounds(x, y):
             raise OutOfBoundsError(
-                f"{what} ({wx:.3f}, {wy:.3f}) in frame {f.frame_id!r} is off the map: cell ({x}, {y}) "
+                f"{what} ({wx:.3f}, {wy:.3f}) in frame {short_repr(f.frame_id)} is off the map: cell ({x}, {y}) "
                 f"outside {self.width} x {self.height}")
         return int(x), int(y)
 

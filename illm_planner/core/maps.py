@@ -3,7 +3,7 @@
 Supported inputs:
 
 * MovingAI ``.map`` files (Sturtevant's grid benchmarks) and their ``.scen``
-  scenario lists;
+  scenario lists (implemented in :mod:`illm_planner.core.movingai`, re-exported here);
 * ROS ``map_server`` YAML files with a PGM (own parser) or PNG (Pillow,
   optional) image, interpreted like ``nav2_map_server``'s ``map_io``;
 * ``.npy`` arrays of occupancy values (-1..100) or booleans.
@@ -15,23 +15,29 @@ stand. ``map_server`` images are flipped (the bottom image row becomes grid
 row 0), as ``nav_msgs/OccupancyGrid`` requires.
 
 Every failure raises :class:`~illm_planner.core.errors.MapError` naming the file
-and the problem (for text formats, also the line).
+and the problem (for text formats, also the line). Only regular files are
+read (a FIFO or a device such as ``/dev/zero`` is refused before the first
+byte, never waited on or read forever), no file beyond its format's size
+cap, and no map beyond :data:`MAX_MAP_CELLS` cells.
 """
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import re
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Tuple, Union
+from typing import Tuple
 
 import numpy as np
 
+from ._mapio import (FREE, GRID_KWARGS, MAX_DATA_BYTES, MAX_MAP_CELLS, MAX_YAML_BYTES, OCCUPIED, UNKNOWN,
+                     PathLike, check_cells, check_grid_kwargs, open_map_file, read_map_file)
 from .errors import MapError
 from .grid import Frame, Grid
+from .movingai import Scenario, check_scenarios, load_movingai_map, load_scenarios
 
 __all__ = [
     "Scenario",
@@ -42,257 +48,10 @@ __all__ = [
     "load_map",
     "save_map_server_yaml",
     "read_pgm",
+    "check_scenarios",
     "GRID_KWARGS",
+    "MAX_MAP_CELLS",
 ]
-
-PathLike = Union[str, os.PathLike]
-
-#: Keyword arguments the loaders forward to :class:`Grid`.
-GRID_KWARGS = ("occupied_threshold", "allow_unknown", "inflation_radius")
-
-OCCUPIED = 100
-FREE = 0
-UNKNOWN = -1
-
-
-def _check_grid_kwargs(grid_kwargs: dict) -> dict:
-    bad = sorted(set(grid_kwargs) - set(GRID_KWARGS))
-    if bad:
-        raise TypeError(f"unexpected map loader argument(s) {', '.join(bad)}; "
-                        f"accepted: {', '.join(GRID_KWARGS)}")
-    return grid_kwargs
-
-
-def _read_bytes(path: Path, what: str) -> bytes:
-    """Read a whole file, turning OS errors into :class:`MapError` naming the file."""
-    try:
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise MapError(f"{what} {str(path)!r} does not exist") from None
-    except IsADirectoryError:
-        raise MapError(f"{what} {str(path)!r} is a directory, not a file") from None
-    except OSError as exc:
-        raise MapError(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from None
-
-
-# ---------------------------------------------------------------------------
-# MovingAI .map
-# ---------------------------------------------------------------------------
-
-# Byte -> 0 passable, 1 blocked, 2 not a terrain character.
-_TERRAIN = np.full(256, 2, dtype=np.uint8)
-for _c in b".GS":
-    _TERRAIN[_c] = 0
-for _c in b"@OTW":
-    _TERRAIN[_c] = 1
-del _c
-
-
-def _split_lines(data: bytes) -> List[bytes]:
-    """Lines without their terminators; tolerates CRLF files."""
-    lines = data.split(b"\n")
-    if lines and lines[-1] == b"":
-        lines.pop()
-    return [ln[:-1] if ln.endswith(b"\r") else ln for ln in lines]
-
-
-def _header_int(path: Path, lineno: int, key: str, value: str) -> int:
-    try:
-        n = int(value)
-    except ValueError:
-        raise MapError(f"{path}: line {lineno}: '{key}' needs an integer, got {value!r}") from None
-    if n <= 0:
-        raise MapError(f"{path}: line {lineno}: '{key}' must be > 0, got {n}")
-    return n
-
-
-def load_movingai_map(path: PathLike, **grid_kwargs) -> Grid:
-    """Load a MovingAI ``.map`` benchmark map.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The ``.map`` file: a header ``type octile``, ``height H``,
-        ``width W``, ``map``, then ``H`` lines of ``W`` characters.
-    **grid_kwargs
-        ``occupied_threshold``, ``allow_unknown``, ``inflation_radius``,
-        forwarded to :class:`Grid`.
-
-    Returns
-    -------
-    Grid
-        ``.``, ``G``, ``S`` are free (value 0); ``@``, ``O``, ``T``, ``W``
-        are blocked (value 100). Grid row ``y`` is text line ``y`` of the
-        map body (not flipped), so a scenario's ``(x, y)`` is a grid cell.
-        The frame is the default one (1 m cells, origin 0).
-
-    Raises
-    ------
-    MapError
-        Missing file, missing or malformed header, wrong number of rows,
-        a row of the wrong width, or a character that is no terrain; the
-        message names the file and the line.
-    """
-    p = Path(path)
-    data = _read_bytes(p, "MovingAI map")
-    lines = _split_lines(data)
-    header = {}
-    body_start = None
-    for i, raw in enumerate(lines):
-        lineno = i + 1
-        try:
-            text = raw.decode("ascii").strip()
-        except UnicodeDecodeError:
-            raise MapError(f"{p}: line {lineno}: header is not ASCII text") from None
-        if text == "map":
-            body_start = i + 1
-            break
-        parts = text.split()
-        if len(parts) != 2 or parts[0] not in ("type", "height", "width"):
-            raise MapError(f"{p}: line {lineno}: expected a header line 'type octile', 'height H', "
-                           f"'width W' or 'map', got {text[:60]!r}")
-        key, value = parts
-        if key in header:
-            raise MapError(f"{p}: line {lineno}: header '{key}' given twice")
-        if key == "type":
-            if value != "octile":
-                raise MapError(f"{p}: line {lineno}: map type {value!r} is not supported "
-                               "(only 'octile')")
-            header[key] = value
-        else:
-            header[key] = _header_int(p, lineno, key, value)
-    if body_start is None:
-        raise MapError(f"{p}: no 'map' line: header incomplete (is this a MovingAI .map file?)")
-    for key in ("type", "height", "width"):
-        if key not in header:
-            raise MapError(f"{p}: header has no '{key}' line before 'map' (line {body_start})")
-    h, w = header["height"], header["width"]
-    rows = lines[body_start:]
-    # Blank lines after the last row are harmless; anything else must match.
-    while len(rows) > h and rows[-1].strip() == b"":
-        rows.pop()
-    if len(rows) != h:
-        raise MapError(f"{p}: header says height {h} but the map has {len(rows)} row(s) "
-                       f"(lines {body_start + 1}..{body_start + len(rows)})")
-    for i, row in enumerate(rows):
-        if len(row) != w:
-            raise MapError(f"{p}: line {body_start + i + 1}: row {i} has {len(row)} characters, "
-                           f"header says width {w}")
-    chars = np.frombuffer(b"".join(rows), dtype=np.uint8).reshape(h, w)
-    kind = _TERRAIN[chars]
-    bad = np.flatnonzero(kind == 2)
-    if bad.size:
-        y, x = divmod(int(bad[0]), w)
-        ch = bytes([chars[y, x]])
-        raise MapError(f"{p}: line {body_start + y + 1}, column {x + 1}: {ch!r} is not a terrain "
-                       f"character (passable: . G S; blocked: @ O T W); {bad.size} such cell(s)")
-    values = np.where(kind == 1, OCCUPIED, FREE).astype(np.int8)
-    return Grid(values, **_check_grid_kwargs(grid_kwargs))
-
-
-# ---------------------------------------------------------------------------
-# MovingAI .scen
-# ---------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class Scenario:
-    """One problem of a MovingAI ``.scen`` file.
-
-    Attributes
-    ----------
-    bucket : int
-        Difficulty bucket (optimal length // 4 in the standard sets).
-    map_name : str
-        The map file name as written in the scenario file.
-    width, height : int
-        Map size the scenario was made for.
-    start, goal : tuple of int
-        ``(x, y)`` cells; use them on the grid from :func:`load_movingai_map`.
-    optimal : float
-        Optimal 8-connected no-corner-cutting length (1 and sqrt(2) moves).
-    """
-
-    bucket: int
-    map_name: str
-    width: int
-    height: int
-    start: Tuple[int, int]
-    goal: Tuple[int, int]
-    optimal: float
-
-
-_VERSION_RE = re.compile(r"^version\s+1(\.0+)?$")
-
-
-def load_scenarios(path: PathLike) -> List[Scenario]:
-    """Parse a MovingAI ``.scen`` file.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        A file whose first line is ``version 1`` (``version 1.0`` accepted)
-        followed by one problem per line:
-        ``bucket map width height start_x start_y goal_x goal_y optimal``.
-        Fields are tab separated; a map name containing spaces is kept when
-        the line is tab separated, or rebuilt from the middle fields otherwise.
-
-    Returns
-    -------
-    list of Scenario
-        In file order. Blank lines are skipped.
-
-    Raises
-    ------
-    MapError
-        Missing file, missing version line, or a malformed line (the message
-        gives the file, line number and the offending field).
-    """
-    p = Path(path)
-    data = _read_bytes(p, "scenario file")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise MapError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    lines = text.splitlines()
-    if not lines or not _VERSION_RE.match(lines[0].strip()):
-        first = lines[0].strip()[:60] if lines else "<empty file>"
-        raise MapError(f"{p}: line 1: expected 'version 1', got {first!r}")
-    out: List[Scenario] = []
-    for i, line in enumerate(lines[1:], start=2):
-        if not line.strip():
-            continue
-        fields = line.rstrip("\r\n").split("\t")
-        if len(fields) != 9:
-            parts = line.split()
-            if len(parts) < 9:
-                raise MapError(f"{p}: line {i}: expected 9 fields (bucket map width height "
-                               f"start_x start_y goal_x goal_y optimal), got {len(parts)}")
-            fields = [parts[0], " ".join(parts[1:-7])] + parts[-7:]
-        fields = [f.strip() for f in fields]
-        names = ("bucket", "width", "height", "start_x", "start_y", "goal_x", "goal_y")
-        ints = []
-        for name, value in zip(names, [fields[0]] + fields[2:8]):
-            try:
-                ints.append(int(value))
-            except ValueError:
-                raise MapError(f"{p}: line {i}: {name} must be an integer, got {value!r}") from None
-        try:
-            optimal = float(fields[8])
-        except ValueError:
-            raise MapError(f"{p}: line {i}: optimal length must be a number, "
-                           f"got {fields[8]!r}") from None
-        bucket, width, height, sx, sy, gx, gy = ints
-        if width <= 0 or height <= 0:
-            raise MapError(f"{p}: line {i}: map size {width} x {height} must be positive")
-        for what, (x, y) in (("start", (sx, sy)), ("goal", (gx, gy))):
-            if not (0 <= x < width and 0 <= y < height):
-                raise MapError(f"{p}: line {i}: {what} ({x}, {y}) lies outside the "
-                               f"{width} x {height} map")
-        if not (math.isfinite(optimal) and optimal >= 0):
-            raise MapError(f"{p}: line {i}: optimal length must be finite and >= 0, got {optimal}")
-        out.append(Scenario(bucket, fields[1], width, height, (sx, sy), (gx, gy), optimal))
-    return out
-
 
 # ---------------------------------------------------------------------------
 # Images: PGM (own parser), others via Pillow
@@ -357,7 +116,7 @@ def read_pgm(path: PathLike) -> Tuple[np.ndarray, int]:
         Missing file, not a P2/P5 PGM, truncated data or samples above maxval.
     """
     p = Path(path)
-    return _parse_pgm(_read_bytes(p, "map image"), p)
+    return _parse_pgm(read_map_file(p, "map image"), p)
 
 
 def _parse_pgm(data: bytes, p: Path) -> Tuple[np.ndarray, int]:
@@ -367,6 +126,7 @@ def _parse_pgm(data: bytes, p: Path) -> Tuple[np.ndarray, int]:
     magic, w, h, maxval, pos = _pgm_header(data, p)
     if magic not in (b"P5", b"P2"):
         raise MapError(f"image {str(p)!r}: bad PGM magic {magic[:10]!r}")
+    check_cells(p, w, h, "PGM size")
     count = w * h
     if magic == b"P5":
         dtype = np.dtype(">u2") if maxval > 255 else np.dtype(np.uint8)
@@ -401,7 +161,7 @@ def _read_image(path: Path):
     greyscale images); ``alpha`` is ``None`` for images without alpha,
     else the opacity in 0..1 (1 = opaque), the convention PNG uses.
     """
-    data = _read_bytes(path, "map image")
+    data = read_map_file(path, "map image")
     if data[:2] in (b"P5", b"P2"):
         pixels, maxval = _parse_pgm(data, path)
         return pixels.astype(np.float64) / maxval, None
@@ -411,7 +171,8 @@ def _read_image(path: Path):
         raise MapError(f"image {str(path)!r} is not a PGM; reading {path.suffix or 'this'} images "
                        "needs Pillow (pip install pillow), which is not installed") from None
     try:
-        with Image.open(path) as img:
+        with Image.open(io.BytesIO(data)) as img:
+            check_cells(path, img.width, img.height, "image size")
             img.load()
             mode = img.mode
             if mode == "P":
@@ -443,13 +204,29 @@ def _read_image(path: Path):
 _MODES = ("trinary", "scale", "raw")
 
 
+# A number as YAML 1.2 writes it. PyYAML follows YAML 1.1, where a float
+# needs a dot, so it reads ``5e-2`` as a string; nav2_map_server (yaml-cpp)
+# reads it as 0.05, and so does this loader.
+_YAML_FLOAT = re.compile(r"[-+]?(\.[0-9]+|[0-9]+(\.[0-9]*)?)([eE][-+]?[0-9]+)?")
+
+
+def _as_number(v):
+    """``v`` as a float when it is a number or a string spelling one, else None."""
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, (int, float)):
+        return float(v)
+    if isinstance(v, str) and _YAML_FLOAT.fullmatch(v.strip()):
+        return float(v)
+    return None
+
+
 def _yaml_number(path: Path, doc: dict, key: str) -> float:
     if key not in doc:
         raise MapError(f"{path}: required key '{key}' is missing")
-    v = doc[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise MapError(f"{path}: '{key}' must be a number, got {v!r}")
-    v = float(v)
+    v = _as_number(doc[key])
+    if v is None:
+        raise MapError(f"{path}: '{key}' must be a number, got {doc[key]!r:.80}")
     if not math.isfinite(v):
         raise MapError(f"{path}: '{key}' must be finite, got {v}")
     return v
@@ -520,7 +297,7 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
     import yaml  # pyyaml is a declared dependency; imported here to keep module import light
 
     p = Path(path)
-    raw = _read_bytes(p, "map YAML")
+    raw = read_map_file(p, "map YAML", MAX_YAML_BYTES)
     try:
         doc = yaml.safe_load(raw)
     except yaml.YAMLError as exc:
@@ -545,12 +322,9 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
     origin = doc.get("origin")
     if not isinstance(origin, (list, tuple)) or len(origin) != 3:
         raise MapError(f"{p}: 'origin' must be a list [x, y, yaw], got {origin!r}")
-    try:
-        ox, oy, oyaw = (float(v) for v in origin)
-        if any(isinstance(v, bool) for v in origin):
-            raise TypeError
-    except (TypeError, ValueError):
-        raise MapError(f"{p}: 'origin' entries must be numbers, got {origin!r}") from None
+    ox, oy, oyaw = (_as_number(v) for v in origin)
+    if None in (ox, oy, oyaw):
+        raise MapError(f"{p}: 'origin' entries must be numbers, got {origin!r:.80}")
     if not all(math.isfinite(v) for v in (ox, oy, oyaw)):
         raise MapError(f"{p}: 'origin' entries must be finite, got {origin!r}")
 
@@ -582,8 +356,11 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
     values = _occupancy_from_image(shade, alpha, mode=mode, negate=bool(negate),
                                    occupied_thresh=occ_th, free_thresh=free_th)
     values = np.ascontiguousarray(values[::-1])  # bottom image row is grid row 0
-    frame = Frame(resolution, ox, oy, oyaw, "map")
-    return Grid(values, frame=frame, **_check_grid_kwargs(grid_kwargs))
+    try:
+        frame = Frame(resolution, ox, oy, oyaw, "map")
+    except MapError as exc:
+        raise MapError(f"{p}: {exc}") from None
+    return Grid(values, frame=frame, **check_grid_kwargs(grid_kwargs))
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
@@ -686,20 +463,15 @@ def load_npy(path: PathLike, **grid_kwargs) -> Grid:
     Raises
     ------
     MapError
-        Missing or unreadable file, pickled objects, not 2-D, a float or
-        other non-integer dtype, or values outside -1..100.
+        Missing, unreadable or not a regular file, a zip archive (``.npz``),
+        a malformed or truncated header, pickled objects, not 2-D, more than
+        :data:`MAX_MAP_CELLS` cells, a float or other non-integer dtype, or
+        values outside -1..100. The header is checked before any data is
+        allocated.
     """
     p = Path(path)
-    if not p.is_file():
-        raise MapError(f"numpy map {str(p)!r} does not exist" if not p.exists()
-                       else f"numpy map {str(p)!r} is not a file")
-    try:
-        arr = np.load(p, allow_pickle=False)
-    except ValueError as exc:
-        raise MapError(f"numpy map {str(p)!r} cannot be read without pickle "
-                       f"(object arrays are refused): {exc}") from None
-    except (OSError, EOFError) as exc:
-        raise MapError(f"numpy map {str(p)!r} is not a valid .npy file: {exc}") from None
+    with open_map_file(p, "numpy map", MAX_DATA_BYTES) as f:
+        arr = _read_npy(f, p)
     if not isinstance(arr, np.ndarray):
         raise MapError(f"numpy map {str(p)!r} holds {type(arr).__name__}, expected one array")
     if arr.ndim != 2 or 0 in arr.shape:
@@ -714,7 +486,45 @@ def load_npy(path: PathLike, **grid_kwargs) -> Grid:
     else:
         raise MapError(f"numpy map {str(p)!r}: dtype {arr.dtype} not supported "
                        "(use int8 occupancy -1..100 or bool)")
-    return Grid(values, **_check_grid_kwargs(grid_kwargs))
+    return Grid(values, **check_grid_kwargs(grid_kwargs))
+
+
+def _read_npy(f, p: Path) -> np.ndarray:
+    """The array of an open ``.npy`` file, its header checked before any data is allocated."""
+    fmt = np.lib.format
+    head = f.read(6)
+    f.seek(0)
+    if head.startswith(b"PK"):
+        raise MapError(f"numpy map {str(p)!r} is a zip archive (an .npz?), not a single .npy array")
+    if head != fmt.MAGIC_PREFIX:
+        raise MapError(f"numpy map {str(p)!r} is not a .npy file (no NumPy magic)")
+    try:
+        version = fmt.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = fmt.read_array_header_1_0(f)
+        elif version == (2, 0):
+            shape, fortran, dtype = fmt.read_array_header_2_0(f)
+        else:
+            raise ValueError(f"format version {version} is not supported")
+    except Exception as exc:  # noqa: BLE001 - numpy's header parser raises ValueError, SyntaxError, TokenError...
+        raise MapError(f"numpy map {str(p)!r} has a malformed .npy header: "
+                       f"{type(exc).__name__}: {exc}") from None
+    if dtype.hasobject:
+        raise MapError(f"numpy map {str(p)!r} holds Python objects: it cannot be read without "
+                       "pickle (object arrays are refused)")
+    if len(shape) != 2 or 0 in shape:
+        raise MapError(f"numpy map {str(p)!r} must be a non-empty 2-D array, got shape {shape}")
+    check_cells(p, shape[1], shape[0], "array shape")
+    need = shape[0] * shape[1] * dtype.itemsize
+    have = os.fstat(f.fileno()).st_size - f.tell()
+    if have < need:
+        raise MapError(f"numpy map {str(p)!r} is truncated: its header says {shape} of {dtype} "
+                       f"({need} bytes), the file holds {have}")
+    f.seek(0)
+    try:
+        return np.load(f, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        raise MapError(f"numpy map {str(p)!r} is not a valid .npy file: {exc}") from None
 
 
 _LOADERS = {
@@ -746,7 +556,7 @@ def load_map(path: PathLike, **grid_kwargs) -> Grid:
         Unknown extension, or whatever the chosen loader raises.
     """
     p = Path(path)
-    _check_grid_kwargs(grid_kwargs)
+    check_grid_kwargs(grid_kwargs)
     loader = _LOADERS.get(p.suffix.lower())
     if loader is None:
         raise MapError(f"map {str(p)!r}: unknown extension {p.suffix or '(none)'!r}; "
