@@ -1131,3 +1131,408 @@ def astar_radix_run(passable, width, height, goal, conn8, gcost, parent, state,
     st[ST_FREE] = free
     st[ST_USED] = used
     return EXHAUSTED if status < 0 else status
+
+
+# -- Costs: distance transform, weighted A*, segment costs -----------------------
+# A free cell's traversal cost v (0..99, uint8 ``cost``) makes a move of
+# length d into it cost d * (1 + cw * v) with cw = cost_weight / 100. Every
+# move still costs at least its length, so octile / Manhattan stay admissible
+# and consistent. These costs are not of the form a + b*sqrt2, so g is a
+# float64 here; the binary kernels above keep their exact packed costs.
+
+EDT_INF = 1e20
+EDT_NONE = 2 ** 31 - 1
+
+
+@njit(cache=True)
+def _edt_1d(f, n, d, v, z):
+    """Felzenszwalb-Huttenlocher: d[q] = min_p (q - p)^2 + f[p], in O(n).
+
+    Only finite samples enter the lower envelope; with none, d is EDT_INF.
+    """
+    k = -1
+    for q in range(n):
+        fq = f[q]
+        if fq >= EDT_INF:
+            continue
+        if k < 0:
+            k = 0
+            v[0] = q
+            z[0] = -EDT_INF
+            z[1] = EDT_INF
+            continue
+        p = v[k]
+        s = ((fq + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
+        while s <= z[k]:
+            k -= 1
+            p = v[k]
+            s = ((fq + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
+        k += 1
+        v[k] = q
+        z[k] = s
+        z[k + 1] = EDT_INF
+    if k < 0:
+        for q in range(n):
+            d[q] = EDT_INF
+        return
+    k = 0
+    for q in range(n):
+        while z[k + 1] < q:
+            k += 1
+        p = v[k]
+        d[q] = (q - p) * (q - p) + f[p]
+
+
+@njit(cache=True, nogil=True)
+def squared_distance(obstacle):
+    """Squared Euclidean distance (cells, centre to centre) from every cell to the nearest True cell.
+
+    Exact, linear in the map's area (Meijster et al.): first the distance
+    to the nearest obstacle in the same column, by two sweeps over whole
+    rows (contiguous memory), then the lower envelope of parabolas along
+    each row. A map without obstacles gives :data:`EDT_INF` everywhere.
+    """
+    h, w = obstacle.shape
+    out = np.empty((h, w), dtype=np.int32)
+    big = h + w
+    col = np.empty((h, w), dtype=np.int32)
+    for x in range(w):
+        col[0, x] = 0 if obstacle[0, x] else big
+    for y in range(1, h):
+        for x in range(w):
+            col[y, x] = 0 if obstacle[y, x] else min(col[y - 1, x] + 1, big)
+    for y in range(h - 2, -1, -1):
+        for x in range(w):
+            c = col[y + 1, x] + 1
+            if c < col[y, x]:
+                col[y, x] = c
+    f = np.empty(w, dtype=np.float64)
+    d = np.empty(w, dtype=np.float64)
+    v = np.empty(w, dtype=np.int64)
+    z = np.empty(w + 1, dtype=np.float64)
+    for y in range(h):
+        for x in range(w):
+            c = col[y, x]
+            f[x] = EDT_INF if c >= big else float(c) * c
+        _edt_1d(f, w, d, v, z)
+        for x in range(w):
+            out[y, x] = EDT_NONE if d[x] >= EDT_INF else np.int32(d[x])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def inflation_costs(obstacle, lethal_radius, radius, scaling, top):
+    """Nav2's inflation layer on a 0..100 scale, as uint8 per cell.
+
+    Cells within ``radius`` of an obstacle cell (cells, centre to centre)
+    and beyond ``lethal_radius`` get ``top * exp(-scaling * (d - lethal_radius))``
+    rounded down; the others 0 (the lethal ones are blocked anyway).
+    Squared distances are integers, so the cost is a table lookup.
+    """
+    d2 = squared_distance(obstacle)
+    h, w = obstacle.shape
+    r2 = int(math.floor(radius * radius))
+    table = np.zeros(r2 + 1, dtype=np.uint8)
+    for q in range(r2 + 1):
+        dist = math.sqrt(q)
+        if dist > lethal_radius:
+            table[q] = np.uint8(int(top * math.exp(-scaling * (dist - lethal_radius))))
+    out = np.zeros((h, w), dtype=np.uint8)
+    for y in range(h):
+        for x in range(w):
+            q = d2[y, x]
+            if q <= r2:
+                out[y, x] = table[q]
+    return out
+
+
+@njit(cache=True, inline="always")
+def _relax_cost(nb, mv, nx, ny, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen,
+                conn8, guided, hc, hw, cost, cw):
+    """:func:`_relax` with float g and per-cell costs; ``hc`` is the chain tail (< 0: none)."""
+    sl = _slot(tiles, width, nx, ny)
+    sn = state[sl]
+    if sn == 2:
+        return n, 0
+    step = 1.0 if mv < 4 else SQRT2
+    ng = gcur + step * (1.0 + cw * cost[nb])
+    if sn == 1 and ng >= gcost[sl]:
+        return n, 0
+    gcost[sl] = ng
+    parent[sl] = mv
+    state[sl] = 1
+    h = hc if hc >= 0 else _h(nx, ny, gx, gy, conn8)
+    if guided:
+        h += _h(nx, ny, tx, ty, conn8)
+    new = 1 if sn == 0 else 0
+    f = ng + hw * h if (guided and hc >= 0) else ng + h
+    return _push_n(hf, hp, n, f, _pack(nb, gen, h)), new
+
+
+@njit(cache=True)
+def _fval_cost(cell, g, width, gx, gy, tx, ty, conn8, guided, hc, hw):
+    x = cell % width
+    y = cell // width
+    h = hc if hc >= 0 else _h(x, y, gx, gy, conn8)
+    if guided:
+        h += _h(x, y, tx, ty, conn8)
+    if guided and hc >= 0:
+        return g + hw * h, h
+    return g + h, h
+
+
+@njit(cache=True)
+def _tail_cost(st, tail, n_wp):
+    if tail[0, 0] < 0:
+        return -1.0
+    k = min(st[ST_WP], n_wp)
+    return _val(tail[k, 0], tail[k, 1])
+
+
+@njit(cache=True)
+def _advance_target_cost(st, wps, n_wp, tiles, state, goal, width, gcost, hf, hp, top_k, rescore_all,
+                         conn8, tail, hw):
+    """:func:`_advance_target` for float g."""
+    st[ST_REACHED] += 1
+    k = st[ST_WP] + 1
+    while k < n_wp and _state(state, tiles, width, wps[k] % width, wps[k] // width) != 0:
+        k += 1
+        st[ST_REACHED] += 1
+    st[ST_WP] = k
+    st[ST_GEN] += 1
+    gen = st[ST_GEN]
+    gx = goal % width
+    gy = goal // width
+    tx, ty = _target_xy(st, wps, n_wp, goal, width)
+    hc = _tail_cost(st, tail, n_wp)
+    size = st[ST_HEAP]
+    if rescore_all:
+        for i in range(size):
+            c = hp[i] & CELL_MASK
+            g = gcost[_slot(tiles, width, c % width, c // width)]
+            f, h = _fval_cost(c, g, width, gx, gy, tx, ty, conn8, True, hc, hw)
+            hf[i] = f
+            hp[i] = _pack(c, gen, h)
+        for i in range((size - 2) // 4, -1, -1):
+            _sift_down(i, size, hf, hp)
+        return
+    m = min(top_k, size)
+    cells = np.empty(m, dtype=np.int64)
+    cnt = 0
+    while cnt < m and st[ST_HEAP] > 0:
+        f, p = _pop(st, hf, hp)
+        c = p & CELL_MASK
+        if _state(state, tiles, width, c % width, c // width) == 2:
+            continue
+        cells[cnt] = c
+        cnt += 1
+    for i in range(cnt):
+        c = cells[i]
+        g = gcost[_slot(tiles, width, c % width, c // width)]
+        f, h = _fval_cost(c, g, width, gx, gy, tx, ty, conn8, True, hc, hw)
+        _push(st, hf, hp, f, _pack(c, gen, h))
+
+
+@njit(cache=True, nogil=True)
+def astar_cost_run(passable, cost, cw, width, height, goal, wps, n_wp, conn8, guided,
+                   tiles, gcost, parent, state, hf, hp, st,
+                   budget, max_expansions, top_k, rescore_all, tail, reach, hw):
+    """:func:`astar_run` with per-cell costs: ``gcost`` is float64, a move into cell c costs d * (1 + cw * cost[c])."""
+    cap = hf.shape[0]
+    tile_room = state.shape[0] // TILE_CELLS - TILES_PER_EXPANSION
+    gx = goal % width
+    gy = goal // width
+    tx, ty = _target_xy(st, wps, n_wp, goal, width)
+    hc = _tail_cost(st, tail, n_wp)
+    n = st[ST_HEAP]
+    exp = st[ST_EXP]
+    peak = st[ST_PEAK]
+    gen = st[ST_GEN]
+    wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
+    touched = st[ST_TOUCHED]
+    done = 0
+    status = -1
+    while n > 0:
+        status = _stop_reason(n + 9 > cap, done, budget, exp, max_expansions)
+        if status < 0 and st[ST_TILES] > tile_room:
+            status = TILES_FULL
+        if status >= 0:
+            break
+        f, p, n = _pop_min(hf, hp, n)
+        cur = p & CELL_MASK
+        x = cur % width
+        y = cur // width
+        sl = _slot(tiles, width, x, y)
+        if state[sl] == 2:
+            continue
+        gcur = gcost[sl]
+        if guided and ((p >> CELL_BITS) & GEN_MASK) != (gen & GEN_MASK):
+            nf, h = _fval_cost(cur, gcur, width, gx, gy, tx, ty, conn8, True, hc, hw)
+            if n > 0 and nf > hf[0]:
+                n = _push_n(hf, hp, n, nf, _pack(cur, gen, h))
+                continue
+        state[sl] = 2
+        exp += 1
+        done += 1
+        if cur == goal:
+            st[ST_FOUND] = cur
+            status = FOUND
+            break
+        if ((x + 1) & TILE_MASK) < 2 or ((y + 1) & TILE_MASK) < 2:
+            _ensure_tiles(tiles, width, height, x, y, st)
+        e = x + 1 < width and passable[cur + 1] != 0
+        w = x > 0 and passable[cur - 1] != 0
+        s = y + 1 < height and passable[cur + width] != 0
+        no = y > 0 and passable[cur - width] != 0
+        if guided and wp_next >= 0 and abs(x - wp_next % width) <= reach and abs(y - wp_next // width) <= reach:
+            st[ST_HEAP] = n
+            _advance_target_cost(st, wps, n_wp, tiles, state, goal, width, gcost, hf, hp, top_k, rescore_all,
+                                 conn8, tail, hw)
+            n = st[ST_HEAP]
+            gen = st[ST_GEN]
+            tx, ty = _target_xy(st, wps, n_wp, goal, width)
+            hc = _tail_cost(st, tail, n_wp)
+            wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
+        n0 = n
+        if e:
+            n, nw = _relax_cost(cur + 1, 0, x + 1, y, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, hc, hw, cost, cw)
+            touched += nw
+        if w:
+            n, nw = _relax_cost(cur - 1, 1, x - 1, y, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, hc, hw, cost, cw)
+            touched += nw
+        if s:
+            n, nw = _relax_cost(cur + width, 2, x, y + 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, hc, hw, cost, cw)
+            touched += nw
+        if no:
+            n, nw = _relax_cost(cur - width, 3, x, y - 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, hc, hw, cost, cw)
+            touched += nw
+        if conn8:
+            if s and e and passable[cur + width + 1] != 0:
+                n, nw = _relax_cost(cur + width + 1, 4, x + 1, y + 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, hc, hw, cost, cw)
+                touched += nw
+            if s and w and passable[cur + width - 1] != 0:
+                n, nw = _relax_cost(cur + width - 1, 5, x - 1, y + 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, hc, hw, cost, cw)
+                touched += nw
+            if no and e and passable[cur - width + 1] != 0:
+                n, nw = _relax_cost(cur - width + 1, 6, x + 1, y - 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, hc, hw, cost, cw)
+                touched += nw
+            if no and w and passable[cur - width - 1] != 0:
+                n, nw = _relax_cost(cur - width - 1, 7, x - 1, y - 1, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, hc, hw, cost, cw)
+                touched += nw
+        if n > peak:
+            peak = n
+        if guided and wp_next >= 0 and n > n0 and \
+                _state(state, tiles, width, wp_next % width, wp_next // width) == 1:
+            st[ST_HEAP] = n
+            _advance_target_cost(st, wps, n_wp, tiles, state, goal, width, gcost, hf, hp, top_k, rescore_all,
+                                 conn8, tail, hw)
+            n = st[ST_HEAP]
+            gen = st[ST_GEN]
+            tx, ty = _target_xy(st, wps, n_wp, goal, width)
+            hc = _tail_cost(st, tail, n_wp)
+            wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
+    st[ST_HEAP] = n
+    st[ST_EXP] = exp
+    st[ST_TOUCHED] = touched
+    st[ST_PEAK] = max(peak, st[ST_PEAK])
+    return EXHAUSTED if status < 0 else status
+
+
+@njit(cache=True)
+def step_cost_sum(path, cost, width, cw):
+    """The search's cost of a cell path: each step d * (1 + cw * cost of the cell entered)."""
+    total = 0.0
+    for i in range(1, path.shape[0]):
+        dx = abs(path[i, 0] - path[i - 1, 0])
+        dy = abs(path[i, 1] - path[i - 1, 1])
+        d = SQRT2 if (dx == 1 and dy == 1) else math.sqrt(dx * dx + dy * dy)
+        total += d * (1.0 + cw * cost[path[i, 1] * width + path[i, 0]])
+    return total
+
+
+@njit(cache=True)
+def segment_cost(cost, width, x0, y0, x1, y1, cw):
+    """Line integral of 1 + cw * cost(cell) along the segment between two cell centres.
+
+    Walks the cells the segment crosses (as :func:`supercover_free`) and
+    charges each with the length of the segment inside it; at an exact
+    corner crossing the side cells hold zero length.
+    """
+    dx = x1 - x0
+    dy = y1 - y0
+    nx = abs(dx)
+    ny = abs(dy)
+    length = math.sqrt(dx * dx + dy * dy)
+    if length == 0.0:
+        return 0.0
+    sx = 1 if dx > 0 else -1
+    sy = 1 if dy > 0 else -1
+    x = x0
+    y = y0
+    ix = 0
+    iy = 0
+    t = 0.0
+    total = 0.0
+    while ix < nx or iy < ny:
+        d = (1 + 2 * ix) * ny - (1 + 2 * iy) * nx
+        if d <= 0:
+            tn = (0.5 + ix) / nx
+        else:
+            tn = (0.5 + iy) / ny
+        total += (tn - t) * (1.0 + cw * cost[y * width + x])
+        t = tn
+        if d == 0:
+            x += sx
+            y += sy
+            ix += 1
+            iy += 1
+        elif d < 0:
+            x += sx
+            ix += 1
+        else:
+            y += sy
+            iy += 1
+    total += (1.0 - t) * (1.0 + cw * cost[y * width + x])
+    return total * length
+
+
+@njit(cache=True)
+def polyline_cost(cost, width, pts, cw):
+    """:func:`segment_cost` summed over consecutive integer vertices ``pts`` (N, 2)."""
+    total = 0.0
+    for i in range(1, pts.shape[0]):
+        total += segment_cost(cost, width, pts[i - 1, 0], pts[i - 1, 1], pts[i, 0], pts[i, 1], cw)
+    return total
+
+
+@njit(cache=True, nogil=True)
+def string_pull_cost(blocked_flat, cost, width, path, cw):
+    """:func:`string_pull` that also refuses a shortcut costing more than the cells it replaces.
+
+    With ``cw == 0`` every cost is a length and a free shortcut is never
+    longer, so this is :func:`string_pull`. The path's cost is measured by
+    :func:`segment_cost` for both, so the taut path never costs more.
+    """
+    n = path.shape[0]
+    # prefix[i]: cost of the grid path from cell 0 to cell i.
+    prefix = np.zeros(n, dtype=np.float64)
+    for i in range(1, n):
+        prefix[i] = prefix[i - 1] + segment_cost(cost, width, path[i - 1, 0], path[i - 1, 1],
+                                                 path[i, 0], path[i, 1], cw)
+    out = np.empty(n, dtype=np.int64)
+    k = 0
+    out[k] = 0
+    k += 1
+    a = 0
+    while a < n - 1:
+        j = a + 1
+        while j + 1 < n and supercover_free(blocked_flat, width, path[a, 0], path[a, 1],
+                                            path[j + 1, 0], path[j + 1, 1]):
+            if cw > 0.0 and segment_cost(cost, width, path[a, 0], path[a, 1], path[j + 1, 0],
+                                         path[j + 1, 1], cw) > prefix[j + 1] - prefix[a] + 1e-12:
+                break
+            j += 1
+        out[k] = j
+        k += 1
+        a = j
+    return out[:k]

@@ -22,9 +22,13 @@ import numpy as np
 
 from .errors import MapError, OutOfBoundsError
 
-__all__ = ["Frame", "Grid", "inflate"]
+__all__ = ["Frame", "Grid", "inflate", "INFLATED_COST", "LETHAL_COST"]
 
 UNKNOWN = -1
+#: Cost of an obstacle cell in :attr:`Grid.costs` (Nav2's LETHAL_OBSTACLE on the 0..100 scale).
+LETHAL_COST = 100
+#: Largest soft-inflation cost (Nav2's INSCRIBED_INFLATED_OBSTACLE - 1 on the 0..100 scale).
+INFLATED_COST = 98
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,12 @@ class Grid:
         Obstacles are grown by a disk of this many cells (robot radius).
     frame : Frame, optional
         Resolution, origin and frame id for world <-> cell conversion.
+    cost_radius : float, default 0.0
+        Soft inflation (Nav2's inflation layer), in cells: a free cell within
+        this distance of an obstacle gets the traversal cost
+        ``98 * exp(-cost_scaling * (d - inflation_radius))``. 0: off.
+    cost_scaling : float, default 0.0
+        Decay rate of the soft inflation cost, per cell.
 
     Attributes
     ----------
@@ -100,10 +110,12 @@ class Grid:
     """
 
     __slots__ = ("values", "blocked", "occupied_threshold", "allow_unknown",
-                 "inflation_radius", "frame", "_cache", "__weakref__")
+                 "inflation_radius", "frame", "_cache", "__weakref__",
+                 "cost_radius", "cost_scaling", "_obstacles")
 
     def __init__(self, values, *, occupied_threshold: int = 65, allow_unknown: bool = False,
-                 inflation_radius: int = 0, frame: Frame | None = None):
+                 inflation_radius: int = 0, frame: Frame | None = None,
+                 cost_radius: float = 0.0, cost_scaling: float = 0.0):
         arr = np.asarray(values)
         if arr.ndim != 2 or arr.shape[0] == 0 or arr.shape[1] == 0:
             raise MapError(f"grid values must be a non-empty 2-D array, got shape {arr.shape}")
@@ -122,14 +134,21 @@ class Grid:
             raise MapError(f"occupied_threshold must be in 1..100, got {occupied_threshold}")
         if int(inflation_radius) < 0:
             raise MapError(f"inflation_radius must be >= 0 cells, got {inflation_radius}")
+        for name, v in (("cost_radius", cost_radius), ("cost_scaling", cost_scaling)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise MapError(f"{name} must be a finite number >= 0, got {v!r}")
         values = np.ascontiguousarray(arr)
         values.setflags(write=False)
         unknown = values == UNKNOWN
         blocked = values >= int(occupied_threshold)
         if not allow_unknown:
             blocked |= unknown
+        obstacles = blocked
         blocked = inflate(blocked, int(inflation_radius))
         blocked.setflags(write=False)
+        self._obstacles = obstacles
+        self.cost_radius = float(cost_radius)
+        self.cost_scaling = float(cost_scaling)
         self.values = values
         self.blocked = blocked
         self.occupied_threshold = int(occupied_threshold)
@@ -144,6 +163,12 @@ class Grid:
         """A grid whose obstacles are exactly the True cells of ``blocked``."""
         b = np.asarray(blocked, dtype=bool)
         return cls(np.where(b, 100, 0).astype(np.int8), frame=frame)
+
+    def with_costs(self, cost_radius: float, cost_scaling: float) -> "Grid":
+        """The same map and obstacle policy with another soft inflation layer (see ``cost_radius``)."""
+        return Grid(self.values, occupied_threshold=self.occupied_threshold, allow_unknown=self.allow_unknown,
+                    inflation_radius=self.inflation_radius, frame=self.frame, cost_radius=cost_radius,
+                    cost_scaling=cost_scaling)
 
     # -- shape ----------------------------------------------------------------
     @property
@@ -251,6 +276,53 @@ class Grid:
             a.setflags(write=False)
             return a
         return self.cached("blocked_flat", build)
+
+    @property
+    def costs(self) -> np.ndarray:
+        """Traversal cost of every cell, ``uint8`` (height, width), read-only; computed once per grid.
+
+        A free cell costs the larger of its map value (when that is
+        ``1..occupied_threshold - 1``: a costmap's cost) and its soft
+        inflation cost (see ``cost_radius``); 0 is free of cost. Blocked
+        cells hold :data:`LETHAL_COST` (the search never enters them).
+        """
+        def build():
+            v = self.values
+            c = np.where((v > 0) & (v < self.occupied_threshold), v, 0).astype(np.uint8)
+            if self.cost_radius > 0 and self._obstacles.any():
+                from ._kernels import inflation_costs
+                soft = inflation_costs(np.ascontiguousarray(self._obstacles), float(self.inflation_radius),
+                                       self.cost_radius, self.cost_scaling, float(INFLATED_COST))
+                np.maximum(c, soft, out=c)
+            c[self.blocked] = LETHAL_COST
+            c.setflags(write=False)
+            return c
+        return self.cached("costs", build)
+
+    @property
+    def costs_flat(self) -> np.ndarray:
+        """:attr:`costs` flat row-major: what the weighted search reads."""
+        return self.cached("costs_flat", lambda: self.costs.reshape(-1))
+
+    @property
+    def has_costs(self) -> bool:
+        """True when some free cell has a traversal cost above 0."""
+        return self.cached("has_costs", lambda: bool((self.costs[~self.blocked] > 0).any()))
+
+    @property
+    def clearance(self) -> np.ndarray:
+        """Distance in cells (centre to centre) from every cell to the nearest blocked cell, float32.
+
+        ``inf`` everywhere on a map without a blocked cell; computed once per grid.
+        """
+        def build():
+            from ._kernels import EDT_NONE, squared_distance
+            d2 = squared_distance(np.ascontiguousarray(self.blocked))
+            d = np.sqrt(d2.astype(np.float32))
+            d[d2 == EDT_NONE] = np.inf
+            d.setflags(write=False)
+            return d
+        return self.cached("clearance", build)
 
     @property
     def passable_flat(self) -> np.ndarray:

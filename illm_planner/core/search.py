@@ -78,6 +78,10 @@ class SearchResult:
     nodes_touched : int
         Cells the search generated (OPEN or CLOSED at the end): what a
         hash-based CLOSED/OPEN would have had to store.
+    cost : float
+        Weighted cost the search minimised: each step ``d * (1 + cost_weight
+        * v / 100)``, v the traversal cost of the cell entered
+        (:attr:`Grid.costs`). Equals ``length`` when ``cost_weight`` is 0.
     """
 
     path: np.ndarray = field(repr=False)
@@ -89,6 +93,7 @@ class SearchResult:
     memory_bytes: int
     waypoints_reached: int = 0
     nodes_touched: int = 0
+    cost: float = math.nan
 
     @property
     def search_ms(self) -> float:
@@ -111,7 +116,7 @@ class _Search:
     explores (see ``_kernels._slot``).
     """
 
-    def __init__(self, grid: Grid, jps: bool = False, radix: bool = False):
+    def __init__(self, grid: Grid, jps: bool = False, radix: bool = False, costed: bool = False):
         cells = grid.width * grid.height
         self.width = grid.width
         self.tiled = not (jps or radix)
@@ -124,7 +129,8 @@ class _Search:
             self.tiles = _NO_TILES
             slots = cells
         self.state = np.zeros(slots, dtype=np.uint8)   # calloc: pages appear as touched
-        self.gcost = np.empty(slots, dtype=np.int64)  # exact packed g, valid where state != 0
+        # Exact packed g (float g with costs), valid where state != 0.
+        self.gcost = np.empty(slots, dtype=np.float64 if costed else np.int64)
         # A* stores a move code; a jump spans many cells, so JPS stores the parent cell.
         self.parent = np.empty(slots, dtype=np.int32 if jps else np.int8)
         self.radix = radix
@@ -157,7 +163,7 @@ class _Search:
         old = (self.gcost, self.parent, self.state)
         used = int(self.st[K.ST_TILES]) * K.TILE_CELLS
         slots = 2 * len(self.state)
-        self.gcost = np.empty(slots, dtype=np.int64)
+        self.gcost = np.empty(slots, dtype=old[0].dtype)
         self.parent = np.empty(slots, dtype=old[1].dtype)
         self.state = np.zeros(slots, dtype=np.uint8)
         for new, o in zip((self.gcost, self.parent, self.state), old):
@@ -273,7 +279,8 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
               connectivity: int = 8, tolerance: float = 0.0, top_k: int = 100,
               max_expansions: int = 0, time_limit: Optional[float] = None,
               rescore_all: bool = False, algorithm: str = "auto",
-              guidance: str = "paper", reach: int = 0, weight: float = 1.0) -> SearchResult:
+              guidance: str = "paper", reach: int = 0, weight: float = 1.0,
+              cost_weight: float = 0.0) -> SearchResult:
     """Plan a path on ``grid`` from ``start`` to ``goal`` with Opt-A*.
 
     Parameters
@@ -358,6 +365,11 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         raise InputError(f"guidance must be paper or chain, got {guidance!r}")
     if algorithm == "jps" and connectivity != 8:
         raise InputError("jump point search needs connectivity 8")
+    if isinstance(cost_weight, bool) or not isinstance(cost_weight, Real) or not math.isfinite(cost_weight) \
+            or cost_weight < 0:
+        raise InputError(f"cost_weight must be a finite number >= 0, got {cost_weight!r}")
+    if algorithm == "jps" and cost_weight > 0:
+        raise InputError("jump point search plans on binary maps; use algorithm='astar' with cost_weight > 0")
     (sx, sy), (gx, gy), goal_cell, candidates = _check_query(grid, start, goal, tolerance)
     wps = []
     for i, wp in enumerate(waypoints):
@@ -376,20 +388,24 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     t0 = time.perf_counter()
     return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
                 time_limit, rescore_all, tolerance, (gx, gy), candidates, t0, algorithm, guidance,
-                int(reach), float(weight))
+                int(reach), float(weight), float(cost_weight))
 
 
 def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
          rescore_all, tolerance, requested_goal, candidates, t0, algorithm, guidance="paper", reach=0,
-         weight=1.0):
+         weight=1.0, cost_weight=0.0):
     w = grid.width
     passable = grid.passable_flat
     if algorithm == "auto":
         algorithm = "astar"
     jps = algorithm == "jps"
+    costed = cost_weight > 0
     # Plain A* has monotone f: the radix heap serves it (its keys need f < 2**30).
-    radix = not jps and not wps and 3 * (grid.width + grid.height) * max(grid.width, grid.height) < _RADIX_LIMIT
-    s = _Search(grid, jps, radix)
+    radix = not jps and not wps and not costed and \
+        3 * (grid.width + grid.height) * max(grid.width, grid.height) < _RADIX_LIMIT
+    s = _Search(grid, jps, radix, costed)
+    costs = grid.costs_flat if costed else None
+    cw = cost_weight / 100.0
     start_i = start[1] * w + start[0]
     goal_i = goal_cell[1] * w + goal_cell[0]
     wp_arr = np.asarray(wps, dtype=np.int64) if wps else np.zeros(1, dtype=np.int64)
@@ -407,6 +423,10 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
         if radix:
             status = K.astar_radix_run(passable, w, grid.height, goal_i, conn8, s.gcost, s.parent,
                                        s.state, *s.queue, s.heads, s.st, _BUDGET, max_expansions)
+        elif costed:
+            status = K.astar_cost_run(passable, costs, cw, w, grid.height, goal_i, wp_arr, len(wps), conn8,
+                                      guided, s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st, _BUDGET,
+                                      max_expansions, top_k, rescore_all, tail, reach, weight)
         elif jps:
             status = K.jps_run(passable, w, grid.height, start_i, goal_i, s.gcost, s.parent, s.state,
                                *s.queue, s.st, _BUDGET, max_expansions)
@@ -440,7 +460,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                 # candidates are reachable: settle it with cell-by-cell A*.
                 return _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions,
                             time_limit, rescore_all, tolerance, requested_goal, candidates, t0,
-                            "astar", guidance, reach, weight)
+                            "astar", guidance, reach, weight, cost_weight)
             if candidates is None:
                 candidates = free_cells_near(grid, requested_goal, tolerance)
             if len(candidates):
@@ -454,7 +474,8 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                         break
                     # A guided search's parents are not optimal: search again, plainly.
                     return _run(grid, start, goal_cell, [], connectivity, top_k, max_expansions,
-                                time_limit, False, 0.0, goal_cell, None, t0, "auto")
+                                time_limit, False, 0.0, goal_cell, None, t0, "auto",
+                                cost_weight=cost_weight)
             raise NoPathError(
                 f"no path from {start} to goal {requested_goal} or any free cell within "
                 f"tolerance {tolerance:g} cells ({int(s.st[K.ST_EXP])} cells reachable)")
@@ -465,7 +486,9 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     else:
         path = K.trace_path(s.parent, w, start_i, goal_i, s.tiles)
     elapsed = time.perf_counter() - t0
-    return SearchResult(path=path, length=path_length(path), goal=goal_cell,
+    length = path_length(path)
+    cost = float(K.step_cost_sum(path, costs, w, cw)) if costed else length
+    return SearchResult(path=path, length=length, goal=goal_cell, cost=cost,
                         expansions=int(s.st[K.ST_EXP]), peak_open=int(s.st[K.ST_PEAK]),
                         search_time=elapsed, memory_bytes=int(max(s.peak_bytes, s._bytes())),
                         waypoints_reached=int(min(s.st[K.ST_REACHED], len(wps))),
@@ -531,6 +554,19 @@ def _warm_kernels() -> None:
     K.trace_path(s.parent, 4, 0, 15, s.tiles)
     s.states([15])
     s.grow_tiles()
+    costs = g.costs_flat
+    for conn in (8, 4):
+        for guided in (False, True):
+            for rescore in (False, True):
+                s = _Search(g, costed=True)
+                s.push_start(0, 0.0)
+                K.astar_cost_run(passable, costs, 0.01, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided,
+                                 s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st,
+                                 1 << 20, 0, 1, rescore, tail if guided else _NO_TAIL, 0, 1.0)
+    s.grow_tiles()
+    path = np.zeros((2, 2), dtype=np.int32)
+    K.step_cost_sum(path, costs, 4, 0.01)
+    K.string_pull_cost(g.blocked_flat, costs, 4, path.astype(np.int64), 0.01)
     K.trace_jump_path(np.zeros(16, dtype=np.int32), 4, 0, 0)
     K.string_pull(g.blocked_flat, 4, np.zeros((2, 2), dtype=np.int64))  # read-only, as in use
     K.path_cost(np.zeros((2, 2), dtype=np.int64))

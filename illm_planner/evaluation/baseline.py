@@ -193,7 +193,8 @@ def heapq_astar(blocked, start, goal, connectivity: int = 8):
     return path, g[t], expansions
 
 
-def dijkstra_reference(blocked, start, connectivity: int = 8) -> np.ndarray:
+def dijkstra_reference(blocked, start, connectivity: int = 8, costs=None,
+                       cost_weight: float = 0.0) -> np.ndarray:
     """Shortest distance from ``start`` to every cell, by plain Dijkstra.
 
     Parameters
@@ -204,6 +205,10 @@ def dijkstra_reference(blocked, start, connectivity: int = 8) -> np.ndarray:
         ``(x, y)`` cell.
     connectivity : {8, 4}
         Same motion model as :func:`heapq_astar`.
+    costs : array_like of int, shape (height, width), optional
+        Per-cell traversal costs 0..99 (``Grid.costs``): with ``cost_weight``
+        a move of length d into cell c costs ``d * (1 + cost_weight / 100 * costs[c])``.
+    cost_weight : float, default 0.0
 
     Returns
     -------
@@ -224,6 +229,10 @@ def dijkstra_reference(blocked, start, connectivity: int = 8) -> np.ndarray:
         raise StartOccupiedError(f"start ({sx}, {sy}) is blocked")
     free = (~grid).ravel().tolist()
     n = w * h
+    cw = cost_weight / 100.0
+    factor = None
+    if costs is not None and cost_weight > 0:
+        factor = [1.0 + cw * float(c) for c in np.asarray(costs).ravel().tolist()]
     dist = [math.inf] * n
     done = [False] * n
     s = sy * w + sx
@@ -236,7 +245,7 @@ def dijkstra_reference(blocked, start, connectivity: int = 8) -> np.ndarray:
             continue
         done[cur] = True
         for nb, cost in _neighbours(free, cur, w, h, connectivity):
-            nd = d + cost
+            nd = d + (cost if factor is None else cost * factor[nb])
             if nd < dist[nb]:
                 dist[nb] = nd
                 push(heap, (nd, nb))
