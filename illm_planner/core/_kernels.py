@@ -1133,6 +1133,133 @@ def astar_radix_run(passable, width, height, goal, conn8, gcost, parent, state,
     return EXHAUSTED if status < 0 else status
 
 
+@njit(cache=True, nogil=True)
+def astar_radix_cost_run(passable, cost, cw, width, height, goal, conn8, gcost, parent, state,
+                         rk, rc, rn, heads, st, budget, max_expansions):
+    """:func:`astar_radix_run` with per-cell costs: ``gcost`` is float64 by cell.
+
+    A move of length d into cell c costs d * (1 + cw * cost[c]) >= d, so
+    octile stays consistent, the popped f never decreases and the radix heap
+    still applies: keys are floor(f * 2**32), so the order is that of f to
+    within 2**-32, far below any cost difference the tests resolve (1e-9).
+    """
+    cap = rk.shape[0]
+    gx = goal % width
+    gy = goal // width
+    size = st[ST_HEAP]
+    exp = st[ST_EXP]
+    peak = st[ST_PEAK]
+    touched = st[ST_TOUCHED]
+    last = st[ST_LAST]
+    free = st[ST_FREE]
+    used = st[ST_USED]
+    done = 0
+    status = -1
+    while size > 0:
+        status = _stop_reason(free < 0 and used + 8 > cap, done, budget, exp, max_expansions)
+        if status >= 0:
+            break
+        if heads[0] < 0:
+            b = 1
+            while heads[b] < 0:
+                b += 1
+            e = heads[b]
+            mn = rk[e]
+            while e >= 0:
+                if rk[e] < mn:
+                    mn = rk[e]
+                e = rn[e]
+            last = mn
+            e = heads[b]
+            heads[b] = -1
+            while e >= 0:
+                nxt = rn[e]
+                x = rk[e] ^ last
+                bb = 0 if x == 0 else _bitlen(x)
+                rn[e] = heads[bb]
+                heads[bb] = e
+                e = nxt
+        e = heads[0]
+        heads[0] = rn[e]
+        size -= 1
+        cur = rc[e]
+        rn[e] = free
+        free = e
+        if state[cur] == 2:
+            continue
+        state[cur] = 2
+        exp += 1
+        done += 1
+        if cur == goal:
+            st[ST_FOUND] = cur
+            status = FOUND
+            break
+        gcur = gcost[cur]
+        x0 = cur % width
+        y0 = cur // width
+        eok = x0 + 1 < width and passable[cur + 1] != 0
+        wok = x0 > 0 and passable[cur - 1] != 0
+        sok = y0 + 1 < height and passable[cur + width] != 0
+        nok = y0 > 0 and passable[cur - width] != 0
+        nmoves = 8 if conn8 else 4
+        for mv in range(nmoves):
+            if mv == 0:
+                ok = eok
+            elif mv == 1:
+                ok = wok
+            elif mv == 2:
+                ok = sok
+            elif mv == 3:
+                ok = nok
+            elif mv == 4:
+                ok = sok and eok and passable[cur + width + 1] != 0
+            elif mv == 5:
+                ok = sok and wok and passable[cur + width - 1] != 0
+            elif mv == 6:
+                ok = nok and eok and passable[cur - width + 1] != 0
+            else:
+                ok = nok and wok and passable[cur - width - 1] != 0
+            if not ok:
+                continue
+            nb = cur + DX[mv] + DY[mv] * width
+            sn = state[nb]
+            if sn == 2:
+                continue
+            ng = gcur + (1.0 if mv < 4 else SQRT2) * (1.0 + cw * cost[nb])
+            if sn == 1:
+                if ng >= gcost[nb]:
+                    continue
+            else:
+                touched += 1
+            gcost[nb] = ng
+            parent[nb] = mv
+            state[nb] = 1
+            key = _radix_key(ng + _h(x0 + DX[mv], y0 + DY[mv], gx, gy, conn8), last)
+            if free >= 0:
+                slot = free
+                free = rn[slot]
+            else:
+                slot = used
+                used += 1
+            rk[slot] = key
+            rc[slot] = nb
+            x = key ^ last
+            bb = 0 if x == 0 else _bitlen(x)
+            rn[slot] = heads[bb]
+            heads[bb] = slot
+            size += 1
+        if size > peak:
+            peak = size
+    st[ST_HEAP] = size
+    st[ST_EXP] = exp
+    st[ST_PEAK] = peak
+    st[ST_TOUCHED] = touched
+    st[ST_LAST] = last
+    st[ST_FREE] = free
+    st[ST_USED] = used
+    return EXHAUSTED if status < 0 else status
+
+
 # -- Costs: distance transform, weighted A*, segment costs -----------------------
 # A free cell's traversal cost v (0..99, uint8 ``cost``) makes a move of
 # length d into it cost d * (1 + cw * v) with cw = cost_weight / 100. Every

@@ -401,8 +401,9 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     jps = algorithm == "jps"
     costed = cost_weight > 0
     # Plain A* has monotone f: the radix heap serves it (its keys need f < 2**30).
-    radix = not jps and not wps and not costed and \
-        3 * (grid.width + grid.height) * max(grid.width, grid.height) < _RADIX_LIMIT
+    # With costs a move costs up to (1 + 0.99 * cost_weight) times its length.
+    radix = not jps and not wps and \
+        3 * (1.0 + cost_weight) * (grid.width + grid.height) * max(grid.width, grid.height) < _RADIX_LIMIT
     s = _Search(grid, jps, radix, costed)
     costs = grid.costs_flat if costed else None
     cw = cost_weight / 100.0
@@ -420,7 +421,11 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     s.push_start(start_i, h0)
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
-        if radix:
+        if radix and costed:
+            status = K.astar_radix_cost_run(passable, costs, cw, w, grid.height, goal_i, conn8, s.gcost,
+                                            s.parent, s.state, *s.queue, s.heads, s.st, _BUDGET,
+                                            max_expansions)
+        elif radix:
             status = K.astar_radix_run(passable, w, grid.height, goal_i, conn8, s.gcost, s.parent,
                                        s.state, *s.queue, s.heads, s.st, _BUDGET, max_expansions)
         elif costed:
@@ -555,6 +560,10 @@ def _warm_kernels() -> None:
     s.states([15])
     s.grow_tiles()
     costs = g.costs_flat
+    s = _Search(g, radix=True, costed=True)
+    s.push_start(0, 0.0)
+    K.astar_radix_cost_run(passable, costs, 0.01, 4, 4, 15, True, s.gcost, s.parent, s.state, *s.queue,
+                           s.heads, s.st, 1 << 20, 0)
     for conn in (8, 4):
         for guided in (False, True):
             for rescore in (False, True):
