@@ -402,3 +402,48 @@ def connected(blocked, a, b) -> bool:
     if arr[a[1], a[0]] or arr[b[1], b[0]]:
         return False
     return bool(reachable_from(arr, a, stop_at=b)[b[1], b[0]])
+
+
+
+def corridor_problem(n: int, seed: int, width: Optional[int] = None) -> Problem:
+    """A serpentine corridor: walls from alternate sides, each leaving a gap at the other end.
+
+    For the cost-aware tables (not one of the paper's families): an
+    ``n x n`` room crossed by one-cell walls about ``width + 1`` columns
+    apart (default width ``n // 10``; the seed jitters each wall by up to
+    ``width // 4`` columns and picks the side of the first gap), so the
+    free space is one winding corridor about ``width`` cells wide. The
+    shortest path runs from gap to gap along the walls; start and goal sit
+    mid-height in the first and last lane.
+
+    Raises
+    ------
+    InputError
+        Bad ``n``, ``seed`` or ``width``.
+    """
+    n, seed = _check_size(n), _check_seed(seed)
+    width = max(3, n // 10) if width is None else int(width)
+    if width < 3 or 3 * width >= n:
+        raise InputError(f"corridor width must be in 3..{(n - 1) // 3}, got {width}")
+    rng = np.random.default_rng((seed, 4, n, width))
+    blocked = np.zeros((n, n), dtype=bool)
+    blocked[0, :] = blocked[-1, :] = blocked[:, 0] = blocked[:, -1] = True
+    top = bool(rng.integers(2))
+    jitter = width // 4
+    walls = []
+    x = width + 1
+    while x < n - width - 1:
+        xx = x + int(rng.integers(-jitter, jitter + 1))
+        if walls and xx <= walls[-1] + 2:
+            xx = walls[-1] + 3
+        walls.append(xx)
+        if top:
+            blocked[:n - 1 - width, xx] = True
+        else:
+            blocked[1 + width:, xx] = True
+        top = not top
+        x += width + 1
+    start = ((walls[0] if walls else n) // 2, n // 2)
+    goal = (((walls[-1] if walls else 0) + n - 1) // 2, n // 2)
+    blocked.setflags(write=False)
+    return Problem("corridors", n, seed, blocked, start, goal)
