@@ -11,6 +11,11 @@ illm_planner:
     robot_radius: 0.0  # obstacle inflation radius in metres (rounded up to cells)
     default_tolerance: 0.0  # goal tolerance in metres when a request asks for 0
     connectivity: 8  # grid connectivity: 4 or 8 (8 = no corner cutting)
+    # -- costs and smoothing
+    cost_weight: 0.0  # a move of length d into a cell of cost v costs d*(1 + cost_weight*v/100); 0 = binary map
+    inflation_radius: 0.0  # soft inflation (Nav2 inflation layer) out to this many metres; 0 = off
+    cost_scaling_factor: 3.0  # soft inflation decay per metre beyond robot_radius
+    smooth: true  # pull the path taut (any-angle) and resample it at the map resolution
     # -- search
     top_k: 100  # OPEN entries re-scored at once on a waypoint switch
     max_expansions: 0  # search expansion limit per plan, 0 = unlimited

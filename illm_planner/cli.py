@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
 import logging
 import statistics
 import sys
@@ -35,6 +36,8 @@ from .core.errors import (
 __all__ = ["main", "build_parser"]
 
 EXIT_OK, EXIT_INPUT, EXIT_NO_PATH, EXIT_STORE = 0, 2, 3, 4
+#: --cost-scaling default, per cell: Nav2's 3.0 per metre at 0.05 m cells.
+CLI_COST_SCALING = 0.15
 
 # Subcommands owned by other modules: name -> (module, help).
 _DELEGATED = {
@@ -76,6 +79,10 @@ def _config_from_args(args):
         changes["store_path"] = args.store
     if getattr(args, "connectivity", None):
         changes["connectivity"] = args.connectivity
+    if getattr(args, "cost_weight", None) is not None:
+        changes["cost_weight"] = float(args.cost_weight)
+    if getattr(args, "smooth", None) is not None:
+        changes["smooth"] = bool(args.smooth)
     base = config_from_env(PlannerConfig())
     if changes.get("waypoint_source") == "llm" and not (changes.get("llm_base_url") or base.llm_base_url):
         raise InputError("--waypoints llm needs --llm-url or ILLM_LLM_BASE_URL")
@@ -100,6 +107,15 @@ def _add_plan(sub):
     p.add_argument("--learn", action="store_true", help="after planning with the LLM, evaluate and store the episode")
     p.add_argument("--allow-unknown", action="store_true", help="treat unknown cells as free")
     p.add_argument("--inflate", type=int, default=0, help="inflate obstacles by R cells")
+    c = p.add_argument_group("costs and smoothing (cells; the node takes metres)")
+    c.add_argument("--cost-weight", type=float, default=0.0,
+                   help="a move of length d into a cell of cost v costs d*(1 + W*v/100); 0 (default): binary map")
+    c.add_argument("--inflation-radius", type=float, default=0.0,
+                   help="soft inflation (Nav2 inflation layer) out to this many cells; 0 (default): off")
+    c.add_argument("--cost-scaling", type=float, default=None,
+                   help="soft inflation decay per cell beyond --inflate (default 0.15)")
+    c.add_argument("--smooth", action=argparse.BooleanOptionalAction, default=False,
+                   help="pull the path taut (any-angle); off by default, so `length` is the grid path's")
     _add_llm_args(p)
     p.set_defaults(func=_run_plan)
 
@@ -126,6 +142,13 @@ def _run_plan(args) -> int:
         raise InputError(f"--limit must be >= 0 (0: every problem), got {args.limit}")
     cfg = _config_from_args(args)
     grid = load_map(args.map, allow_unknown=args.allow_unknown, inflation_radius=args.inflate)
+    if args.cost_scaling is not None and not (args.cost_scaling >= 0 and args.cost_scaling < float("inf")):
+        raise InputError(f"--cost-scaling must be a finite number >= 0, got {args.cost_scaling}")
+    if args.inflation_radius:
+        if not (args.inflation_radius > 0 and args.inflation_radius < float("inf")):
+            raise InputError(f"--inflation-radius must be a finite number of cells >= 0, got {args.inflation_radius}")
+        grid = grid.with_costs(args.inflation_radius,
+                               CLI_COST_SCALING if args.cost_scaling is None else args.cost_scaling)
     queries = _queries(args)
     planner = IllmPlanner(cfg)
     warmup()
@@ -134,7 +157,8 @@ def _run_plan(args) -> int:
         out = {"start": list(start), "goal": list(goal), "found": False, "length": None,
                "optimal": optimal, "expansions": None, "search_ms": None, "source": None,
                "fallback": None, "waypoints": [], "waypoints_raw": [], "waypoints_selected": [],
-               "llm_ms": None, "stored": None}
+               "llm_ms": None, "stored": None, "cost": None, "min_clearance": None,
+               "mean_clearance": None}
         try:
             times = []
             result = None
@@ -149,7 +173,9 @@ def _run_plan(args) -> int:
                        waypoints_raw=[list(w) for w in result.waypoints_raw],
                        waypoints_selected=[list(w) for w in result.waypoints_selected],
                        llm_ms=None if result.llm_ms is None else round(result.llm_ms, 1),
-                       reached=list(result.goal))
+                       reached=list(result.goal), cost=round(result.cost, 6),
+                       min_clearance=_rounded(result.min_clearance), mean_clearance=_rounded(result.mean_clearance),
+                       smoothed=result.smoothed, vertices=result.vertices.tolist())
             if args.path:
                 out["path"] = result.path.tolist()
             if args.learn:
@@ -166,6 +192,11 @@ def _run_plan(args) -> int:
     return worst
 
 
+def _rounded(v):
+    """A float for JSON: rounded, and None for inf / nan (no obstacle on the map)."""
+    return round(float(v), 4) if v is not None and math.isfinite(v) else None
+
+
 def _print_plan(out, args):
     if args.json:
         print(json.dumps(out), flush=True)
@@ -178,7 +209,8 @@ def _print_plan(out, args):
     if out["optimal"]:
         opt = f" (optimal {out['optimal']:.4f}, {100 * out['length'] / out['optimal']:.2f} %)"
     fb = f", fallback: {out['fallback']}" if out["fallback"] else ""
-    print(f"{head}: length {out['length']:.4f}{opt}, {out['expansions']} expansions, "
+    costs = f", cost {out['cost']:.4f}" if out.get("cost") is not None and args.cost_weight else ""
+    print(f"{head}: length {out['length']:.4f}{opt}{costs}, {out['expansions']} expansions, "
           f"{out['search_ms']:.3f} ms search, source {out['source']}, "
           f"{len(out['waypoints_selected'])} waypoint(s){fb}"
           + (f", llm {out['llm_ms']:.0f} ms" if out["llm_ms"] is not None else "")

@@ -28,8 +28,9 @@ SELECTION_STRATEGIES = ("start", "uniform", "goal", "random", "all")
 class PlannerConfig:
     """Every setting of the planner and its node.
 
-    Distances the node exposes in metres (``robot_radius``, ``default_tolerance``)
-    are converted to cells with the map's resolution when a map arrives.
+    Distances the node exposes in metres (``robot_radius``, ``default_tolerance``,
+    ``inflation_radius``; ``cost_scaling_factor`` is per metre) are converted
+    to cells with the map's resolution when a map arrives.
     """
 
     # map and motion model
@@ -39,6 +40,11 @@ class PlannerConfig:
     robot_radius: float = 0.0
     default_tolerance: float = 0.0
     connectivity: int = 8
+    # costs and smoothing
+    cost_weight: float = 0.0
+    inflation_radius: float = 0.0
+    cost_scaling_factor: float = 3.0
+    smooth: bool = True
     # search
     top_k: int = 100
     max_expansions: int = 0
@@ -97,7 +103,7 @@ def _problems(cfg: PlannerConfig):
         if v not in options:
             yield f"{name} must be one of {', '.join(options)}, got {v!r}"
 
-    for name in ("allow_unknown", "learning"):
+    for name in ("allow_unknown", "learning", "smooth"):
         if not isinstance(getattr(cfg, name), bool):
             # bool("false") is True: a string here would silently free unknown space.
             yield f"{name} must be true or false, got {getattr(cfg, name)!r}"
@@ -109,6 +115,9 @@ def _problems(cfg: PlannerConfig):
     yield from int_range("occupied_threshold", 1, 100)
     yield from finite_ge("robot_radius", 0.0)
     yield from finite_ge("default_tolerance", 0.0)
+    yield from finite_ge("cost_weight", 0.0)
+    yield from finite_ge("inflation_radius", 0.0)
+    yield from finite_ge("cost_scaling_factor", 0.0)
     if cfg.connectivity not in (4, 8) or isinstance(cfg.connectivity, bool):
         yield f"connectivity must be 4 or 8, got {cfg.connectivity!r}"
     yield from int_range("top_k", 1)

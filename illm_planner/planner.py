@@ -43,6 +43,7 @@ from .config import WAYPOINT_SOURCES, PlannerConfig, validate_config
 from .core.errors import ConfigError, InputError, LLMError, PlanningError, StoreError
 from .core.grid import Grid
 from .core.search import SearchResult, check_query, plan_path
+from .core.smoothing import clearance_stats, corners, polyline_cost, polyline_length, resample, taut_path
 from .guidance.learning import Verdict, qualifies
 from .guidance.llm_client import LLMClient, LLMConfig
 from .guidance.sources import LLMSource, coarse_factor, coarse_waypoints
@@ -110,6 +111,20 @@ class PlanResult:
         Time spent producing waypoints (LLM call or coarse sketch).
     episode : dict or None
         The prompt-space query and the LLM's path, for the few-shot store.
+    vertices : ndarray of int32, shape (K, 2)
+        Corners of the returned polyline, cells: the taut path when
+        ``smoothed``, else the grid path's turning cells.
+    smoothed : bool
+        The plan was pulled taut (``config.smooth``); ``length`` and ``cost``
+        are then those of the taut polyline through ``vertices``.
+    cost : float
+        Weighted cost of what is returned: the line integral of
+        ``1 + cost_weight * v / 100`` along the polyline, v the traversal
+        cost of the cell under each point; equals ``length`` when
+        ``cost_weight`` is 0. (``search.cost`` is what the search minimised.)
+    min_clearance, mean_clearance : float
+        Distance in cells from each path point (the cells of the grid path,
+        or the taut path resampled every cell) to the nearest blocked cell.
     """
 
     path: np.ndarray = field(repr=False)
@@ -129,6 +144,11 @@ class PlanResult:
     source_ms: float = 0.0
     episode: Optional[dict] = field(default=None, repr=False)
     search: Optional[SearchResult] = field(default=None, repr=False)
+    vertices: Optional[np.ndarray] = field(default=None, repr=False)
+    smoothed: bool = False
+    cost: Optional[float] = None
+    min_clearance: Optional[float] = None
+    mean_clearance: Optional[float] = None
 
 
 @dataclass(frozen=True)
@@ -207,12 +227,14 @@ class IllmPlanner:
         if self._shared_llm is not None:
             with self._llm_lock:
                 src = LLMSource(self._shared_llm, max_extent=cfg.prompt_max_extent,
-                                max_segments=cfg.prompt_max_segments, snap_radius=cfg.snap_radius)
+                                max_segments=cfg.prompt_max_segments, snap_radius=cfg.snap_radius,
+                                cost_aware=cfg.cost_weight > 0)
                 return src.waypoints(grid, start, goal, examples)
         session = self._checkout()
         try:
             src = LLMSource(session.client, max_extent=cfg.prompt_max_extent,
-                            max_segments=cfg.prompt_max_segments, snap_radius=cfg.snap_radius)
+                            max_segments=cfg.prompt_max_segments, snap_radius=cfg.snap_radius,
+                                cost_aware=cfg.cost_weight > 0)
             return src.waypoints(grid, start, goal, examples)
         finally:
             self._checkin(session)
@@ -391,14 +413,16 @@ class IllmPlanner:
                     dropped["snapped"] = int(report.snapped)
                 episode = dict(got.query, path=got.prompt_path, source="llm")
         search_kw = dict(connectivity=cfg.connectivity, tolerance=tolerance, top_k=cfg.top_k,
-                         max_expansions=cfg.max_expansions, time_limit=cfg.time_limit or None)
+                         max_expansions=cfg.max_expansions, time_limit=cfg.time_limit or None,
+                         cost_weight=cfg.cost_weight)
         if wanted == "llm":
             selected = select_waypoints(valid, start, target, cfg.selection, cfg.select_count,
                                         seed=cfg.selection_seed)
             guide = dict(guidance="paper")
         elif wanted == "coarse":
             factor = coarse_factor(grid, cfg.coarse_extent)
-            valid = raw = coarse_waypoints(grid, start, target, factor=factor)
+            valid = raw = coarse_waypoints(grid, start, target, factor=factor,
+                                           costs=grid.costs if cfg.cost_weight > 0 else None)
             # A heap entry holds 12 bits of target generation; a sketch of a
             # huge maze can have more corners, so keep an even subset.
             step = -(-len(valid) // MAX_COARSE_WAYPOINTS) if valid else 1
@@ -409,7 +433,17 @@ class IllmPlanner:
             guide = {}
         source_ms = (time.perf_counter() - t0) * 1e3
         result = plan_path(grid, start, goal, waypoints=selected, **search_kw, **guide)
-        return PlanResult(path=result.path, length=result.length, goal=result.goal, source=wanted,
+        if cfg.smooth:
+            vertices = taut_path(grid, result.path, cfg.cost_weight)
+            length = polyline_length(vertices)
+            points = resample(vertices, 1.0)
+        else:
+            vertices, length, points = corners(result.path), result.length, result.path
+        min_clear, mean_clear = clearance_stats(grid, points)
+        return PlanResult(path=result.path, length=length, goal=result.goal, source=wanted,
+                          vertices=vertices, smoothed=cfg.smooth,
+                          cost=polyline_cost(grid, vertices, cfg.cost_weight),
+                          min_clearance=min_clear, mean_clearance=mean_clear,
                           fallback=fallback, waypoints_raw=list(raw), waypoints_valid=list(valid),
                           waypoints_selected=list(selected), dropped=dropped, llm_ms=llm_ms,
                           search_ms=result.search_ms, expansions=result.expansions,
@@ -431,7 +465,9 @@ class IllmPlanner:
             return LearnOutcome(False, "no few-shot store configured")
         cfg = self.config
         base = plan_path(grid, start, goal, connectivity=cfg.connectivity, tolerance=tolerance)
-        verdict = qualifies(result.length, base.length, result.search_ms, base.search_ms,
+        # Grid path against grid path: a taut length would flatter the LLM's plan.
+        length = result.search.length if result.search is not None else result.length
+        verdict = qualifies(length, base.length, result.search_ms, base.search_ms,
                             result.node_memory_bytes, search_memory_bytes(base),
                             cfg.theta_length, cfg.theta_time, cfg.theta_memory)
         if not verdict.ok:

@@ -7,6 +7,7 @@ map's is refused (the node has no TF buffer, and silently treating an
 
 from __future__ import annotations
 
+import math
 from typing import Sequence, Tuple
 
 import numpy as np
@@ -135,7 +136,9 @@ def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseS
     Parameters
     ----------
     cells : array_like, shape (N, 2), N >= 1
-        ``[x, y]`` cells from start to goal (as ``PlanResult.path``).
+        ``[x, y]`` cells from start to goal (as ``PlanResult.path``), or
+        float points in cell units (integer = a cell centre), e.g. a taut
+        path resampled with :func:`illm_planner.core.smoothing.resample`.
     grid : Grid
         The map the cells refer to.
     start_pose, goal_pose : geometry_msgs.msg.PoseStamped
@@ -154,7 +157,9 @@ def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseS
         coordinates already include the map's yaw); the last keeps the goal's
         orientation. A single-cell path gives two poses, start and goal.
     """
-    pts = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    pts = np.asarray(cells)
+    # Integer cells, or float points in cell units (a resampled taut path).
+    pts = pts.astype(np.float64 if pts.dtype.kind == "f" else np.int64).reshape(-1, 2)
     if len(pts) == 0:
         raise InputError("path_from_cells needs at least one cell")
     wx, wy = grid.cell_to_world(pts[:, 0], pts[:, 1])
@@ -166,7 +171,7 @@ def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseS
         xs, ys, zs = xs * 2, ys * 2, zs * 2
     sp, gp = start_pose.pose.position, goal_pose.pose.position
     xs[0], ys[0], zs[0] = float(sp.x), float(sp.y), float(sp.z)
-    last = (int(pts[-1, 0]), int(pts[-1, 1]))
+    last = (int(math.floor(pts[-1, 0] + 0.5)), int(math.floor(pts[-1, 1] + 0.5)))
     try:
         goal_cell = grid.world_to_cell(float(gp.x), float(gp.y), "goal")
     except OutOfBoundsError:

@@ -97,7 +97,8 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
     Level OK, or WARN when the waypoint source fell back (e.g. the LLM was
     unreachable). Keys: source, fallback, waypoints_raw, waypoints_valid,
     waypoints_selected, dropped, llm_ms, search_ms, expansions, length_cells,
-    length_m (when ``resolution`` is given), path_cells, memory_bytes.
+    length_m (when ``resolution`` is given), path_cells, memory_bytes, and
+    when the result has them cost, min_clearance and mean_clearance (cells).
     """
     t = to_time_msg(stamp)
     fallback = getattr(result, "fallback", None)
@@ -122,6 +123,10 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
         ("path_cells", str(len(path))),
         ("memory_bytes", str(int(getattr(result, "memory_bytes", 0) or 0))),
     ]
+    for key in ("cost", "min_clearance", "mean_clearance"):
+        v = getattr(result, key, None)
+        if v is not None:
+            values.append((key, f"{float(v):.3f}"))
     st = DiagnosticStatus()
     st.name = DIAGNOSTIC_NAME
     st.hardware_id = HARDWARE_ID

@@ -102,16 +102,25 @@ def check_result(blocked, res, start, goal=None, connectivity=8):
     if goal is not None:
         assert tuple(res.goal) == tuple(goal)
     steps = assert_grid_path(blocked, p, connectivity)
-    assert res.length == pytest.approx(steps, rel=1e-9, abs=1e-12)
-    # Whatever guided it, no path is shorter than the optimum.
-    assert res.length >= optimal(blocked, start, tuple(res.goal), connectivity) - 1e-9
+    grid_length = res.search.length
+    assert grid_length == pytest.approx(steps, rel=1e-9, abs=1e-12)
+    # Whatever guided it, no grid path is shorter than the optimum.
+    assert grid_length >= optimal(blocked, start, tuple(res.goal), connectivity) - 1e-9
+    # smooth (the default): `length` is the taut path's, never longer than the grid path's.
+    v = res.vertices.astype(float)
+    assert res.length == pytest.approx(float(np.hypot(*np.diff(v, axis=0).T).sum()) if len(v) > 1 else 0.0)
+    assert res.length <= grid_length + 1e-9
+    if not res.smoothed:
+        assert res.length == pytest.approx(steps, rel=1e-9, abs=1e-12)
+    assert res.cost == pytest.approx(res.length)  # cost_weight 0
     assert res.source in ("llm", "coarse", "none")
     for wp in res.waypoints_selected:
         assert not blocked[wp[1], wp[0]], f"selected waypoint {wp} is blocked"
 
 
 def planner(**cfg):
-    return IllmPlanner(PlannerConfig(**cfg))
+    # The grid path (smooth off) unless a test asks: these tests compare lengths with the optimum.
+    return IllmPlanner(PlannerConfig(**{"smooth": False, **cfg}))
 
 
 # -- source none: optimal ------------------------------------------------------
@@ -392,7 +401,7 @@ def llm_planner(replies, **cfg):
     """A planner whose ``llm_base_url`` is a scripted server; yields (planner, server)."""
     replies = [r if isinstance(r, Reply) else Reply(body=chat_reply(r)) for r in replies]
     with LLMServer(replies) as server:
-        yield IllmPlanner(PlannerConfig(llm_base_url=server.url, **cfg)), server
+        yield IllmPlanner(PlannerConfig(**{"llm_base_url": server.url, "smooth": False, **cfg})), server
 
 
 def plan_wall(replies, blocked=WALL, **cfg):
@@ -801,7 +810,8 @@ def test_learn_stores_a_qualifying_llm_episode(tmp_path):
     assert ep["path"] == [[2, 6], [6, 9], [10, 12], [14, 9], [18, 6]]
     assert ep["source"] == "llm"
     assert ep["length_ratio"] == pytest.approx(out.verdict.length_ratio)
-    assert ep["length_ratio"] == pytest.approx(res.length / optimal(WALL, WALL_START, WALL_GOAL) - 1)
+    # Learning compares grid paths (the taut `length` would flatter the episode).
+    assert ep["length_ratio"] == pytest.approx(res.search.length / optimal(WALL, WALL_START, WALL_GOAL) - 1)
 
 
 def test_learn_rejects_a_detour_with_the_reason(tmp_path):

@@ -559,6 +559,9 @@ def _warm_kernels() -> None:
     K.trace_path(s.parent, 4, 0, 15, s.tiles)
     s.states([15])
     s.grow_tiles()
+    walled = Grid(np.array([[100, 0, 0, 0]] * 4, dtype=np.int8), cost_radius=2.0, cost_scaling=1.0)
+    walled.costs  # noqa: B018 - the soft inflation layer (distance transform)
+    walled.clearance  # noqa: B018 - the planner's clearance figures
     costs = g.costs_flat
     s = _Search(g, radix=True, costed=True)
     s.push_start(0, 0.0)

@@ -35,7 +35,7 @@ def _best_ms(fn, repeat=3):
 
 def run_bench_guided(sizes, seeds: int = 3, family: str = "lines") -> int:
     warmup()
-    planner = IllmPlanner(PlannerConfig(waypoint_source="coarse"))
+    planner = IllmPlanner(PlannerConfig(waypoint_source="coarse", smooth=False))
     print(f"guided search with coarse waypoints vs plain Opt-A*, family {family}, {seeds} map(s) per size")
     print(f"{'N':>5} {'plain exp':>10} {'guided exp':>10} {'exp ratio':>9} {'plain ms':>9} "
           f"{'guided ms':>9} {'source ms':>9} {'speedup':>8} {'plain MB':>9} {'guided MB':>9} "

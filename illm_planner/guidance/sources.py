@@ -26,7 +26,7 @@ from ..core.search import free_cells_near, plan_path
 from .barriers import prompt_view
 from .llm_client import LLMClient
 from .prompt import build_messages
-from .waypoints import WaypointReport, clean_waypoints, parse_reply
+from .waypoints import HIGH_COST, WaypointReport, clean_waypoints, parse_reply
 
 __all__ = ["coarse_waypoints", "coarse_factor", "pooled_blocked", "LLMSource", "LLMWaypoints"]
 
@@ -97,7 +97,8 @@ def _sketch(cg: Grid, cs: Cell, ce: Cell) -> np.ndarray:
         return plan_path(cg, cs, ce).path
 
 
-def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2) -> List[Cell]:
+def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2,
+                     costs: Optional[np.ndarray] = None) -> List[Cell]:
     """Corner waypoints of a taut coarse path from ``start`` to ``goal``.
 
     Parameters
@@ -110,6 +111,11 @@ def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2) ->
         wall, so a thin wall stays a wall; a passage narrower than a block
         may close, in which case the factor is halved until the coarse
         start and goal connect (factor 1 is the fine map itself).
+    costs : ndarray, optional
+        Traversal costs (``Grid.costs``) when the search weighs them: a
+        corner that lands on a cell costing ``HIGH_COST`` or more moves to
+        the nearest cheaper free cell within the block size, so the
+        waypoints do not pull the path against the walls.
 
     Returns
     -------
@@ -137,6 +143,11 @@ def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2) ->
         cx, cy = int(coarse[i, 0]), int(coarse[i, 1])
         centre = (min(cx * f + f // 2, grid.width - 1), min(cy * f + f // 2, grid.height - 1))
         cell = _nearest_free(grid, centre, f)
+        if cell is not None and costs is not None and costs[cell[1], cell[0]] >= HIGH_COST:
+            near = free_cells_near(grid, cell, f)
+            cheap = near[costs[near[:, 1], near[:, 0]] < HIGH_COST] if len(near) else near
+            if len(cheap):
+                cell = (int(cheap[0, 0]), int(cheap[0, 1]))
         if cell is not None and cell != tuple(start) and cell != tuple(goal) and cell not in out:
             out.append(cell)
     return out
@@ -182,10 +193,13 @@ class LLMSource:
         Prompt scale limits (see :func:`illm_planner.guidance.barriers.prompt_view`).
     snap_radius : int
         Cells within which a waypoint inside an obstacle is moved to free space.
+    cost_aware : bool
+        Also move waypoints off high-cost cells (the search weighs costs).
     """
 
     def __init__(self, client: LLMClient, *, max_extent: int = 500, max_segments: int = 300,
-                 snap_radius: int = 3):
+                 snap_radius: int = 3, cost_aware: bool = False):
+        self.cost_aware = cost_aware
         self.client = client
         self.max_extent = max_extent
         self.max_segments = max_segments
@@ -224,7 +238,8 @@ class LLMSource:
             return view.from_prompt(px, py)
 
         report = clean_waypoints(parsed.points, grid, start, goal,
-                                 to_cell=to_cell, snap_radius=self.snap_radius)
+                                 to_cell=to_cell, snap_radius=self.snap_radius,
+                                 costs=grid.costs if self.cost_aware else None)
         if not report.valid:
             raise LLMError(f"the LLM answered {len(parsed.points)} point(s) but none is a usable "
                            f"waypoint ({report.summary()})")

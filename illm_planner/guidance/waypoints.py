@@ -26,6 +26,7 @@ import numpy as np
 from ..core.errors import ConfigError, LLMError, OutOfBoundsError
 
 __all__ = [
+    "HIGH_COST",
     "MAX_TEXT_CHARS",
     "MAX_POINTS",
     "DROP_REASONS",
@@ -58,6 +59,9 @@ _MAX_ITEM_TOKENS = 16
 #: How far after ``Generated Path:`` the list may start (markdown, fences).
 _MARKER_WINDOW = 400
 
+#: A waypoint on a free cell at least this costly (``Grid.costs``, 0..99) is
+#: snapped like an occupied one when a cheaper cell lies within the snap radius.
+HIGH_COST = 50
 #: Keys of :attr:`WaypointReport.dropped`, always all present.
 DROP_REASONS = ("non_finite", "malformed", "off_map", "blocked", "endpoint", "duplicate")
 #: Names accepted by :func:`select_waypoints`.
@@ -406,7 +410,7 @@ def _nearest_free(blocked: np.ndarray, x: int, y: int, radius: int) -> Optional[
 
 def clean_waypoints(points: Iterable, grid, start, goal, *,
                     to_cell: Optional[Callable[[float, float], Tuple[float, float]]] = None,
-                    snap_radius: int = 3) -> WaypointReport:
+                    snap_radius: int = 3, costs: Optional[np.ndarray] = None) -> WaypointReport:
     """Map parsed points to usable waypoint cells.
 
     Each point goes through, in this order: finite check (``non_finite``),
@@ -430,6 +434,11 @@ def clean_waypoints(points: Iterable, grid, start, goal, *,
     snap_radius : int, default 3
         Largest Euclidean distance, in cells, a point inside an obstacle may
         be moved; 0 drops every such point.
+    costs : ndarray, shape (height, width), optional
+        Traversal costs (``Grid.costs``), given when the search weighs them:
+        a point on a free cell costing :data:`HIGH_COST` or more moves to the
+        nearest cell below it within ``snap_radius`` (counted as snapped),
+        and stays where it is when there is none.
 
     Returns
     -------
@@ -492,6 +501,11 @@ def clean_waypoints(points: Iterable, grid, start, goal, *,
                 continue
             x, y = cell
             moved = True
+        elif costs is not None and snap_radius and costs[y, x] >= HIGH_COST:
+            cell = _nearest_free(blocked | (costs >= HIGH_COST), x, y, snap_radius)
+            if cell is not None:
+                x, y = cell
+                moved = True
         if (x, y) == start_c or (x, y) == goal_c:
             drop(p, "endpoint")
             continue

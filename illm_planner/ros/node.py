@@ -112,6 +112,11 @@ PARAMETER_DESCRIPTIONS: Dict[str, tuple] = {
     "robot_radius": ("obstacle inflation radius in metres (rounded up to cells)", _floats()),
     "default_tolerance": ("goal tolerance in metres when a request asks for 0", _floats()),
     "connectivity": ("grid connectivity: 4 or 8 (8 = no corner cutting)", _ints(4, 8, 4)),
+    "cost_weight": ("a move of length d into a cell of cost v costs d*(1 + cost_weight*v/100); 0 = binary map",
+                    _floats()),
+    "inflation_radius": ("soft inflation (Nav2 inflation layer) out to this many metres; 0 = off", _floats()),
+    "cost_scaling_factor": ("soft inflation decay per metre beyond robot_radius", _floats()),
+    "smooth": ("pull the path taut (any-angle) and resample it at the map resolution", None),
     "top_k": ("OPEN entries re-scored at once on a waypoint switch", _ints(1)),
     "max_expansions": ("search expansion limit per plan, 0 = unlimited", _ints(0)),
     "time_limit": ("search time limit per plan in seconds, 0 = unlimited", _floats()),
@@ -142,7 +147,8 @@ PARAMETER_DESCRIPTIONS: Dict[str, tuple] = {
 _FIELDS = tuple(f.name for f in fields(PlannerConfig))
 _READ_ONLY = frozenset({"map_topic"})
 # Config fields that change how a map message becomes a grid.
-_GRID_POLICY = frozenset({"occupied_threshold", "allow_unknown", "robot_radius"})
+_GRID_POLICY = frozenset({"occupied_threshold", "allow_unknown", "robot_radius", "inflation_radius",
+                          "cost_scaling_factor", "cost_weight"})
 
 
 class NoMapError(PlanningError):
@@ -182,6 +188,27 @@ def inflation_cells(robot_radius: float, resolution: float) -> int:
         return 0
     # The epsilon keeps 0.10 m / 0.05 m at 2 cells despite float rounding.
     return int(math.ceil(robot_radius / resolution - 1e-9))
+
+
+def _with_soft_inflation(grid: Grid, config: PlannerConfig) -> Grid:
+    """``grid`` with the config's soft inflation layer, its costs computed now (once per map)."""
+    if config.inflation_radius > 0:
+        res = grid.frame.resolution
+        grid = grid.with_costs(config.inflation_radius / res, config.cost_scaling_factor * res)
+    # Computed here, in the map callback, not in the first plan.
+    if config.cost_weight > 0:
+        grid.costs  # noqa: B018
+    grid.clearance  # noqa: B018 - for the plan's clearance figures
+    return grid
+
+
+def _poses_of(result):
+    """Cells (or cell-unit points) the path message goes through: the taut polyline resampled
+    at the map resolution when the plan was smoothed, else the grid path's cells."""
+    if getattr(result, "smoothed", False):
+        from ..core.smoothing import resample
+        return resample(result.vertices, 1.0)
+    return result.path
 
 
 def _default_planner_factory(config: PlannerConfig):
@@ -464,10 +491,11 @@ class IllmPlannerNode(Node):
 
     @staticmethod
     def _regrid(grid: Grid, config: PlannerConfig) -> Grid:
-        return Grid(grid.values, occupied_threshold=config.occupied_threshold,
-                    allow_unknown=config.allow_unknown,
-                    inflation_radius=inflation_cells(config.robot_radius, grid.frame.resolution),
-                    frame=grid.frame)
+        return _with_soft_inflation(Grid(grid.values, occupied_threshold=config.occupied_threshold,
+                                         allow_unknown=config.allow_unknown,
+                                         inflation_radius=inflation_cells(config.robot_radius,
+                                                                          grid.frame.resolution),
+                                         frame=grid.frame), config)
 
     # -- map ------------------------------------------------------------------
     def _on_map(self, msg: OccupancyGrid) -> None:
@@ -479,6 +507,7 @@ class IllmPlannerNode(Node):
                 radius = inflation_cells(config.robot_radius, res) if math.isfinite(res) and res > 0 else 0
                 grid = grid_from_occupancy_grid(msg, occupied_threshold=config.occupied_threshold,
                                                 allow_unknown=config.allow_unknown, inflation_radius=radius)
+                grid = _with_soft_inflation(grid, config)
                 previous = self._map
                 generation = 1 if previous is None else previous.generation + 1
                 self._map = MapState(grid, msg.header, generation)
@@ -535,7 +564,7 @@ class IllmPlannerNode(Node):
             goal = cell_from_pose(request.goal, grid, "goal")
             tolerance = self._tolerance_cells(request.tolerance, active.config, grid)
             result = active.planner.plan(grid, start, goal, tolerance=tolerance)
-            response.plan = path_from_cells(result.path, grid, request.start, request.goal, stamp)
+            response.plan = path_from_cells(_poses_of(result), grid, request.start, request.goal, stamp)
         except PlanningError as exc:
             self._fail(f"{type(exc).__name__}: {exc}", stamp)
             return response

@@ -96,11 +96,44 @@ def test_plan_on_published_map_rotated_offset_origin(ros):
     for key in ("source", "fallback", "waypoints_raw", "waypoints_selected", "llm_ms", "search_ms",
                 "expansions", "length_m"):
         assert key in kv
-    assert kv["source"] == "coarse" and int(kv["path_cells"]) == len(path.poses)
+    assert kv["source"] == "coarse"
+    # smooth (the default): the taut path resampled at the map resolution, one pose per cell length.
+    xy = np.array([[p.pose.position.x, p.pose.position.y] for p in path.poses])
+    assert np.hypot(*np.diff(xy, axis=0).T).max() <= 0.05 + 1e-9
+    assert len(path.poses) > int(kv["path_cells"]) * 0.5
     assert float(kv["length_m"]) == pytest.approx(float(kv["length_cells"]) * 0.05, rel=1e-3)
+    assert float(kv["cost"]) == pytest.approx(float(kv["length_cells"]), rel=1e-3)  # cost_weight 0
+    assert float(kv["min_clearance"]) >= 1.0 and float(kv["mean_clearance"]) >= float(kv["min_clearance"])
     m = markers.wait_for(lambda a: len(a.markers) == 4).markers
     assert [x.ns for x in m[1:]] == ["raw", "valid", "selected"]
     assert all(x.header.frame_id == "map" for x in m)
+
+
+def test_unsmoothed_plan_is_the_grid_path_and_costs_reshape_it(ros):
+    from rclpy.parameter import Parameter
+    node = ros.start_planner({"smooth": False})
+    diags = ros.subscribe(DiagnosticArray, "/diagnostics")
+    msg = make_map(warehouse_values())
+    ros.publish_map(msg)
+    assert node.wait_for_maps(1, TIMEOUT)
+    start = pose_in_cell(msg, 4, 4)
+    goal = pose_in_cell(msg, 42, 30)
+    binary = ros.call(start, goal)
+    check_plan(binary, msg, start, goal)
+    kv = {v.key: v.value for v in diags.wait_for(lambda m: m.status and m.status[0].name == DIAGNOSTIC_NAME)
+          .status[0].values}
+    assert int(kv["path_cells"]) == len(binary.poses)
+    # A soft inflation layer with a cost weight keeps the path further from the walls.
+    res = node.set_parameters([Parameter("inflation_radius", value=0.3), Parameter("cost_weight", value=3.0)])
+    assert all(r.successful for r in res)
+    assert node.map_state.grid.has_costs
+    costed = ros.call(start, goal)
+    check_plan(costed, msg, start, goal)
+    grid = node.map_state.grid
+    def mean_clearance(path):
+        cells = [msg_world_to_cell(msg, p.pose.position.x, p.pose.position.y) for p in path.poses]
+        return float(np.mean([grid.clearance[y, x] for x, y in cells]))
+    assert mean_clearance(costed) > mean_clearance(binary)
 
 
 def test_node_started_after_the_map_still_plans(ros):
