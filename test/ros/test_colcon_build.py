@@ -41,7 +41,7 @@ def test_installs_node_executable_config_and_manifest(install):
     assert node.is_file() and node.stat().st_mode & stat.S_IXUSR
     share = install / "share" / "illm_planner"
     assert (share / "package.xml").read_text() == (REPO / "package.xml").read_text()
-    for name in ("illm_planner.yaml", "demo_map.yaml", "demo_map.pgm"):
+    for name in ("illm_planner.yaml", "nav2_costmap.yaml", "demo_map.yaml", "demo_map.pgm"):
         assert (share / "config" / name).read_bytes() == (REPO / "config" / name).read_bytes(), name
     assert (install / "share" / "ament_index" / "resource_index" / "packages" / "illm_planner").is_file()
     site = next((install / "lib").glob("python3*/site-packages"))

@@ -582,6 +582,38 @@ def test_params_file_is_accepted_by_the_node():
         rclpy.shutdown(context=ctx)
 
 
+def test_nav2_costmap_params_file_plans_on_a_costmap():
+    """config/nav2_costmap.yaml: the costmap's 99/100 are obstacles, 1..98 costs the path avoids."""
+    from rclpy.context import Context
+    import rclpy
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        node = IllmPlannerNode(context=ctx, cli_args=["--ros-args", "--params-file",
+                                                      str(REPO / "config" / "nav2_costmap.yaml")])
+        cfg = node.config
+        assert cfg.map_topic == "global_costmap/costmap" and cfg.occupied_threshold == 99
+        assert cfg.cost_weight > 0 and cfg.inflation_radius == 0.0 and cfg.robot_radius == 0.0
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    from illm_planner.planner import IllmPlanner
+    # A costmap: a lethal wall, its inscribed band (99) and a cost gradient; a cheap detour exists.
+    v = np.zeros((30, 40), np.int8)
+    v[10:20, 5:35] = 60
+    v[14:16, 5:35] = 99
+    v[14:16, 15:25] = 100
+    v[5, 2] = -1
+    grid = Grid(v, occupied_threshold=cfg.occupied_threshold, allow_unknown=cfg.allow_unknown)
+    assert grid.blocked[14, 20] and grid.blocked[14, 6] and not grid.blocked[12, 20]
+    assert grid.costs[12, 20] == 60 and not grid.blocked[5, 2]
+    with IllmPlanner(cfg.replace(waypoint_source="none")) as p:
+        res = p.plan(grid, (20, 2), (20, 27))
+    assert res.cost <= res.length * 1.3  # around the costly band, not through it
+    assert not grid.blocked[res.path[:, 1], res.path[:, 0]].any()
+
+
 # --------------------------------------------------------------------------- main() and shutdown
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_main_shuts_down_cleanly_on_a_signal(sig):
