@@ -50,6 +50,10 @@ __all__ = ["demo_grid", "write_demo_map", "default_map_path", "add_arguments", "
 DEMO_SIZE = 200
 DEMO_RESOLUTION = 0.05
 DEMO_ORIGIN = (-4.0, -6.5)
+#: What the demo's node plans with unless --param says otherwise: a robot 0.15 m in radius (the
+#: lethal band), a soft inflation layer out to 0.5 m and costs weighed, so the path keeps to the
+#: middle of the aisles; the taut path is resampled at the map resolution (smooth is the default).
+DEMO_PARAMS = {"robot_radius": 0.15, "inflation_radius": 0.5, "cost_scaling_factor": 3.0, "cost_weight": 3.0}
 #: Default request, in world metres (map frame): loading bay -> far corner of the staging area.
 DEMO_START = (-3.375, -5.725)
 DEMO_GOAL = (5.125, 2.875)
@@ -187,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
     except PlanningError as exc:
         print(f"demo: {exc}", file=sys.stderr)
         return 2
-    overrides = dict(args.param)
+    overrides = dict(DEMO_PARAMS, **dict(args.param))
     try:
         env_cfg = config_from_env()
     except ConfigError as exc:
@@ -281,7 +285,7 @@ def _run_ros(grid: Grid, map_path, start, goal, args, overrides) -> int:
         m = markers.wait(10.0)
         _print_summary(kv, path, round_trip_ms, ready_s, start, goal)
         if str(args.out) != "-":
-            out = _draw(grid, path, m, args.out, kv)
+            out = _draw(planner_node.map_state.grid, path, m, args.out, kv)
             print(f"picture: {out}")
         return 0
     except KeyboardInterrupt:
@@ -309,6 +313,8 @@ def _print_summary(kv: dict, path, round_trip_ms: float, ready_s: float, start, 
     print(f"times: llm {get('llm_ms')} ms, search {get('search_ms')} ms, "
           f"service round trip {round_trip_ms:.1f} ms; node ready after {ready_s:.2f} s")
     print(f"expansions: {get('expansions')}")
+    print(f"cost: {get('cost')}; clearance (cells to the nearest blocked cell): min {get('min_clearance')}, "
+          f"mean {get('mean_clearance')}")
 
 
 def _draw(grid: Grid, path, markers, out: Path, kv: dict) -> Path:
@@ -332,14 +338,23 @@ def _draw(grid: Grid, path, markers, out: Path, kv: dict) -> Path:
         # Draw in metres along the map's own axes (= world metres when yaw is 0).
         return f.origin_x + np.asarray(cx) * f.resolution, f.origin_y + np.asarray(cy) * f.resolution
 
-    shade = np.full(grid.shape, 1.0)
-    shade[grid.values >= grid.occupied_threshold] = 0.15
-    shade[grid.unknown] = 0.65
+    # White free space, orange for traversal cost (darker = costlier), grey for the lethal band
+    # around obstacles (robot radius), near-black obstacles, mid-grey unknown.
+    from ..core.grid import LETHAL_COST
+
+    free = ~grid.blocked
+    level = np.where(free, grid.costs.astype(float) / LETHAL_COST, 0.0)
+    rgb = np.ones(grid.shape + (3,))
+    orange = np.array([0.95, 0.45, 0.05])
+    rgb[free] = 1.0 - level[free][:, None] * (1.0 - orange) * 1.4
+    rgb = np.clip(rgb, 0.0, 1.0)
+    rgb[grid.blocked] = 0.55
+    rgb[grid.values >= grid.occupied_threshold] = 0.12
+    rgb[grid.unknown] = 0.7
     fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
     x0, y0 = to_plot(0, 0)
     x1, y1 = to_plot(grid.width, grid.height)
-    ax.imshow(shade, cmap="gray", vmin=0, vmax=1, origin="lower", extent=(x0, x1, y0, y1),
-              interpolation="nearest")
+    ax.imshow(rgb, origin="lower", extent=(x0, x1, y0, y1), interpolation="nearest")
     bar = barriers_from_grid(grid.blocked)
     segs = []
     for yy, xa, xb in bar.horizontal.tolist():
@@ -367,6 +382,10 @@ def _draw(grid: Grid, path, markers, out: Path, kv: dict) -> Path:
     title = f"illm_planner demo: source {kv.get('source', '?')}"
     if kv.get("length_m"):
         title += f", {kv['length_m']} m, {kv.get('expansions', '?')} expansions"
+    if kv.get("mean_clearance"):
+        title += (f"\nclearance min {float(kv['min_clearance']) * f.resolution:.2f} m, "
+                  f"mean {float(kv['mean_clearance']) * f.resolution:.2f} m; orange: traversal cost, "
+                  "grey: robot radius")
     ax.set_title(title)
     ax.set_xlabel("x [m]" if f.origin_yaw == 0 else "map x [m]")
     ax.set_ylabel("y [m]" if f.origin_yaw == 0 else "map y [m]")
