@@ -401,6 +401,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--limit", type=int, default=0, metavar="K",
                         help="use only the first K problems of each --scen file (default: all)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    parser.add_argument("--cost-weight", type=float, default=0.0, metavar="W",
+                        help="also time the weighted search with cost_weight W on the same maps with a soft "
+                             "inflation layer, against W = 0 and tcod with the same costs (default 0: off)")
+    parser.add_argument("--smooth", action="store_true",
+                        help="also measure smoothing: taut length vs optimal and the time it adds, on the "
+                             "line maps and every --scen file")
+    parser.add_argument("--plain", action=argparse.BooleanOptionalAction, default=True,
+                        help="the plain-search tables (default on; --no-plain with --cost-weight/--smooth "
+                             "runs only those)")
 
 
 def _check_args(args) -> List[str]:
@@ -418,6 +427,8 @@ def _check_args(args) -> List[str]:
             problems.append(f"--scen {f}: no such file")
     if not sizes and not args.scen:
         problems.append("nothing to do: give --sizes and/or --scen")
+    if not (args.cost_weight >= 0 and args.cost_weight < float("inf")):
+        problems.append(f"--cost-weight must be a finite number >= 0, got {args.cost_weight}")
     return problems
 
 
@@ -452,15 +463,16 @@ def run(args) -> int:
         print("\n".join(header), file=out, flush=True)
     _warm_up()
     sizes = []
-    for n in args.sizes or []:
+    for n in (args.sizes or []) if args.plain else []:
         r = bench_size(n, seeds=args.seeds, repeat=args.repeat, algorithms=algorithms,
                        baseline=n <= args.baseline_max_n, baseline_repeat=args.baseline_repeat,
                        tcod_path=tcod_path)
         sizes.append(r)
         if not args.json:
             print("", *_size_table(r), sep="\n", file=out, flush=True)
+    extra = _cost_and_smooth_figures(args, tcod_path, out)
     scens = []
-    for f in args.scen:
+    for f in args.scen if args.plain else []:
         try:
             r = bench_scen(f, limit=args.limit, algorithms=algorithms, tcod_path=tcod_path)
         except (PlanningError, ValueError, OSError) as exc:
@@ -473,7 +485,7 @@ def run(args) -> int:
     wrong = _wrong_answers(sizes, scens)
     if args.json:
         json.dump({"header": header, "sizes": sizes, "scen": scens, "targets": targets,
-                   "paper_seconds_450": PAPER_SECONDS_450, "wrong_answers": wrong}, out, indent=1)
+                   "paper_seconds_450": PAPER_SECONDS_450, "wrong_answers": wrong, **extra}, out, indent=1)
         out.write("\n")
     else:
         if targets:
@@ -481,6 +493,42 @@ def run(args) -> int:
         for w in wrong:
             print(f"WRONG ANSWER: {w}", file=out)
     return 1 if wrong else 0
+
+
+def _cost_and_smooth_figures(args, tcod_path, out) -> dict:
+    """``--cost-weight`` and ``--smooth`` tables (see :mod:`illm_planner.evaluation.bench_costs`)."""
+    from .bench_costs import (COST_TARGETS, bench_costs_size, bench_smooth_scen, bench_smooth_size,
+                              costs_table, smooth_table)
+    extra = {}
+    show = not args.json
+    if args.cost_weight > 0:
+        rows = []
+        for n in args.sizes or []:
+            r = bench_costs_size(n, args.cost_weight, seeds=args.seeds, repeat=args.repeat, tcod_path=tcod_path)
+            rows.append(r)
+            if show:
+                print("", *costs_table(r), sep="\n", file=out, flush=True)
+        extra["costs"] = rows
+        if show and rows:
+            print("", "Targets (costs):", file=out)
+            for r in rows:
+                if r["n"] in (1000, 4000):
+                    ratio = r["summary"]["time_vs_binary"]
+                    print(f"  N={r['n']} weighted search <= {COST_TARGETS['time_vs_binary']:g}x binary"
+                          f"{ratio:>14.2f} x  {'PASS' if ratio <= COST_TARGETS['time_vs_binary'] else 'MISS'}",
+                          file=out)
+                if r["n"] == 4000:
+                    ms = r["summary"]["inflation_ms"]
+                    print(f"  N=4000 inflation layer <= {COST_TARGETS['inflation_ms_4000']:g} ms"
+                          f"{ms:>18.1f} ms  {'PASS' if ms <= COST_TARGETS['inflation_ms_4000'] else 'MISS'}",
+                          file=out)
+    if args.smooth:
+        rows = [bench_smooth_size(n, seeds=args.seeds, repeat=args.repeat) for n in args.sizes or []]
+        rows += [bench_smooth_scen(f, limit=args.limit) for f in args.scen]
+        extra["smooth"] = rows
+        if show and rows:
+            print("", *smooth_table(rows), sep="\n", file=out, flush=True)
+    return extra
 
 
 def _wrong_answers(sizes, scens) -> List[str]:

@@ -1,0 +1,203 @@
+"""``bench-search --cost-weight W`` and ``--smooth``: what costs and smoothing cost.
+
+Figures, not tests. Everything in one process, on the same maps as the
+plain benchmark (the paper's random-line maps, ``make_problem("lines", N,
+seed)``):
+
+* **Costs** (``--cost-weight W``): the map gets a soft inflation layer
+  (:data:`BENCH_INFLATION`: out to 10 cells, decay 0.3 per cell, no lethal
+  band), timed once per map (``Grid.costs``: the distance transform and the
+  cost table). Then plain ``plan_path`` at ``cost_weight`` 0 (binary, the
+  radix heap over exact costs) and at ``W`` (float costs, radix heap), and
+  python-tcod's ``Pathfinder`` given the same per-cell costs (``CustomGraph``
+  with the no-corner-cutting condition, integer step costs
+  ``round(100 * (1 + W v / 100))`` times 100 / 141), and its weighted
+  cost checked against ours.
+* **Smoothing** (``--smooth``): the taut path of the optimal grid path
+  (:func:`illm_planner.core.smoothing.taut_path`), its length against the
+  8-connected optimum and the time it adds against the search's, on the
+  line maps and on any ``--scen`` file.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from typing import List
+
+import numpy as np
+
+from ..core import search
+from ..core.grid import Grid
+from ..core.maps import load_movingai_map, load_scenarios
+from ..core.smoothing import polyline_length, taut_path
+from .generate import make_problem
+
+__all__ = ["BENCH_INFLATION", "bench_costs_size", "bench_smooth_size", "bench_smooth_scen",
+           "costs_table", "smooth_table", "COST_TARGETS"]
+
+#: Soft inflation of the cost benchmark: (radius in cells, decay per cell).
+BENCH_INFLATION = (10.0, 0.3)
+COST_TARGETS = {"time_vs_binary": 2.0, "inflation_ms_4000": 300.0, "smooth_share": 0.10}
+
+
+def _median(xs):
+    return float(statistics.median(xs)) if xs else None
+
+
+def tcod_cost_graph(tcod_path, grid: Grid, cost_weight: float):
+    """A tcod ``CustomGraph`` with our motion model and per-cell costs (integer, x100)."""
+    free = ~grid.blocked
+    h, w = free.shape
+    mult = np.where(free, np.rint(100.0 * (1.0 + cost_weight / 100.0 * grid.costs.astype(np.float64))), 0)
+    mult = mult.astype(np.int32)
+    graph = tcod_path.CustomGraph((h, w))
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        graph.add_edge((dy, dx), 100, cost=mult)
+    pad = np.zeros((h + 2, w + 2), dtype=bool)
+    pad[1:-1, 1:-1] = free
+    for dy in (-1, 1):
+        for dx in (-1, 1):
+            cond = pad[1:-1, 1 + dx:w + 1 + dx] & pad[1 + dy:h + 1 + dy, 1:-1]
+            graph.add_edge((dy, dx), 141, cost=mult, condition=cond.astype(np.int8))
+    # Admissible for its own costs: every step into a free cell costs at least 100 x its edge cost.
+    graph.set_heuristic(cardinal=100 * 100, diagonal=141 * 100)
+    return graph
+
+
+def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path=None) -> dict:
+    """Binary vs weighted plain search (and tcod with the same costs) on ``seeds`` line maps."""
+    rows = []
+    for seed in range(seeds):
+        prob = make_problem("lines", n, seed)
+        binary = prob.to_grid()
+        t0 = time.perf_counter()
+        costed = binary.with_costs(*BENCH_INFLATION)
+        costed.costs  # noqa: B018 - the timed inflation layer
+        inflation_ms = (time.perf_counter() - t0) * 1e3
+        row = {"seed": seed, "inflation_ms": inflation_ms}
+        for name, grid, cw in (("binary", binary, 0.0), ("costs", costed, cost_weight)):
+            runs, res = [], None
+            for _ in range(repeat):
+                res = search.plan_path(grid, prob.start, prob.goal, cost_weight=cw)
+                runs.append(res.search_ms)
+            row[name] = {"ms": _median(runs), "expansions": res.expansions, "length": res.length,
+                         "cost": res.cost}
+        if tcod_path is not None:
+            graph = tcod_cost_graph(tcod_path, costed, cost_weight)
+            runs, path = [], None
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                pf = tcod_path.Pathfinder(graph)
+                pf.add_root((prob.start[1], prob.start[0]))
+                ij = pf.path_to((prob.goal[1], prob.goal[0]))
+                runs.append((time.perf_counter() - t0) * 1e3)
+                path = np.ascontiguousarray(ij[:, ::-1]).astype(np.int32)
+            from ..core import _kernels as K
+            tcost = float(K.step_cost_sum(path, costed.costs_flat, costed.width, cost_weight / 100.0))
+            row["tcod"] = {"ms": _median(runs), "cost": tcost}
+        rows.append(row)
+    summary = {"inflation_ms": _median([r["inflation_ms"] for r in rows])}
+    for name in ("binary", "costs", "tcod"):
+        if name in rows[0]:
+            summary[name] = {k: _median([r[name][k] for r in rows]) for k in rows[0][name]}
+    summary["time_vs_binary"] = summary["costs"]["ms"] / summary["binary"]["ms"]
+    summary["expansions_vs_binary"] = summary["costs"]["expansions"] / summary["binary"]["expansions"]
+    if "tcod" in summary:
+        summary["tcod_vs_costs"] = summary["tcod"]["ms"] / summary["costs"]["ms"]
+        summary["tcod_cost_error"] = max(abs(r["tcod"]["cost"] - r["costs"]["cost"]) / r["costs"]["cost"]
+                                         for r in rows)
+    return {"n": n, "cost_weight": cost_weight, "seeds": seeds, "repeat": repeat, "maps": rows,
+            "summary": summary}
+
+
+def costs_table(r: dict) -> List[str]:
+    s = r["summary"]
+    lines = [f"N = {r['n']} with soft inflation (radius {BENCH_INFLATION[0]:g} cells, decay "
+             f"{BENCH_INFLATION[1]:g}/cell), cost_weight {r['cost_weight']:g} vs 0 "
+             f"({r['seeds']} maps, median of {r['repeat']} runs)",
+             f"  inflation layer (distance transform + costs): {s['inflation_ms']:.1f} ms per map",
+             f"  {'method':<30}{'ms':>10}{'expansions':>12}{'length':>11}{'cost':>11}"]
+    for name, label in (("binary", "opt-a* cost_weight 0"), ("costs", f"opt-a* cost_weight {r['cost_weight']:g}"),
+                        ("tcod", "tcod Pathfinder, same costs")):
+        if name in s:
+            m = s[name]
+            exp = f"{int(m['expansions']):>12,d}" if "expansions" in m else f"{'-':>12}"
+            length = f"{m['length']:>11.2f}" if "length" in m else f"{'-':>11}"
+            lines.append(f"  {label:<30}{m['ms']:>10.2f}{exp}{length}{m['cost']:>11.2f}")
+    line = (f"  -> costs take {s['time_vs_binary']:.2f}x the binary search's time "
+            f"({s['expansions_vs_binary']:.2f}x its expansions)")
+    if "tcod_vs_costs" in s:
+        line += (f"; tcod with the same costs takes {s['tcod_vs_costs']:.2f}x ours "
+                 f"(its cost differs by {s['tcod_cost_error']:.1e} relative: integer costs)")
+    lines.append(line)
+    return lines
+
+
+def _smooth_once(grid, start, goal, repeat):
+    res = search.plan_path(grid, start, goal)
+    runs, taut = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        taut = taut_path(grid, res.path)
+        runs.append((time.perf_counter() - t0) * 1e3)
+    return res, taut, _median(runs)
+
+
+def bench_smooth_size(n: int, *, seeds=3, repeat=5) -> dict:
+    """Taut length / optimal length and smoothing time / search time on line maps."""
+    rows = []
+    for seed in range(seeds):
+        prob = make_problem("lines", n, seed)
+        grid = prob.to_grid()
+        res, taut, ms = _smooth_once(grid, prob.start, prob.goal, repeat)
+        rows.append({"seed": seed, "optimal": res.length, "taut": polyline_length(taut),
+                     "vertices": len(taut), "search_ms": res.search_ms, "smooth_ms": ms})
+    return _smooth_summary(f"lines N = {n}", rows)
+
+
+def bench_smooth_scen(path, *, limit=0, repeat=3) -> dict:
+    """The same on a MovingAI scenario file (its first ``limit`` problems, 0 = all)."""
+    from .bench import _scen_map_path
+    from pathlib import Path
+
+    scens = load_scenarios(path)
+    if limit > 0:
+        scens = scens[:limit]
+    rows = []
+    grids = {}
+    for sc in scens:
+        if sc.map_name not in grids:
+            grids[sc.map_name] = load_movingai_map(_scen_map_path(Path(path), sc.map_name))
+        grid = grids[sc.map_name]
+        if sc.optimal == 0:
+            continue
+        res, taut, ms = _smooth_once(grid, sc.start, sc.goal, repeat)
+        rows.append({"optimal": res.length, "taut": polyline_length(taut), "vertices": len(taut),
+                     "search_ms": res.search_ms, "smooth_ms": ms})
+    return _smooth_summary(f"MovingAI {Path(path).name}", rows)
+
+
+def _smooth_summary(label, rows):
+    ratio = [r["taut"] / r["optimal"] for r in rows]
+    share = [r["smooth_ms"] / r["search_ms"] for r in rows if r["search_ms"] > 0]
+    big = [r["smooth_ms"] / r["search_ms"] for r in rows if r["optimal"] >= 1000 and r["search_ms"] > 0]
+    return {"label": label, "problems": len(rows), "rows": rows,
+            "length_ratio_mean": float(np.mean(ratio)), "length_ratio_max": float(np.max(ratio)),
+            "length_ratio_min": float(np.min(ratio)),
+            "smooth_ms_mean": float(np.mean([r["smooth_ms"] for r in rows])),
+            "search_ms_mean": float(np.mean([r["search_ms"] for r in rows])),
+            "time_share_median": _median(share), "time_share_max": max(share) if share else None,
+            "time_share_long_max": max(big) if big else None}
+
+
+def smooth_table(results: List[dict]) -> List[str]:
+    lines = ["Smoothing (taut path of the optimal 8-connected path; never longer, never through a blocked cell)",
+             f"  {'maps':<36}{'problems':>9}{'taut/opt mean':>14}{'min':>8}{'max':>8}"
+             f"{'smooth ms':>11}{'search ms':>11}{'added (median)':>16}"]
+    for r in results:
+        lines.append(f"  {r['label']:<36}{r['problems']:>9}{100 * r['length_ratio_mean']:>13.2f}%"
+                     f"{100 * r['length_ratio_min']:>7.2f}%{100 * r['length_ratio_max']:>7.2f}%"
+                     f"{r['smooth_ms_mean']:>11.3f}{r['search_ms_mean']:>11.3f}"
+                     f"{100 * r['time_share_median']:>15.1f}%")
+    return lines
