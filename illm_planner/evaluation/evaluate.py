@@ -165,6 +165,9 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"illm-planner evaluate: {exc}", file=sys.stderr)
         return 2
+    if getattr(args, "family", None) == "corridors":
+        from .corridors import run_corridors
+        return run_corridors(cfg.sizes, cfg.runs, cfg.seed, cfg.out)
     try:
         summary = tabulate(cfg, args.tabulate) if getattr(args, "tabulate", None) else evaluate(cfg)
     except (InputError, PlanningError) as exc:

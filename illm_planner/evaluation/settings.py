@@ -132,8 +132,9 @@ def _parse_methods(text: str) -> Tuple[str, ...]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``evaluate`` flags to ``parser``."""
     g = parser.add_argument_group("workload")
-    g.add_argument("--family", default="lines", choices=("lines", "cross", "bars", "all"),
-                   help="map family (default lines; all = lines, cross and bars)")
+    g.add_argument("--family", default="lines", choices=("lines", "cross", "bars", "all", "corridors"),
+                   help="map family (default lines; all = lines, cross and bars; corridors: the "
+                        "cost-aware table, clearance and length with and without costs)")
     g.add_argument("--sizes", default=",".join(map(str, DEFAULT_SIZES)),
                    help="comma list of edge lengths N, or start:stop:step (default 50..450 step 50)")
     g.add_argument("--runs", type=int, default=30, help="problems per size (default 30)")
@@ -238,7 +239,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         methods = METHODS
     if problems:
         raise ConfigError("invalid evaluate options: " + "; ".join(problems))
-    families = ("lines", "cross", "bars") if args.family == "all" else (args.family,)
+    families = ("lines", "cross", "bars") if args.family in ("all", "corridors") else (args.family,)
     return EvalConfig(
         families=families, sizes=sizes, runs=args.runs, methods=methods, source=args.source,
         jobs=args.jobs, out=args.out, seed=args.seed, astar_timeout=args.astar_timeout,

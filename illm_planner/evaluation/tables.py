@@ -197,7 +197,9 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
              f"a method's runs at a size hit the limit it is not run on larger sizes.{py_note} "
              f"LLM-A* = compiled search, all "
              f"waypoints, whole OPEN re-scored on each target switch; LLM-A* (py) = the same "
-             f"algorithm in plain Python with LLM-A*'s data structures.")
+             f"algorithm in plain Python with LLM-A*'s data structures. "
+             f"The paper's setting: binary maps (cost_weight 0) and grid paths (smoothing off); "
+             f"`evaluate --family corridors` shows costs and smoothing.")
     md = [f"# illm-planner evaluate\n\n{notes}\n"]
 
     # runs.csv: everything measured
@@ -411,7 +413,8 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
 def print_summary(cfg: EvalConfig, summary: dict, out: Path, stream=None) -> None:
     """The short stdout summary: iLLM-A* time, path and speedups per size."""
     stream = stream or sys.stdout
-    print(f"waypoint source: {summary['source']}", file=stream)
+    print(f"waypoint source: {summary['source']} (the paper's setting: cost_weight 0, smoothing off)",
+          file=stream)
     for fam, per in summary["families"].items():
         print(f"{fam}: iLLM-A* speedup (ratio of mean search times)", file=stream)
         for n, e in per.items():

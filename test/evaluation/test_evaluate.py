@@ -468,3 +468,22 @@ def test_a_compiled_search_is_timed_by_the_median_of_its_runs():
     def py_call(_limit):
         return [(0, 0), (1, 0)], 2, next(once), {}
     assert runner._measure(py_call, 10.0, compiled=False)["time_s"] == 7.0
+
+
+def test_corridors_family_tables_clearance_with_and_without_costs(tmp_path, capsys):
+    from illm_planner.evaluation.corridors import corridor_rows
+    from illm_planner.evaluation.evaluate import main as evaluate_main
+
+    assert evaluate_main(["--family", "corridors", "--sizes", "100", "--runs", "2", "--out", str(tmp_path)]) == 0
+    text = (tmp_path / "corridors.md").read_text()
+    assert "| 100 | costs |" in text and "| 100 | binary + smooth |" in text
+    assert "Not one of the paper's tables" in capsys.readouterr().out
+    rows = corridor_rows([100], 2)
+    by = {(r["run"], r["variant"]): r for r in rows}
+    for run in range(2):
+        binary, costs = by[(run, "binary")], by[(run, "costs")]
+        assert costs["mean_clearance"] >= 1.5 * binary["mean_clearance"]
+        assert costs["pct"] <= 110.0 and binary["pct"] == pytest.approx(100.0)
+        for name in ("binary", "costs"):
+            assert by[(run, name + " + smooth")]["length"] <= by[(run, name)]["length"] + 1e-9
+        assert by[(run, "costs + smooth")]["cost"] <= costs["cost"] + 1e-9
