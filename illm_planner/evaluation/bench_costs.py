@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import statistics
 import time
+from pathlib import Path
 from typing import List
 
 import numpy as np
@@ -158,9 +159,6 @@ def bench_smooth_size(n: int, *, seeds=3, repeat=5) -> dict:
 
 def bench_smooth_scen(path, *, limit=0, repeat=3) -> dict:
     """The same on a MovingAI scenario file (its first ``limit`` problems, 0 = all)."""
-    from .bench import _scen_map_path
-    from pathlib import Path
-
     scens = load_scenarios(path)
     if limit > 0:
         scens = scens[:limit]
@@ -168,7 +166,9 @@ def bench_smooth_scen(path, *, limit=0, repeat=3) -> dict:
     grids = {}
     for sc in scens:
         if sc.map_name not in grids:
-            grids[sc.map_name] = load_movingai_map(_scen_map_path(Path(path), sc.map_name))
+            here = Path(path).parent
+            name = here / sc.map_name
+            grids[sc.map_name] = load_movingai_map(name if name.is_file() else here / Path(sc.map_name).name)
         grid = grids[sc.map_name]
         if sc.optimal == 0:
             continue

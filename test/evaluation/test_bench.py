@@ -156,3 +156,40 @@ def test_tcod_graph_has_our_motion_model():
     open_map = np.zeros((5, 7), dtype=bool)
     _, path = bench._tcod_query(tcod_path, bench.tcod_graph(tcod_path, open_map), (0, 0), (6, 4))
     assert path_length(path) == pytest.approx(2 + 4 * 2 ** 0.5)
+
+
+def test_cost_and_smoothing_figures(capsys, movingai_dir):
+    scen = movingai_dir / "room" / "room-64-64-8-random-1.scen"
+    code, out, _ = run_bench(["--sizes", "60", "--seeds", "1", "--repeat", "1", "--cost-weight", "2",
+                              "--smooth", "--no-plain", "--scen", str(scen), "--limit", "10"], capsys)
+    assert code == 0
+    assert "cost_weight 2 vs 0" in out and "inflation layer" in out
+    ms0, exp0, len0, cost0 = row(out, "opt-a* cost_weight 0")
+    ms2, exp2, len2, cost2 = row(out, "opt-a* cost_weight 2")
+    assert cost0 == len0 and len2 >= len0 - 1e-6 and exp2 >= 1 and ms2 > 0
+    assert "costs take" in out
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("lines N = 60"))
+    problems, mean_pct = line.split()[4:6]
+    assert problems == "1" and float(mean_pct.rstrip("%")) <= 100.0
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("MovingAI room-64-64-8"))
+    assert int(line.split()[2]) >= 9
+    assert "taut/opt" in out
+
+
+def test_tcod_with_costs_finds_our_weighted_optimum():
+    tcod_path = bench._import_tcod()
+    if tcod_path is None:
+        pytest.skip("python-tcod (the bench extra) is not installed")
+    from illm_planner.core import _kernels as K
+    from illm_planner.core.search import plan_path
+    from illm_planner.evaluation.bench_costs import tcod_cost_graph
+    from illm_planner.evaluation.generate import make_problem
+    prob = make_problem("lines", 80, 1)
+    grid = prob.to_grid().with_costs(6.0, 0.3)
+    graph = tcod_cost_graph(tcod_path, grid, 2.0)
+    pf = tcod_path.Pathfinder(graph)
+    pf.add_root((prob.start[1], prob.start[0]))
+    path = np.ascontiguousarray(pf.path_to((prob.goal[1], prob.goal[0]))[:, ::-1]).astype(np.int32)
+    ours = plan_path(grid, prob.start, prob.goal, cost_weight=2.0).cost
+    theirs = K.step_cost_sum(path, grid.costs_flat, grid.width, 0.02)
+    assert theirs == pytest.approx(ours, rel=1e-4)  # integer costs: the same optimum to rounding
