@@ -1310,29 +1310,40 @@ def _edt_1d(f, n, d, v, z):
         d[q] = (q - p) * (q - p) + f[p]
 
 
-@njit(cache=True, nogil=True)
-def squared_distance(obstacle):
-    """Squared Euclidean distance (cells, centre to centre) from every cell to the nearest True cell.
+@njit(cache=True)
+def _column_distances(obstacle, cap):
+    """Distance to the nearest obstacle in the same column, capped at ``cap``, int32.
 
-    Exact, linear in the map's area (Meijster et al.): first the distance
-    to the nearest obstacle in the same column, by two sweeps over whole
-    rows (contiguous memory), then the lower envelope of parabolas along
-    each row. A map without obstacles gives :data:`EDT_INF` everywhere.
+    Two sweeps over whole rows (contiguous memory), not a walk down each column.
     """
     h, w = obstacle.shape
-    out = np.empty((h, w), dtype=np.int32)
-    big = h + w
     col = np.empty((h, w), dtype=np.int32)
     for x in range(w):
-        col[0, x] = 0 if obstacle[0, x] else big
+        col[0, x] = 0 if obstacle[0, x] else cap
     for y in range(1, h):
         for x in range(w):
-            col[y, x] = 0 if obstacle[y, x] else min(col[y - 1, x] + 1, big)
+            col[y, x] = 0 if obstacle[y, x] else min(col[y - 1, x] + 1, cap)
     for y in range(h - 2, -1, -1):
         for x in range(w):
             c = col[y + 1, x] + 1
             if c < col[y, x]:
                 col[y, x] = c
+    return col
+
+
+@njit(cache=True, nogil=True)
+def squared_distance(obstacle):
+    """Squared Euclidean distance (cells, centre to centre) from every cell to the nearest True cell.
+
+    Exact, linear in the map's area (Meijster et al.): the distance to the
+    nearest obstacle in the same column (:func:`_column_distances`), then
+    the lower envelope of parabolas along each row. int32; a map without
+    obstacles gives :data:`EDT_NONE` everywhere.
+    """
+    h, w = obstacle.shape
+    big = h + w
+    col = _column_distances(obstacle, big)
+    out = np.empty((h, w), dtype=np.int32)
     f = np.empty(w, dtype=np.float64)
     d = np.empty(w, dtype=np.float64)
     v = np.empty(w, dtype=np.int64)
@@ -1354,22 +1365,40 @@ def inflation_costs(obstacle, lethal_radius, radius, scaling, top):
     Cells within ``radius`` of an obstacle cell (cells, centre to centre)
     and beyond ``lethal_radius`` get ``top * exp(-scaling * (d - lethal_radius))``
     rounded down; the others 0 (the lethal ones are blocked anyway).
-    Squared distances are integers, so the cost is a table lookup.
+    The distance transform of :func:`squared_distance`, cut off beyond
+    ``radius``: a row with no obstacle within ``radius`` rows is skipped,
+    and squared distances are integers, so the cost is a table lookup.
     """
-    d2 = squared_distance(obstacle)
     h, w = obstacle.shape
+    cap = int(math.floor(radius)) + 1
     r2 = int(math.floor(radius * radius))
     table = np.zeros(r2 + 1, dtype=np.uint8)
     for q in range(r2 + 1):
         dist = math.sqrt(q)
         if dist > lethal_radius:
             table[q] = np.uint8(int(top * math.exp(-scaling * (dist - lethal_radius))))
+    col = _column_distances(obstacle, cap)
     out = np.zeros((h, w), dtype=np.uint8)
+    f = np.empty(w, dtype=np.float64)
+    d = np.empty(w, dtype=np.float64)
+    v = np.empty(w, dtype=np.int64)
+    z = np.empty(w + 1, dtype=np.float64)
     for y in range(h):
+        near = False
         for x in range(w):
-            q = d2[y, x]
+            c = col[y, x]
+            if c >= cap:
+                f[x] = EDT_INF
+            else:
+                f[x] = float(c) * c
+                near = True
+        if not near:
+            continue
+        _edt_1d(f, w, d, v, z)
+        for x in range(w):
+            q = d[x]
             if q <= r2:
-                out[y, x] = table[q]
+                out[y, x] = table[int(q)]
     return out
 
 
