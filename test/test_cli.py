@@ -444,3 +444,30 @@ def test_bench_guided_refuses_bad_sizes(capsys):
     from illm_planner.cli import main
     assert main(["bench-guided", "--sizes", "abc"]) == 2
     assert "--sizes must be comma-separated integers" in capsys.readouterr().err
+
+
+def test_plan_smooth_costs_and_clearance_in_json(capsys, map_file):
+    rc, out, err = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0, "--json", "--path",
+                       "--waypoints", "none")
+    assert rc == 0, err
+    (grid_o,) = json_lines(out)
+    # Smoothing is off by default: `length` is the grid path's, `vertices` its turning cells.
+    assert grid_o["smoothed"] is False and grid_o["cost"] == pytest.approx(grid_o["length"])
+    assert grid_o["vertices"][0] == [0, 7] and grid_o["vertices"][-1] == [9, 0]
+    assert 0 < grid_o["min_clearance"] <= grid_o["mean_clearance"]
+    rc, out, err = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0, "--json", "--path",
+                       "--waypoints", "none", "--smooth")
+    assert rc == 0, err
+    (taut,) = json_lines(out)
+    assert taut["smoothed"] is True and taut["path"] == grid_o["path"]
+    v = np.asarray(taut["vertices"], dtype=float)
+    assert taut["length"] == pytest.approx(float(np.hypot(*np.diff(v, axis=0).T).sum()), abs=1e-5)
+    assert taut["length"] <= grid_o["length"] + 1e-9
+    rc, out, err = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0, "--json",
+                       "--waypoints", "none", "--cost-weight", "5", "--inflation-radius", "3", "--cost-scaling",
+                       "0.5")
+    assert rc == 0, err
+    (costed,) = json_lines(out)
+    assert costed["cost"] > costed["length"] >= grid_o["length"] - 1e-9
+    rc, _, err = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0, "--cost-weight", "-1")
+    assert rc == 2 and "cost_weight" in err

@@ -998,3 +998,32 @@ def test_small_coarse_maps_are_sketched_optimally():
     t = next(c for c in [(p.goal[0] // 2 + dx, p.goal[1] // 2) for dx in range(3)] if g.is_free(*c))
     assert g.width * g.height <= sources.OPTIMAL_SKETCH_CELLS
     assert math.isclose(path_length(sources._sketch(g, s, t)), plan_path(g, s, t).length, rel_tol=1e-12)
+
+
+# -- costs and smoothing ------------------------------------------------------------
+
+@pytest.mark.parametrize("source", ["none", "coarse"])
+def test_costs_and_smoothing_through_the_planner(source):
+    from path_checks import assert_polyline_free
+    from illm_planner.core.smoothing import polyline_cost
+    from illm_planner.evaluation.generate import corridor_problem
+
+    prob = corridor_problem(100, 1)
+    grid = prob.to_grid().with_costs(6.0, 0.5)
+    binary = IllmPlanner(PlannerConfig(waypoint_source=source, smooth=False)).plan(grid, prob.start, prob.goal)
+    for smooth in (False, True):
+        cfg = PlannerConfig(waypoint_source=source, cost_weight=2.0, smooth=smooth)
+        res = IllmPlanner(cfg).plan(grid, prob.start, prob.goal)
+        assert_grid_path(grid.blocked, res.path, 8)
+        assert_polyline_free(grid.blocked, res.vertices)
+        assert res.smoothed is smooth
+        assert res.cost == pytest.approx(polyline_cost(grid, res.vertices, 2.0))
+        assert res.cost > res.length
+        assert res.mean_clearance >= 1.5 * binary.mean_clearance
+        assert res.length <= 1.10 * binary.length
+        if source == "none":
+            ref = dijkstra_reference(grid.blocked, prob.start, 8, grid.costs, 2.0)[prob.goal[1], prob.goal[0]]
+            assert res.search.cost == pytest.approx(ref, rel=1e-9)
+        if smooth:
+            unsmoothed = IllmPlanner(cfg.replace(smooth=False)).plan(grid, prob.start, prob.goal)
+            assert res.length <= unsmoothed.length + 1e-9 and res.cost <= unsmoothed.cost + 1e-9

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from path_checks import assert_grid_path
+from path_checks import assert_grid_path, assert_polyline_free
 
 from illm_planner.core import _kernels as K
 from illm_planner.core.errors import InputError
@@ -37,38 +37,6 @@ def random_query(rng, grid):
         return None
     a, b = rng.choice(len(free), 2, replace=False)
     return tuple(int(v) for v in free[a][::-1]), tuple(int(v) for v in free[b][::-1])
-
-
-def segment_touches_square(a, b, cx, cy):
-    """True when segment a-b (cell-centre coordinates) meets the closed unit square of cell (cx, cy)."""
-    (x0, y0), (x1, y1) = a, b
-    lo_x, hi_x, lo_y, hi_y = cx - 0.5, cx + 0.5, cy - 0.5, cy + 0.5
-    t0, t1 = 0.0, 1.0
-    for p, q in ((-(x1 - x0), x0 - lo_x), (x1 - x0, hi_x - x0), (-(y1 - y0), y0 - lo_y), (y1 - y0, hi_y - y0)):
-        if p == 0:
-            if q < 0:
-                return False
-            continue
-        r = q / p
-        if p < 0:
-            t0 = max(t0, r)
-        else:
-            t1 = min(t1, r)
-        if t0 > t1:
-            return False
-    return True
-
-
-def assert_polyline_free(blocked, vertices):
-    """Every segment of ``vertices`` misses every blocked cell, corners included (independent of the kernels)."""
-    ys, xs = np.nonzero(blocked)
-    v = np.asarray(vertices, dtype=float)
-    for a, b in zip(v[:-1], v[1:]):
-        x_lo, x_hi = min(a[0], b[0]) - 1, max(a[0], b[0]) + 1
-        y_lo, y_hi = min(a[1], b[1]) - 1, max(a[1], b[1]) + 1
-        near = (xs >= x_lo) & (xs <= x_hi) & (ys >= y_lo) & (ys <= y_hi)
-        for cx, cy in zip(xs[near], ys[near]):
-            assert not segment_touches_square(a, b, cx, cy), f"segment {a}->{b} touches blocked cell {(cx, cy)}"
 
 
 def reference_step_cost(path, costs, cost_weight):

@@ -301,3 +301,19 @@ def test_selection_rejects_bad_strategy_and_count():
 
 def test_a_list_wrapped_in_another_list_is_read():
     assert parse_waypoints("[[[1, 2], [3, 4]]]") == [(1, 2), (3, 4)]
+
+
+def test_clean_moves_points_off_high_cost_cells_when_a_cheaper_one_is_near():
+    from illm_planner.guidance.waypoints import HIGH_COST
+    v = np.zeros((10, 10), np.int8)
+    v[:, 0] = 100
+    grid = Grid(v, cost_radius=4.0, cost_scaling=0.3)
+    assert grid.costs[5, 1] >= HIGH_COST and grid.costs[5, 4] < HIGH_COST
+    plain = clean_waypoints([(1, 5)], grid, (9, 0), (9, 9))
+    assert plain.valid == [(1, 5)] and plain.snapped == 0
+    report = clean_waypoints([(1, 5), (6, 5)], grid, (9, 0), (9, 9), costs=grid.costs)
+    (x, y), cheap = report.valid
+    assert grid.costs[y, x] < HIGH_COST and math.hypot(x - 1, y - 5) <= 3 and report.snapped == 1
+    assert cheap == (6, 5)
+    # No cheaper cell within the radius: the point stays.
+    assert clean_waypoints([(1, 5)], grid, (9, 0), (9, 9), costs=grid.costs, snap_radius=1).valid == [(1, 5)]
