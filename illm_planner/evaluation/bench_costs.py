@@ -72,8 +72,8 @@ def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path
     for seed in range(seeds):
         prob = make_problem("lines", n, seed)
         binary = prob.to_grid()
-        t0 = time.perf_counter()
         costed = binary.with_costs(*BENCH_INFLATION)
+        t0 = time.perf_counter()
         costed.costs  # noqa: B018 - the timed inflation layer
         inflation_ms = (time.perf_counter() - t0) * 1e3
         row = {"seed": seed, "inflation_ms": inflation_ms}
