@@ -1402,6 +1402,26 @@ def inflation_costs(obstacle, lethal_radius, radius, scaling, top):
     return out
 
 
+@njit(cache=True, nogil=True)
+def merge_costs(values, threshold, blocked, soft, lethal):
+    """Per-cell traversal cost: the larger of a known value below ``threshold`` and ``soft``
+    (an empty ``soft``: none); ``lethal`` on blocked cells. One pass, uint8."""
+    h, w = values.shape
+    out = np.empty((h, w), dtype=np.uint8)
+    has_soft = soft.shape[0] > 0
+    for y in range(h):
+        for x in range(w):
+            if blocked[y, x]:
+                out[y, x] = lethal
+                continue
+            v = values[y, x]
+            c = np.uint8(v) if (v > 0 and v < threshold) else np.uint8(0)
+            if has_soft and soft[y, x] > c:
+                c = soft[y, x]
+            out[y, x] = c
+    return out
+
+
 @njit(cache=True, inline="always")
 def _relax_cost(nb, mv, nx, ny, gcur, tiles, width, gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen,
                 conn8, guided, hc, hw, cost, cw):

@@ -287,14 +287,12 @@ class Grid:
         cells hold :data:`LETHAL_COST` (the search never enters them).
         """
         def build():
-            v = self.values
-            c = np.where((v > 0) & (v < self.occupied_threshold), v, 0).astype(np.uint8)
-            if self.cost_radius > 0 and self._obstacles.any():
-                from ._kernels import inflation_costs
+            from ._kernels import inflation_costs, merge_costs
+            soft = np.zeros((0, 0), dtype=np.uint8)
+            if self.cost_radius > 0:
                 soft = inflation_costs(np.ascontiguousarray(self._obstacles), float(self.inflation_radius),
                                        self.cost_radius, self.cost_scaling, float(INFLATED_COST))
-                np.maximum(c, soft, out=c)
-            c[self.blocked] = LETHAL_COST
+            c = merge_costs(self.values, self.occupied_threshold, self.blocked, soft, LETHAL_COST)
             c.setflags(write=False)
             return c
         return self.cached("costs", build)
