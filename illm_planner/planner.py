@@ -234,7 +234,7 @@ class IllmPlanner:
         try:
             src = LLMSource(session.client, max_extent=cfg.prompt_max_extent,
                             max_segments=cfg.prompt_max_segments, snap_radius=cfg.snap_radius,
-                                cost_aware=cfg.cost_weight > 0)
+                            cost_aware=cfg.cost_weight > 0)
             return src.waypoints(grid, start, goal, examples)
         finally:
             self._checkin(session)
