@@ -257,3 +257,24 @@ def test_cost_aware_path_keeps_clear_of_the_walls():
     assert costed.length <= 1.10 * binary.length
     taut = taut_path(grid, costed.path, 2.0)
     assert clearance_stats(grid, resample(taut))[1] >= 1.5 * bin_mean
+
+
+def test_weighted_search_without_the_radix_heap_is_optimal_too(monkeypatch):
+    # Huge maps with large weights exceed the radix keys' range and use the 4-ary heap instead.
+    import illm_planner.core.search as search
+    monkeypatch.setattr(search, "_RADIX_LIMIT", 0)
+    rng = np.random.default_rng(21)
+    checked = 0
+    for _ in range(40):
+        g = costed_grid(rng, 30, 30, density=0.1)
+        q = random_query(rng, g)
+        if q is None:
+            continue
+        s, e = q
+        ref = dijkstra_reference(g.blocked, s, 8, g.costs, 4.0)[e[1], e[0]]
+        if not math.isfinite(ref):
+            continue
+        r = plan_path(g, s, e, cost_weight=4.0)
+        assert abs(r.cost - ref) <= 1e-9 * max(1.0, ref)
+        checked += 1
+    assert checked >= 10
