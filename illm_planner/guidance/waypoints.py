@@ -26,6 +26,7 @@ import numpy as np
 from ..core.errors import ConfigError, LLMError, OutOfBoundsError
 
 __all__ = [
+    "HIGH_COST",
     "MAX_TEXT_CHARS",
     "MAX_POINTS",
     "DROP_REASONS",
@@ -35,6 +36,7 @@ __all__ = [
     "parse_reply",
     "parse_waypoints",
     "clean_waypoints",
+    "nearest_open_cell",
     "select_waypoints",
 ]
 
@@ -58,6 +60,9 @@ _MAX_ITEM_TOKENS = 16
 #: How far after ``Generated Path:`` the list may start (markdown, fences).
 _MARKER_WINDOW = 400
 
+#: A waypoint on a free cell at least this costly (``Grid.costs``, 0..99) is
+#: snapped like an occupied one when a cheaper cell lies within the snap radius.
+HIGH_COST = 50
 #: Keys of :attr:`WaypointReport.dropped`, always all present.
 DROP_REASONS = ("non_finite", "malformed", "off_map", "blocked", "endpoint", "duplicate")
 #: Names accepted by :func:`select_waypoints`.
@@ -383,11 +388,15 @@ def _as_cell(p, what: str) -> Cell:
     return xi, yi
 
 
-def _nearest_free(blocked: np.ndarray, x: int, y: int, radius: int) -> Optional[Cell]:
+def nearest_open_cell(blocked: np.ndarray, x: int, y: int, radius: int,
+                      costs: Optional[np.ndarray] = None) -> Optional[Cell]:
     """The free cell nearest ``(x, y)`` within Euclidean ``radius``, or None.
 
-    Ties go to the smallest row, then the smallest column (row-major
-    order), so the answer never depends on anything but the map.
+    With ``costs`` (``Grid.costs``), only cells costing less than
+    :data:`HIGH_COST` count. Only the window around ``(x, y)`` is read, so a
+    call costs the radius, not the map. Ties go to the smallest row, then
+    the smallest column (row-major order), so the answer never depends on
+    anything but the map.
     """
     h, w = blocked.shape
     x0, x1 = max(0, x - radius), min(w, x + radius + 1)
@@ -397,6 +406,8 @@ def _nearest_free(blocked: np.ndarray, x: int, y: int, radius: int) -> Optional[
     dx = (np.arange(x0, x1) - x)[None, :]
     d2 = dx * dx + dy * dy
     ok = ~window & (d2 <= radius * radius)
+    if costs is not None:
+        ok &= costs[y0:y1, x0:x1] < HIGH_COST
     if not ok.any():
         return None
     flat = int(np.argmin(np.where(ok, d2, np.iinfo(d2.dtype).max)))
@@ -406,7 +417,7 @@ def _nearest_free(blocked: np.ndarray, x: int, y: int, radius: int) -> Optional[
 
 def clean_waypoints(points: Iterable, grid, start, goal, *,
                     to_cell: Optional[Callable[[float, float], Tuple[float, float]]] = None,
-                    snap_radius: int = 3) -> WaypointReport:
+                    snap_radius: int = 3, costs: Optional[np.ndarray] = None) -> WaypointReport:
     """Map parsed points to usable waypoint cells.
 
     Each point goes through, in this order: finite check (``non_finite``),
@@ -430,6 +441,11 @@ def clean_waypoints(points: Iterable, grid, start, goal, *,
     snap_radius : int, default 3
         Largest Euclidean distance, in cells, a point inside an obstacle may
         be moved; 0 drops every such point.
+    costs : ndarray, shape (height, width), optional
+        Traversal costs (``Grid.costs``), given when the search weighs them:
+        a point on a free cell costing :data:`HIGH_COST` or more moves to the
+        nearest cell below it within ``snap_radius`` (counted as snapped),
+        and stays where it is when there is none.
 
     Returns
     -------
@@ -486,12 +502,17 @@ def clean_waypoints(points: Iterable, grid, start, goal, *,
             continue
         moved = False
         if blocked[y, x]:
-            cell = _nearest_free(blocked, x, y, snap_radius) if snap_radius else None
+            cell = nearest_open_cell(blocked, x, y, snap_radius) if snap_radius else None
             if cell is None:
                 drop(p, "blocked")
                 continue
             x, y = cell
             moved = True
+        elif costs is not None and snap_radius and costs[y, x] >= HIGH_COST:
+            cell = nearest_open_cell(blocked, x, y, snap_radius, costs)
+            if cell is not None:
+                x, y = cell
+                moved = True
         if (x, y) == start_c or (x, y) == goal_c:
             drop(p, "endpoint")
             continue
