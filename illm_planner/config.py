@@ -17,11 +17,52 @@ from typing import Any, Mapping
 from .core.errors import ConfigError
 
 __all__ = ["PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_SOURCES",
-           "SELECTION_STRATEGIES", "config_from_env"]
+           "SELECTION_STRATEGIES", "config_from_env", "Limits", "NUMERIC_LIMITS"]
 
 WAYPOINT_SOURCES = ("auto", "llm", "coarse", "none")
 FALLBACK_SOURCES = ("coarse", "none")
 SELECTION_STRATEGIES = ("start", "uniform", "goal", "random", "all")
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The range of one numeric field: ``low <= value <= high`` (``low < value`` when ``low_open``).
+
+    Integer fields may also have a ``step`` (allowed values ``low, low + step, ...``).
+    """
+
+    low: float
+    high: float
+    step: int = 1
+    low_open: bool = False
+
+
+#: Every numeric field's range. validate_config checks these and the node's
+#: ParameterDescriptors state them, so both give the same numbers; a new
+#: numeric field adds its line here. Upper bounds keep one value from costing
+#: unbounded time or memory (an inflation disk of 1e4 m, a 1e308 timeout).
+NUMERIC_LIMITS = {
+    "occupied_threshold": Limits(1, 100),
+    "robot_radius": Limits(0.0, 5.0),            # m; the node also caps it at 200 cells
+    "default_tolerance": Limits(0.0, 100.0),     # m
+    "connectivity": Limits(4, 8, step=4),
+    "top_k": Limits(1, 100_000),
+    "max_expansions": Limits(0, 1_000_000_000),  # 0 = unlimited
+    "time_limit": Limits(0.0, 3600.0),           # s, 0 = unlimited
+    "select_count": Limits(1, 64),
+    "selection_seed": Limits(0, 2 ** 31 - 1),
+    "snap_radius": Limits(0, 1000),
+    "coarse_extent": Limits(8, 4096),
+    "llm_timeout": Limits(0.0, 600.0, low_open=True),  # s
+    "llm_max_tokens": Limits(16, 131_072),
+    "llm_temperature": Limits(0.0, 2.0),
+    "prompt_max_extent": Limits(16, 4096),
+    "prompt_max_segments": Limits(1, 10_000),
+    "store_capacity": Limits(1, 1000),
+    "theta_length": Limits(0.0, 1e6),
+    "theta_time": Limits(0.0, 1e6),
+    "theta_memory": Limits(0.0, 1e6),
+}
 
 
 @dataclass(frozen=True)
@@ -81,16 +122,17 @@ class PlannerConfig:
 
 
 def _problems(cfg: PlannerConfig):
-    def finite_ge(name, lo, strict=False):
-        v = getattr(cfg, name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                or (v <= lo if strict else v < lo):
-            yield f"{name} must be a finite number {'>' if strict else '>='} {lo}, got {v!r}"
-
-    def int_range(name, lo, hi=None):
-        v = getattr(cfg, name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo or (hi is not None and v > hi):
-            yield f"{name} must be an integer in {lo}..{hi if hi is not None else 'inf'}, got {v!r}"
+    def in_limits(name):
+        v, lim = getattr(cfg, name), NUMERIC_LIMITS[name]
+        low = f"{'>' if lim.low_open else '>='} {lim.low:g}"
+        if isinstance(getattr(_DEFAULTS, name), int):
+            if isinstance(v, bool) or not isinstance(v, int) or v < lim.low or v > lim.high \
+                    or (v - lim.low) % lim.step:
+                every = f" in steps of {lim.step}" if lim.step > 1 else ""
+                yield f"{name} must be an integer in {lim.low}..{lim.high}{every}, got {v!r}"
+        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or (v <= lim.low if lim.low_open else v < lim.low) or v > lim.high:
+            yield f"{name} must be a finite number {low} and <= {lim.high:g}, got {v!r}"
 
     def choice(name, options):
         v = getattr(cfg, name)
@@ -106,35 +148,20 @@ def _problems(cfg: PlannerConfig):
             yield f"{name} must be a string, got {getattr(cfg, name)!r}"
     if not isinstance(cfg.map_topic, str) or not cfg.map_topic:
         yield f"map_topic must be a non-empty topic name, got {cfg.map_topic!r}"
-    yield from int_range("occupied_threshold", 1, 100)
-    yield from finite_ge("robot_radius", 0.0)
-    yield from finite_ge("default_tolerance", 0.0)
     if cfg.connectivity not in (4, 8) or isinstance(cfg.connectivity, bool):
         yield f"connectivity must be 4 or 8, got {cfg.connectivity!r}"
-    yield from int_range("top_k", 1)
-    yield from int_range("max_expansions", 0)
-    yield from finite_ge("time_limit", 0.0)
+    for name in NUMERIC_LIMITS:
+        if name != "connectivity":
+            yield from in_limits(name)
     yield from choice("waypoint_source", WAYPOINT_SOURCES)
     yield from choice("fallback_source", FALLBACK_SOURCES)
     yield from choice("selection", SELECTION_STRATEGIES)
-    yield from int_range("select_count", 1, 64)
-    yield from int_range("selection_seed", 0)
-    yield from int_range("snap_radius", 0, 1000)
-    yield from int_range("coarse_extent", 8, 4096)
     if cfg.waypoint_source == "llm" and not cfg.llm_base_url:
         yield "waypoint_source is 'llm' but llm_base_url is empty"
     if cfg.llm_base_url and not str(cfg.llm_base_url).startswith(("http://", "https://")):
         yield f"llm_base_url must start with http:// or https://, got {cfg.llm_base_url!r}"
-    yield from finite_ge("llm_timeout", 0.0, strict=True)
     if not isinstance(cfg.llm_api_key_env, str):
         yield "llm_api_key_env must be an environment variable name"
-    yield from int_range("llm_max_tokens", 16)
-    yield from finite_ge("llm_temperature", 0.0)
-    yield from int_range("prompt_max_extent", 16)
-    yield from int_range("prompt_max_segments", 1)
-    yield from int_range("store_capacity", 1, 1000)
-    for name in ("theta_length", "theta_time", "theta_memory"):
-        yield from finite_ge(name, 0.0)
 
 
 def validate_config(cfg: PlannerConfig) -> PlannerConfig:

@@ -317,7 +317,7 @@ class IllmPlanner:
 
     # -- planning ---------------------------------------------------------------
     def plan(self, grid: Grid, start: Cell, goal: Cell, *, tolerance: float = 0.0,
-             source: Optional[str] = None) -> PlanResult:
+             source: Optional[str] = None, cancel: Optional[threading.Event] = None) -> PlanResult:
         """Plan from ``start`` to ``goal`` (cells) on ``grid``.
 
         Parameters
@@ -327,6 +327,10 @@ class IllmPlanner:
             reachable free cell within this radius.
         source : {"llm", "coarse", "none"}, optional
             Overrides the configured source for this call.
+        cancel : threading.Event, optional
+            Once set, the search stops at its next budget of expansions with
+            :class:`~illm_planner.core.errors.SearchCancelledError` (a node
+            shutting down sets it).
 
         Raises
         ------
@@ -341,7 +345,7 @@ class IllmPlanner:
                 raise PlanningError("this IllmPlanner is closed (close() was called): build a new one to plan")
             self._running += 1
         try:
-            return self._plan(grid, start, goal, tolerance, source)
+            return self._plan(grid, start, goal, tolerance, source, cancel)
         finally:
             with self._cond:
                 self._running -= 1
@@ -349,7 +353,7 @@ class IllmPlanner:
                     self._cond.notify_all()
 
     def _plan(self, grid: Grid, start: Cell, goal: Cell, tolerance: float,
-              source: Optional[str]) -> PlanResult:
+              source: Optional[str], cancel: Optional[threading.Event] = None) -> PlanResult:
         cfg = self.config
         if source is not None and source not in WAYPOINT_SOURCES:
             raise ConfigError(f"source must be one of {', '.join(WAYPOINT_SOURCES)}, got {source!r}")
@@ -391,7 +395,7 @@ class IllmPlanner:
                     dropped["snapped"] = int(report.snapped)
                 episode = dict(got.query, path=got.prompt_path, source="llm")
         search_kw = dict(connectivity=cfg.connectivity, tolerance=tolerance, top_k=cfg.top_k,
-                         max_expansions=cfg.max_expansions, time_limit=cfg.time_limit or None)
+                         max_expansions=cfg.max_expansions, time_limit=cfg.time_limit or None, cancel=cancel)
         if wanted == "llm":
             selected = select_waypoints(valid, start, target, cfg.selection, cfg.select_count,
                                         seed=cfg.selection_seed)
@@ -419,18 +423,19 @@ class IllmPlanner:
 
     # -- incremental learning ---------------------------------------------------
     def learn(self, grid: Grid, start: Cell, goal: Cell, result: PlanResult,
-              tolerance: float = 0.0) -> LearnOutcome:
+              tolerance: float = 0.0, cancel: Optional[threading.Event] = None) -> LearnOutcome:
         """Store ``result``'s episode when it passes the paper's three thresholds.
 
         Runs plain Opt-A* on the same query as the baseline (slow on big
-        maps: call it off the request path).
+        maps: call it off the request path). A ``cancel`` event set during
+        the baseline stops it with SearchCancelledError and stores nothing.
         """
         if result.episode is None:
             return LearnOutcome(False, f"not an LLM plan (source {result.source})")
         if self.store is None:
             return LearnOutcome(False, "no few-shot store configured")
         cfg = self.config
-        base = plan_path(grid, start, goal, connectivity=cfg.connectivity, tolerance=tolerance)
+        base = plan_path(grid, start, goal, connectivity=cfg.connectivity, tolerance=tolerance, cancel=cancel)
         verdict = qualifies(result.length, base.length, result.search_ms, base.search_ms,
                             result.node_memory_bytes, search_memory_bytes(base),
                             cfg.theta_length, cfg.theta_time, cfg.theta_memory)

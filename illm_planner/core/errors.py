@@ -16,6 +16,7 @@ __all__ = [
     "GoalOccupiedError",
     "NoPathError",
     "SearchLimitError",
+    "SearchCancelledError",
     "ConfigError",
     "LLMError",
     "StoreError",
@@ -52,6 +53,10 @@ class NoPathError(PlanningError):
 
 class SearchLimitError(PlanningError):
     """The search hit ``max_expansions`` or its deadline before the goal."""
+
+
+class SearchCancelledError(SearchLimitError):
+    """The caller's cancel event was set while the search ran (e.g. the node is shutting down)."""
 
 
 class ConfigError(InputError):

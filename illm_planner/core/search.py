@@ -39,6 +39,7 @@ from .errors import (
     InputError,
     NoPathError,
     OutOfBoundsError,
+    SearchCancelledError,
     SearchLimitError,
     StartOccupiedError,
 )
@@ -273,7 +274,8 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
               connectivity: int = 8, tolerance: float = 0.0, top_k: int = 100,
               max_expansions: int = 0, time_limit: Optional[float] = None,
               rescore_all: bool = False, algorithm: str = "auto",
-              guidance: str = "paper", reach: int = 0, weight: float = 1.0) -> SearchResult:
+              guidance: str = "paper", reach: int = 0, weight: float = 1.0,
+              cancel: Optional[threading.Event] = None) -> SearchResult:
     """Plan a path on ``grid`` from ``start`` to ``goal`` with Opt-A*.
 
     Parameters
@@ -316,6 +318,9 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         Guided mode (``astar``): a waypoint counts as reached when the search
         expands a cell within this many cells of it (Chebyshev distance), not
         only the waypoint itself; 0 is the paper's rule.
+    cancel : threading.Event, optional
+        Checked between budgets of expansions (a few ms apart): once set, the
+        search stops with :class:`SearchCancelledError`.
     algorithm : {"auto", "astar", "jps"}
         ``astar`` expands cell by cell (the paper's Opt-A*); ``jps`` is jump
         point search, the same optimal cost with far fewer heap operations
@@ -339,6 +344,8 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         The goal (and every free cell within tolerance) is unreachable.
     SearchLimitError
         ``max_expansions`` or ``time_limit`` was reached first.
+    SearchCancelledError
+        ``cancel`` was set.
     """
     if connectivity not in (4, 8):
         raise InputError(f"connectivity must be 4 or 8, got {connectivity!r}")
@@ -376,12 +383,12 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     t0 = time.perf_counter()
     return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
                 time_limit, rescore_all, tolerance, (gx, gy), candidates, t0, algorithm, guidance,
-                int(reach), float(weight))
+                int(reach), float(weight), cancel)
 
 
 def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
          rescore_all, tolerance, requested_goal, candidates, t0, algorithm, guidance="paper", reach=0,
-         weight=1.0):
+         weight=1.0, cancel=None):
     w = grid.width
     passable = grid.passable_flat
     if algorithm == "auto":
@@ -423,6 +430,9 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
             s.grow_tiles()
             continue
         if status == K.PAUSED:
+            if cancel is not None and cancel.is_set():
+                raise SearchCancelledError(f"search from {start} to {goal_cell} cancelled "
+                                           f"after {int(s.st[K.ST_EXP])} expansions")
             if deadline is not None and time.perf_counter() > deadline:
                 raise SearchLimitError(
                     f"search from {start} to {goal_cell} stopped at the time limit of {time_limit:g} s "
@@ -440,7 +450,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                 # candidates are reachable: settle it with cell-by-cell A*.
                 return _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions,
                             time_limit, rescore_all, tolerance, requested_goal, candidates, t0,
-                            "astar", guidance, reach, weight)
+                            "astar", guidance, reach, weight, cancel)
             if candidates is None:
                 candidates = free_cells_near(grid, requested_goal, tolerance)
             if len(candidates):
@@ -454,7 +464,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                         break
                     # A guided search's parents are not optimal: search again, plainly.
                     return _run(grid, start, goal_cell, [], connectivity, top_k, max_expansions,
-                                time_limit, False, 0.0, goal_cell, None, t0, "auto")
+                                time_limit, False, 0.0, goal_cell, None, t0, "auto", cancel=cancel)
             raise NoPathError(
                 f"no path from {start} to goal {requested_goal} or any free cell within "
                 f"tolerance {tolerance:g} cells ({int(s.st[K.ST_EXP])} cells reachable)")

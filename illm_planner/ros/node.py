@@ -47,6 +47,7 @@ from __future__ import annotations
 import math
 import os
 import queue
+import signal
 import threading
 import time
 from dataclasses import dataclass, fields
@@ -62,6 +63,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
@@ -74,12 +76,12 @@ from msg_adapters import (
     path_from_cells,
 )
 
-from ..config import PlannerConfig, config_from_mapping
+from ..config import NUMERIC_LIMITS, PlannerConfig, config_from_mapping
 from ..core.errors import ConfigError, InputError, PlanningError
 from ..core.grid import Grid
 
 __all__ = ["IllmPlannerNode", "NoMapError", "MapState", "MAP_QOS", "LATCHED_QOS", "NODE_NAME",
-           "PARAMETER_DESCRIPTIONS", "inflation_cells", "main"]
+           "PARAMETER_DESCRIPTIONS", "MAX_INFLATION_CELLS", "inflation_cells", "main"]
 
 NODE_NAME = "illm_planner"
 
@@ -91,52 +93,52 @@ LATCHED_QOS = MAP_QOS
 
 LEARN_QUEUE_SIZE = 8
 
-_INT_MAX = 2 ** 31 - 1
-_INF = float("inf")
+#: Threads that plan (an LLM call waits on one of them, never on an executor thread).
+PLAN_WORKERS = 4
+#: Requests accepted but not yet planning; beyond this the node answers at once
+#: with a NodeBusyError failure instead of letting callers wait indefinitely.
+PLAN_QUEUE_SIZE = 64
+#: Requests DDS keeps for the service (and responses it keeps to send): the
+#: default depth of 10 silently drops the rest of a burst of 32 clients.
+SERVICE_QOS = QoSProfile(depth=256, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+#: Seconds shutdown waits for plans and learning in flight (searches stop at
+#: their next budget; an LLM call still waiting is abandoned).
+SHUTDOWN_GRACE = 3.0
 
-
-def _ints(lo: int, hi: int = _INT_MAX, step: int = 1) -> IntegerRange:
-    return IntegerRange(from_value=lo, to_value=hi, step=step)
-
-
-def _floats(lo: float = 0.0, hi: float = _INF) -> FloatingPointRange:
-    return FloatingPointRange(from_value=lo, to_value=hi)
-
-
-#: name -> (description, range or None). Ranges mirror validate_config so
-#: `ros2 param describe` shows them; validate_config stays the authority.
-PARAMETER_DESCRIPTIONS: Dict[str, tuple] = {
-    "map_topic": ("OccupancyGrid topic to plan on (read-only after start-up)", None),
-    "occupied_threshold": ("map values >= this (1..100) are obstacles", _ints(1, 100)),
-    "allow_unknown": ("plan through unknown (-1) cells", None),
-    "robot_radius": ("obstacle inflation radius in metres (rounded up to cells)", _floats()),
-    "default_tolerance": ("goal tolerance in metres when a request asks for 0", _floats()),
-    "connectivity": ("grid connectivity: 4 or 8 (8 = no corner cutting)", _ints(4, 8, 4)),
-    "top_k": ("OPEN entries re-scored at once on a waypoint switch", _ints(1)),
-    "max_expansions": ("search expansion limit per plan, 0 = unlimited", _ints(0)),
-    "time_limit": ("search time limit per plan in seconds, 0 = unlimited", _floats()),
-    "waypoint_source": ("auto | llm | coarse | none (auto = llm when llm_base_url is set, else coarse)",
-                        None),
-    "fallback_source": ("coarse | none: used when the LLM fails", None),
-    "selection": ("waypoint selection: start | uniform | goal | random | all", None),
-    "select_count": ("waypoints kept by the selection (1..64)", _ints(1, 64)),
-    "selection_seed": ("seed of the random selection", _ints(0)),
-    "snap_radius": ("cells an occupied waypoint may be moved to a free cell", _ints(0, 1000)),
-    "coarse_extent": ("longest side of the coarse planner's pooled grid (8..4096)", _ints(8, 4096)),
-    "llm_base_url": ("OpenAI-compatible base URL (http:// or https://), empty = no LLM", None),
-    "llm_model": ("LLM model name", None),
-    "llm_timeout": ("LLM request timeout in seconds (> 0)", _floats()),
-    "llm_api_key_env": ("name of the environment variable holding the LLM API key", None),
-    "llm_max_tokens": ("max tokens of an LLM answer (>= 16)", _ints(16)),
-    "llm_temperature": ("LLM sampling temperature (>= 0)", _floats()),
-    "prompt_max_extent": ("longest map side shown to the LLM; larger maps are pooled", _ints(16)),
-    "prompt_max_segments": ("most barrier segments in a prompt", _ints(1)),
-    "store_path": ("few-shot store JSON file; empty = no store (no examples, nothing learnt)", None),
-    "store_capacity": ("most few-shot examples kept (1..1000)", _ints(1, 1000)),
-    "learning": ("store plans that beat the plain baseline as few-shot examples", None),
-    "theta_length": ("learning threshold: relative path length gain", _floats()),
-    "theta_time": ("learning threshold: relative search time gain", _floats()),
-    "theta_memory": ("learning threshold: relative memory gain", _floats()),
+#: name -> description. The ranges `ros2 param describe` shows come from
+#: config.NUMERIC_LIMITS, the table validate_config checks.
+PARAMETER_DESCRIPTIONS: Dict[str, str] = {
+    "map_topic": "OccupancyGrid topic to plan on (read-only after start-up)",
+    "occupied_threshold": "map values >= this are obstacles",
+    "allow_unknown": "plan through unknown (-1) cells",
+    "robot_radius": "obstacle inflation radius in metres (rounded up to cells)",
+    "default_tolerance": "goal tolerance in metres when a request asks for 0",
+    "connectivity": "grid connectivity: 4 or 8 (8 = no corner cutting)",
+    "top_k": "OPEN entries re-scored at once on a waypoint switch",
+    "max_expansions": "search expansion limit per plan, 0 = unlimited",
+    "time_limit": "search time limit per plan in seconds, 0 = unlimited",
+    "waypoint_source": "auto | llm | coarse | none (auto = llm when llm_base_url is set, else coarse)",
+    "fallback_source": "coarse | none: used when the LLM fails",
+    "selection": "waypoint selection: start | uniform | goal | random | all",
+    "select_count": "waypoints kept by the selection",
+    "selection_seed": "seed of the random selection",
+    "snap_radius": "cells an occupied waypoint may be moved to a free cell",
+    "coarse_extent": "longest side of the coarse planner's pooled grid",
+    "llm_base_url": "OpenAI-compatible base URL (http:// or https://), empty = no LLM",
+    "llm_model": "LLM model name",
+    "llm_timeout": "LLM request timeout in seconds",
+    "llm_api_key_env": "name of the environment variable holding the LLM API key",
+    "llm_max_tokens": "max tokens of an LLM answer",
+    "llm_temperature": "LLM sampling temperature",
+    "prompt_max_extent": "longest map side shown to the LLM; larger maps are pooled",
+    "prompt_max_segments": "most barrier segments in a prompt",
+    "store_path": "few-shot store JSON file; empty = no store (no examples, nothing learnt)",
+    "store_capacity": "most few-shot examples kept",
+    "learning": "store plans that beat the plain baseline as few-shot examples",
+    "theta_length": "learning threshold: relative path length gain",
+    "theta_time": "learning threshold: relative search time gain",
+    "theta_memory": "learning threshold: relative memory gain",
 }
 
 _FIELDS = tuple(f.name for f in fields(PlannerConfig))
@@ -176,12 +178,27 @@ class _Active:
     planner: Any
 
 
+#: Most inflation cells a map may need: stamping costs boundary cells x disk
+#: area (a 4000 x 4000 map with 1 % random obstacles takes ~5 s at 200 cells).
+MAX_INFLATION_CELLS = 200
+
+
 def inflation_cells(robot_radius: float, resolution: float) -> int:
-    """Obstacle inflation in cells for a robot radius in metres (rounded up)."""
+    """Obstacle inflation in cells for a robot radius in metres (rounded up).
+
+    Raises
+    ------
+    InputError
+        More than :data:`MAX_INFLATION_CELLS` cells at this resolution.
+    """
     if robot_radius <= 0:
         return 0
     # The epsilon keeps 0.10 m / 0.05 m at 2 cells despite float rounding.
-    return int(math.ceil(robot_radius / resolution - 1e-9))
+    cells = robot_radius / resolution - 1e-9
+    if not cells <= MAX_INFLATION_CELLS:  # also refuses inf / nan from a tiny resolution
+        raise InputError(f"robot_radius {robot_radius:g} m is {cells:.3g} cells at {resolution:g} m per cell; "
+                         f"inflation is limited to {MAX_INFLATION_CELLS} cells")
+    return int(math.ceil(cells))
 
 
 def _default_planner_factory(config: PlannerConfig):
@@ -190,16 +207,32 @@ def _default_planner_factory(config: PlannerConfig):
 
 
 def _descriptor(name: str, default) -> ParameterDescriptor:
-    text, rng = PARAMETER_DESCRIPTIONS.get(name, ("", None))
-    d = ParameterDescriptor(description=f"{text} (default {default!r})", read_only=name in _READ_ONLY)
-    if isinstance(rng, IntegerRange):
-        d.integer_range = [rng]
-    elif isinstance(rng, FloatingPointRange):
-        d.floating_point_range = [rng]
+    text = PARAMETER_DESCRIPTIONS.get(name, "")
+    lim = NUMERIC_LIMITS.get(name)
+    span = "" if lim is None else f"range {lim.low:g}{' (excluded)' if lim.low_open else ''}..{lim.high:g}, "
+    d = ParameterDescriptor(description=f"{text} ({span}default {default!r})", read_only=name in _READ_ONLY)
+    if lim is not None and isinstance(default, int):
+        d.integer_range = [IntegerRange(from_value=int(lim.low), to_value=int(lim.high), step=lim.step)]
+    elif lim is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(lim.low), to_value=float(lim.high))]
     return d
 
 
 _STOP = object()
+
+
+class _PlanJob:
+    """One accepted request: planned by a worker, sent once both it and its header are there."""
+
+    __slots__ = ("request", "response", "header", "planned", "publish", "lock")
+
+    def __init__(self, request, response):
+        self.request = request
+        self.response = response
+        self.header = None
+        self.planned = False
+        self.publish: Optional[Callable[[], None]] = None
+        self.lock = threading.Lock()
 
 
 class IllmPlannerNode(Node):
@@ -237,7 +270,8 @@ class IllmPlannerNode(Node):
             super().destroy_node()
             raise
         self.startup_seconds = time.perf_counter() - t0
-        self.get_logger().info(
+        self._log(
+            "info",
             f"ready in {self.startup_seconds:.2f} s: map topic {self._active.config.map_topic!r}, "
             f"service {self.resolve_service_name('~/plan_path')!r}, "
             f"waypoint source {self._active.config.resolved_source!r}")
@@ -264,7 +298,15 @@ class IllmPlannerNode(Node):
         self._learn_stopping = False
         self._learn_thread: Optional[threading.Thread] = None
         self._destroyed = False
+        self._work_stopped = False
         self.last_learn_outcome = None
+        # Set once shutdown begins: queued requests are refused, searches stop.
+        self._cancel = threading.Event()
+        self._plan_queue: "queue.Queue" = queue.Queue(maxsize=PLAN_QUEUE_SIZE)
+        self._plan_threads: list = []
+        self._refused_busy = 0
+        # Guards the store write in progress: shutdown waits for it, never cuts it.
+        self._store_write = threading.Lock()
 
         defaults = PlannerConfig()
         problems = []
@@ -300,31 +342,57 @@ class IllmPlannerNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._map_sub = self.create_subscription(OccupancyGrid, config.map_topic, self._on_map, MAP_QOS,
                                                  callback_group=self._map_group)
-        self._service = self.create_service(GetPlan, "~/plan_path", self._on_plan_path,
+        self._service = self.create_service(GetPlan, "~/plan_path", self._on_plan_path, qos_profile=SERVICE_QOS,
                                             callback_group=self._service_group)
-        # Publishing `plan` converts the whole Path once more (~10 ms for 1000
-        # poses); doing it after the response is on the wire keeps it off the
-        # caller's round trip. The executor sends every response through
-        # Service.send_response, so wrapping it is the hook after the send.
-        self._after_send: Dict[int, Callable[[], None]] = {}
-        self._after_send_lock = threading.Lock()
-        send = self._service.send_response
+        # The callback only queues the request; a plan worker fills the response
+        # later. The executor sends every response through Service.send_response
+        # right after the callback returns, so wrapping it is where the header
+        # (which the callback never sees) is caught: whichever of the worker and
+        # the executor comes second sends. Publishing `plan` (~10 ms for 1000
+        # poses) happens after the send, off the caller's round trip.
+        self._jobs: Dict[int, _PlanJob] = {}
+        self._jobs_lock = threading.Lock()
+        self._send = self._service.send_response
 
-        def send_then_publish(response, header):
-            try:
-                send(response, header)
-            finally:
-                with self._after_send_lock:
-                    publish = self._after_send.pop(id(response), None)
-                if publish is not None:
-                    publish()
+        def send_when_planned(response, header):
+            with self._jobs_lock:
+                job = self._jobs.get(id(response))
+            if job is None:  # answered in the callback (refused, or shutting down)
+                self._send_response(response, header)
+                return
+            with job.lock:
+                job.header = header
+                ready = job.planned
+            if ready:
+                self._deliver(job)
 
-        self._service.send_response = send_then_publish
+        self._service.send_response = send_when_planned
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._learn_thread = threading.Thread(target=self._learn_worker, name="illm_planner_learning",
                                               daemon=True)
         self._learn_thread.start()
+        for i in range(PLAN_WORKERS):
+            t = threading.Thread(target=self._plan_worker, name=f"illm_planner_plan_{i}", daemon=True)
+            t.start()
+            self._plan_threads.append(t)
+
+    def _log(self, severity: str, text: str) -> None:
+        """Log one line; never raises.
+
+        rclpy binds a severity to each call site and raises ValueError when
+        one line logs at a second severity, so every severity has its own line.
+        """
+        try:
+            logger = self.get_logger()
+            if severity == "error":
+                logger.error(text)
+            elif severity == "warning":
+                logger.warning(text)
+            else:
+                logger.info(text)
+        except Exception:  # noqa: BLE001 - a log line must never cost a request or the node
+            pass
 
     def _override_value(self, name: str):
         p = self._parameter_overrides.get(name)
@@ -346,7 +414,7 @@ class IllmPlannerNode(Node):
         try:
             close()
         except Exception as exc:  # noqa: BLE001 - a planner that fails to close must not stop the node
-            self.get_logger().warning(f"closing a planner failed: {type(exc).__name__}: {exc}")
+            self._log("warning", f"closing a planner failed: {type(exc).__name__}: {exc}")
 
     def _lease_active(self) -> _Active:
         """The current (config, planner), counted as in use until :meth:`_return_active`."""
@@ -435,6 +503,14 @@ class IllmPlannerNode(Node):
 
     # -- parameters -----------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
+        try:
+            return self._set_parameters(params)
+        except Exception as exc:  # noqa: BLE001 - a bad value must be refused, not kill the node
+            reason = f"internal error {type(exc).__name__}: {exc}"
+            self._log("error", f"parameter change refused: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+
+    def _set_parameters(self, params) -> SetParametersResult:
         changes = {p.name: p.value for p in params if p.name in _FIELDS}
         if not changes:
             return SetParametersResult(successful=True)
@@ -444,13 +520,14 @@ class IllmPlannerNode(Node):
                 config = config_from_mapping(changes, base=old.config)
                 planner = self._build_planner(config) if config != old.config else old.planner
             except (ConfigError, PlanningError) as exc:
-                self.get_logger().warning(f"parameter change refused: {exc}")
+                self._log("warning", f"parameter change refused: {exc}")
                 return SetParametersResult(successful=False, reason=str(exc))
             current = self._map
             if current is not None and any(getattr(config, k) != getattr(old.config, k) for k in _GRID_POLICY):
                 try:
                     grid = self._regrid(current.grid, config)
                 except InputError as exc:
+                    self._log("warning", f"parameter change refused: the current map cannot use it: {exc}")
                     return SetParametersResult(successful=False, reason=f"current map cannot use it: {exc}")
                 self._map = MapState(grid, current.header, current.generation)
             with self._lease_lock:
@@ -459,7 +536,7 @@ class IllmPlannerNode(Node):
                 retired = planner is not old.planner and id(old.planner) not in self._users
         if retired:
             self._close_planner(old.planner)
-        self.get_logger().info("parameters updated: " + ", ".join(f"{k}={v!r}" for k, v in sorted(changes.items())))
+        self._log("info", "parameters updated: " + ", ".join(f"{k}={v!r}" for k, v in sorted(changes.items())))
         return SetParametersResult(successful=True)
 
     @staticmethod
@@ -482,7 +559,8 @@ class IllmPlannerNode(Node):
                 previous = self._map
                 generation = 1 if previous is None else previous.generation + 1
                 self._map = MapState(grid, msg.header, generation)
-            self.get_logger().info(
+            self._log(
+                "info",
                 f"map {generation} accepted: {grid.width} x {grid.height} cells at {grid.frame.resolution:g} m, "
                 f"frame {grid.frame.frame_id!r}, origin ({grid.frame.origin_x:g}, {grid.frame.origin_y:g}, "
                 f"yaw {grid.frame.origin_yaw:g}), inflation {radius} cells, "
@@ -491,11 +569,11 @@ class IllmPlannerNode(Node):
             with self._map_cond:
                 self._maps_rejected += 1
             kept = "keeping the previous map" if self._map is not None else "still no map"
-            self.get_logger().error(f"map rejected ({kept}): {exc}")
+            self._log("error", f"map rejected ({kept}): {exc}")
         except Exception as exc:  # noqa: BLE001 - a bad message must never kill the node
             with self._map_cond:
                 self._maps_rejected += 1
-            self.get_logger().error(f"map rejected by an internal error: {type(exc).__name__}: {exc}")
+            self._log("error", f"map rejected by an internal error: {type(exc).__name__}: {exc}")
         finally:
             with self._map_cond:
                 self._maps_seen += 1
@@ -512,15 +590,90 @@ class IllmPlannerNode(Node):
         return tol / grid.frame.resolution
 
     def _on_plan_path(self, request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
-        # Leased: a parameter change cannot close this planner under the call.
-        active = self._lease_active()
+        """Queue the request for a plan worker; refuse it at once when the node cannot take it."""
         try:
-            return self._serve_plan(request, response, active)
-        finally:
-            self._return_active(active)
+            if self._cancel.is_set():
+                self._refuse(request, response, "ShuttingDownError: the node is shutting down")
+                return response
+            job = _PlanJob(request, response)
+            with self._jobs_lock:
+                self._jobs[id(response)] = job
+            try:
+                self._plan_queue.put_nowait(job)
+            except queue.Full:
+                with self._jobs_lock:
+                    del self._jobs[id(response)]
+                    self._refused_busy += 1
+                    refused = self._refused_busy
+                self._refuse(request, response,
+                             f"NodeBusyError: {PLAN_QUEUE_SIZE} requests already queued for "
+                             f"{PLAN_WORKERS} planning threads; try again later ({refused} refused so far)")
+        except Exception as exc:  # noqa: BLE001 - a bug must cost one request, not the node
+            self._refuse(request, response, f"internal error {type(exc).__name__}: {exc}", error=True)
+        return response
+
+    def _refuse(self, request, response, reason: str, error: bool = False) -> None:
+        """Make ``response`` the empty-path failure for ``reason``."""
+        try:
+            stamp = self.get_clock().now().to_msg()
+            current = self._map
+            response.plan = Path()
+            response.plan.header.stamp = stamp
+            response.plan.header.frame_id = (current.grid.frame.frame_id if current is not None
+                                             else (request.goal.header.frame_id or "map"))
+            self._fail(reason, stamp, error=error)
+        except Exception:  # noqa: BLE001 - the empty response still goes out
+            pass
+
+    def _plan_worker(self) -> None:
+        while True:
+            job = self._plan_queue.get()
+            if job is _STOP:
+                return
+            publish = None
+            try:
+                if self._cancel.is_set():
+                    self._refuse(job.request, job.response, "ShuttingDownError: the node is shutting down")
+                else:
+                    # Leased: a parameter change cannot close this planner under the call.
+                    active = self._lease_active()
+                    try:
+                        publish = self._serve_plan(job.request, job.response, active)
+                    finally:
+                        self._return_active(active)
+            except BaseException as exc:  # noqa: BLE001 - every accepted request gets an answer
+                self._refuse(job.request, job.response, f"internal error {type(exc).__name__}: {exc}", error=True)
+            finally:
+                job.publish = publish
+                with job.lock:
+                    job.planned = True
+                    ready = job.header is not None
+                if ready:
+                    self._deliver(job)
+
+    def _deliver(self, job: "_PlanJob") -> None:
+        with self._jobs_lock:
+            self._jobs.pop(id(job.response), None)
+        if self._send_response(job.response, job.header) and job.publish is not None:
+            job.publish()
+
+    def _send_response(self, response, header) -> bool:
+        try:
+            self._send(response, header)
+            return True
+        except Exception as exc:  # noqa: BLE001 - e.g. the service was destroyed at shutdown
+            self._log("warning", f"could not send a plan_path response: {type(exc).__name__}: {exc}")
+            return False
+
+    @property
+    def plans_pending(self) -> int:
+        """Requests queued or planning, not yet answered."""
+        with self._jobs_lock:
+            return len(self._jobs)
 
     def _serve_plan(self, request: GetPlan.Request, response: GetPlan.Response,
-                    active: _Active) -> GetPlan.Response:
+                    active: _Active) -> Optional[Callable[[], None]]:
+        """Fill ``response``; returns what to publish once it is sent (None after a failure)."""
         t0 = time.perf_counter()
         current = self._map        # one read each: the plan finishes on what it started with
         stamp = self.get_clock().now().to_msg()
@@ -534,27 +687,26 @@ class IllmPlannerNode(Node):
             start = cell_from_pose(request.start, grid, "start")
             goal = cell_from_pose(request.goal, grid, "goal")
             tolerance = self._tolerance_cells(request.tolerance, active.config, grid)
-            result = active.planner.plan(grid, start, goal, tolerance=tolerance)
+            result = active.planner.plan(grid, start, goal, tolerance=tolerance, cancel=self._cancel)
             response.plan = path_from_cells(result.path, grid, request.start, request.goal, stamp)
         except PlanningError as exc:
             self._fail(f"{type(exc).__name__}: {exc}", stamp)
-            return response
+            return None
         except Exception as exc:  # noqa: BLE001 - a bug must cost one request, not the node
             self._fail(f"internal error {type(exc).__name__}: {exc}", stamp, error=True)
-            return response
+            return None
 
         res_m = grid.frame.resolution
-        with self._after_send_lock:
-            self._after_send[id(response)] = lambda: self._publish_plan(response.plan, result, grid, stamp)
         fallback = f", fallback: {result.fallback}" if result.fallback else ""
-        self.get_logger().info(
+        self._log(
+            "info",
             f"plan {start} -> {tuple(int(v) for v in result.goal)}: {len(result.path)} cells, "
             f"{result.length * res_m:.2f} m, source {result.source}{fallback}, "
             f"{len(result.waypoints_selected)} waypoints, search {result.search_ms:.1f} ms, "
             f"total {(time.perf_counter() - t0) * 1e3:.1f} ms")
         if active.config.learning and getattr(result, "episode", None) is not None:
             self._enqueue_learning(active.planner, grid, start, goal, result, tolerance)
-        return response
+        return lambda: self._publish_plan(response.plan, result, grid, stamp)
 
     def _publish_plan(self, path: Path, result, grid: Grid, stamp) -> None:
         """``plan``, ``~/waypoints`` and ``/diagnostics`` for a successful plan."""
@@ -564,11 +716,10 @@ class IllmPlannerNode(Node):
                                                              result.waypoints_selected, grid, stamp))
             self._diag_pub.publish(diagnostics_from_result(result, stamp, resolution=grid.frame.resolution))
         except Exception as exc:  # noqa: BLE001 - e.g. the context is shutting down
-            self.get_logger().warning(f"could not publish the plan topics: {exc}")
+            self._log("warning", f"could not publish the plan topics: {exc}")
 
     def _fail(self, reason: str, stamp, error: bool = False) -> None:
-        log = self.get_logger().error if error else self.get_logger().warning
-        log(f"plan_path failed: {reason}")
+        self._log("error" if error else "warning", f"plan_path failed: {reason}")
         try:
             self._diag_pub.publish(diagnostics_from_failure(reason, stamp))
         except Exception:  # noqa: BLE001 - the failure is already logged
@@ -583,7 +734,8 @@ class IllmPlannerNode(Node):
                 self._learn_queue.put_nowait((planner, grid, start, goal, result, tolerance))
             except queue.Full:
                 self._learn_dropped += 1
-                self.get_logger().warning(
+                self._log(
+                    "warning",
                     f"learning queue full ({LEARN_QUEUE_SIZE} pending): this plan is not considered "
                     "as a few-shot example")
                 return
@@ -596,15 +748,20 @@ class IllmPlannerNode(Node):
                 return
             try:
                 planner, grid, start, goal, result, tolerance = item
-                # The baseline search answers the same query, tolerance included.
-                outcome = planner.learn(grid, start, goal, result, tolerance=tolerance)
+                # The baseline search answers the same query, tolerance included; shutdown
+                # cancels it, and waits for a store write that has begun (the lock).
+                with self._store_write:
+                    if self._cancel.is_set():
+                        continue
+                    outcome = planner.learn(grid, start, goal, result, tolerance=tolerance, cancel=self._cancel)
                 self.last_learn_outcome = outcome
-                self.get_logger().info(
+                self._log(
+                    "info",
                     f"learning {start} -> {goal}: {'stored' if outcome.stored else 'not stored'} "
                     f"({outcome.reason})")
             except Exception as exc:  # noqa: BLE001 - one bad example must not stop learning
                 try:
-                    self.get_logger().warning(f"learning failed: {type(exc).__name__}: {exc}")
+                    self._log("warning", f"learning failed: {type(exc).__name__}: {exc}")
                 except Exception:  # noqa: BLE001 - logging after shutdown
                     pass
             finally:
@@ -612,7 +769,7 @@ class IllmPlannerNode(Node):
                     self._learn_finished += 1
                     self._learn_cond.notify_all()
 
-    def _stop_learning_worker(self, timeout: float = 30.0) -> None:
+    def _stop_learning_worker(self, timeout: float = SHUTDOWN_GRACE) -> None:
         thread = getattr(self, "_learn_thread", None)
         if not hasattr(self, "_learn_cond"):
             return
@@ -629,26 +786,74 @@ class IllmPlannerNode(Node):
             self._learn_dropped += discarded
             self._learn_cond.notify_all()
         if discarded:
-            self.get_logger().warning(f"shutting down: {discarded} pending learning job(s) discarded")
+            self._log("warning", f"shutting down: {discarded} pending learning job(s) discarded")
         if thread is None:
             return
         self._learn_queue.put(_STOP)
-        # Let the example in progress finish: the store writes atomically, but
-        # waiting keeps the log and the file consistent with what was said.
+        # The baseline search in progress stops at its next budget (cancel);
+        # a store write that has begun holds _store_write until it is complete.
         thread.join(timeout)
-        if thread.is_alive():
-            self.get_logger().warning(f"learning worker still busy after {timeout:.0f} s; leaving it")
+        if self._store_write.acquire(timeout=timeout):
+            self._store_write.release()
+        else:
+            self._log("warning", f"a few-shot store write still running after {timeout:.0f} s")
+
+    def begin_shutdown(self) -> None:
+        """Stop taking work: cancel searches in flight, refuse queued and new requests.
+
+        Idempotent and quick; :meth:`destroy_node` calls it too. The
+        requests still queued get an empty path ("shutting down").
+        """
+        self._cancel.set()
+        with self._learn_cond:
+            self._learn_stopping = True
+        for _ in self._plan_threads:
+            try:
+                self._plan_queue.put_nowait(_STOP)
+            except queue.Full:
+                break  # the workers drain the queue (refusing each job) and see the later _STOPs
+
+    def _stop_plan_workers(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        # Queued jobs are answered (refused) by the workers; make sure each gets a _STOP.
+        for _ in self._plan_threads:
+            try:
+                self._plan_queue.put(_STOP, timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Full:
+                break
+        busy = 0
+        for t in self._plan_threads:
+            t.join(max(0.0, deadline - time.monotonic()))
+            busy += t.is_alive()
+        if busy:
+            # Waiting on an LLM answer: daemon threads, abandoned; their replies go nowhere.
+            self._log("warning", f"shutting down with {busy} plan(s) still waiting (LLM call in flight)")
+
+    def stop_work(self) -> None:
+        """Cancel work in flight and stop the workers, each wait bounded by :data:`SHUTDOWN_GRACE`.
+
+        Searches stop at their next budget of expansions; queued requests are
+        answered with an empty path; a few-shot store write in progress
+        completes first; a plan still waiting on an LLM answer is abandoned
+        (its thread is a daemon). Idempotent.
+        """
+        with self._learn_cond:
+            if self._work_stopped:
+                return
+            self._work_stopped = True
+        self.begin_shutdown()
+        self._stop_plan_workers(SHUTDOWN_GRACE)
+        self._stop_learning_worker()
 
     def destroy_node(self) -> None:
-        """Stop the learning worker (finishing the job in progress), close the planner, destroy the node.
+        """:meth:`stop_work`, close the planner, destroy the node.
 
-        A plan still in flight finishes: the planner closes its LLM session
-        when that call returns.
+        A call that still holds the planner closes it when it returns.
         """
         if self._destroyed:
             return
         self._destroyed = True
-        self._stop_learning_worker()
+        self.stop_work()
         self._close_planner(self._active.planner)
         super().destroy_node()
 
@@ -656,14 +861,31 @@ class IllmPlannerNode(Node):
 def main(args=None) -> int:
     """Entry point of ``ros2 run illm_planner illm_planner_node``.
 
-    Returns 0 on Ctrl-C or external shutdown (also when it comes during
-    start-up), 2 when the parameters are invalid.
+    Returns 0 on SIGINT / SIGTERM or external shutdown (also when it comes
+    during start-up), 2 when the parameters are invalid.
+
+    rclpy's own signal handlers are not installed: they shut the context down
+    from inside the signal, under threads that may be mid-search, which
+    crashed the process about half the time. Here a signal only sets a flag;
+    the main thread, which does nothing but wait for it, then shuts down in
+    order with bounded waits (see :meth:`IllmPlannerNode.destroy_node`).
     """
-    rclpy.init(args=args)
+    stop = [False]  # a plain flag: the handler may run while the main thread holds any lock
+    spinning = [False]
+
+    def on_signal(signum, _frame):
+        if not spinning[0]:
+            raise KeyboardInterrupt  # during start-up: unwind as before
+        stop[0] = True
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     executor = None
+    spin_thread = None
     try:
-        # More threads than cores: a long plan must not hold up maps or parameter services.
+        # Callbacks are short (plans run on the node's own workers): 4 threads
+        # keep maps, parameters and the service from waiting on each other.
         executor = MultiThreadedExecutor(num_threads=max(4, os.cpu_count() or 1))
         try:
             node = IllmPlannerNode()
@@ -671,8 +893,27 @@ def main(args=None) -> int:
             rclpy.logging.get_logger(NODE_NAME).fatal(f"not starting: {exc}")
             return 2
         executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        spin_failed = []
+
+        def spin():
+            try:
+                executor.spin()
+            except ExternalShutdownException:
+                pass
+            except BaseException as exc:  # noqa: BLE001 - reported by the main thread
+                spin_failed.append(exc)
+            finally:
+                stop[0] = True
+
+        spin_thread = threading.Thread(target=spin, name="illm_planner_executor", daemon=True)
+        spinning[0] = True
+        spin_thread.start()
+        while not stop[0]:
+            time.sleep(0.1)  # the signal handler runs between two sleeps
+        if spin_failed:
+            rclpy.logging.get_logger(NODE_NAME).error(
+                f"executor stopped: {type(spin_failed[0]).__name__}: {spin_failed[0]}")
+    except KeyboardInterrupt:
         pass
     except Exception:
         # A signal shut the context down between two start-up steps: rcl then
@@ -680,11 +921,18 @@ def main(args=None) -> int:
         if rclpy.ok():
             raise
     finally:
+        spinning[0] = True  # a second signal from here on only sets the flag again
+        if node is not None:
+            node.stop_work()  # cancel searches, answer what is queued, finish a store write
         if executor is not None:
-            executor.shutdown()
+            executor.shutdown(timeout_sec=SHUTDOWN_GRACE)
+        if spin_thread is not None:
+            spin_thread.join(SHUTDOWN_GRACE)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
 
 
