@@ -10,7 +10,8 @@ Serves
     ``~/plan_path`` (``/illm_planner/plan_path``), ``nav_msgs/srv/GetPlan``: poses
     in the map frame (empty frame id = map frame), ``tolerance`` in metres
     (0 = parameter ``default_tolerance``). A failure returns an empty path whose
-    header names the map frame, and logs one line with the reason.
+    header names the map frame, and logs one line with the reason. QoS
+    :data:`SERVICE_QOS` (reliable, keep last 256).
 Publishes
     ``plan`` (``nav_msgs/Path``, the last plan, transient local), ``~/waypoints``
     (``visualization_msgs/MarkerArray``, transient local) and ``/diagnostics``
@@ -27,43 +28,48 @@ read-only after start-up.
 
 Threading
 ---------
-The map callback runs in a mutually exclusive group, the service in a
-reentrant one, so several plans run at once under a ``MultiThreadedExecutor``
-while maps keep arriving. The current map and the current (config, planner)
-pair are each one immutable object swapped by a single assignment: a plan
-reads both references once and finishes on what it started with. Learning
-runs on one worker thread fed by a bounded queue, after the response is
-built, so it never delays a plan.
+The service callback only queues the request (:data:`PLAN_QUEUE_SIZE`);
+:data:`PLAN_WORKERS` planning threads take it from there and send the
+response when the plan is done, so no executor thread waits on a search or
+an LLM call and the map callback (its own mutually exclusive group) and
+parameter changes are never held up by planning. A full queue is refused
+at once with an empty path (``NodeBusyError``). The current map and the
+current (config, planner) pair are each one immutable object swapped by a
+single assignment: a plan reads both references once and finishes on what
+it started with. Learning runs on one worker thread fed by a bounded queue,
+after the response is built, so it never delays a plan. No callback lets
+an exception escape: a bug costs one request (or refuses one parameter
+change, or one map), never the node.
 
 A planner replaced by a parameter change is closed (its LLM sessions
 released) as soon as no service call is using it: at once in the parameter
 callback when it is idle, else by the last call that was using it, when
 that call returns, so the callback never waits for a slow LLM. The planner
 in use is closed when the node is destroyed.
+
+Shutdown (:meth:`IllmPlannerNode.stop_work`, :func:`main`): searches are
+cancelled between budgets of expansions, queued requests are answered
+"shutting down", a store write in progress finishes, and each wait is
+bounded by :data:`SHUTDOWN_GRACE`.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import queue
-import signal
 import threading
 import time
 from dataclasses import dataclass, fields
 from typing import Any, Callable, Dict, Optional
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid, Path
 from nav_msgs.srv import GetPlan
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
@@ -77,11 +83,14 @@ from msg_adapters import (
 )
 
 from ..config import NUMERIC_LIMITS, PlannerConfig, config_from_mapping
-from ..core.errors import ConfigError, InputError, PlanningError
+from ..core.errors import ConfigError, InputError, PlanningError, SearchCancelledError
 from ..core.grid import Grid
+from .deferred_service import DeferredService
+from .run import run_node
 
 __all__ = ["IllmPlannerNode", "NoMapError", "MapState", "MAP_QOS", "LATCHED_QOS", "NODE_NAME",
-           "PARAMETER_DESCRIPTIONS", "MAX_INFLATION_CELLS", "inflation_cells", "main"]
+           "PARAMETER_DESCRIPTIONS", "MAX_INFLATION_CELLS", "inflation_cells", "main",
+           "SERVICE_QOS", "PLAN_WORKERS", "PLAN_QUEUE_SIZE", "SHUTDOWN_GRACE"]
 
 NODE_NAME = "illm_planner"
 
@@ -104,7 +113,7 @@ SERVICE_QOS = QoSProfile(depth=256, history=HistoryPolicy.KEEP_LAST, reliability
                          durability=DurabilityPolicy.VOLATILE)
 #: Seconds shutdown waits for plans and learning in flight (searches stop at
 #: their next budget; an LLM call still waiting is abandoned).
-SHUTDOWN_GRACE = 3.0
+SHUTDOWN_GRACE = 2.0
 
 #: name -> description. The ranges `ros2 param describe` shows come from
 #: config.NUMERIC_LIMITS, the table validate_config checks.
@@ -221,20 +230,6 @@ def _descriptor(name: str, default) -> ParameterDescriptor:
 _STOP = object()
 
 
-class _PlanJob:
-    """One accepted request: planned by a worker, sent once both it and its header are there."""
-
-    __slots__ = ("request", "response", "header", "planned", "publish", "lock")
-
-    def __init__(self, request, response):
-        self.request = request
-        self.response = response
-        self.header = None
-        self.planned = False
-        self.publish: Optional[Callable[[], None]] = None
-        self.lock = threading.Lock()
-
-
 class IllmPlannerNode(Node):
     """The iLLM-A* planner node (name ``illm_planner``).
 
@@ -302,9 +297,6 @@ class IllmPlannerNode(Node):
         self.last_learn_outcome = None
         # Set once shutdown begins: queued requests are refused, searches stop.
         self._cancel = threading.Event()
-        self._plan_queue: "queue.Queue" = queue.Queue(maxsize=PLAN_QUEUE_SIZE)
-        self._plan_threads: list = []
-        self._refused_busy = 0
         # Guards the store write in progress: shutdown waits for it, never cuts it.
         self._store_write = threading.Lock()
 
@@ -342,40 +334,18 @@ class IllmPlannerNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._map_sub = self.create_subscription(OccupancyGrid, config.map_topic, self._on_map, MAP_QOS,
                                                  callback_group=self._map_group)
-        self._service = self.create_service(GetPlan, "~/plan_path", self._on_plan_path, qos_profile=SERVICE_QOS,
+        # The callback only queues; planning threads answer (see deferred_service). Publishing
+        # `plan` (~10 ms for 1000 poses) happens after the response is sent.
+        self._plans = DeferredService(self._serve_leased, self._refuse, workers=PLAN_WORKERS,
+                                      queue_size=PLAN_QUEUE_SIZE, log=self._log, name="illm_planner_plan")
+        self._service = self.create_service(GetPlan, "~/plan_path", self._plans.on_request, qos_profile=SERVICE_QOS,
                                             callback_group=self._service_group)
-        # The callback only queues the request; a plan worker fills the response
-        # later. The executor sends every response through Service.send_response
-        # right after the callback returns, so wrapping it is where the header
-        # (which the callback never sees) is caught: whichever of the worker and
-        # the executor comes second sends. Publishing `plan` (~10 ms for 1000
-        # poses) happens after the send, off the caller's round trip.
-        self._jobs: Dict[int, _PlanJob] = {}
-        self._jobs_lock = threading.Lock()
-        self._send = self._service.send_response
-
-        def send_when_planned(response, header):
-            with self._jobs_lock:
-                job = self._jobs.get(id(response))
-            if job is None:  # answered in the callback (refused, or shutting down)
-                self._send_response(response, header)
-                return
-            with job.lock:
-                job.header = header
-                ready = job.planned
-            if ready:
-                self._deliver(job)
-
-        self._service.send_response = send_when_planned
+        self._plans.attach(self._service)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._learn_thread = threading.Thread(target=self._learn_worker, name="illm_planner_learning",
                                               daemon=True)
         self._learn_thread.start()
-        for i in range(PLAN_WORKERS):
-            t = threading.Thread(target=self._plan_worker, name=f"illm_planner_plan_{i}", daemon=True)
-            t.start()
-            self._plan_threads.append(t)
 
     def _log(self, severity: str, text: str) -> None:
         """Log one line; never raises.
@@ -589,28 +559,13 @@ class IllmPlannerNode(Node):
             tol = config.default_tolerance
         return tol / grid.frame.resolution
 
-    def _on_plan_path(self, request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
-        """Queue the request for a plan worker; refuse it at once when the node cannot take it."""
+    def _serve_leased(self, request: GetPlan.Request, response: GetPlan.Response):
+        # Leased: a parameter change cannot close this planner under the call.
+        active = self._lease_active()
         try:
-            if self._cancel.is_set():
-                self._refuse(request, response, "ShuttingDownError: the node is shutting down")
-                return response
-            job = _PlanJob(request, response)
-            with self._jobs_lock:
-                self._jobs[id(response)] = job
-            try:
-                self._plan_queue.put_nowait(job)
-            except queue.Full:
-                with self._jobs_lock:
-                    del self._jobs[id(response)]
-                    self._refused_busy += 1
-                    refused = self._refused_busy
-                self._refuse(request, response,
-                             f"NodeBusyError: {PLAN_QUEUE_SIZE} requests already queued for "
-                             f"{PLAN_WORKERS} planning threads; try again later ({refused} refused so far)")
-        except Exception as exc:  # noqa: BLE001 - a bug must cost one request, not the node
-            self._refuse(request, response, f"internal error {type(exc).__name__}: {exc}", error=True)
-        return response
+            return self._serve_plan(request, response, active)
+        finally:
+            self._return_active(active)
 
     def _refuse(self, request, response, reason: str, error: bool = False) -> None:
         """Make ``response`` the empty-path failure for ``reason``."""
@@ -625,51 +580,10 @@ class IllmPlannerNode(Node):
         except Exception:  # noqa: BLE001 - the empty response still goes out
             pass
 
-    def _plan_worker(self) -> None:
-        while True:
-            job = self._plan_queue.get()
-            if job is _STOP:
-                return
-            publish = None
-            try:
-                if self._cancel.is_set():
-                    self._refuse(job.request, job.response, "ShuttingDownError: the node is shutting down")
-                else:
-                    # Leased: a parameter change cannot close this planner under the call.
-                    active = self._lease_active()
-                    try:
-                        publish = self._serve_plan(job.request, job.response, active)
-                    finally:
-                        self._return_active(active)
-            except BaseException as exc:  # noqa: BLE001 - every accepted request gets an answer
-                self._refuse(job.request, job.response, f"internal error {type(exc).__name__}: {exc}", error=True)
-            finally:
-                job.publish = publish
-                with job.lock:
-                    job.planned = True
-                    ready = job.header is not None
-                if ready:
-                    self._deliver(job)
-
-    def _deliver(self, job: "_PlanJob") -> None:
-        with self._jobs_lock:
-            self._jobs.pop(id(job.response), None)
-        if self._send_response(job.response, job.header) and job.publish is not None:
-            job.publish()
-
-    def _send_response(self, response, header) -> bool:
-        try:
-            self._send(response, header)
-            return True
-        except Exception as exc:  # noqa: BLE001 - e.g. the service was destroyed at shutdown
-            self._log("warning", f"could not send a plan_path response: {type(exc).__name__}: {exc}")
-            return False
-
     @property
     def plans_pending(self) -> int:
         """Requests queued or planning, not yet answered."""
-        with self._jobs_lock:
-            return len(self._jobs)
+        return self._plans.pending
 
     def _serve_plan(self, request: GetPlan.Request, response: GetPlan.Response,
                     active: _Active) -> Optional[Callable[[], None]]:
@@ -759,11 +673,10 @@ class IllmPlannerNode(Node):
                     "info",
                     f"learning {start} -> {goal}: {'stored' if outcome.stored else 'not stored'} "
                     f"({outcome.reason})")
+            except SearchCancelledError:
+                self._log("info", "learning cancelled by shutdown: nothing stored")
             except Exception as exc:  # noqa: BLE001 - one bad example must not stop learning
-                try:
-                    self._log("warning", f"learning failed: {type(exc).__name__}: {exc}")
-                except Exception:  # noqa: BLE001 - logging after shutdown
-                    pass
+                self._log("warning", f"learning failed: {type(exc).__name__}: {exc}")
             finally:
                 with self._learn_cond:
                     self._learn_finished += 1
@@ -799,35 +712,13 @@ class IllmPlannerNode(Node):
             self._log("warning", f"a few-shot store write still running after {timeout:.0f} s")
 
     def begin_shutdown(self) -> None:
-        """Stop taking work: cancel searches in flight, refuse queued and new requests.
-
-        Idempotent and quick; :meth:`destroy_node` calls it too. The
-        requests still queued get an empty path ("shutting down").
-        """
+        """Stop taking work: cancel searches in flight, refuse queued and new requests. Quick, idempotent."""
         self._cancel.set()
         with self._learn_cond:
             self._learn_stopping = True
-        for _ in self._plan_threads:
-            try:
-                self._plan_queue.put_nowait(_STOP)
-            except queue.Full:
-                break  # the workers drain the queue (refusing each job) and see the later _STOPs
-
-    def _stop_plan_workers(self, timeout: float) -> None:
-        deadline = time.monotonic() + timeout
-        # Queued jobs are answered (refused) by the workers; make sure each gets a _STOP.
-        for _ in self._plan_threads:
-            try:
-                self._plan_queue.put(_STOP, timeout=max(0.0, deadline - time.monotonic()))
-            except queue.Full:
-                break
-        busy = 0
-        for t in self._plan_threads:
-            t.join(max(0.0, deadline - time.monotonic()))
-            busy += t.is_alive()
-        if busy:
-            # Waiting on an LLM answer: daemon threads, abandoned; their replies go nowhere.
-            self._log("warning", f"shutting down with {busy} plan(s) still waiting (LLM call in flight)")
+        plans = getattr(self, "_plans", None)
+        if plans is not None:
+            plans.begin_stop()
 
     def stop_work(self) -> None:
         """Cancel work in flight and stop the workers, each wait bounded by :data:`SHUTDOWN_GRACE`.
@@ -842,7 +733,10 @@ class IllmPlannerNode(Node):
                 return
             self._work_stopped = True
         self.begin_shutdown()
-        self._stop_plan_workers(SHUTDOWN_GRACE)
+        busy = self._plans.stop(SHUTDOWN_GRACE) if hasattr(self, "_plans") else 0
+        if busy:
+            # Waiting on an LLM answer: daemon threads, abandoned; their replies go nowhere.
+            self._log("warning", f"shutting down with {busy} plan(s) still waiting (LLM call in flight)")
         self._stop_learning_worker()
 
     def destroy_node(self) -> None:
@@ -859,81 +753,12 @@ class IllmPlannerNode(Node):
 
 
 def main(args=None) -> int:
-    """Entry point of ``ros2 run illm_planner illm_planner_node``.
+    """Entry point of ``ros2 run illm_planner illm_planner_node`` (signals and shutdown: :mod:`.run`).
 
-    Returns 0 on SIGINT / SIGTERM or external shutdown (also when it comes
-    during start-up), 2 when the parameters are invalid.
-
-    rclpy's own signal handlers are not installed: they shut the context down
-    from inside the signal, under threads that may be mid-search, which
-    crashed the process about half the time. Here a signal only sets a flag;
-    the main thread, which does nothing but wait for it, then shuts down in
-    order with bounded waits (see :meth:`IllmPlannerNode.destroy_node`).
+    Returns 0 on SIGINT / SIGTERM or external shutdown (also during
+    start-up), 2 when the parameters are invalid.
     """
-    stop = [False]  # a plain flag: the handler may run while the main thread holds any lock
-    spinning = [False]
-
-    def on_signal(signum, _frame):
-        if not spinning[0]:
-            raise KeyboardInterrupt  # during start-up: unwind as before
-        stop[0] = True
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    executor = None
-    spin_thread = None
-    try:
-        # Callbacks are short (plans run on the node's own workers): 4 threads
-        # keep maps, parameters and the service from waiting on each other.
-        executor = MultiThreadedExecutor(num_threads=max(4, os.cpu_count() or 1))
-        try:
-            node = IllmPlannerNode()
-        except ConfigError as exc:
-            rclpy.logging.get_logger(NODE_NAME).fatal(f"not starting: {exc}")
-            return 2
-        executor.add_node(node)
-        spin_failed = []
-
-        def spin():
-            try:
-                executor.spin()
-            except ExternalShutdownException:
-                pass
-            except BaseException as exc:  # noqa: BLE001 - reported by the main thread
-                spin_failed.append(exc)
-            finally:
-                stop[0] = True
-
-        spin_thread = threading.Thread(target=spin, name="illm_planner_executor", daemon=True)
-        spinning[0] = True
-        spin_thread.start()
-        while not stop[0]:
-            time.sleep(0.1)  # the signal handler runs between two sleeps
-        if spin_failed:
-            rclpy.logging.get_logger(NODE_NAME).error(
-                f"executor stopped: {type(spin_failed[0]).__name__}: {spin_failed[0]}")
-    except KeyboardInterrupt:
-        pass
-    except Exception:
-        # A signal shut the context down between two start-up steps: rcl then
-        # refuses to create the next entity. That is a shutdown, not a crash.
-        if rclpy.ok():
-            raise
-    finally:
-        spinning[0] = True  # a second signal from here on only sets the flag again
-        if node is not None:
-            node.stop_work()  # cancel searches, answer what is queued, finish a store write
-        if executor is not None:
-            executor.shutdown(timeout_sec=SHUTDOWN_GRACE)
-        if spin_thread is not None:
-            spin_thread.join(SHUTDOWN_GRACE)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    return 0
+    return run_node(IllmPlannerNode, args=args, logger_name=NODE_NAME, grace=SHUTDOWN_GRACE)
 
 
 if __name__ == "__main__":

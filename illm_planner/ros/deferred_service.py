@@ -1,0 +1,191 @@
+"""Answer a ROS service from worker threads, so no executor thread waits on the work.
+
+rclpy sends a service's response as soon as its callback returns. Here the
+callback only queues the request and returns; a worker fills the response
+later. The executor hands every response to ``Service.send_response`` right
+after the callback, with the request header the callback never sees, so
+:meth:`DeferredService.attach` wraps that method: whichever of the worker
+and the executor comes second sends the response. A full queue, or a
+service that is stopping, answers at once instead.
+
+No rclpy import: the node owns the service; this owns the queue and threads.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from typing import Callable, Dict, List, Optional
+
+__all__ = ["DeferredService"]
+
+_STOP = object()
+
+#: ``serve(request, response)`` fills the response and returns what to run once it is sent, or None.
+Serve = Callable[[object, object], Optional[Callable[[], None]]]
+#: ``refuse(request, response, reason, error)`` makes the response a failure for ``reason``.
+Refuse = Callable[[object, object, str, bool], None]
+
+
+class _Job:
+    """One accepted request: sent once it is served and its header is known."""
+
+    __slots__ = ("request", "response", "header", "served", "after_send", "lock")
+
+    def __init__(self, request, response):
+        self.request = request
+        self.response = response
+        self.header = None
+        self.served = False
+        self.after_send: Optional[Callable[[], None]] = None
+        self.lock = threading.Lock()
+
+
+class DeferredService:
+    """A bounded queue of service requests served by ``workers`` daemon threads.
+
+    Parameters
+    ----------
+    serve : callable
+        ``serve(request, response) -> after_send or None``, run on a worker.
+    refuse : callable
+        ``refuse(request, response, reason, error)``: fill a failure response.
+    workers : int
+        Threads serving requests.
+    queue_size : int
+        Requests accepted but not yet being served; beyond this a request is
+        refused at once with ``NodeBusyError``.
+    log : callable
+        ``log(severity, text)``; must not raise.
+    """
+
+    def __init__(self, serve: Serve, refuse: Refuse, *, workers: int, queue_size: int,
+                 log: Callable[[str, str], None], name: str = "worker"):
+        self._serve = serve
+        self._refuse = refuse
+        self._log = log
+        self._workers = workers
+        self._queue_size = queue_size
+        self._queue: "queue.Queue" = queue.Queue(maxsize=queue_size)
+        self._jobs: Dict[int, _Job] = {}
+        self._lock = threading.Lock()
+        self._stopping = False
+        self._refused_busy = 0
+        self._send: Optional[Callable] = None
+        self._threads: List[threading.Thread] = [
+            threading.Thread(target=self._work, name=f"{name}_{i}", daemon=True) for i in range(workers)]
+        for t in self._threads:
+            t.start()
+
+    def attach(self, service) -> None:
+        """Route ``service``'s responses through here (see the module notes)."""
+        self._send = service.send_response
+
+        def send_when_served(response, header):
+            with self._lock:
+                job = self._jobs.get(id(response))
+            if job is None:  # answered in the callback (refused)
+                self._send_response(response, header)
+                return
+            with job.lock:
+                job.header = header
+                ready = job.served
+            if ready:
+                self._deliver(job)
+
+        service.send_response = send_when_served
+
+    @property
+    def pending(self) -> int:
+        """Requests accepted and not yet answered."""
+        with self._lock:
+            return len(self._jobs)
+
+    # -- the service callback ---------------------------------------------------
+    def on_request(self, request, response):
+        """Queue the request; refuse it at once when stopping or full."""
+        try:
+            job = _Job(request, response)
+            with self._lock:
+                stopping = self._stopping
+                if not stopping:
+                    self._jobs[id(response)] = job
+            if stopping:
+                self._refuse(request, response, "ShuttingDownError: the node is shutting down", False)
+                return response
+            try:
+                self._queue.put_nowait(job)
+            except queue.Full:
+                with self._lock:
+                    del self._jobs[id(response)]
+                    self._refused_busy += 1
+                    refused = self._refused_busy
+                self._refuse(request, response,
+                             f"NodeBusyError: {self._queue_size} requests already queued for {self._workers} "
+                             f"planning threads; try again later ({refused} refused so far)", False)
+        except Exception as exc:  # noqa: BLE001 - a bug must cost one request, not the node
+            self._refuse(request, response, f"internal error {type(exc).__name__}: {exc}", True)
+        return response
+
+    # -- workers ----------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            job = self._queue.get()
+            if job is _STOP:
+                return
+            after_send = None
+            try:
+                if self._stopping:
+                    self._refuse(job.request, job.response, "ShuttingDownError: the node is shutting down", False)
+                else:
+                    after_send = self._serve(job.request, job.response)
+            except BaseException as exc:  # noqa: BLE001 - every accepted request gets an answer
+                self._refuse(job.request, job.response, f"internal error {type(exc).__name__}: {exc}", True)
+            finally:
+                job.after_send = after_send
+                with job.lock:
+                    job.served = True
+                    ready = job.header is not None
+                if ready:
+                    self._deliver(job)
+
+    def _deliver(self, job: _Job) -> None:
+        with self._lock:
+            self._jobs.pop(id(job.response), None)
+        if self._send_response(job.response, job.header) and job.after_send is not None:
+            try:
+                job.after_send()
+            except Exception as exc:  # noqa: BLE001 - the response is out; only the extras failed
+                self._log("warning", f"after sending a response: {type(exc).__name__}: {exc}")
+
+    def _send_response(self, response, header) -> bool:
+        try:
+            self._send(response, header)
+            return True
+        except Exception as exc:  # noqa: BLE001 - e.g. the service was destroyed at shutdown
+            self._log("warning", f"could not send a response: {type(exc).__name__}: {exc}")
+            return False
+
+    # -- stopping ---------------------------------------------------------------
+    def begin_stop(self) -> None:
+        """Refuse new requests; queued ones are answered "shutting down" by the workers."""
+        with self._lock:
+            self._stopping = True
+
+    def stop(self, timeout: float) -> int:
+        """:meth:`begin_stop`, then wait at most ``timeout`` s for the workers; returns how many are still busy.
+
+        A worker still busy (e.g. waiting on an LLM answer) is a daemon
+        thread: it is abandoned, and its late reply goes nowhere.
+        """
+        self.begin_stop()
+        deadline = time.monotonic() + timeout
+        for _ in self._threads:
+            try:
+                self._queue.put(_STOP, timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Full:
+                break
+        for t in self._threads:
+            t.join(max(0.0, deadline - time.monotonic()))
+        return sum(t.is_alive() for t in self._threads)

@@ -1,0 +1,115 @@
+"""Run the node in a process: signals, executor thread, ordered shutdown.
+
+rclpy's own signal handlers are not installed: they shut the context down
+from inside the signal handler, under threads that may be mid-search, which
+crashed the process about half of the time and could hang it. Here SIGINT
+and SIGTERM only set a flag; the main thread, which does nothing but wait for
+it, then shuts down in order with bounded waits (see
+:meth:`~illm_planner.ros.node.IllmPlannerNode.stop_work`) and returns 0.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from typing import Any, Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+from ..core.errors import ConfigError
+
+__all__ = ["run_node"]
+
+
+def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace: float) -> int:
+    """Build a node with ``make_node()`` and spin it until SIGINT, SIGTERM or an external shutdown.
+
+    Parameters
+    ----------
+    make_node : callable
+        Builds the node (after ``rclpy.init``); a ConfigError means invalid
+        parameters. The node's ``stop_work()``, when it has one, is called
+        first at shutdown.
+    args : list of str, optional
+        Command line arguments for ``rclpy.init``.
+    logger_name : str
+        Logger for the reasons the node did not start or the executor stopped.
+    grace : float
+        Seconds each shutdown step (executor, its thread) may take.
+
+    Returns
+    -------
+    int
+        0 on a signal or external shutdown (also when it comes during
+        start-up), 2 when the parameters are invalid, 1 when the executor
+        itself failed (the node is still shut down in order).
+    """
+    stop = [False]  # a plain flag: the handler may run while the main thread holds any lock
+    spinning = [False]
+
+    def on_signal(signum, _frame):
+        if not spinning[0]:
+            raise KeyboardInterrupt  # during start-up: unwind as before
+        stop[0] = True
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    executor = None
+    spin_thread = None
+    spin_failed = []
+    try:
+        # Callbacks are short (plans run on the node's own workers): 4 threads
+        # keep maps, parameters and the service from waiting on each other.
+        executor = MultiThreadedExecutor(num_threads=max(4, os.cpu_count() or 1))
+        try:
+            node = make_node()
+        except ConfigError as exc:
+            rclpy.logging.get_logger(logger_name).fatal(f"not starting: {exc}")
+            return 2
+        executor.add_node(node)
+
+        def spin():
+            try:
+                executor.spin()
+            except ExternalShutdownException:
+                pass
+            except BaseException as exc:  # noqa: BLE001 - reported by the main thread
+                spin_failed.append(exc)
+            finally:
+                stop[0] = True
+
+        spin_thread = threading.Thread(target=spin, name="illm_planner_executor", daemon=True)
+        spinning[0] = True
+        spin_thread.start()
+        while not stop[0]:
+            time.sleep(0.1)  # the signal handler runs between two sleeps
+        if spin_failed:
+            rclpy.logging.get_logger(logger_name).error(
+                f"executor stopped: {type(spin_failed[0]).__name__}: {spin_failed[0]}")
+    except KeyboardInterrupt:
+        pass
+    except Exception:
+        # A signal shut the context down between two start-up steps: rcl then
+        # refuses to create the next entity. That is a shutdown, not a crash.
+        if rclpy.ok():
+            raise
+    finally:
+        spinning[0] = True  # a second signal from here on only sets the flag again
+        if node is not None:
+            getattr(node, "stop_work", lambda: None)()  # cancel work, answer what is queued
+        if executor is not None:
+            executor.shutdown(timeout_sec=grace)
+        if spin_thread is not None:
+            spin_thread.join(grace)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 1 if spin_failed else 0
+

@@ -1,0 +1,88 @@
+"""DeferredService without rclpy: a fake service standing in for the executor's send."""
+
+import threading
+
+from illm_planner.ros.deferred_service import DeferredService
+
+TIMEOUT = 10.0
+
+
+class FakeService:
+    def __init__(self):
+        self.sent = []
+        self.cond = threading.Condition()
+
+    def send_response(self, response, header):
+        with self.cond:
+            self.sent.append((response, header))
+            self.cond.notify_all()
+
+    def wait_sent(self, n):
+        with self.cond:
+            assert self.cond.wait_for(lambda: len(self.sent) >= n, TIMEOUT), self.sent
+            return list(self.sent)
+
+
+def make(workers=1, queue_size=1):
+    gate = threading.Event()
+    served, refused, published = [], [], []
+
+    def serve(request, response):
+        assert gate.wait(TIMEOUT)
+        response["plan"] = f"plan for {request}"
+        served.append(request)
+        return lambda: published.append(request)
+
+    def refuse(request, response, reason, error):
+        response["plan"] = None
+        refused.append((request, reason))
+
+    ds = DeferredService(serve, refuse, workers=workers, queue_size=queue_size, log=lambda *_: None)
+    svc = FakeService()
+    ds.attach(svc)
+    return ds, svc, gate, served, refused, published
+
+
+def executor_call(ds, svc, request, header):
+    """What rclpy does: the callback, then send_response with the header."""
+    response = {}
+    svc.send_response(ds.on_request(request, response), header)
+    return response
+
+
+def test_a_response_goes_out_once_whether_the_worker_or_the_header_comes_first():
+    ds, svc, gate, served, refused, published = make()
+    r1 = executor_call(ds, svc, "a", "h1")     # header first, the worker still blocked
+    assert svc.sent == [] and ds.pending == 1
+    gate.set()
+    (sent,) = svc.wait_sent(1)
+    assert sent == (r1, "h1") and r1["plan"] == "plan for a"
+    # Worker first: the header arrives after the work is done.
+    response = {}
+    ds.on_request("b", response)
+    deadline = threading.Event()
+    while "b" not in served and not deadline.wait(0.01):
+        pass
+    svc.send_response(response, "h2")
+    assert svc.wait_sent(2)[1] == (response, "h2")
+    assert published == ["a", "b"] and ds.pending == 0 and not refused
+
+
+def test_a_full_queue_is_refused_at_once_and_stop_answers_what_is_queued():
+    ds, svc, gate, served, refused, published = make(workers=1, queue_size=1)
+    executor_call(ds, svc, "running", "h1")
+    while ds._queue.qsize():  # the worker took it and waits on the gate
+        threading.Event().wait(0.01)
+    executor_call(ds, svc, "queued", "h2")
+    busy = executor_call(ds, svc, "extra", "h3")
+    assert svc.sent == [(busy, "h3")] and busy["plan"] is None
+    assert "NodeBusyError" in refused[0][1]
+    ds.begin_stop()
+    late = executor_call(ds, svc, "late", "h4")
+    assert late["plan"] is None and "ShuttingDownError" in refused[1][1]
+    gate.set()
+    assert ds.stop(TIMEOUT) == 0
+    sent = dict((h, r) for r, h in svc.wait_sent(4))
+    assert sent["h1"]["plan"] == "plan for running"   # in flight: finished
+    assert sent["h2"]["plan"] is None                  # queued: answered "shutting down"
+    assert served == ["running"]
