@@ -83,7 +83,9 @@ class NodeProcess:
         return rc, time.monotonic() - t0
 
     def kill(self):
-        if self.proc.poll() is None:
+        # SIGINT first: a killed process leaves its DDS endpoints announced until their lease
+        # ends, and the next test's client could match the dead service instead of its own.
+        if self.proc.poll() is None and self.stop(signal.SIGINT, timeout=10.0)[0] is None:
             self.proc.kill()
             self.proc.wait(TIMEOUT)
         self._reader.join(TIMEOUT)
