@@ -39,6 +39,7 @@ from .errors import (
     InputError,
     NoPathError,
     OutOfBoundsError,
+    SearchCancelledError,
     SearchLimitError,
     StartOccupiedError,
 )
@@ -301,7 +302,7 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
               max_expansions: int = 0, time_limit: Optional[float] = None,
               rescore_all: bool = False, algorithm: str = "auto",
               guidance: str = "paper", reach: int = 0, weight: float = 1.0,
-              cost_weight: float = 0.0) -> SearchResult:
+              cost_weight: float = 0.0, cancel: Optional[threading.Event] = None) -> SearchResult:
     """Plan a path on ``grid`` from ``start`` to ``goal`` with Opt-A*.
 
     Parameters
@@ -346,6 +347,9 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         Guided mode (``astar``): a waypoint counts as reached when the search
         expands a cell within this many cells of it (Chebyshev distance), not
         only the waypoint itself; 0 is the paper's rule.
+    cancel : threading.Event, optional
+        Checked between budgets of expansions (a few ms apart): once set, the
+        search stops with :class:`SearchCancelledError`.
     algorithm : {"auto", "astar", "jps"}
         ``astar`` expands cell by cell (the paper's Opt-A*); ``jps`` is jump
         point search, the same optimal cost with far fewer heap operations
@@ -369,6 +373,8 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         The goal (and every free cell within tolerance) is unreachable.
     SearchLimitError
         ``max_expansions`` or ``time_limit`` was reached first.
+    SearchCancelledError
+        ``cancel`` was set.
     """
     if connectivity not in (4, 8):
         raise InputError(f"connectivity must be 4 or 8, got {connectivity!r}")
@@ -412,12 +418,12 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     t0 = time.perf_counter()
     return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
                 time_limit, rescore_all, tolerance, (gx, gy), t0, algorithm, guidance,
-                int(reach), float(weight), float(cost_weight))
+                int(reach), float(weight), float(cost_weight), cancel)
 
 
 def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
          rescore_all, tolerance, requested_goal, t0, algorithm, guidance="paper", reach=0,
-         weight=1.0, cost_weight=0.0):
+         weight=1.0, cost_weight=0.0, cancel=None):
     w = grid.width
     passable = grid.passable_flat
     if algorithm == "auto":
@@ -472,6 +478,9 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
             s.grow_tiles()
             continue
         if status == K.PAUSED:
+            if cancel is not None and cancel.is_set():
+                raise SearchCancelledError(f"search from {start} to {goal_cell} cancelled "
+                                           f"after {int(s.st[K.ST_EXP])} expansions")
             if deadline is not None and time.perf_counter() > deadline:
                 raise SearchLimitError(
                     f"search from {start} to {goal_cell} stopped at the time limit of {time_limit:g} s "
@@ -489,7 +498,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                 # candidates are reachable: settle it with cell-by-cell A*.
                 return _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions,
                             time_limit, rescore_all, tolerance, requested_goal, t0,
-                            "astar", guidance, reach, weight, cost_weight)
+                            "astar", guidance, reach, weight, cost_weight, cancel)
             c = _nearest(grid, requested_goal, tolerance, s, deadline)
             if c is not None:
                 goal_i = c[1] * w + c[0]
@@ -498,7 +507,8 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                     break
                 # A guided search's parents are not optimal: search again, plainly.
                 return _run(grid, start, goal_cell, [], connectivity, top_k, max_expansions,
-                            time_limit, False, 0.0, goal_cell, t0, "auto", cost_weight=cost_weight)
+                            time_limit, False, 0.0, goal_cell, t0, "auto", cost_weight=cost_weight,
+                            cancel=cancel)
             raise NoPathError(
                 f"no path from {start} to goal {requested_goal} or any free cell within "
                 f"tolerance {tolerance:g} cells ({int(s.st[K.ST_EXP])} cells reachable)")

@@ -10,7 +10,8 @@ Serves
     ``~/plan_path`` (``/illm_planner/plan_path``), ``nav_msgs/srv/GetPlan``: poses
     in the map frame (empty frame id = map frame), ``tolerance`` in metres
     (0 = parameter ``default_tolerance``). A failure returns an empty path whose
-    header names the map frame, and logs one line with the reason.
+    header names the map frame, and logs one line with the reason. QoS
+    :data:`SERVICE_QOS` (reliable, keep last 256).
 Publishes
     ``plan`` (``nav_msgs/Path``, the last plan, transient local), ``~/waypoints``
     (``visualization_msgs/MarkerArray``, transient local) and ``/diagnostics``
@@ -27,39 +28,46 @@ read-only after start-up.
 
 Threading
 ---------
-The map callback runs in a mutually exclusive group, the service in a
-reentrant one, so several plans run at once under a ``MultiThreadedExecutor``
-while maps keep arriving. The current map and the current (config, planner)
-pair are each one immutable object swapped by a single assignment: a plan
-reads both references once and finishes on what it started with. Learning
-runs on one worker thread fed by a bounded queue, after the response is
-built, so it never delays a plan.
+The service callback only queues the request (:data:`PLAN_QUEUE_SIZE`);
+:data:`PLAN_WORKERS` planning threads take it from there and send the
+response when the plan is done, so no executor thread waits on a search or
+an LLM call and the map callback (its own mutually exclusive group) and
+parameter changes are never held up by planning. A full queue is refused
+at once with an empty path (``NodeBusyError``). The current map and the
+current (config, planner) pair are each one immutable object swapped by a
+single assignment: a plan reads both references once and finishes on what
+it started with. Learning runs on one worker thread fed by a bounded queue,
+after the response is built, so it never delays a plan. No callback lets
+an exception escape: a bug costs one request (or refuses one parameter
+change, or one map), never the node.
 
 A planner replaced by a parameter change is closed (its LLM sessions
 released) as soon as no service call is using it: at once in the parameter
 callback when it is idle, else by the last call that was using it, when
 that call returns, so the callback never waits for a slow LLM. The planner
 in use is closed when the node is destroyed.
+
+Shutdown (:meth:`IllmPlannerNode.stop_work`, :func:`main`): searches are
+cancelled between budgets of expansions, queued requests are answered
+"shutting down", a store write in progress finishes, and each wait is
+bounded by :data:`SHUTDOWN_GRACE`.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import queue
 import threading
 import time
 from dataclasses import dataclass, fields
 from typing import Any, Callable, Dict, Optional
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid, Path
 from nav_msgs.srv import GetPlan
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
@@ -74,12 +82,15 @@ from msg_adapters import (
     path_from_cells,
 )
 
-from ..config import PlannerConfig, config_from_mapping
-from ..core.errors import ConfigError, InputError, PlanningError, short_repr
+from ..config import NUMERIC_LIMITS, PlannerConfig, config_from_mapping
+from ..core.errors import ConfigError, InputError, PlanningError, SearchCancelledError, short_repr
 from ..core.grid import Grid
+from .deferred_service import DeferredService
+from .run import run_node
 
 __all__ = ["IllmPlannerNode", "NoMapError", "MapState", "MAP_QOS", "LATCHED_QOS", "NODE_NAME",
-           "PARAMETER_DESCRIPTIONS", "inflation_cells", "main"]
+           "PARAMETER_DESCRIPTIONS", "MAX_INFLATION_CELLS", "inflation_cells", "main",
+           "SERVICE_QOS", "PLAN_WORKERS", "PLAN_QUEUE_SIZE", "SHUTDOWN_GRACE"]
 
 NODE_NAME = "illm_planner"
 
@@ -91,57 +102,56 @@ LATCHED_QOS = MAP_QOS
 
 LEARN_QUEUE_SIZE = 8
 
-_INT_MAX = 2 ** 31 - 1
-_INF = float("inf")
+#: Threads that plan (an LLM call waits on one of them, never on an executor thread).
+PLAN_WORKERS = 4
+#: Requests accepted but not yet planning; beyond this the node answers at once
+#: with a NodeBusyError failure instead of letting callers wait indefinitely.
+PLAN_QUEUE_SIZE = 64
+#: Requests DDS keeps for the service (and responses it keeps to send): the
+#: default depth of 10 silently drops the rest of a burst of 32 clients.
+SERVICE_QOS = QoSProfile(depth=256, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+#: Seconds shutdown waits for plans and learning in flight (searches stop at
+#: their next budget; an LLM call still waiting is abandoned).
+SHUTDOWN_GRACE = 2.0
 
-
-def _ints(lo: int, hi: int = _INT_MAX, step: int = 1) -> IntegerRange:
-    return IntegerRange(from_value=lo, to_value=hi, step=step)
-
-
-def _floats(lo: float = 0.0, hi: float = _INF) -> FloatingPointRange:
-    return FloatingPointRange(from_value=lo, to_value=hi)
-
-
-#: name -> (description, range or None). Ranges mirror validate_config so
-#: `ros2 param describe` shows them; validate_config stays the authority.
-PARAMETER_DESCRIPTIONS: Dict[str, tuple] = {
-    "map_topic": ("OccupancyGrid topic to plan on (read-only after start-up)", None),
-    "occupied_threshold": ("map values >= this (1..100) are obstacles", _ints(1, 100)),
-    "allow_unknown": ("plan through unknown (-1) cells", None),
-    "robot_radius": ("obstacle inflation radius in metres (rounded up to cells)", _floats()),
-    "default_tolerance": ("goal tolerance in metres when a request asks for 0", _floats()),
-    "connectivity": ("grid connectivity: 4 or 8 (8 = no corner cutting)", _ints(4, 8, 4)),
-    "cost_weight": ("a move of length d into a cell of cost v costs d*(1 + cost_weight*v/100); 0 = binary map",
-                    _floats()),
-    "inflation_radius": ("soft inflation (Nav2 inflation layer) out to this many metres; 0 = off", _floats()),
-    "cost_scaling_factor": ("soft inflation decay per metre beyond robot_radius", _floats()),
-    "smooth": ("pull the path taut (any-angle) and resample it at the map resolution", None),
-    "top_k": ("OPEN entries re-scored at once on a waypoint switch", _ints(1)),
-    "max_expansions": ("search expansion limit per plan, 0 = unlimited", _ints(0)),
-    "time_limit": ("search time limit per plan in seconds, 0 = unlimited", _floats()),
-    "waypoint_source": ("auto | llm | coarse | none (auto = llm when llm_base_url is set, else coarse)",
-                        None),
-    "fallback_source": ("coarse | none: used when the LLM fails", None),
-    "selection": ("waypoint selection: start | uniform | goal | random | all", None),
-    "select_count": ("waypoints kept by the selection (1..64)", _ints(1, 64)),
-    "selection_seed": ("seed of the random selection", _ints(0)),
-    "snap_radius": ("cells an occupied waypoint may be moved to a free cell", _ints(0, 1000)),
-    "coarse_extent": ("longest side of the coarse planner's pooled grid (8..4096)", _ints(8, 4096)),
-    "llm_base_url": ("OpenAI-compatible base URL (http:// or https://), empty = no LLM", None),
-    "llm_model": ("LLM model name", None),
-    "llm_timeout": ("LLM request timeout in seconds (> 0)", _floats()),
-    "llm_api_key_env": ("name of the environment variable holding the LLM API key", None),
-    "llm_max_tokens": ("max tokens of an LLM answer (>= 16)", _ints(16)),
-    "llm_temperature": ("LLM sampling temperature (>= 0)", _floats()),
-    "prompt_max_extent": ("longest map side shown to the LLM; larger maps are pooled", _ints(16)),
-    "prompt_max_segments": ("most barrier segments in a prompt", _ints(1)),
-    "store_path": ("few-shot store JSON file; empty = no store (no examples, nothing learnt)", None),
-    "store_capacity": ("most few-shot examples kept (1..1000)", _ints(1, 1000)),
-    "learning": ("store plans that beat the plain baseline as few-shot examples", None),
-    "theta_length": ("learning threshold: relative path length gain", _floats()),
-    "theta_time": ("learning threshold: relative search time gain", _floats()),
-    "theta_memory": ("learning threshold: relative memory gain", _floats()),
+#: name -> description. The ranges `ros2 param describe` shows come from
+#: config.NUMERIC_LIMITS, the table validate_config checks.
+PARAMETER_DESCRIPTIONS: Dict[str, str] = {
+    "map_topic": "OccupancyGrid topic to plan on (read-only after start-up)",
+    "occupied_threshold": "map values >= this are obstacles",
+    "allow_unknown": "plan through unknown (-1) cells",
+    "robot_radius": "obstacle inflation radius in metres (rounded up to cells)",
+    "default_tolerance": "goal tolerance in metres when a request asks for 0",
+    "connectivity": "grid connectivity: 4 or 8 (8 = no corner cutting)",
+    "cost_weight": "a move of length d into a cell of cost v costs d*(1 + cost_weight*v/100); 0 = binary map",
+    "inflation_radius": "soft inflation (Nav2 inflation layer) out to this many metres; 0 = off",
+    "cost_scaling_factor": "soft inflation decay per metre beyond robot_radius",
+    "smooth": "pull the path taut (any-angle) and resample it at the map resolution",
+    "top_k": "OPEN entries re-scored at once on a waypoint switch",
+    "max_expansions": "search expansion limit per plan, 0 = unlimited",
+    "time_limit": "search time limit per plan in seconds, 0 = unlimited",
+    "waypoint_source": "auto | llm | coarse | none (auto = llm when llm_base_url is set, else coarse)",
+    "fallback_source": "coarse | none: used when the LLM fails",
+    "selection": "waypoint selection: start | uniform | goal | random | all",
+    "select_count": "waypoints kept by the selection",
+    "selection_seed": "seed of the random selection",
+    "snap_radius": "cells an occupied waypoint may be moved to a free cell",
+    "coarse_extent": "longest side of the coarse planner's pooled grid",
+    "llm_base_url": "OpenAI-compatible base URL (http:// or https://), empty = no LLM",
+    "llm_model": "LLM model name",
+    "llm_timeout": "LLM request timeout in seconds",
+    "llm_api_key_env": "name of the environment variable holding the LLM API key",
+    "llm_max_tokens": "max tokens of an LLM answer",
+    "llm_temperature": "LLM sampling temperature",
+    "prompt_max_extent": "longest map side shown to the LLM; larger maps are pooled",
+    "prompt_max_segments": "most barrier segments in a prompt",
+    "store_path": "few-shot store JSON file; empty = no store (no examples, nothing learnt)",
+    "store_capacity": "most few-shot examples kept",
+    "learning": "store plans that beat the plain baseline as few-shot examples",
+    "theta_length": "learning threshold: relative path length gain",
+    "theta_time": "learning threshold: relative search time gain",
+    "theta_memory": "learning threshold: relative memory gain",
 }
 
 _FIELDS = tuple(f.name for f in fields(PlannerConfig))
@@ -182,12 +192,27 @@ class _Active:
     planner: Any
 
 
+#: Most inflation cells a map may need: stamping costs boundary cells x disk
+#: area (a 4000 x 4000 map with 1 % random obstacles takes ~5 s at 200 cells).
+MAX_INFLATION_CELLS = 200
+
+
 def inflation_cells(robot_radius: float, resolution: float) -> int:
-    """Obstacle inflation in cells for a robot radius in metres (rounded up)."""
+    """Obstacle inflation in cells for a robot radius in metres (rounded up).
+
+    Raises
+    ------
+    InputError
+        More than :data:`MAX_INFLATION_CELLS` cells at this resolution.
+    """
     if robot_radius <= 0:
         return 0
     # The epsilon keeps 0.10 m / 0.05 m at 2 cells despite float rounding.
-    return int(math.ceil(robot_radius / resolution - 1e-9))
+    cells = robot_radius / resolution - 1e-9
+    if not cells <= MAX_INFLATION_CELLS:  # also refuses inf / nan from a tiny resolution
+        raise InputError(f"robot_radius {robot_radius:g} m is {cells:.3g} cells at {resolution:g} m per cell; "
+                         f"inflation is limited to {MAX_INFLATION_CELLS} cells")
+    return int(math.ceil(cells))
 
 
 def _with_soft_inflation(grid: Grid, config: PlannerConfig) -> Grid:
@@ -217,12 +242,14 @@ def _default_planner_factory(config: PlannerConfig):
 
 
 def _descriptor(name: str, default) -> ParameterDescriptor:
-    text, rng = PARAMETER_DESCRIPTIONS.get(name, ("", None))
-    d = ParameterDescriptor(description=f"{text} (default {default!r})", read_only=name in _READ_ONLY)
-    if isinstance(rng, IntegerRange):
-        d.integer_range = [rng]
-    elif isinstance(rng, FloatingPointRange):
-        d.floating_point_range = [rng]
+    text = PARAMETER_DESCRIPTIONS.get(name, "")
+    lim = NUMERIC_LIMITS.get(name)
+    span = "" if lim is None else f"range {lim.low:g}{' (excluded)' if lim.low_open else ''}..{lim.high:g}, "
+    d = ParameterDescriptor(description=f"{text} ({span}default {default!r})", read_only=name in _READ_ONLY)
+    if lim is not None and isinstance(default, int):
+        d.integer_range = [IntegerRange(from_value=int(lim.low), to_value=int(lim.high), step=lim.step)]
+    elif lim is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(lim.low), to_value=float(lim.high))]
     return d
 
 
@@ -264,7 +291,8 @@ class IllmPlannerNode(Node):
             super().destroy_node()
             raise
         self.startup_seconds = time.perf_counter() - t0
-        self.get_logger().info(
+        self._log(
+            "info",
             f"ready in {self.startup_seconds:.2f} s: map topic {self._active.config.map_topic!r}, "
             f"service {self.resolve_service_name('~/plan_path')!r}, "
             f"waypoint source {self._active.config.resolved_source!r}")
@@ -291,7 +319,12 @@ class IllmPlannerNode(Node):
         self._learn_stopping = False
         self._learn_thread: Optional[threading.Thread] = None
         self._destroyed = False
+        self._work_stopped = False
         self.last_learn_outcome = None
+        # Set once shutdown begins: queued requests are refused, searches stop.
+        self._cancel = threading.Event()
+        # Guards the store write in progress: shutdown waits for it, never cuts it.
+        self._store_write = threading.Lock()
 
         defaults = PlannerConfig()
         problems = []
@@ -327,31 +360,35 @@ class IllmPlannerNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._map_sub = self.create_subscription(OccupancyGrid, config.map_topic, self._on_map, MAP_QOS,
                                                  callback_group=self._map_group)
-        self._service = self.create_service(GetPlan, "~/plan_path", self._on_plan_path,
+        # The callback only queues; planning threads answer (see deferred_service). Publishing
+        # `plan` (~10 ms for 1000 poses) happens after the response is sent.
+        self._plans = DeferredService(self._serve_leased, self._refuse, workers=PLAN_WORKERS,
+                                      queue_size=PLAN_QUEUE_SIZE, log=self._log, name="illm_planner_plan")
+        self._service = self.create_service(GetPlan, "~/plan_path", self._plans.on_request, qos_profile=SERVICE_QOS,
                                             callback_group=self._service_group)
-        # Publishing `plan` converts the whole Path once more (~10 ms for 1000
-        # poses); doing it after the response is on the wire keeps it off the
-        # caller's round trip. The executor sends every response through
-        # Service.send_response, so wrapping it is the hook after the send.
-        self._after_send: Dict[int, Callable[[], None]] = {}
-        self._after_send_lock = threading.Lock()
-        send = self._service.send_response
-
-        def send_then_publish(response, header):
-            try:
-                send(response, header)
-            finally:
-                with self._after_send_lock:
-                    publish = self._after_send.pop(id(response), None)
-                if publish is not None:
-                    publish()
-
-        self._service.send_response = send_then_publish
+        self._plans.attach(self._service)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._learn_thread = threading.Thread(target=self._learn_worker, name="illm_planner_learning",
                                               daemon=True)
         self._learn_thread.start()
+
+    def _log(self, severity: str, text: str) -> None:
+        """Log one line; never raises.
+
+        rclpy binds a severity to each call site and raises ValueError when
+        one line logs at a second severity, so every severity has its own line.
+        """
+        try:
+            logger = self.get_logger()
+            if severity == "error":
+                logger.error(text)
+            elif severity == "warning":
+                logger.warning(text)
+            else:
+                logger.info(text)
+        except Exception:  # noqa: BLE001 - a log line must never cost a request or the node
+            pass
 
     def _override_value(self, name: str):
         p = self._parameter_overrides.get(name)
@@ -373,7 +410,7 @@ class IllmPlannerNode(Node):
         try:
             close()
         except Exception as exc:  # noqa: BLE001 - a planner that fails to close must not stop the node
-            self.get_logger().warning(f"closing a planner failed: {type(exc).__name__}: {exc}")
+            self._log("warning", f"closing a planner failed: {type(exc).__name__}: {exc}")
 
     def _lease_active(self) -> _Active:
         """The current (config, planner), counted as in use until :meth:`_return_active`."""
@@ -462,6 +499,14 @@ class IllmPlannerNode(Node):
 
     # -- parameters -----------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
+        try:
+            return self._set_parameters(params)
+        except Exception as exc:  # noqa: BLE001 - a bad value must be refused, not kill the node
+            reason = f"internal error {type(exc).__name__}: {exc}"
+            self._log("error", f"parameter change refused: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+
+    def _set_parameters(self, params) -> SetParametersResult:
         changes = {p.name: p.value for p in params if p.name in _FIELDS}
         if not changes:
             return SetParametersResult(successful=True)
@@ -471,13 +516,14 @@ class IllmPlannerNode(Node):
                 config = config_from_mapping(changes, base=old.config)
                 planner = self._build_planner(config) if config != old.config else old.planner
             except (ConfigError, PlanningError) as exc:
-                self.get_logger().warning(f"parameter change refused: {exc}")
+                self._log("warning", f"parameter change refused: {exc}")
                 return SetParametersResult(successful=False, reason=str(exc))
             current = self._map
             if current is not None and any(getattr(config, k) != getattr(old.config, k) for k in _GRID_POLICY):
                 try:
                     grid = self._regrid(current.grid, config)
                 except InputError as exc:
+                    self._log("warning", f"parameter change refused: the current map cannot use it: {exc}")
                     return SetParametersResult(successful=False, reason=f"current map cannot use it: {exc}")
                 self._map = MapState(grid, current.header, current.generation)
             with self._lease_lock:
@@ -486,7 +532,7 @@ class IllmPlannerNode(Node):
                 retired = planner is not old.planner and id(old.planner) not in self._users
         if retired:
             self._close_planner(old.planner)
-        self.get_logger().info("parameters updated: " + ", ".join(f"{k}={v!r}" for k, v in sorted(changes.items())))
+        self._log("info", "parameters updated: " + ", ".join(f"{k}={v!r}" for k, v in sorted(changes.items())))
         return SetParametersResult(successful=True)
 
     @staticmethod
@@ -511,7 +557,8 @@ class IllmPlannerNode(Node):
                 previous = self._map
                 generation = 1 if previous is None else previous.generation + 1
                 self._map = MapState(grid, msg.header, generation)
-            self.get_logger().info(
+            self._log(
+                "info",
                 f"map {generation} accepted: {grid.width} x {grid.height} cells at {grid.frame.resolution:g} m, "
                 f"frame {short_repr(grid.frame.frame_id)}, origin ({grid.frame.origin_x:g}, {grid.frame.origin_y:g}, "
                 f"yaw {grid.frame.origin_yaw:g}), inflation {radius} cells, "
@@ -520,11 +567,11 @@ class IllmPlannerNode(Node):
             with self._map_cond:
                 self._maps_rejected += 1
             kept = "keeping the previous map" if self._map is not None else "still no map"
-            self.get_logger().error(f"map rejected ({kept}): {exc}")
+            self._log("error", f"map rejected ({kept}): {exc}")
         except Exception as exc:  # noqa: BLE001 - a bad message must never kill the node
             with self._map_cond:
                 self._maps_rejected += 1
-            self.get_logger().error(f"map rejected by an internal error: {type(exc).__name__}: {exc}")
+            self._log("error", f"map rejected by an internal error: {type(exc).__name__}: {exc}")
         finally:
             with self._map_cond:
                 self._maps_seen += 1
@@ -540,7 +587,7 @@ class IllmPlannerNode(Node):
             tol = config.default_tolerance
         return tol / grid.frame.resolution
 
-    def _on_plan_path(self, request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
+    def _serve_leased(self, request: GetPlan.Request, response: GetPlan.Response):
         # Leased: a parameter change cannot close this planner under the call.
         active = self._lease_active()
         try:
@@ -548,8 +595,27 @@ class IllmPlannerNode(Node):
         finally:
             self._return_active(active)
 
+    def _refuse(self, request, response, reason: str, error: bool = False) -> None:
+        """Make ``response`` the empty-path failure for ``reason``."""
+        try:
+            stamp = self.get_clock().now().to_msg()
+            current = self._map
+            response.plan = Path()
+            response.plan.header.stamp = stamp
+            response.plan.header.frame_id = (current.grid.frame.frame_id if current is not None
+                                             else (request.goal.header.frame_id or "map"))
+            self._fail(reason, stamp, error=error)
+        except Exception:  # noqa: BLE001 - the empty response still goes out
+            pass
+
+    @property
+    def plans_pending(self) -> int:
+        """Requests queued or planning, not yet answered."""
+        return self._plans.pending
+
     def _serve_plan(self, request: GetPlan.Request, response: GetPlan.Response,
-                    active: _Active) -> GetPlan.Response:
+                    active: _Active) -> Optional[Callable[[], None]]:
+        """Fill ``response``; returns what to publish once it is sent (None after a failure)."""
         t0 = time.perf_counter()
         current = self._map        # one read each: the plan finishes on what it started with
         stamp = self.get_clock().now().to_msg()
@@ -563,27 +629,26 @@ class IllmPlannerNode(Node):
             start = cell_from_pose(request.start, grid, "start")
             goal = cell_from_pose(request.goal, grid, "goal")
             tolerance = self._tolerance_cells(request.tolerance, active.config, grid)
-            result = active.planner.plan(grid, start, goal, tolerance=tolerance)
+            result = active.planner.plan(grid, start, goal, tolerance=tolerance, cancel=self._cancel)
             response.plan = path_from_cells(_poses_of(result), grid, request.start, request.goal, stamp)
         except PlanningError as exc:
             self._fail(f"{type(exc).__name__}: {exc}", stamp)
-            return response
+            return None
         except Exception as exc:  # noqa: BLE001 - a bug must cost one request, not the node
             self._fail(f"internal error {type(exc).__name__}: {exc}", stamp, error=True)
-            return response
+            return None
 
         res_m = grid.frame.resolution
-        with self._after_send_lock:
-            self._after_send[id(response)] = lambda: self._publish_plan(response.plan, result, grid, stamp)
         fallback = f", fallback: {result.fallback}" if result.fallback else ""
-        self.get_logger().info(
+        self._log(
+            "info",
             f"plan {start} -> {tuple(int(v) for v in result.goal)}: {len(result.path)} cells, "
             f"{result.length * res_m:.2f} m, source {result.source}{fallback}, "
             f"{len(result.waypoints_selected)} waypoints, search {result.search_ms:.1f} ms, "
             f"total {(time.perf_counter() - t0) * 1e3:.1f} ms")
         if active.config.learning and getattr(result, "episode", None) is not None:
             self._enqueue_learning(active.planner, grid, start, goal, result, tolerance)
-        return response
+        return lambda: self._publish_plan(response.plan, result, grid, stamp)
 
     def _publish_plan(self, path: Path, result, grid: Grid, stamp) -> None:
         """``plan``, ``~/waypoints`` and ``/diagnostics`` for a successful plan."""
@@ -593,11 +658,10 @@ class IllmPlannerNode(Node):
                                                              result.waypoints_selected, grid, stamp))
             self._diag_pub.publish(diagnostics_from_result(result, stamp, resolution=grid.frame.resolution))
         except Exception as exc:  # noqa: BLE001 - e.g. the context is shutting down
-            self.get_logger().warning(f"could not publish the plan topics: {exc}")
+            self._log("warning", f"could not publish the plan topics: {exc}")
 
     def _fail(self, reason: str, stamp, error: bool = False) -> None:
-        log = self.get_logger().error if error else self.get_logger().warning
-        log(f"plan_path failed: {reason}")
+        self._log("error" if error else "warning", f"plan_path failed: {reason}")
         try:
             self._diag_pub.publish(diagnostics_from_failure(reason, stamp))
         except Exception:  # noqa: BLE001 - the failure is already logged
@@ -612,7 +676,8 @@ class IllmPlannerNode(Node):
                 self._learn_queue.put_nowait((planner, grid, start, goal, result, tolerance))
             except queue.Full:
                 self._learn_dropped += 1
-                self.get_logger().warning(
+                self._log(
+                    "warning",
                     f"learning queue full ({LEARN_QUEUE_SIZE} pending): this plan is not considered "
                     "as a few-shot example")
                 return
@@ -625,23 +690,27 @@ class IllmPlannerNode(Node):
                 return
             try:
                 planner, grid, start, goal, result, tolerance = item
-                # The baseline search answers the same query, tolerance included.
-                outcome = planner.learn(grid, start, goal, result, tolerance=tolerance)
+                # The baseline search answers the same query, tolerance included; shutdown
+                # cancels it, and waits for a store write that has begun (the lock).
+                with self._store_write:
+                    if self._cancel.is_set():
+                        continue
+                    outcome = planner.learn(grid, start, goal, result, tolerance=tolerance, cancel=self._cancel)
                 self.last_learn_outcome = outcome
-                self.get_logger().info(
+                self._log(
+                    "info",
                     f"learning {start} -> {goal}: {'stored' if outcome.stored else 'not stored'} "
                     f"({outcome.reason})")
+            except SearchCancelledError:
+                self._log("info", "learning cancelled by shutdown: nothing stored")
             except Exception as exc:  # noqa: BLE001 - one bad example must not stop learning
-                try:
-                    self.get_logger().warning(f"learning failed: {type(exc).__name__}: {exc}")
-                except Exception:  # noqa: BLE001 - logging after shutdown
-                    pass
+                self._log("warning", f"learning failed: {type(exc).__name__}: {exc}")
             finally:
                 with self._learn_cond:
                     self._learn_finished += 1
                     self._learn_cond.notify_all()
 
-    def _stop_learning_worker(self, timeout: float = 30.0) -> None:
+    def _stop_learning_worker(self, timeout: float = SHUTDOWN_GRACE) -> None:
         thread = getattr(self, "_learn_thread", None)
         if not hasattr(self, "_learn_cond"):
             return
@@ -658,63 +727,66 @@ class IllmPlannerNode(Node):
             self._learn_dropped += discarded
             self._learn_cond.notify_all()
         if discarded:
-            self.get_logger().warning(f"shutting down: {discarded} pending learning job(s) discarded")
+            self._log("warning", f"shutting down: {discarded} pending learning job(s) discarded")
         if thread is None:
             return
         self._learn_queue.put(_STOP)
-        # Let the example in progress finish: the store writes atomically, but
-        # waiting keeps the log and the file consistent with what was said.
+        # The baseline search in progress stops at its next budget (cancel);
+        # a store write that has begun holds _store_write until it is complete.
         thread.join(timeout)
-        if thread.is_alive():
-            self.get_logger().warning(f"learning worker still busy after {timeout:.0f} s; leaving it")
+        if self._store_write.acquire(timeout=timeout):
+            self._store_write.release()
+        else:
+            self._log("warning", f"a few-shot store write still running after {timeout:.0f} s")
+
+    def begin_shutdown(self) -> None:
+        """Stop taking work: cancel searches in flight, refuse queued and new requests. Quick, idempotent."""
+        self._cancel.set()
+        with self._learn_cond:
+            self._learn_stopping = True
+        plans = getattr(self, "_plans", None)
+        if plans is not None:
+            plans.begin_stop()
+
+    def stop_work(self) -> None:
+        """Cancel work in flight and stop the workers, each wait bounded by :data:`SHUTDOWN_GRACE`.
+
+        Searches stop at their next budget of expansions; queued requests are
+        answered with an empty path; a few-shot store write in progress
+        completes first; a plan still waiting on an LLM answer is abandoned
+        (its thread is a daemon). Idempotent.
+        """
+        with self._learn_cond:
+            if self._work_stopped:
+                return
+            self._work_stopped = True
+        self.begin_shutdown()
+        busy = self._plans.stop(SHUTDOWN_GRACE) if hasattr(self, "_plans") else 0
+        if busy:
+            # Waiting on an LLM answer: daemon threads, abandoned; their replies go nowhere.
+            self._log("warning", f"shutting down with {busy} plan(s) still waiting (LLM call in flight)")
+        self._stop_learning_worker()
 
     def destroy_node(self) -> None:
-        """Stop the learning worker (finishing the job in progress), close the planner, destroy the node.
+        """:meth:`stop_work`, close the planner, destroy the node.
 
-        A plan still in flight finishes: the planner closes its LLM session
-        when that call returns.
+        A call that still holds the planner closes it when it returns.
         """
         if self._destroyed:
             return
         self._destroyed = True
-        self._stop_learning_worker()
+        self.stop_work()
         self._close_planner(self._active.planner)
         super().destroy_node()
 
 
 def main(args=None) -> int:
-    """Entry point of ``ros2 run illm_planner illm_planner_node``.
+    """Entry point of ``ros2 run illm_planner illm_planner_node`` (signals and shutdown: :mod:`.run`).
 
-    Returns 0 on Ctrl-C or external shutdown (also when it comes during
+    Returns 0 on SIGINT / SIGTERM or external shutdown (also during
     start-up), 2 when the parameters are invalid.
     """
-    rclpy.init(args=args)
-    node = None
-    executor = None
-    try:
-        # More threads than cores: a long plan must not hold up maps or parameter services.
-        executor = MultiThreadedExecutor(num_threads=max(4, os.cpu_count() or 1))
-        try:
-            node = IllmPlannerNode()
-        except ConfigError as exc:
-            rclpy.logging.get_logger(NODE_NAME).fatal(f"not starting: {exc}")
-            return 2
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        # A signal shut the context down between two start-up steps: rcl then
-        # refuses to create the next entity. That is a shutdown, not a crash.
-        if rclpy.ok():
-            raise
-    finally:
-        if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(IllmPlannerNode, args=args, logger_name=NODE_NAME, grace=SHUTDOWN_GRACE)
 
 
 if __name__ == "__main__":
