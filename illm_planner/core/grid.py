@@ -30,6 +30,8 @@ UNKNOWN = -1
 MAX_ORIGIN_M = 1e9
 #: Cost of an obstacle cell in :attr:`Grid.costs` (Nav2's LETHAL_OBSTACLE on the 0..100 scale).
 LETHAL_COST = 100
+#: Largest inflation radius (cells) :func:`inflate` stamps disk by disk; beyond it, a distance transform.
+STAMP_MAX_RADIUS = 16
 #: Largest soft-inflation cost (Nav2's INSCRIBED_INFLATED_OBSTACLE - 1 on the 0..100 scale).
 INFLATED_COST = 98
 
@@ -73,17 +75,23 @@ def inflate(blocked: np.ndarray, radius: int) -> np.ndarray:
     """Dilate a boolean obstacle mask by a disk of ``radius`` cells.
 
     A cell becomes blocked when an obstacle cell lies within Euclidean
-    distance ``radius`` (in cells, centre to centre). Only obstacle cells
-    on a boundary stamp their disk (compiled), so the cost grows with the
-    obstacles' outline, not with the map's area times the disk's.
+    distance ``radius`` (in cells, centre to centre). A small disk is
+    stamped by the obstacle cells on a boundary (compiled), which costs the
+    obstacles' outline times the disk's area; from :data:`STAMP_MAX_RADIUS`
+    cells on, an exact distance transform, linear in the map's area whatever
+    the radius, is cheaper (4000 x 4000 line map: 62 ms stamped vs 365 ms at
+    3 cells, 1.7 s vs 0.36 s at 50, 24 s vs 0.25 s at 200).
     """
     if radius < 0:
         raise ValueError(f"inflation radius must be >= 0, got {radius}")
     if radius == 0 or not blocked.any():
         return blocked.copy()
-    from ._kernels import stamp_disk
+    from ._kernels import squared_distance, stamp_disk
+    obstacles = np.ascontiguousarray(blocked, dtype=bool)
+    if radius > STAMP_MAX_RADIUS:
+        return squared_distance(obstacles) <= int(radius) ** 2
     out = np.zeros_like(blocked, dtype=bool)
-    stamp_disk(np.ascontiguousarray(blocked, dtype=bool), int(radius), out)
+    stamp_disk(obstacles, int(radius), out)
     return out
 
 

@@ -192,9 +192,11 @@ class _Active:
     planner: Any
 
 
-#: Most inflation cells a map may need: stamping costs boundary cells x disk
-#: area (a 4000 x 4000 map with 1 % random obstacles takes ~5 s at 200 cells).
-MAX_INFLATION_CELLS = 200
+#: Most inflation cells a map may need (robot_radius's 5 m bound at 5 mm per
+#: cell). Past 16 cells inflation is a distance transform, linear in the map
+#: whatever the radius; the cap keeps a degenerate resolution (1e-300 m)
+#: from turning a radius into an astronomic cell count.
+MAX_INFLATION_CELLS = 1000
 
 
 def inflation_cells(robot_radius: float, resolution: float) -> int:

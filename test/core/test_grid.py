@@ -67,6 +67,25 @@ def test_inflation_matches_brute_force_on_random_masks():
         assert (inflate(b, r) == ref).all()
 
 
+def test_large_inflation_radii_use_a_distance_transform_with_the_same_disks(monkeypatch):
+    import illm_planner.core._kernels as K
+    from illm_planner.core.grid import STAMP_MAX_RADIUS
+    rng = np.random.default_rng(5)
+    b = rng.random((70, 90)) < 0.004
+    b[35, 45] = True
+    r = STAMP_MAX_RADIUS + 5
+    ys, xs = np.mgrid[0:70, 0:90]
+    ref = np.zeros_like(b)
+    for y, x in zip(*np.nonzero(b)):
+        ref |= (xs - x) ** 2 + (ys - y) ** 2 <= r * r
+    stamped = np.zeros_like(b)
+    K.stamp_disk(b, r, stamped)
+    assert (stamped == ref).all()
+    # Past STAMP_MAX_RADIUS no disk is stamped: the answer comes from the distance transform.
+    monkeypatch.setattr(K, "stamp_disk", None)
+    assert (inflate(b, r) == ref).all()
+
+
 def test_world_cell_round_trip_at_cell_centres_with_yaw():
     f = Frame(resolution=0.05, origin_x=-3.0, origin_y=2.0, origin_yaw=math.pi / 6)
     g = Grid(np.zeros((40, 60), dtype=np.int8), frame=f)

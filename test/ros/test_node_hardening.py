@@ -229,10 +229,11 @@ def test_huge_robot_radius_is_refused_and_the_process_lives(ros, node_process):
     for radius in (1e308, 1e4, 5.01):
         res = ros.set_parameters({"robot_radius": radius}, timeout=10.0)[0]
         assert not res.successful, radius
-    # Within the bound but 500 cells at 0.01 m per cell: refused with the reason, at once.
+    # Within the bound, 500 cells at 0.01 m per cell: a distance transform, not 500-cell disks
+    # stamped round every obstacle (seconds, with the parameter call waiting).
     t0 = time.monotonic()
     res = ros.set_parameters({"robot_radius": 5.0}, timeout=10.0)[0]
-    assert not res.successful and "200 cells" in res.reason, res.reason
+    assert res.successful, res.reason
     assert time.monotonic() - t0 < 5.0
     assert ros.set_parameters({"robot_radius": 0.02}, timeout=10.0)[0].successful
     assert node.proc.poll() is None, node.output
@@ -242,7 +243,7 @@ def test_huge_robot_radius_is_refused_and_the_process_lives(ros, node_process):
 
 
 def test_a_map_too_fine_for_the_robot_radius_is_rejected():
-    with pytest.raises(node_module.InputError, match="200 cells"):
+    with pytest.raises(node_module.InputError, match="1000 cells"):
         node_module.inflation_cells(1.0, 1e-300)
     assert node_module.inflation_cells(0.1, 0.05) == 2
 
