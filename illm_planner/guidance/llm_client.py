@@ -1,21 +1,34 @@
 """A small client for OpenAI-compatible chat-completion servers.
 
-vLLM, Ollama (``/v1``), the llama.cpp server, LM Studio and hosted APIs all
-answer ``POST {base_url}/chat/completions``; this client speaks only that
-endpoint. What it adds over a bare ``requests.post``:
+vLLM, Ollama (``/v1``), the llama.cpp server, llama-cpp-python's server, LM
+Studio and hosted APIs all answer ``POST {base_url}/chat/completions``; this
+client speaks that endpoint (plus the tokenize endpoints some of them have).
+What it adds over a bare ``requests.post``:
 
-* explicit ``(connect, read)`` timeouts and one total deadline per call, so
-  retries and a server trickling bytes can never hold a planner for longer
-  than it budgeted;
+* one deadline per call covering connecting, retries, waits and reading:
+  every socket read waits at most for the time that is left, so a server
+  trickling bytes can never hold a planner past the budget it set;
+* streamed requests (``stream: true``, server-sent events): a call abandoned
+  at its deadline closes the connection, and the servers above stop
+  generating on disconnect instead of computing an answer nobody reads;
+* structured output: a JSON schema for the answer sent in the
+  ``response_format`` form the server accepts (``auto`` finds it and
+  remembers it per server); a deterministic refusal is never retried as if
+  it were transient;
+* :class:`ContextLengthError` when the prompt does not fit the server's
+  context, so a caller can shrink it; :meth:`LLMClient.count_tokens` asks the
+  server's tokenizer where it has one;
+* only the final answer counts: ``<think>`` blocks and ``reasoning_content``
+  are kept apart from :attr:`LLMReply.text`;
 * retries with exponential backoff on connection failures, HTTP 429 and
   5xx, honouring ``Retry-After`` up to a cap;
-* a cap on the reply size, enforced while streaming, so a misbehaving
-  server cannot exhaust memory;
+* a cap on the reply size, enforced while reading;
 * one :class:`~illm_planner.core.errors.LLMError` for every failure, its message
   naming the reason (timeout, HTTP status, bad JSON, no choices, ...);
 * the API key is read from an environment variable at request time and
   only ever placed in the ``Authorization`` header: it is not stored on the
-  client and never appears in a repr, log record or error message.
+  client and never appears in a repr, log record or error message (an error
+  body echoing it is redacted before it is cut to a snippet).
 
 No ROS here: the node and the CLI wrap this client.
 """
@@ -23,27 +36,41 @@ No ROS here: the node and the CLI wrap this client.
 from __future__ import annotations
 
 import email.utils
+import hashlib
 import json
 import logging
 import math
 import os
+import re
+import socket
+import threading
 import time
 import urllib.parse
+from collections import OrderedDict
 from dataclasses import dataclass
-from typing import List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import requests
 import urllib3
 
 from ..core.errors import ConfigError, InputError, LLMError
 
-__all__ = ["LLMConfig", "LLMReply", "LLMClient"]
+__all__ = ["LLMConfig", "LLMReply", "LLMClient", "ContextLengthError", "RESPONSE_FORMATS", "redact_url"]
 
 log = logging.getLogger(__name__)
 
-#: Bytes of an error reply quoted in the exception message.
+#: Characters of an error reply quoted in the exception message.
 _SNIPPET = 300
+#: Bytes of an error reply read (more than the snippet, so that a secret
+#: echoed across the cut is redacted whole before the snippet is cut).
+_ERROR_READ = 16 * 1024
 _CHUNK = 64 * 1024
+#: Characters of the assistant's content kept in :attr:`LLMReply.raw`.
+RAW_CAP = 4000
+
+#: ``LLMConfig.response_format`` values; ``auto`` tries the forms in this order.
+RESPONSE_FORMATS = ("auto", "json_schema", "json_object_schema", "none")
+_FORMS = ("json_schema", "json_object_schema", "none")
 
 
 def _sleep(seconds: float) -> None:
@@ -51,15 +78,30 @@ def _sleep(seconds: float) -> None:
     time.sleep(seconds)
 
 
-def _redact_url(url: str) -> str:
-    """``url`` without any ``user:password@`` part."""
-    parts = urllib.parse.urlsplit(url)
-    if parts.username is None and parts.password is None:
-        return url
-    host = parts.hostname or ""
-    if parts.port is not None:
-        host = f"{host}:{parts.port}"
+def redact_url(url) -> str:
+    """``url`` without any ``user:password@`` part (``***@`` instead).
+
+    Anything that is not a URL with credentials comes back as ``str(url)``.
+    """
+    url = str(url)
+    try:
+        parts = urllib.parse.urlsplit(url)
+        if parts.username is None and parts.password is None:
+            return url
+        host = parts.hostname or ""
+        if parts.port is not None:
+            host = f"{host}:{parts.port}"
+    except ValueError:
+        # A malformed netloc (bad port, bad IPv6): hide everything before the last "@".
+        head, sep, tail = url.rpartition("@")
+        if not sep:
+            return url
+        scheme = head.split("://", 1)[0] + "://" if "://" in head else ""
+        return scheme + "***@" + tail
     return urllib.parse.urlunsplit((parts.scheme, "***@" + host, parts.path, parts.query, parts.fragment))
+
+
+_redact_url = redact_url
 
 
 @dataclass(frozen=True)
@@ -93,8 +135,18 @@ class LLMConfig:
     retry_after_cap : float, default 10.0
         Longest ``Retry-After`` honoured, in seconds.
     total_timeout : float or None, default 120.0
-        Deadline for one :meth:`LLMClient.complete` call, retries and
-        waits included; None means only the per-attempt timeouts apply.
+        Deadline for one :meth:`LLMClient.complete` call: connecting,
+        retries, waits and reading included; None means only the
+        per-attempt timeouts apply.
+    response_format : str, default "auto"
+        How a JSON schema given to :meth:`LLMClient.complete` is sent:
+        ``json_schema`` (the OpenAI form, vLLM, Ollama, hosted APIs),
+        ``json_object_schema`` (llama-cpp-python's ``{"type": "json_object",
+        "schema": ...}``), ``none`` (not sent), or ``auto``: try them in that
+        order when a server refuses one, and remember per server what worked.
+    context_tokens : int, default 8192
+        The server's context size in tokens (prompt plus answer), as the
+        caller budgets it; the client itself only carries it.
 
     Raises
     ------
@@ -114,6 +166,8 @@ class LLMConfig:
     max_response_bytes: int = 1_000_000
     retry_after_cap: float = 10.0
     total_timeout: Optional[float] = 120.0
+    response_format: str = "auto"
+    context_tokens: int = 8192
 
     def __post_init__(self):
         if not isinstance(self.base_url, str):
@@ -151,6 +205,10 @@ class LLMConfig:
             number("total_timeout", 0.0, lo_open=True)
         if not isinstance(self.api_key_env, str) or not self.api_key_env:
             raise ConfigError(f"LLM api_key_env must name an environment variable, got {self.api_key_env!r}")
+        if self.response_format not in RESPONSE_FORMATS:
+            raise ConfigError(f"LLM response_format must be one of {', '.join(RESPONSE_FORMATS)}, "
+                              f"got {self.response_format!r}")
+        integer("context_tokens", 16)
 
     @property
     def url(self) -> str:
@@ -164,7 +222,8 @@ class LLMConfig:
                 f"connect_timeout={self.connect_timeout}, read_timeout={self.read_timeout}, "
                 f"retries={self.retries}, backoff={self.backoff}, api_key_env={self.api_key_env!r}, "
                 f"max_response_bytes={self.max_response_bytes}, retry_after_cap={self.retry_after_cap}, "
-                f"total_timeout={self.total_timeout})")
+                f"total_timeout={self.total_timeout}, response_format={self.response_format!r}, "
+                f"context_tokens={self.context_tokens})")
 
 
 @dataclass(frozen=True)
@@ -185,6 +244,17 @@ class LLMReply:
         ``"stop"``, ``"length"`` (cut at ``max_tokens``), ... when given.
     attempts : int
         HTTP requests made, 1 when the first succeeded.
+    raw : str
+        The assistant content as received, ``<think>`` blocks included,
+        capped at :data:`RAW_CAP` characters.
+    reasoning : str or None
+        The model's reasoning (a ``reasoning_content`` / ``reasoning``
+        field, or ``<think>...</think>`` blocks), kept out of ``text``.
+    response_format : str
+        The structured-output form the request used: ``json_schema``,
+        ``json_object_schema`` or ``none``.
+
+    ``text`` is the final answer only: the content without reasoning.
     """
 
     text: str
@@ -194,6 +264,23 @@ class LLMReply:
     model: str
     finish_reason: Optional[str] = None
     attempts: int = 1
+    raw: str = ""
+    reasoning: Optional[str] = None
+    response_format: str = "none"
+
+
+class ContextLengthError(LLMError):
+    """The server says the prompt plus ``max_tokens`` do not fit its context.
+
+    Attributes
+    ----------
+    n_ctx : int or None
+        The context size the server states in its answer, when it does.
+    """
+
+    def __init__(self, message: str, n_ctx: Optional[int] = None):
+        super().__init__(message)
+        self.n_ctx = n_ctx
 
 
 class _Retryable(Exception):
@@ -203,6 +290,22 @@ class _Retryable(Exception):
         super().__init__(reason)
         self.reason = reason
         self.retry_after = retry_after
+
+
+class _Refused(Exception):
+    """The server refused a request field (``response_format`` or ``stream_options``).
+
+    Deterministic: the same request would be refused again.
+    """
+
+    def __init__(self, field: str, reason: str):
+        super().__init__(reason)
+        self.field = field
+        self.reason = reason
+
+
+class _EmptyStream(Exception):
+    """The server answered 200 with an event stream that held no event."""
 
 
 def _retry_after(value: Optional[str], cap: float) -> Optional[float]:
@@ -228,9 +331,18 @@ def _int_or_none(v) -> Optional[int]:
     return int(v) if isinstance(v, int) and not isinstance(v, bool) and v >= 0 else None
 
 
-def _snippet(body: bytes) -> str:
-    text = body[:_SNIPPET].decode("utf-8", errors="replace").strip()
-    return text + ("..." if len(body) > _SNIPPET else "")
+def _redact(text: str, key: str) -> str:
+    return text.replace(key, "***") if key else text
+
+
+def _snippet(body, key: str = "") -> str:
+    """The start of an error body, the API key redacted *before* the cut.
+
+    Cutting first would leave the prefix of a key that straddles the cut.
+    """
+    text = body.decode("utf-8", errors="replace") if isinstance(body, bytes) else str(body)
+    text = _redact(text, key).strip()
+    return text[:_SNIPPET] + ("..." if len(text) > _SNIPPET else "")
 
 
 def _check_messages(messages) -> List[dict]:
@@ -240,6 +352,110 @@ def _check_messages(messages) -> List[dict]:
         if not (isinstance(m, dict) and isinstance(m.get("role"), str) and isinstance(m.get("content"), str)):
             raise InputError(f"LLM message {i} must be a dict with string 'role' and 'content'")
     return [dict(m) for m in messages]
+
+
+# What servers say when the prompt does not fit: llama-cpp-python and vLLM
+# ("This model's maximum context length is N tokens"), OpenAI
+# ("context_length_exceeded"), llama.cpp's server ("exceeds the available
+# context size", type "exceed_context_size_error", field "n_ctx").
+_CONTEXT_MARKERS = ("maximum context length", "context_length_exceeded", "context window",
+                    "available context size", "exceed_context_size", "context length")
+_N_CTX = (re.compile(r"maximum context length is (\d+)"), re.compile(r"context window of (\d+)"),
+          re.compile(r'"n_ctx"\s*:\s*(\d+)'), re.compile(r"n_ctx\D{0,4}(\d+)"))
+# What a refusal of the response_format names (pydantic's validation error
+# in llama-cpp-python: loc ('body', 'response_format', 'type')).
+_FORMAT_MARKERS = ("response_format", "json_schema", "json_object", "schema", "grammar")
+
+
+def _context_error(text: str) -> Optional[int]:
+    """-1 when ``text`` is not a context-length complaint, else the n_ctx it states (or 0)."""
+    low = text.lower()
+    if not any(m in low for m in _CONTEXT_MARKERS):
+        return -1
+    for rx in _N_CTX:
+        m = rx.search(low)
+        if m:
+            return int(m.group(1))
+    return 0
+
+
+_THINK = re.compile(r"<think>(.*?)</think>", re.DOTALL | re.IGNORECASE)
+
+
+def _split_reasoning(content: str) -> Tuple[str, Optional[str]]:
+    """``(answer, reasoning)``: ``<think>`` blocks moved out of the answer.
+
+    An unclosed ``<think>`` (the reply was cut while reasoning) is all
+    reasoning; a ``</think>`` without its opening tag (templates that put
+    ``<think>`` in the prompt) ends the reasoning.
+    """
+    thoughts = [m.strip() for m in _THINK.findall(content)]
+    answer = _THINK.sub("", content)
+    low = answer.lower()
+    if "<think>" in low:
+        k = low.index("<think>")
+        thoughts.append(answer[k + len("<think>"):].strip())
+        answer = answer[:k]
+    elif "</think>" in low:
+        k = low.index("</think>")
+        thoughts.insert(0, answer[:k].strip())
+        answer = answer[k + len("</think>"):]
+    thoughts = [t for t in thoughts if t]
+    return answer.strip(), ("\n\n".join(thoughts) if thoughts else None)
+
+
+def _content_text(value) -> Optional[str]:
+    """Message / delta content as text (some servers send a list of parts)."""
+    if isinstance(value, list):
+        return "".join(p.get("text", "") for p in value if isinstance(p, dict) and isinstance(p.get("text"), str))
+    return value if isinstance(value, str) else None
+
+
+def _socket_of(resp) -> Optional[socket.socket]:
+    """The socket under a streamed ``requests`` response, to set per-read timeouts on."""
+    raw = getattr(resp, "raw", None)
+    conn = getattr(raw, "_connection", None) or getattr(raw, "connection", None)
+    sock = getattr(conn, "sock", None)
+    if not isinstance(sock, socket.socket):
+        fp = getattr(getattr(raw, "_fp", None), "fp", None)
+        sock = getattr(getattr(fp, "raw", None), "_sock", None)
+    return sock if isinstance(sock, socket.socket) else None
+
+
+@dataclass
+class _Answer:
+    """What one successful exchange returned, before reasoning is split off."""
+
+    content: Optional[str]
+    reasoning: Optional[str]
+    prompt_tokens: Optional[int]
+    completion_tokens: Optional[int]
+    model: Optional[str]
+    finish_reason: Optional[str]
+
+
+# Tokenize endpoints, relative to the server root (base_url without /v1):
+# (path, request body, how to read the count from the answer).
+def _count_field(data) -> Optional[int]:
+    return _int_or_none(data.get("count")) if isinstance(data, dict) else None
+
+
+def _tokens_field(data) -> Optional[int]:
+    toks = data.get("tokens") if isinstance(data, dict) else None
+    return len(toks) if isinstance(toks, list) else None
+
+
+_TOKENIZERS = (
+    # llama-cpp-python's server
+    ("/extras/tokenize/count", lambda text, model: {"input": text, "model": model}, _count_field),
+    # vLLM (answers count, tokens and max_model_len)
+    ("/tokenize", lambda text, model: {"model": model, "prompt": text},
+     lambda d: _count_field(d) if _count_field(d) is not None else _tokens_field(d)),
+    # llama.cpp's server
+    ("/tokenize", lambda text, model: {"content": text}, _tokens_field),
+)
+_NO_TOKENIZER = -1
+_TOKEN_CACHE_SIZE = 1024
 
 
 class LLMClient:
@@ -255,7 +471,9 @@ class LLMClient:
     Notes
     -----
     ``requests.Session`` is not documented as thread-safe: give each thread
-    its own client, or serialise calls.
+    its own client, or serialise calls. What the client learns about a
+    server (the response_format it accepts, its tokenize endpoint, token
+    counts) is shared by every client in the process, keyed by base URL.
 
     Examples
     --------
@@ -263,15 +481,23 @@ class LLMClient:
     >>> client.complete(build_messages(query, examples)).text  # doctest: +SKIP
     """
 
+    # Per-server memory, shared by all clients (one per planner thread).
+    _memory_lock = threading.Lock()
+    _forms: Dict[str, str] = {}
+    _no_stream_options: Dict[str, bool] = {}
+    _tokenizer: Dict[str, int] = {}
+    _token_counts: "OrderedDict[Tuple[str, str, str], int]" = OrderedDict()
+
     def __init__(self, config: LLMConfig, session: Optional[requests.Session] = None):
         if not isinstance(config, LLMConfig):
             raise ConfigError(f"LLMClient needs an LLMConfig, got {type(config).__name__}")
         self.config = config
         self._own_session = session is None
         self._session = session if session is not None else requests.Session()
+        self._server = config.base_url.rstrip("/")
 
     def __repr__(self) -> str:
-        return f"LLMClient(url={_redact_url(self.config.url)!r}, model={self.config.model!r})"
+        return f"LLMClient(url={redact_url(self.config.url)!r}, model={self.config.model!r})"
 
     def close(self) -> None:
         """Close the session if this client created it."""
@@ -284,8 +510,23 @@ class LLMClient:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    @classmethod
+    def forget_servers(cls) -> None:
+        """Forget what was learnt about every server (formats, tokenizers, counts)."""
+        with cls._memory_lock:
+            cls._forms.clear()
+            cls._no_stream_options.clear()
+            cls._tokenizer.clear()
+            cls._token_counts.clear()
+
+    def learned_format(self) -> Optional[str]:
+        """The response_format form that last worked with this server, if any."""
+        with self._memory_lock:
+            return self._forms.get(self._server)
+
     # -- public ----------------------------------------------------------------
-    def complete(self, messages: Sequence[dict], *, timeout: Optional[float] = None) -> LLMReply:
+    def complete(self, messages: Sequence[dict], *, timeout: Optional[float] = None,
+                 max_tokens: Optional[int] = None, schema: Optional[dict] = None) -> LLMReply:
         """Send chat messages and return the assistant's answer.
 
         Parameters
@@ -295,7 +536,14 @@ class LLMClient:
             :func:`illm_planner.guidance.prompt.build_messages`.
         timeout : float, optional
             Deadline for this call in seconds, replacing
-            ``config.total_timeout``.
+            ``config.total_timeout``: connecting, retries, waits and
+            reading all end by it.
+        max_tokens : int, optional
+            Most tokens of the answer for this call, replacing
+            ``config.max_tokens``.
+        schema : dict, optional
+            A JSON schema the answer must follow, sent as
+            ``config.response_format`` says; None sends none.
 
         Returns
         -------
@@ -303,18 +551,27 @@ class LLMClient:
 
         Raises
         ------
+        ContextLengthError
+            The server says the prompt plus ``max_tokens`` exceed its context.
         LLMError
             Connection failed or timed out, HTTP error status (after the
-            retries for 429 / 5xx), reply too large, not JSON, without
-            choices or without text, or the deadline passed.
+            retries for 429 / 5xx), response_format refused (by every form
+            ``auto`` tries), reply too large, not JSON, without choices or
+            without text, or the deadline passed.
         InputError
-            When ``messages`` is malformed.
+            When ``messages``, ``timeout``, ``max_tokens`` or ``schema`` is malformed.
         """
         cfg = self.config
-        payload = {"model": cfg.model, "messages": _check_messages(messages),
-                   "temperature": cfg.temperature, "max_tokens": cfg.max_tokens, "stream": False}
-        budget = cfg.total_timeout if timeout is None else float(timeout)
-        if budget is not None and not (math.isfinite(budget) and budget > 0):
+        msgs = _check_messages(messages)
+        if max_tokens is None:
+            max_tokens = cfg.max_tokens
+        elif isinstance(max_tokens, bool) or not isinstance(max_tokens, int) or max_tokens < 1:
+            raise InputError(f"LLM max_tokens must be an integer >= 1, got {max_tokens!r}")
+        if schema is not None and not isinstance(schema, dict):
+            raise InputError(f"LLM schema must be a JSON schema dict, got {type(schema).__name__}")
+        budget = cfg.total_timeout if timeout is None else timeout
+        if budget is not None and (isinstance(budget, bool) or not isinstance(budget, (int, float))
+                                   or not (math.isfinite(budget) and budget > 0)):
             raise InputError(f"LLM call timeout must be a finite number > 0, got {timeout!r}")
         key = os.environ.get(cfg.api_key_env, "").strip()
         if key and not (key.isascii() and key.isprintable() and " " not in key):
@@ -323,141 +580,386 @@ class LLMClient:
             raise LLMError(f"the API key in ${cfg.api_key_env} has characters an HTTP header cannot carry")
         t0 = time.monotonic()
         deadline = math.inf if budget is None else t0 + budget
-        where = _redact_url(cfg.url)
-        attempt = 0
-        while True:
-            attempt += 1
-            try:
+        where = redact_url(cfg.url)
+        form = self._first_form(schema)
+        with self._memory_lock:
+            stream_options = not self._no_stream_options.get(self._server, False)
+        attempt = failures = 0
+        try:
+            while True:
+                attempt += 1
+                payload = {"model": cfg.model, "messages": msgs, "temperature": cfg.temperature,
+                           "max_tokens": max_tokens, "stream": True}
+                if stream_options:
+                    payload["stream_options"] = {"include_usage": True}
+                if form != "none":
+                    payload["response_format"] = _response_format(form, schema)
                 try:
-                    reply = self._attempt(payload, key, deadline, attempt)
+                    try:
+                        answer = self._attempt(payload, key, deadline, attempt)
+                    except _EmptyStream:
+                        # llama-cpp-python ends the stream without a word when
+                        # the prompt does not fit its context; the same request
+                        # unstreamed is refused at once and says why.
+                        log.debug("LLM at %s sent an empty event stream; asking again without streaming", where)
+                        payload["stream"] = False
+                        payload.pop("stream_options", None)
+                        attempt += 1
+                        answer = self._attempt(payload, key, deadline, attempt)
+                except _Refused as exc:
+                    if exc.field == "stream_options":
+                        with self._memory_lock:
+                            self._no_stream_options[self._server] = True
+                        stream_options = False
+                        continue
+                    nxt = _FORMS[_FORMS.index(form) + 1] if cfg.response_format == "auto" else None
+                    if nxt is None:
+                        raise LLMError(f"LLM at {where} refused response_format {form}: {exc.reason}") from None
+                    log.info("LLM at %s refused response_format %s; trying %s", where, form, nxt)
+                    form = nxt
+                    continue
                 except _Retryable as exc:
-                    if key:
-                        exc.reason = exc.reason.replace(key, "***")
-                    if attempt > cfg.retries:
+                    failures += 1
+                    reason = _redact(exc.reason, key)
+                    if failures > cfg.retries:
                         raise LLMError(f"LLM request to {where} failed after {attempt} attempt(s): "
-                                       f"{exc.reason}") from None
-                    delay = exc.retry_after if exc.retry_after is not None else cfg.backoff * 2 ** (attempt - 1)
+                                       f"{reason}") from None
+                    delay = exc.retry_after if exc.retry_after is not None else cfg.backoff * 2 ** (failures - 1)
                     if time.monotonic() + delay >= deadline:
                         raise LLMError(f"LLM request to {where} failed after {attempt} attempt(s): "
-                                       f"{exc.reason}; the next retry (in {delay:.2f} s) would pass the "
+                                       f"{reason}; the next retry (in {delay:.2f} s) would pass the "
                                        f"{budget:g} s deadline") from None
                     log.warning("LLM attempt %d to %s failed (%s); retrying in %.2f s",
-                                attempt, where, exc.reason, delay)
+                                attempt, where, reason, delay)
                     _sleep(delay)
                     continue
-            except LLMError as exc:
-                if key and key in str(exc):
-                    # A server may echo request data in an error body.
-                    raise LLMError(str(exc).replace(key, "***")) from None
-                raise
-            latency = time.monotonic() - t0
-            text, prompt_tokens, completion_tokens, model, finish = reply
-            log.debug("LLM reply from %s in %.3f s (%d attempt(s), %s prompt / %s completion tokens)",
-                      where, latency, attempt, prompt_tokens, completion_tokens)
-            return LLMReply(text=text, latency_s=latency, prompt_tokens=prompt_tokens,
-                            completion_tokens=completion_tokens, model=model, finish_reason=finish,
-                            attempts=attempt)
+                break
+            reply = self._reply(answer, t0, attempt, form, where)
+        except LLMError as exc:
+            if key and key in str(exc):
+                # A server may echo request data in an error body.
+                exc.args = (str(exc).replace(key, "***"),) + exc.args[1:]
+            log.info("LLM call to %s failed after %.0f ms: %s", where, 1000 * (time.monotonic() - t0), exc)
+            raise
+        if schema is not None and cfg.response_format == "auto":
+            with self._memory_lock:
+                self._forms[self._server] = form
+        log.info("LLM call: model=%s format=%s prompt_tokens=%s completion_tokens=%s finish_reason=%s "
+                 "%.0f ms, %d request(s), %s", reply.model, reply.response_format, reply.prompt_tokens,
+                 reply.completion_tokens, reply.finish_reason, 1000 * reply.latency_s, reply.attempts, where)
+        return reply
+
+    def count_tokens(self, text: str) -> Optional[int]:
+        """Tokens in ``text`` by the server's own tokenizer, or None when it has none.
+
+        Asks llama-cpp-python's ``/extras/tokenize/count``, vLLM's and
+        llama.cpp's ``/tokenize`` (at the server root, next to ``/v1``); the
+        endpoint that answered is remembered per server, and so is a server
+        without any (it is not asked again). Counts are cached per text.
+        A server that cannot be reached gives None and is asked again next time.
+        Chat-template tokens around each message are not included.
+        """
+        if not isinstance(text, str):
+            raise InputError(f"count_tokens needs a string, got {type(text).__name__}")
+        cfg = self.config
+        digest = (self._server, cfg.model, hashlib.sha256(text.encode("utf-8", "surrogatepass")).hexdigest())
+        with self._memory_lock:
+            if digest in self._token_counts:
+                self._token_counts.move_to_end(digest)
+                return self._token_counts[digest]
+            known = self._tokenizer.get(self._server)
+        if known == _NO_TOKENIZER:
+            return None
+        root = self._server[:-3] if self._server.endswith("/v1") else self._server
+        headers = {"Content-Type": "application/json", "Accept": "application/json"}
+        key = os.environ.get(cfg.api_key_env, "").strip()
+        if key and key.isascii() and key.isprintable() and " " not in key:
+            headers["Authorization"] = f"Bearer {key}"
+        wait = min(cfg.read_timeout, 10.0)
+        for idx in ([known] if known is not None else range(len(_TOKENIZERS))):
+            path, body, count = _TOKENIZERS[idx]
+            try:
+                resp = self._session.post(root + path, json=body(text, cfg.model), headers=headers,
+                                          timeout=(cfg.connect_timeout, wait), stream=True)
+            except requests.exceptions.RequestException:
+                return None
+            with resp:
+                if resp.status_code in (400, 404, 405, 422, 501):
+                    continue  # no such endpoint, or not this request shape
+                if not 200 <= resp.status_code < 300:
+                    return None
+                try:
+                    data = json.loads(self._read(resp, time.monotonic() + wait,
+                                                 limit=cfg.max_response_bytes, what="tokenize reply"))
+                except (LLMError, ValueError):
+                    continue
+            n = count(data)
+            if n is None or (n == 0 and text.strip()):
+                continue  # answered, but not with a count of this text
+            with self._memory_lock:
+                self._tokenizer[self._server] = idx
+                self._token_counts[digest] = n
+                while len(self._token_counts) > _TOKEN_CACHE_SIZE:
+                    self._token_counts.popitem(last=False)
+            return n
+        with self._memory_lock:
+            self._tokenizer[self._server] = _NO_TOKENIZER
+        log.info("LLM server %s has no tokenize endpoint; token counts are estimated", redact_url(root))
+        return None
+
+    # -- helpers -----------------------------------------------------------------
+    def _first_form(self, schema) -> str:
+        mode = self.config.response_format
+        if schema is None or mode == "none":
+            return "none"
+        if mode != "auto":
+            return mode
+        with self._memory_lock:
+            return self._forms.get(self._server, _FORMS[0])
+
+    def _reply(self, answer: _Answer, t0: float, attempts: int, form: str, where: str) -> LLMReply:
+        content = answer.content or ""
+        text, thought = _split_reasoning(content)
+        reasoning = "\n\n".join(r for r in (answer.reasoning and answer.reasoning.strip(), thought) if r) or None
+        if not text:
+            raise LLMError(f"LLM reply from {where} has no text in its first choice"
+                           + (f" (finish_reason={answer.finish_reason})" if answer.finish_reason else "")
+                           + (f"; it holds only reasoning ({len(reasoning)} chars)" if reasoning else ""))
+        return LLMReply(text=text, latency_s=time.monotonic() - t0, prompt_tokens=answer.prompt_tokens,
+                        completion_tokens=answer.completion_tokens, model=answer.model or self.config.model,
+                        finish_reason=answer.finish_reason, attempts=attempts, raw=content[:RAW_CAP],
+                        reasoning=reasoning[:RAW_CAP] if reasoning else None, response_format=form)
 
     # -- one HTTP exchange -----------------------------------------------------
-    def _attempt(self, payload: dict, key: str, deadline: float, attempt: int):
+    def _attempt(self, payload: dict, key: str, deadline: float, attempt: int) -> _Answer:
         cfg = self.config
-        where = _redact_url(cfg.url)
+        where = redact_url(cfg.url)
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             raise LLMError(f"LLM request to {where} ran out of time: the deadline passed "
                            f"before attempt {attempt}")
-        headers = {"Content-Type": "application/json", "Accept": "application/json"}
+        streamed = bool(payload.get("stream"))
+        headers = {"Content-Type": "application/json",
+                   "Accept": "text/event-stream, application/json" if streamed else "application/json"}
         if key:
             headers["Authorization"] = f"Bearer {key}"
         timeouts = (min(cfg.connect_timeout, remaining), min(cfg.read_timeout, remaining))
-        log.debug("LLM attempt %d: POST %s (timeouts %.2f / %.2f s)", attempt, where, *timeouts)
+        log.debug("LLM attempt %d: POST %s (timeouts %.2f / %.2f s, stream=%s, response_format=%s)", attempt,
+                  where, *timeouts, streamed, (payload.get("response_format") or {}).get("type", "none"))
         try:
             resp = self._session.post(cfg.url, json=payload, headers=headers, timeout=timeouts, stream=True)
         except requests.exceptions.ConnectTimeout:
             raise _Retryable(f"could not connect within {timeouts[0]:.3g} s") from None
         except requests.exceptions.ReadTimeout:
-            # Not retried: the server is most likely still generating, and a
+            # Not retried: the server is most likely still working on it, and a
             # second request would only queue behind the first.
+            if time.monotonic() >= deadline - 1e-3:
+                raise LLMError(f"LLM at {where} sent no reply before the deadline "
+                               f"({timeouts[1]:.3g} s were left)") from None
             raise LLMError(f"LLM at {where} sent no reply within the read timeout of "
                            f"{timeouts[1]:.3g} s") from None
         except requests.exceptions.ConnectionError as exc:
             raise _Retryable(f"connection failed ({_root_reason(exc)})") from None
         except requests.exceptions.RequestException as exc:
             raise LLMError(f"LLM request to {where} failed: {type(exc).__name__}: {_root_reason(exc)}") from None
+        # Leaving the block closes the connection: a call cut short at its
+        # deadline disconnects, which makes a streaming server stop generating.
         with resp:
             status = resp.status_code
-            if status == 429 or status >= 500:
-                body = self._read(resp, deadline, limit=_SNIPPET + 1, what="error reply", quiet=True)
-                raise _Retryable(f"HTTP {status} {resp.reason or ''}".rstrip() + (f": {_snippet(body)}" if body else ""),
-                                 _retry_after(resp.headers.get("Retry-After"), cfg.retry_after_cap))
-            if not 200 <= status < 300:
-                body = self._read(resp, deadline, limit=_SNIPPET + 1, what="error reply", quiet=True)
-                raise LLMError(f"LLM at {where} answered HTTP {status} {resp.reason or ''}".rstrip()
-                               + (f": {_snippet(body)}" if body else ""))
-            body = self._read(resp, deadline, limit=cfg.max_response_bytes, what="reply")
-        return self._parse(body)
+            if status >= 300:
+                body = self._read(resp, deadline, limit=_ERROR_READ, what="error reply", quiet=True)
+                self._refuse(status, resp, _redact(body.decode("utf-8", errors="replace"), key), payload)
+            ctype = (resp.headers.get("Content-Type") or "").lower()
+            if streamed and "text/event-stream" in ctype:
+                return self._read_events(resp, deadline, key)
+            # A server that ignores "stream" answers one JSON body.
+            return self._parse(self._read(resp, deadline, limit=cfg.max_response_bytes, what="reply"), key)
+
+    def _refuse(self, status: int, resp, text: str, payload: dict) -> None:
+        """Raise the error an HTTP error status means (``text`` is the redacted body)."""
+        where = redact_url(self.config.url)
+        snippet = _snippet(text)
+        status_line = f"HTTP {status} {resp.reason or ''}".rstrip() + (f": {snippet}" if snippet else "")
+        n_ctx = _context_error(text) if status >= 400 else -1
+        if n_ctx >= 0:
+            raise ContextLengthError(f"LLM at {where} says the prompt does not fit its context "
+                                     f"({status_line})", n_ctx or None)
+        low = text.lower()
+        if status in (400, 422, 500):
+            if "stream_options" in payload and "stream_options" in low:
+                raise _Refused("stream_options", status_line)
+            if "response_format" in payload and any(m in low for m in _FORMAT_MARKERS):
+                raise _Refused("response_format", status_line)
+        if status == 429 or status >= 500:
+            raise _Retryable(status_line, _retry_after(resp.headers.get("Retry-After"),
+                                                        self.config.retry_after_cap))
+        raise LLMError(f"LLM at {where} answered {status_line}")
+
+    def _chunks(self, resp, deadline: float, what: str, quiet: bool = False):
+        """The body as it arrives; no read waits past the deadline.
+
+        read1 returns whatever has arrived (at most _CHUNK bytes); before
+        each read the socket's timeout is set to the time left (at most the
+        read timeout), so a server dripping a byte just under the read
+        timeout still cannot keep the call past its deadline.
+        """
+        where = redact_url(self.config.url)
+        raw = resp.raw
+        read1 = getattr(raw, "read1", None)
+        sock = _socket_of(resp)
+        if read1 is None:
+            pieces = resp.iter_content(chunk_size=_CHUNK)
+        read_timeout = self.config.read_timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                if quiet:
+                    return
+                raise LLMError(f"LLM {what} from {where} was still arriving when the deadline passed")
+            try:
+                if sock is not None:
+                    sock.settimeout(max(min(read_timeout, left), 1e-3))
+                chunk = read1(_CHUNK, decode_content=True) if read1 is not None else next(pieces, b"")
+            except (requests.exceptions.RequestException, urllib3.exceptions.HTTPError, OSError) as exc:
+                if quiet:
+                    return
+                if isinstance(exc, (urllib3.exceptions.ReadTimeoutError, TimeoutError,
+                                    requests.exceptions.Timeout)) or "timed out" in str(exc):
+                    if time.monotonic() >= deadline - 1e-3:
+                        raise LLMError(f"LLM {what} from {where} was still arriving when the deadline "
+                                       f"passed") from None
+                    raise LLMError(f"LLM {what} from {where} stalled for longer than the read timeout") from None
+                raise LLMError(f"reading the LLM {what} from {where} failed: {_root_reason(exc)}") from None
+            if not chunk:
+                return
+            yield chunk
 
     def _read(self, resp, deadline: float, *, limit: int, what: str, quiet: bool = False) -> bytes:
         """Up to ``limit`` bytes of the body; LLMError when larger (unless ``quiet``)."""
-        where = _redact_url(self.config.url)
+        where = redact_url(self.config.url)
         declared = resp.headers.get("Content-Length")
         if not quiet and declared is not None and declared.isdigit() and int(declared) > limit:
             raise LLMError(f"LLM {what} from {where} is {int(declared)} bytes, more than "
                            f"max_response_bytes={limit}")
-        # read1 returns whatever has arrived (at most _CHUNK bytes), so the
-        # deadline is checked while a server trickles a body; iter_content
-        # would block until a whole chunk or the end arrived.
-        raw = resp.raw
-        read1 = getattr(raw, "read1", None)
-        pieces = iter(lambda: read1(_CHUNK, decode_content=True), b"") if read1 is not None \
-            else resp.iter_content(chunk_size=_CHUNK)
         chunks, size = [], 0
-        try:
-            for chunk in pieces:
-                chunks.append(chunk)
-                size += len(chunk)
-                if size > limit:
-                    if quiet:
-                        break
-                    raise LLMError(f"LLM {what} from {where} exceeds max_response_bytes={limit}")
-                if time.monotonic() > deadline:
-                    raise LLMError(f"LLM {what} from {where} was still arriving when the deadline passed")
-        except (requests.exceptions.RequestException, urllib3.exceptions.HTTPError, OSError) as exc:
-            if quiet:
-                return b"".join(chunks)
-            if isinstance(exc, (urllib3.exceptions.ReadTimeoutError, TimeoutError)):
-                raise LLMError(f"LLM {what} from {where} stalled for longer than the read timeout") from None
-            raise LLMError(f"reading the LLM {what} from {where} failed: {_root_reason(exc)}") from None
+        for chunk in self._chunks(resp, deadline, what, quiet):
+            chunks.append(chunk)
+            size += len(chunk)
+            if size > limit:
+                if quiet:
+                    break
+                raise LLMError(f"LLM {what} from {where} exceeds max_response_bytes={limit}")
         return b"".join(chunks)
 
-    def _parse(self, body: bytes):
-        where = _redact_url(self.config.url)
+    def _read_events(self, resp, deadline: float, key: str) -> _Answer:
+        """Assemble a streamed answer from its server-sent events."""
+        where = redact_url(self.config.url)
+        limit = self.config.max_response_bytes
+        state = _Answer(None, None, None, None, None, None)
+        content: List[str] = []
+        reasoning: List[str] = []
+        events, size, buf, done = 0, 0, b"", False
+
+        def event(line: bytes) -> bool:
+            nonlocal events
+            if not line.startswith(b"data:"):
+                return False  # comments, event:, id:, retry: lines
+            data = line[5:].strip()
+            if data == b"[DONE]":
+                return True
+            try:
+                obj = json.loads(data)
+            except ValueError:
+                raise LLMError(f"LLM at {where} sent an event that is not JSON: {_snippet(data, key)!r}") from None
+            if not isinstance(obj, dict):
+                raise LLMError(f"LLM at {where} sent an event that is not a JSON object: {_snippet(data, key)!r}")
+            events += 1
+            if obj.get("error"):
+                text = _redact(json.dumps(obj["error"]) if not isinstance(obj["error"], str) else obj["error"], key)
+                n_ctx = _context_error(text)
+                if n_ctx >= 0:
+                    raise ContextLengthError(f"LLM at {where} says the prompt does not fit its context "
+                                             f"(in its event stream: {_snippet(text)})", n_ctx or None)
+                raise LLMError(f"LLM at {where} reported an error in its event stream: {_snippet(text)}")
+            if isinstance(obj.get("model"), str) and obj["model"]:
+                state.model = obj["model"]
+            usage = obj.get("usage")
+            if isinstance(usage, dict):
+                state.prompt_tokens = _int_or_none(usage.get("prompt_tokens"))
+                state.completion_tokens = _int_or_none(usage.get("completion_tokens"))
+            choices = obj.get("choices")
+            first = choices[0] if isinstance(choices, list) and choices and isinstance(choices[0], dict) else {}
+            delta = first.get("delta") if isinstance(first.get("delta"), dict) else first.get("message")
+            if isinstance(delta, dict):
+                piece = _content_text(delta.get("content"))
+                if piece:
+                    content.append(piece)
+                for field in ("reasoning_content", "reasoning"):
+                    if isinstance(delta.get(field), str) and delta[field]:
+                        reasoning.append(delta[field])
+                        break
+            elif isinstance(first.get("text"), str):
+                content.append(first["text"])
+            if isinstance(first.get("finish_reason"), str):
+                state.finish_reason = first["finish_reason"]
+            return False
+
+        for chunk in self._chunks(resp, deadline, "reply"):
+            size += len(chunk)
+            if size > limit:
+                raise LLMError(f"LLM reply from {where} exceeds max_response_bytes={limit}")
+            buf += chunk
+            while not done:
+                nl = buf.find(b"\n")
+                if nl < 0:
+                    break
+                line, buf = buf[:nl].rstrip(b"\r"), buf[nl + 1:]
+                done = event(line)
+            if done:
+                break
+        if not done and buf.strip():
+            done = event(buf.strip())
+        if events == 0:
+            raise _EmptyStream()
+        if done:
+            # What follows [DONE] is the end of the chunked body; reading it
+            # lets the connection be reused instead of closed.
+            self._read(resp, min(deadline, time.monotonic() + 0.05), limit=_CHUNK, what="reply", quiet=True)
+        state.content = "".join(content)
+        state.reasoning = "".join(reasoning) or None
+        return state
+
+    def _parse(self, body: bytes, key: str = "") -> _Answer:
+        where = redact_url(self.config.url)
         try:
             data = json.loads(body)
         except ValueError:
-            raise LLMError(f"LLM reply from {where} is not JSON: {_snippet(body)!r}") from None
+            raise LLMError(f"LLM reply from {where} is not JSON: {_snippet(body, key)!r}") from None
         if not isinstance(data, dict):
-            raise LLMError(f"LLM reply from {where} is JSON but not an object: {_snippet(body)!r}")
+            raise LLMError(f"LLM reply from {where} is JSON but not an object: {_snippet(body, key)!r}")
         choices = data.get("choices")
         if not isinstance(choices, list) or not choices:
-            detail = f" (error: {str(data['error'])[:_SNIPPET]})" if data.get("error") else ""
+            detail = f" (error: {_snippet(str(data['error']), key)})" if data.get("error") else ""
             raise LLMError(f"LLM reply from {where} has no choices{detail}")
         first = choices[0] if isinstance(choices[0], dict) else {}
-        message = first.get("message")
-        text = message.get("content") if isinstance(message, dict) else None
-        if isinstance(text, list):
-            # Some servers send content as parts: [{"type": "text", "text": ...}].
-            text = "".join(p.get("text", "") for p in text if isinstance(p, dict))
-        if text is None:
-            text = first.get("text")  # completion-style servers
+        message = first.get("message") if isinstance(first.get("message"), dict) else {}
+        text = _content_text(message.get("content"))
+        if text is None and isinstance(first.get("text"), str):
+            text = first["text"]  # completion-style servers
+        reasoning = next((message[f] for f in ("reasoning_content", "reasoning")
+                          if isinstance(message.get(f), str) and message[f]), None)
         finish = first.get("finish_reason") if isinstance(first.get("finish_reason"), str) else None
-        if not isinstance(text, str) or not text.strip():
-            raise LLMError(f"LLM reply from {where} has no text in its first choice"
-                           + (f" (finish_reason={finish})" if finish else ""))
         usage = data.get("usage") if isinstance(data.get("usage"), dict) else {}
-        model = data.get("model") if isinstance(data.get("model"), str) and data.get("model") else self.config.model
-        return (text, _int_or_none(usage.get("prompt_tokens")), _int_or_none(usage.get("completion_tokens")),
-                model, finish)
+        model = data.get("model") if isinstance(data.get("model"), str) and data.get("model") else None
+        return _Answer(text, reasoning, _int_or_none(usage.get("prompt_tokens")),
+                       _int_or_none(usage.get("completion_tokens")), model, finish)
+
+
+def _response_format(form: str, schema: dict) -> dict:
+    """The ``response_format`` request field for ``form``."""
+    if form == "json_schema":
+        return {"type": "json_schema", "json_schema": {"name": "answer", "schema": schema}}
+    return {"type": "json_object", "schema": schema}
 
 
 def _root_reason(exc: BaseException) -> str:

@@ -46,7 +46,7 @@ def test_good_answer_and_request_shape():
     assert reply.latency_s >= 0
     assert req.method == "POST" and req.path == "/v1/chat/completions"
     assert req.json == {"model": "test-model", "messages": MESSAGES, "temperature": 0.2,
-                        "max_tokens": 64, "stream": False}
+                        "max_tokens": 64, "stream": True, "stream_options": {"include_usage": True}}
     assert req.headers["content-type"] == "application/json"
     assert "authorization" not in req.headers
 
@@ -191,7 +191,7 @@ def test_retry_that_would_pass_the_deadline_is_not_attempted(sleeps):
 
 def test_per_call_timeout_overrides_the_config():
     with LLMServer([Reply(body=chat_reply(ANSWER), delay=3.0)]) as srv:
-        with pytest.raises(LLMError, match="read timeout of 0.2 s"):
+        with pytest.raises(LLMError, match=r"no reply before the deadline \(0.2 s were left\)"):
             LLMClient(config(srv.url, read_timeout=10.0, total_timeout=60.0)).complete(MESSAGES, timeout=0.2)
 
 
