@@ -52,6 +52,11 @@ def _add_llm_args(p: argparse.ArgumentParser) -> None:
                    "(default: $ILLM_LLM_BASE_URL)")
     g.add_argument("--model", default=None, help="model name (default: $ILLM_LLM_MODEL)")
     g.add_argument("--llm-timeout", type=float, default=None, help="seconds per LLM request")
+    g.add_argument("--llm-context-tokens", type=int, default=None,
+                   help="the LLM server's context size in tokens (default 8192): prompt plus answer fit in it")
+    g.add_argument("--llm-response-format", choices=("auto", "json_schema", "json_object_schema", "none"),
+                   default=None, help="how the answer's JSON schema is sent (default auto: the form the server takes)")
+    g.add_argument("--llm-max-tokens", type=int, default=None, help="most tokens of an LLM answer (default 1024)")
     g.add_argument("--selection", choices=("start", "uniform", "goal", "random", "all"), default=None)
     g.add_argument("--select-count", type=int, default=None)
     g.add_argument("--store", default=None, help="few-shot store JSON file")
@@ -68,6 +73,12 @@ def _config_from_args(args):
         changes["llm_model"] = args.model
     if getattr(args, "llm_timeout", None) is not None:
         changes["llm_timeout"] = args.llm_timeout
+    if getattr(args, "llm_context_tokens", None) is not None:
+        changes["llm_context_tokens"] = args.llm_context_tokens
+    if getattr(args, "llm_response_format", None):
+        changes["llm_response_format"] = args.llm_response_format
+    if getattr(args, "llm_max_tokens", None) is not None:
+        changes["llm_max_tokens"] = args.llm_max_tokens
     if getattr(args, "selection", None):
         changes["selection"] = args.selection
     if getattr(args, "select_count", None) is not None:
@@ -134,7 +145,7 @@ def _run_plan(args) -> int:
         out = {"start": list(start), "goal": list(goal), "found": False, "length": None,
                "optimal": optimal, "expansions": None, "search_ms": None, "source": None,
                "fallback": None, "waypoints": [], "waypoints_raw": [], "waypoints_selected": [],
-               "llm_ms": None, "stored": None}
+               "llm_ms": None, "stored": None, "llm": None}
         try:
             times = []
             result = None
@@ -149,7 +160,7 @@ def _run_plan(args) -> int:
                        waypoints_raw=[list(w) for w in result.waypoints_raw],
                        waypoints_selected=[list(w) for w in result.waypoints_selected],
                        llm_ms=None if result.llm_ms is None else round(result.llm_ms, 1),
-                       reached=list(result.goal))
+                       reached=list(result.goal), llm=result.llm)
             if args.path:
                 out["path"] = result.path.tolist()
             if args.learn:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
 from .core.errors import ConfigError
+from .guidance.llm_client import redact_url
 
 __all__ = ["PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_SOURCES",
            "SELECTION_STRATEGIES", "config_from_env"]
@@ -22,6 +23,8 @@ __all__ = ["PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_
 WAYPOINT_SOURCES = ("auto", "llm", "coarse", "none")
 FALLBACK_SOURCES = ("coarse", "none")
 SELECTION_STRATEGIES = ("start", "uniform", "goal", "random", "all")
+#: How the answer schema is sent (see :class:`illm_planner.guidance.llm_client.LLMConfig`).
+LLM_RESPONSE_FORMATS = ("auto", "json_schema", "json_object_schema", "none")
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,8 @@ class PlannerConfig:
     llm_api_key_env: str = "ILLM_LLM_API_KEY"
     llm_max_tokens: int = 1024
     llm_temperature: float = 0.0
+    llm_context_tokens: int = 8192
+    llm_response_format: str = "auto"
     prompt_max_extent: int = 500
     prompt_max_segments: int = 300
     # few-shot store and incremental learning
@@ -124,12 +129,14 @@ def _problems(cfg: PlannerConfig):
     if cfg.waypoint_source == "llm" and not cfg.llm_base_url:
         yield "waypoint_source is 'llm' but llm_base_url is empty"
     if cfg.llm_base_url and not str(cfg.llm_base_url).startswith(("http://", "https://")):
-        yield f"llm_base_url must start with http:// or https://, got {cfg.llm_base_url!r}"
+        yield f"llm_base_url must start with http:// or https://, got {redact_url(str(cfg.llm_base_url))!r}"
     yield from finite_ge("llm_timeout", 0.0, strict=True)
     if not isinstance(cfg.llm_api_key_env, str):
         yield "llm_api_key_env must be an environment variable name"
     yield from int_range("llm_max_tokens", 16)
     yield from finite_ge("llm_temperature", 0.0)
+    yield from int_range("llm_context_tokens", 1536, 10_000_000)
+    yield from choice("llm_response_format", LLM_RESPONSE_FORMATS)
     yield from int_range("prompt_max_extent", 16)
     yield from int_range("prompt_max_segments", 1)
     yield from int_range("store_capacity", 1, 1000)

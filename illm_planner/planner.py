@@ -108,6 +108,22 @@ class PlanResult:
         and :func:`search_memory_bytes`).
     source_ms : float
         Time spent producing waypoints (LLM call or coarse sketch).
+    llm_reply : str or None
+        The LLM's answer as received (reasoning removed), capped; also after a fallback.
+    finish_reason : str or None
+        Why the LLM stopped (``stop``, ``length``, ...).
+    prompt_tokens, completion_tokens : int or None
+        Prompt tokens (the server's ``usage``, else the budget's count) and answer tokens.
+    examples_used : int or None
+        Few-shot examples the prompt carried (None when no LLM was asked).
+    llm_waypoints : list of (x, y)
+        The LLM's points as map cells, kept after a fallback (then
+        ``waypoints_raw`` holds the fallback source's points).
+    llm_dropped : dict
+        The LLM's points dropped by reason, also after a fallback.
+    llm : dict or None
+        Everything about the LLM step (:meth:`LLMCall.as_dict
+        <illm_planner.guidance.sources.LLMCall.as_dict>`), when an LLM was asked.
     episode : dict or None
         The prompt-space query and the LLM's path, for the few-shot store.
     """
@@ -127,6 +143,14 @@ class PlanResult:
     memory_bytes: int
     node_memory_bytes: int
     source_ms: float = 0.0
+    llm_reply: Optional[str] = field(default=None, repr=False)
+    finish_reason: Optional[str] = None
+    prompt_tokens: Optional[int] = None
+    completion_tokens: Optional[int] = None
+    examples_used: Optional[int] = None
+    llm_waypoints: List[Cell] = field(default_factory=list)
+    llm_dropped: Dict[str, int] = field(default_factory=dict)
+    llm: Optional[dict] = field(default=None, repr=False)
     episode: Optional[dict] = field(default=None, repr=False)
     search: Optional[SearchResult] = field(default=None, repr=False)
 
@@ -194,7 +218,8 @@ class IllmPlanner:
                 base_url=config.llm_base_url, model=config.llm_model or "default",
                 temperature=config.llm_temperature, max_tokens=config.llm_max_tokens,
                 read_timeout=config.llm_timeout, api_key_env=config.llm_api_key_env,
-                total_timeout=config.llm_timeout * 2)
+                total_timeout=config.llm_timeout, response_format=config.llm_response_format,
+                context_tokens=config.llm_context_tokens)
 
     # -- LLM plumbing -----------------------------------------------------------
     @property
@@ -204,16 +229,18 @@ class IllmPlanner:
     def _llm_waypoints(self, grid, start, goal):
         cfg = self.config
         examples = self._examples()
+        kw = dict(max_extent=cfg.prompt_max_extent, max_segments=cfg.prompt_max_segments,
+                  snap_radius=cfg.snap_radius, context_tokens=cfg.llm_context_tokens,
+                  max_tokens=cfg.llm_max_tokens)
         if self._shared_llm is not None:
             with self._llm_lock:
-                src = LLMSource(self._shared_llm, max_extent=cfg.prompt_max_extent,
-                                max_segments=cfg.prompt_max_segments, snap_radius=cfg.snap_radius)
-                return src.waypoints(grid, start, goal, examples)
+                return LLMSource(self._shared_llm, **kw).waypoints(grid, start, goal, examples,
+                                                                   timeout=cfg.llm_timeout)
         session = self._checkout()
         try:
-            src = LLMSource(session.client, max_extent=cfg.prompt_max_extent,
-                            max_segments=cfg.prompt_max_segments, snap_radius=cfg.snap_radius)
-            return src.waypoints(grid, start, goal, examples)
+            # One deadline for the whole step, context-length retries included.
+            return LLMSource(session.client, **kw).waypoints(grid, start, goal, examples,
+                                                             timeout=cfg.llm_timeout)
         finally:
             self._checkin(session)
 
@@ -371,17 +398,20 @@ class IllmPlanner:
         dropped: Dict[str, int] = {}
         llm_ms = None
         episode = None
+        call = None
         t0 = time.perf_counter()
         if wanted == "llm":
             try:
                 got = self._llm_waypoints(grid, start, target)
             except LLMError as exc:
                 fallback = f"LLM failed: {exc}"
+                call = getattr(exc, "call", None)
                 if exc.latency_s is not None:
                     llm_ms = exc.latency_s * 1e3
                 wanted = cfg.fallback_source
                 log.warning("waypoint source llm failed, falling back to %s: %s", wanted, exc)
             else:
+                call = got.call
                 llm_ms = got.latency_s * 1e3
                 report = got.report
                 raw = list(got.raw_cells)
@@ -409,13 +439,20 @@ class IllmPlanner:
             guide = {}
         source_ms = (time.perf_counter() - t0) * 1e3
         result = plan_path(grid, start, goal, waypoints=selected, **search_kw, **guide)
+        llm_kw = {}
+        if call is not None:
+            llm_kw = dict(llm_reply=call.reply, finish_reason=call.finish_reason,
+                          prompt_tokens=call.prompt_tokens, completion_tokens=call.completion_tokens,
+                          examples_used=call.examples_used,
+                          llm_waypoints=[tuple(map(int, p)) for p in call.points],
+                          llm_dropped=dict(call.dropped), llm=call.as_dict())
         return PlanResult(path=result.path, length=result.length, goal=result.goal, source=wanted,
                           fallback=fallback, waypoints_raw=list(raw), waypoints_valid=list(valid),
                           waypoints_selected=list(selected), dropped=dropped, llm_ms=llm_ms,
                           search_ms=result.search_ms, expansions=result.expansions,
                           memory_bytes=result.memory_bytes,
                           node_memory_bytes=search_memory_bytes(result), source_ms=source_ms,
-                          episode=episode, search=result)
+                          episode=episode, search=result, **llm_kw)
 
     # -- incremental learning ---------------------------------------------------
     def learn(self, grid: Grid, start: Cell, goal: Cell, result: PlanResult,

@@ -19,6 +19,8 @@ __all__ = ["markers_from_waypoints", "diagnostics_from_result", "diagnostics_fro
 
 DIAGNOSTIC_NAME = "illm_planner: plan"
 HARDWARE_ID = "illm_planner"
+#: Characters of the LLM's reply a diagnostic carries (diagnostic values are meant to be short).
+LLM_REPLY_CHARS = 500
 WAYPOINT_NAMESPACES = ("raw", "valid", "selected")
 
 # raw = what the source proposed (grey), valid = survived snapping/dropping
@@ -97,7 +99,11 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
     Level OK, or WARN when the waypoint source fell back (e.g. the LLM was
     unreachable). Keys: source, fallback, waypoints_raw, waypoints_valid,
     waypoints_selected, dropped, llm_ms, search_ms, expansions, length_cells,
-    length_m (when ``resolution`` is given), path_cells, memory_bytes.
+    length_m (when ``resolution`` is given), path_cells, memory_bytes; and when
+    an LLM was asked (also after a fallback): llm_examples_used,
+    llm_prompt_tokens, llm_completion_tokens, llm_finish_reason,
+    llm_response_format, llm_waypoints (the LLM's points, count), llm_dropped,
+    llm_reply (capped at :data:`LLM_REPLY_CHARS`).
     """
     t = to_time_msg(stamp)
     fallback = getattr(result, "fallback", None)
@@ -122,6 +128,23 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
         ("path_cells", str(len(path))),
         ("memory_bytes", str(int(getattr(result, "memory_bytes", 0) or 0))),
     ]
+    llm = getattr(result, "llm", None)
+    if llm:
+        def opt(v):
+            return "n/a" if v is None else str(v)
+        llm_dropped = getattr(result, "llm_dropped", None) or {}
+        reply = getattr(result, "llm_reply", None) or ""
+        values += [
+            ("llm_examples_used", f"{opt(llm.get('examples_used'))}/{opt(llm.get('examples_available'))}"),
+            ("llm_prompt_tokens", opt(getattr(result, "prompt_tokens", None))),
+            ("llm_completion_tokens", opt(getattr(result, "completion_tokens", None))),
+            ("llm_max_tokens", opt(llm.get("max_tokens"))),
+            ("llm_finish_reason", opt(getattr(result, "finish_reason", None))),
+            ("llm_response_format", opt(llm.get("response_format"))),
+            ("llm_waypoints", str(len(getattr(result, "llm_waypoints", ()) or ()))),
+            ("llm_dropped", ", ".join(f"{k}={v}" for k, v in sorted(llm_dropped.items()))),
+            ("llm_reply", reply[:LLM_REPLY_CHARS] + ("..." if len(reply) > LLM_REPLY_CHARS else "")),
+        ]
     st = DiagnosticStatus()
     st.name = DIAGNOSTIC_NAME
     st.hardware_id = HARDWARE_ID

@@ -296,6 +296,33 @@ def test_waypoints_llm_with_a_loopback_server(capsys, map_file, plan_calls):
         assert line in user
 
 
+def test_plan_json_reports_the_llm_step(capsys, map_file):
+    reply = '{"waypoints": [[0, 7], [3, 7], [5, 1], [8, 2], [9, 0]]}'
+    with LLMServer([chat_reply(reply)]) as server:
+        rc, out, err = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0,
+                           "--llm-url", server.url, "--json", "--llm-context-tokens", 2048,
+                           "--llm-max-tokens", 4000, "--llm-response-format", "json_object_schema")
+        body = server.requests[0].json
+    assert rc == 0, err
+    (o,) = json_lines(out)
+    llm = o["llm"]
+    assert llm["reply"] == reply and llm["finish_reason"] == "stop"
+    assert (llm["prompt_tokens"], llm["completion_tokens"], llm["examples_used"]) == (12, 7, 0)
+    assert llm["context_tokens"] == 2048 and body["max_tokens"] == llm["max_tokens"] < 2048 - 600
+    assert body["response_format"]["type"] == "json_object"
+    assert llm["points"] == [[0, 7], [3, 7], [5, 1], [8, 2], [9, 0]]
+
+
+def test_plan_json_keeps_the_llm_answer_after_a_fallback(capsys, map_file):
+    reply = "Generated Path: [[0, 7], [30, 70], [9, 0]]"
+    with LLMServer([chat_reply(reply)]) as server:
+        rc, out, _ = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0,
+                         "--llm-url", server.url, "--json")
+    (o,) = json_lines(out)
+    assert rc == 0 and o["source"] == "coarse" and "none is a usable waypoint" in o["fallback"]
+    assert o["llm"]["reply"] == reply and o["llm"]["dropped"] == {"off_map": 1, "endpoint": 2}
+
+
 def test_llm_url_from_the_environment(capsys, map_file, monkeypatch):
     with LLMServer([chat_reply("Generated Path: [[0, 7], [5, 1], [9, 0]]")]) as server:
         monkeypatch.setenv("ILLM_LLM_BASE_URL", server.url)

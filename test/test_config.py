@@ -30,6 +30,9 @@ def test_defaults_are_valid_and_frozen():
     ({"allow_unknown": "false"}, "allow_unknown must be true or false"),
     ({"learning": 1}, "learning must be true or false"),
     ({"store_path": 3}, "store_path must be a string"),
+    ({"llm_context_tokens": 1000}, "llm_context_tokens must be an integer in 1536"),
+    ({"llm_context_tokens": 8192.0}, "llm_context_tokens"),
+    ({"llm_response_format": "json"}, "llm_response_format must be one of auto, json_schema"),
 ])
 def test_bad_values_are_refused_with_the_reason(changes, reason):
     with pytest.raises(ConfigError, match=reason):
@@ -63,3 +66,9 @@ def test_environment_gives_llm_defaults_but_not_over_explicit_values():
     assert (cfg.llm_base_url, cfg.llm_model) == ("http://127.0.0.1:9/v1", "m")
     kept = config_from_env(PlannerConfig(llm_base_url="http://own/v1"), environ=env)
     assert kept.llm_base_url == "http://own/v1"
+
+
+def test_base_url_credentials_stay_out_of_the_error():
+    with pytest.raises(ConfigError) as info:
+        config_from_mapping({"llm_base_url": "ftp://user:s3cret@host/v1"})
+    assert "s3cret" not in str(info.value)

@@ -408,14 +408,14 @@ def assert_prompt_carries_the_map(rec):
     body = rec.json
     assert body is not None, "request body is not JSON"
     roles = [m["role"] for m in body["messages"]]
-    assert roles == ["system", "user"]
+    assert roles == ["user"]  # the rules travel with the query (gemma's template drops system)
     user = body["messages"][-1]["content"]
     # The query block at the end carries this map's own barriers, start and goal.
     query = user[user.rindex("Input:"):]
     for line in ("start: [2, 6]", "goal: [18, 6]", "map_size: [20, 14]", WALL_H, WALL_V):
         assert line in query, f"{line!r} missing from the prompt's query"
     assert user.rstrip().endswith("Generated Path:")
-    assert "horizontal_barriers" in body["messages"][0]["content"]
+    assert user.startswith("# Role") and "horizontal_barriers" in user
     return body
 
 
@@ -445,6 +445,51 @@ def test_llm_good_answer():
     assert len(reqs) == 1
     body = assert_prompt_carries_the_map(reqs[0])
     assert body["temperature"] == 0.0 and body["max_tokens"] == 1024
+
+
+def test_llm_step_is_reported_on_success():
+    res, reqs = plan_wall(['{"waypoints": [[2, 6], [5, 10], [10, 12], [15, 10], [18, 6]]}'])
+    assert (res.source, res.fallback) == ("llm", None)
+    assert res.llm_reply == '{"waypoints": [[2, 6], [5, 10], [10, 12], [15, 10], [18, 6]]}'
+    assert (res.finish_reason, res.prompt_tokens, res.completion_tokens) == ("stop", 12, 7)
+    assert res.examples_used == 0 and res.llm["examples_available"] == 0
+    assert res.llm_waypoints == res.waypoints_raw == [(2, 6), (5, 10), (10, 12), (15, 10), (18, 6)]
+    assert res.llm_dropped == {"endpoint": 2} and res.llm["max_tokens"] == reqs[0].json["max_tokens"]
+    json.dumps(res.llm)
+
+
+def test_llm_step_is_reported_after_a_fallback():
+    # Before: after a fallback waypoints_raw held the coarse points and the LLM's answer was lost.
+    answer = "Generated Path: [[2, 6], [5, 30], [10, 40], [18, 6]]"
+    res, _ = plan_wall([answer])
+    assert_fell_back(res, "none is a usable waypoint")
+    assert res.llm_reply == answer and res.finish_reason == "stop"
+    assert res.llm_waypoints == [(2, 6), (18, 6)]  # the off-map ones have no cell
+    assert res.llm_dropped == {"off_map": 2, "endpoint": 2}
+    assert res.waypoints_raw == coarse_waypoints(Grid.from_blocked(WALL), WALL_START, WALL_GOAL)
+
+
+def test_llm_reply_cut_off_at_length_falls_back():
+    res, _ = plan_wall([Reply(body=chat_reply("Generated Path: [[2, 6], [5, 10], [10, 12], [1",
+                                              finish_reason="length"))])
+    assert_fell_back(res, "cut off", "finish_reason length")
+    assert res.finish_reason == "length" and (5, 10) in res.llm_waypoints
+
+
+def test_llm_without_a_server_reports_no_reply():
+    res = planner(llm_base_url=f"http://127.0.0.1:{free_port()}/v1", llm_timeout=2.0).plan(
+        Grid.from_blocked(WALL), WALL_START, WALL_GOAL)
+    assert res.source == "coarse" and res.llm_reply is None and res.llm_waypoints == []
+    assert res.examples_used == 0 and res.prompt_tokens > 0  # the counted prompt
+
+
+def test_llm_context_and_format_reach_the_request():
+    res, reqs = plan_wall([GOOD], llm_context_tokens=2048, llm_max_tokens=2000,
+                          llm_response_format="json_object_schema")
+    body = reqs[0].json
+    assert body["max_tokens"] < 2000 and body["max_tokens"] + res.llm["prompt_tokens_counted"] == 2048
+    assert body["response_format"]["type"] == "json_object"
+    assert res.source == "llm"
 
 
 @pytest.mark.parametrize("selection,count,expected", [
@@ -569,7 +614,8 @@ def test_llm_429_retry_after_past_the_deadline_falls_back():
 
 def test_llm_slower_than_the_timeout():
     res, reqs = plan_wall([Reply(body=chat_reply(GOOD), delay=5.0)], llm_timeout=0.5)
-    assert_fell_back(res, "timeout")
+    # llm_timeout is the one deadline of the whole LLM step.
+    assert_fell_back(res, "deadline")
     assert len(reqs) == 1
 
 
@@ -847,7 +893,10 @@ def test_store_capacity_and_order(tmp_path):
     path = tmp_path / "store.json"
     grid = Grid.from_blocked(WALL)
     starts = [(2, 6), (2, 7), (2, 5)]
-    with LLMServer([chat_reply(ON_PATH)] * 3) as server:
+    # Each answer starts at its own query's start: the same list again would be
+    # a copy of the stored example's path, which the planner refuses.
+    answers = [chat_reply(ON_PATH.replace("[[2, 6]", f"[[{x}, {y}]")) for x, y in starts]
+    with LLMServer(answers) as server:
         # Capacity, not the thresholds, is under test: admit any of these.
         p = IllmPlanner(PlannerConfig(llm_base_url=server.url, store_path=str(path), store_capacity=2,
                                       theta_length=1.0, **RELAXED))

@@ -31,15 +31,23 @@ from __future__ import annotations
 
 import math
 import numbers
+import re
 from typing import List, Sequence
 
-from ..core.errors import InputError
+import numpy as np
 
-__all__ = ["MIN_POINTS", "SYSTEM_TEMPLATE", "TASK_INSTRUCTIONS", "render_case", "render_example",
-           "build_messages", "build_prompt"]
+from ..core.errors import InputError
+from .barriers import barriers_from_grid
+
+__all__ = ["MIN_POINTS", "MAX_ANSWER_POINTS", "SYSTEM_TEMPLATE", "TASK_INSTRUCTIONS", "render_case",
+           "render_example", "build_messages", "build_prompt", "estimate_tokens", "answer_schema",
+           "rescale_example"]
 
 #: Fewest points (start and goal included) the answer must have; LLM-A* and iLLM-A* use 5.
 MIN_POINTS = 5
+#: Most points the answer schema allows: a few corners is all the planner uses,
+#: and the bound keeps the answer within a small, known token budget.
+MAX_ANSWER_POINTS = 32
 
 SYSTEM_TEMPLATE = f"""\
 # Role
@@ -215,7 +223,13 @@ def _user_message(query: dict, examples: Sequence[dict], dropped_segments: int) 
 
 
 def build_messages(query: dict, examples: Sequence[dict] = (), dropped_segments: int = 0) -> List[dict]:
-    """The prompt as OpenAI chat messages.
+    """The prompt as OpenAI chat messages: one user message.
+
+    The rules travel in the user message because some chat templates drop
+    a system message (llama-cpp-python's ``gemma`` format does): a model
+    would then see the query without them. The static template comes
+    first, then the examples in the given order, then the query, so a
+    server's prefix cache reuses everything before the query between plans.
 
     Parameters
     ----------
@@ -230,24 +244,123 @@ def build_messages(query: dict, examples: Sequence[dict] = (), dropped_segments:
     Returns
     -------
     list of dict
-        ``[{"role": "system", "content": SYSTEM_TEMPLATE},
-        {"role": "user", "content": examples + task + query}]``; the user
-        message ends with ``Generated Path:``.
+        ``[{"role": "user", "content": SYSTEM_TEMPLATE + examples + task +
+        query}]``; the content ends with ``Generated Path:``.
 
     Raises
     ------
     InputError
         Naming the query or example (1-based) and the key that is wrong.
     """
-    return [{"role": "system", "content": SYSTEM_TEMPLATE},
-            {"role": "user", "content": _user_message(query, examples, dropped_segments)}]
+    return [{"role": "user", "content": build_prompt(query, examples, dropped_segments)}]
 
 
 def build_prompt(query: dict, examples: Sequence[dict] = (), dropped_segments: int = 0) -> str:
     """The whole prompt as one text, for completion-style models and logs.
 
-    The system and user message of :func:`build_messages`, separated by a
-    blank line. Same parameters and errors.
+    :data:`SYSTEM_TEMPLATE`, a blank line, then the examples, the task and
+    the query. Same parameters and errors as :func:`build_messages`.
     """
-    system, user = build_messages(query, examples, dropped_segments)
-    return system["content"] + "\n\n" + user["content"]
+    return SYSTEM_TEMPLATE + "\n\n" + _user_message(query, examples, dropped_segments)
+
+
+# -- token budget --------------------------------------------------------------
+
+_TOKEN = re.compile(r"\d|[A-Za-z]{1,6}|[^\sA-Za-z\d]|\s(?=[^\sA-Za-z])")
+
+
+def estimate_tokens(text: str) -> int:
+    """A pessimistic token count of ``text``, for servers that cannot tell.
+
+    Every digit counts as a token (SmolLM2's, Qwen's and Gemma's tokenizers
+    split numbers into digits), so does every run of up to six letters,
+    every other non-space character, and a space before a digit or bracket.
+    On the prompts built here SmolLM2's tokenizer counts 7-12 % fewer
+    (N=450 query: 4071 against 4611), so a prompt that fits by this count
+    fits the server.
+    """
+    return len(_TOKEN.findall(text))
+
+
+def answer_schema(size, max_points: int = MAX_ANSWER_POINTS) -> dict:
+    """JSON schema of the answer object, ``{"waypoints": [[x, y], ...]}``.
+
+    Integer coordinates within the prompt map (``0 .. max(width, height) - 1``;
+    servers that ignore ``minimum`` / ``maximum`` still get the bound on the
+    count), between two and ``max_points`` points.
+
+    Parameters
+    ----------
+    size : int or [width, height]
+        The prompt map size the query states.
+    """
+    width, height = _size(size, "size")
+    coordinate = {"type": "integer", "minimum": 0, "maximum": max(width, height) - 1}
+    point = {"type": "array", "items": coordinate, "minItems": 2, "maxItems": 2}
+    return {"type": "object",
+            "properties": {"waypoints": {"type": "array", "items": point,
+                                         "minItems": 2, "maxItems": int(max_points)}},
+            "required": ["waypoints"], "additionalProperties": False}
+
+
+def _scaled(v: float, factor: float, limit: int) -> int:
+    return min(max(int(math.floor(float(v) * factor + 0.5)), 0), limit - 1)
+
+
+def rescale_example(example: dict, size) -> dict:
+    """``example`` redrawn on a map of ``size`` (the query's prompt map size).
+
+    An example shown in other coordinates than the query's makes a model
+    answer in the example's coordinates (examples from 450 x 450 maps for a
+    50 x 50 query came back off the map), so examples are shown at the
+    query's size. Points scale with the map and round to cells; a segment
+    keeps one line and scales its ends outward (``floor`` / ``ceil``), so a
+    wall never opens a gap; the walls are redrawn on the new map and cut into
+    segments again, so walls the scaling merges are listed once.
+
+    Returns
+    -------
+    dict
+        A new case with ``start``, ``goal``, ``size``, ``horizontal``,
+        ``vertical`` and ``path``; the example itself when it already has
+        that size.
+
+    Raises
+    ------
+    InputError
+        When the example or ``size`` is malformed.
+    """
+    render_example(example, "example")  # validates every key first
+    to_w, to_h = _size(size, "size")
+    from_w, from_h = _size(example["size"], "example 'size'")
+    if (from_w, from_h) == (to_w, to_h):
+        return example
+    fx, fy = to_w / from_w, to_h / from_h
+
+    def point(p):
+        x, y = _seq(p, "point")
+        return [_scaled(x, fx, to_w), _scaled(y, fy, to_h)]
+
+    # The walls are drawn on a mask of the new size and decomposed again, so
+    # walls that the scaling puts on top of each other become one segment.
+    mask = np.zeros((to_h, to_w), dtype=bool)
+    for key, across, along, n_across, n_along in (("horizontal", fy, fx, to_h, to_w),
+                                                  ("vertical", fx, fy, to_w, to_h)):
+        for r in _seq(example[key], "barriers"):
+            c, a, b = (float(v) for v in _seq(r, "barrier"))
+            line = _scaled(c, across, n_across)
+            lo = min(max(int(math.floor(a * along)), 0), n_along - 1)
+            hi = min(max(int(math.ceil((b + 1) * along)) - 1, lo), n_along - 1)
+            if key == "horizontal":
+                mask[line, lo:hi + 1] = True
+            else:
+                mask[lo:hi + 1, line] = True
+    horizontal, vertical = barriers_from_grid(mask).to_lists()
+
+    path = []
+    for p in _seq(example["path"], "path"):
+        q = point(p)
+        if not path or q != path[-1]:
+            path.append(q)
+    return {"start": point(example["start"]), "goal": point(example["goal"]), "size": [to_w, to_h],
+            "horizontal": horizontal, "vertical": vertical, "path": path}

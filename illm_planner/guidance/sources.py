@@ -14,21 +14,27 @@
 
 from __future__ import annotations
 
+import dataclasses
+import logging
+import time
 from dataclasses import dataclass, field
 from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from ..core import _kernels as K
-from ..core.errors import LLMError, NoPathError, OutOfBoundsError, SearchLimitError
+from ..core.errors import InputError, LLMError, NoPathError, OutOfBoundsError, SearchLimitError
 from ..core.grid import Grid
 from ..core.search import free_cells_near, plan_path
 from .barriers import prompt_view
-from .llm_client import LLMClient
-from .prompt import build_messages
+from .llm_client import ContextLengthError, LLMClient
+from .prompt import answer_schema, build_messages, build_prompt, estimate_tokens, render_example, rescale_example
 from .waypoints import WaypointReport, clean_waypoints, parse_reply
 
-__all__ = ["coarse_waypoints", "coarse_factor", "pooled_blocked", "LLMSource", "LLMWaypoints"]
+__all__ = ["coarse_waypoints", "coarse_factor", "pooled_blocked", "LLMSource", "LLMWaypoints", "LLMCall",
+           "REPLY_CAP"]
+
+log = logging.getLogger(__name__)
 
 
 def coarse_factor(grid: Grid, extent: int = 2048) -> int:
@@ -142,6 +148,80 @@ def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2) ->
     return out
 
 
+#: Characters of the LLM's reply kept for display (PlanResult, CLI JSON, /diagnostics).
+REPLY_CAP = 2000
+#: Fewest tokens the answer is given room for: the schema's 32 points at
+#: three-digit coordinates take about 300 digit-split tokens.
+MIN_ANSWER_TOKENS = 384
+#: Tokens of the chat template around a message (role markers, BOS) and slack
+#: for counting the prompt's pieces one by one.
+TEMPLATE_TOKENS = 32
+#: Fewest segments a query keeps before its map is pooled further instead.
+MIN_QUERY_SEGMENTS = 16
+
+
+@dataclass(frozen=True)
+class LLMCall:
+    """What one LLM step sent and received; kept after a fallback too.
+
+    Attributes
+    ----------
+    reply : str or None
+        The assistant's answer as received (reasoning removed), capped at
+        :data:`REPLY_CAP` characters; None when no answer came.
+    finish_reason : str or None
+    prompt_tokens : int or None
+        The server's ``usage`` count when it sent one, else the budget's count.
+    prompt_tokens_counted : int
+        The budget's count of the prompt sent (server tokenizer or estimate).
+    token_counter : str
+        ``"server"`` (the server's tokenizer) or ``"estimate"`` (:func:`estimate_tokens`).
+    completion_tokens : int or None
+    examples_used, examples_available : int
+        Few-shot examples in the prompt, and in the store.
+    max_tokens : int
+        The answer budget sent: what the context leaves, at most ``llm_max_tokens``.
+    context_tokens : int
+        The context size the prompt was fitted to.
+    query_segments, dropped_segments, scale : int
+        Barrier segments in the query, segments left out, fine cells per prompt cell.
+    context_retries : int
+        Requests repeated after the server answered a context-length error.
+    response_format : str or None
+        The structured-output form the request used.
+    points : list of (int, int)
+        The LLM's parsed points mapped to map cells (before cleaning).
+    dropped : dict of str to int
+        The LLM's points dropped by reason (and ``snapped``), when cleaned.
+    latency_s : float or None
+    """
+
+    reply: Optional[str] = None
+    finish_reason: Optional[str] = None
+    prompt_tokens: Optional[int] = None
+    prompt_tokens_counted: int = 0
+    token_counter: str = "estimate"
+    completion_tokens: Optional[int] = None
+    examples_used: int = 0
+    examples_available: int = 0
+    max_tokens: int = 0
+    context_tokens: int = 0
+    query_segments: int = 0
+    dropped_segments: int = 0
+    scale: int = 1
+    context_retries: int = 0
+    response_format: Optional[str] = None
+    points: list = field(default_factory=list)
+    dropped: dict = field(default_factory=dict)
+    latency_s: Optional[float] = None
+
+    def as_dict(self) -> dict:
+        """Plain JSON-able values, for the CLI and the evaluation."""
+        d = dataclasses.asdict(self)
+        d["points"] = [list(map(int, p)) for p in self.points]
+        return d
+
+
 @dataclass(frozen=True)
 class LLMWaypoints:
     """What the LLM source produced for one query.
@@ -160,6 +240,8 @@ class LLMWaypoints:
     reply_text : str
     parse_skipped : dict
     messages : list of dict
+    call : LLMCall
+        Token counts, examples used, the reply and its finish reason.
     """
 
     report: WaypointReport
@@ -170,50 +252,264 @@ class LLMWaypoints:
     reply_text: str = field(repr=False)
     parse_skipped: dict
     messages: list = field(repr=False)
+    call: LLMCall = field(default_factory=LLMCall, repr=False)
+
+
+@dataclass(frozen=True)
+class _Prompt:
+    view: object
+    query: dict
+    shown: list          # the examples in the prompt (rescaled), in prompt order
+    messages: list
+    tokens: int          # counted prompt tokens, template allowance included
+    context: int
+    max_tokens: int
+
+
+def _points_of(rows, n: int) -> List[Tuple[int, int]]:
+    out = []
+    for r in rows:
+        r = list(r)
+        if len(r) >= n:
+            out.append((int(round(float(r[0]))), int(round(float(r[1])))))
+    return out
 
 
 class LLMSource:
-    """The ``llm`` waypoint source: prompt, ask, parse, clean.
+    """The ``llm`` waypoint source: fit the prompt to the context, ask, parse, check, clean.
 
     Parameters
     ----------
     client : LLMClient
     max_extent, max_segments : int
-        Prompt scale limits (see :func:`illm_planner.guidance.barriers.prompt_view`).
+        Prompt scale limits (see :func:`illm_planner.guidance.barriers.prompt_view`);
+        the budget may pool further and list fewer segments.
     snap_radius : int
         Cells within which a waypoint inside an obstacle is moved to free space.
+    context_tokens : int, default 8192
+        The server's context size: prompt and answer must fit in it.
+    max_tokens : int, default 1024
+        Most tokens the answer may take (``llm_max_tokens``).
+
+    Notes
+    -----
+    Fitting order: the query first (its shortest segments dropped, then its
+    map pooled, until it leaves room for an answer), then as many examples
+    as fit, newest first, each rescaled to the query's map size and, when
+    it does not fit whole, shown with only its longest segments. Examples
+    appear in store order (oldest first) after the static template, the
+    query last, so a server's prefix cache reuses the shared part. Tokens
+    are counted with the server's tokenizer when the client offers one
+    (``count_tokens``), else estimated pessimistically.
     """
 
     def __init__(self, client: LLMClient, *, max_extent: int = 500, max_segments: int = 300,
-                 snap_radius: int = 3):
+                 snap_radius: int = 3, context_tokens: int = 8192, max_tokens: int = 1024):
         self.client = client
         self.max_extent = max_extent
         self.max_segments = max_segments
         self.snap_radius = snap_radius
+        self.context_tokens = int(context_tokens)
+        self.max_tokens = int(max_tokens)
+        self._counter = "estimate"
 
-    def waypoints(self, grid: Grid, start: Cell, goal: Cell, examples: Sequence[dict] = (),
-                  timeout: Optional[float] = None) -> LLMWaypoints:
-        """Ask the LLM for waypoints between ``start`` and ``goal``.
+    # -- token budget -----------------------------------------------------------
+    def _count(self, text: str) -> int:
+        counter = getattr(self.client, "count_tokens", None)
+        n = None
+        if counter is not None:
+            try:
+                n = counter(text)
+            except LLMError:
+                n = None
+        if isinstance(n, int) and not isinstance(n, bool) and n >= 0:
+            self._counter = "server"
+            return n
+        self._counter = "estimate"
+        return estimate_tokens(text)
+
+    def _fit_query(self, grid: Grid, start: Cell, goal: Cell, budget: int):
+        """The largest query view whose prompt fits ``budget`` tokens (alone)."""
+        extent, segments = self.max_extent, self.max_segments
+        while True:
+            view = prompt_view(grid, extent, segments)
+            query = view.query(start, goal)
+            n = self._count(build_prompt(query, [], view.dropped))
+            if n <= budget:
+                return view, query, n
+            listed = len(view.barriers)
+            if listed > MIN_QUERY_SEGMENTS:
+                bare = self._count(build_prompt(dict(query, horizontal=[], vertical=[]), [],
+                                                view.dropped + listed))
+                per = max(1.0, (n - bare) / listed)
+                keep = int((budget - bare) / per * 0.95)
+                segments = max(MIN_QUERY_SEGMENTS, min(listed - 1, keep))
+                continue
+            if extent > 16:
+                # Pooling merges neighbouring walls into fewer, longer segments.
+                extent, segments = max(16, extent // 2), self.max_segments
+                continue
+            raise LLMError(f"the query does not fit a context of {self.context_tokens} tokens: "
+                           f"{n} prompt tokens with {listed} segments on a {extent}-cell prompt map, "
+                           f"budget {budget}")
+
+    def _fit_example(self, example: dict, size, room: int):
+        """``example`` rescaled to ``size``, cut to its longest segments to fit ``room``; or None."""
+        try:
+            ex = rescale_example(example, size)
+        except InputError as exc:
+            log.debug("few-shot example skipped: %s", exc)
+            return None, 0
+        n = self._count(render_example(ex)) + 8  # "Example k" and separators
+        if n <= room:
+            return ex, n
+        segs = [("h", r) for r in ex["horizontal"]] + [("v", r) for r in ex["vertical"]]
+        bare = self._count(render_example(dict(ex, horizontal=[], vertical=[]))) + 8
+        if not segs or bare >= room:
+            return None, 0
+        per = max(1.0, (n - bare) / len(segs))
+        keep = int((room - bare) / per)
+        if keep < max(1, len(segs) // 4):
+            return None, 0  # a sketch of a quarter of the walls would mislead more than help
+        segs.sort(key=lambda s: -(s[1][2] - s[1][1]))
+        kept = segs[:keep]
+        ex = dict(ex, horizontal=[r for k, r in kept if k == "h"], vertical=[r for k, r in kept if k == "v"])
+        n = self._count(render_example(ex)) + 8
+        return (ex, n) if n <= room else (None, 0)
+
+    def fit(self, grid: Grid, start: Cell, goal: Cell, examples: Sequence[dict] = (),
+            context: Optional[int] = None, max_examples: Optional[int] = None) -> _Prompt:
+        """Build the prompt that fits ``context`` tokens with room for the answer.
 
         Raises
         ------
         LLMError
-            The server failed, or the answer held no usable waypoint (then
-            its ``latency_s`` is the round trip of that answer).
+            When even the smallest query does not fit.
         """
-        view = prompt_view(grid, self.max_extent, self.max_segments)
-        query = view.query(start, goal)
-        messages = build_messages(query, list(examples), view.dropped)
-        reply = self.client.complete(messages, timeout=timeout)
+        context = self.context_tokens if context is None else int(context)
+        reserve = min(self.max_tokens, max(MIN_ANSWER_TOKENS, context // 8))
+        budget = context - reserve - TEMPLATE_TOKENS
+        view, query, n = self._fit_query(grid, start, goal, budget)
+        chosen = []  # (store index, example), newest first
+        room = budget - n
+        limit = len(examples) if max_examples is None else max(0, int(max_examples))
+        for i in range(len(examples) - 1, -1, -1):
+            if len(chosen) >= limit or room <= 0:
+                break
+            ex, cost = self._fit_example(examples[i], query["size"], room)
+            if ex is not None:
+                chosen.append((i, ex))
+                room -= cost
+        while True:
+            shown = [ex for _, ex in sorted(chosen, key=lambda c: c[0])]
+            messages = build_messages(query, shown, view.dropped)
+            tokens = self._count(messages[-1]["content"]) + TEMPLATE_TOKENS
+            if tokens <= budget or not chosen:
+                break
+            chosen.pop()  # pieces counted apart came out short: drop the oldest chosen
+        return _Prompt(view=view, query=query, shown=shown, messages=messages, tokens=tokens,
+                       context=context, max_tokens=max(1, min(self.max_tokens, context - tokens)))
+
+    # -- the call ---------------------------------------------------------------
+    def waypoints(self, grid: Grid, start: Cell, goal: Cell, examples: Sequence[dict] = (),
+                  timeout: Optional[float] = None) -> LLMWaypoints:
+        """Ask the LLM for waypoints between ``start`` and ``goal``.
+
+        On a context-length error the request is repeated once with half
+        the examples (fitted to the context the server states, when it
+        states one), then once without examples.
+
+        Raises
+        ------
+        LLMError
+            The server failed, or the answer is not to be trusted (cut off,
+            no points, copied from the prompt) or held no usable waypoint.
+            Its ``latency_s`` is the round trip when an answer came, and its
+            ``call`` an :class:`LLMCall` with what was sent and received.
+        """
+        examples = list(examples)
+        t0 = time.monotonic()
+        context, limit, retries = self.context_tokens, None, 0
+        while True:
+            try:
+                prompt = self.fit(grid, start, goal, examples, context, limit)
+            except LLMError as exc:
+                exc.call = LLMCall(examples_available=len(examples), context_tokens=context,
+                                   context_retries=retries)
+                raise
+            left = None if timeout is None else timeout - (time.monotonic() - t0)
+            if left is not None and left <= 0:
+                exc = LLMError(f"the LLM step ran out of its {timeout:g} s before a retry")
+                exc.call = self._call(prompt, None, examples, retries)
+                raise exc
+            try:
+                reply = self.client.complete(prompt.messages, timeout=left, max_tokens=prompt.max_tokens,
+                                             schema=answer_schema(prompt.query["size"]))
+                break
+            except ContextLengthError as exc:
+                log.info("LLM context exceeded with %d example(s), %d counted prompt tokens "
+                         "(server n_ctx %s): %s", len(prompt.shown), prompt.tokens, exc.n_ctx, exc)
+                if retries >= 2:
+                    exc.call = self._call(prompt, None, examples, retries)
+                    raise
+                retries += 1
+                limit = len(prompt.shown) // 2 if retries == 1 else 0
+                if exc.n_ctx and int(exc.n_ctx) < context:
+                    context = int(exc.n_ctx)
+                elif not prompt.shown:
+                    # Nothing left to leave out and no size stated: the count was short.
+                    context = int(context * 0.8)
+            except LLMError as exc:
+                exc.call = self._call(prompt, None, examples, retries)
+                raise
         try:
-            return self._read_reply(reply, view, query, messages, grid, start, goal)
+            return self._read_reply(reply, prompt, examples, retries, grid, start, goal)
         except LLMError as exc:
             # The answer was unusable but it came: its round trip is still reported.
             exc.latency_s = reply.latency_s
             raise
 
-    def _read_reply(self, reply, view, query, messages, grid, start, goal) -> "LLMWaypoints":
-        parsed = parse_reply(reply.text)
+    def _call(self, prompt: _Prompt, reply, examples, retries, points=(), dropped=None) -> LLMCall:
+        usage = getattr(reply, "prompt_tokens", None) if reply is not None else None
+        text = getattr(reply, "text", None) if reply is not None else None
+        return LLMCall(
+            reply=None if text is None else text[:REPLY_CAP],
+            finish_reason=getattr(reply, "finish_reason", None),
+            prompt_tokens=usage if usage is not None else prompt.tokens,
+            prompt_tokens_counted=prompt.tokens, token_counter=self._counter,
+            completion_tokens=getattr(reply, "completion_tokens", None),
+            examples_used=len(prompt.shown), examples_available=len(examples),
+            max_tokens=prompt.max_tokens, context_tokens=prompt.context,
+            query_segments=len(prompt.view.barriers), dropped_segments=prompt.view.dropped,
+            scale=prompt.view.scale, context_retries=retries,
+            response_format=getattr(reply, "response_format", None),
+            points=list(points), dropped=dict(dropped or {}),
+            latency_s=getattr(reply, "latency_s", None))
+
+    @staticmethod
+    def _copied(points, prompt: _Prompt) -> Optional[str]:
+        """Why ``points`` are a copy of something in the prompt, or None."""
+        answer = [(int(round(x)), int(round(y))) for x, y in points]
+        if len(answer) < 2:
+            return None
+        q = prompt.query
+        for k, ex in enumerate(prompt.shown, 1):
+            path = _points_of(ex["path"], 2)
+            if answer == path and (path[0], path[-1]) != (tuple(q["start"]), tuple(q["goal"])):
+                return f"it repeats the path of few-shot example {k}"
+            if (answer[0], answer[-1]) == (path[0], path[-1]) and path[0] != tuple(q["start"]) \
+                    and path[-1] != tuple(q["goal"]):
+                return f"it runs from the start to the goal of few-shot example {k}, not the query's"
+        for case, what in [(q, "the query")] + [(ex, f"few-shot example {k}")
+                                                 for k, ex in enumerate(prompt.shown, 1)]:
+            for key in ("horizontal", "vertical"):
+                rows = _points_of(case[key], 3)
+                if len(answer) >= 2 and len(rows) >= 2 and answer == rows[:len(answer)]:
+                    return f"it lists the {key} barriers of {what}"
+        return None
+
+    def _read_reply(self, reply, prompt: _Prompt, examples, retries, grid, start, goal) -> "LLMWaypoints":
+        view, query = prompt.view, prompt.query
 
         def to_cell(px, py):
             # from_prompt clips to the map, which would turn a point far off the
@@ -223,11 +519,39 @@ class LLMSource:
                                        f"{view.prompt_width} x {view.prompt_height} prompt map")
             return view.from_prompt(px, py)
 
+        def cells(points):
+            out = []
+            for px, py in points:
+                try:
+                    out.append(tuple(int(v) for v in to_cell(px, py)))
+                except (OutOfBoundsError, ValueError, TypeError, OverflowError, InputError):
+                    continue
+            return out
+
+        def fail(message, points=(), dropped=None):
+            exc = LLMError(message)
+            exc.call = self._call(prompt, reply, examples, retries, cells(points), dropped)
+            return exc
+
+        try:
+            parsed = parse_reply(reply.text)
+        except LLMError as exc:
+            cut = " (cut off at max_tokens: finish_reason length)" if reply.finish_reason == "length" else ""
+            raise fail(f"{exc}{cut}") from None
+        if reply.finish_reason == "length":
+            raise fail(f"the reply was cut off at max_tokens={prompt.max_tokens} (finish_reason length): "
+                       f"its {len(parsed.points)} point(s) are not a whole answer", parsed.points)
+        copied = self._copied(parsed.points, prompt)
+        if copied:
+            raise fail(f"the answer is copied from the prompt: {copied}", parsed.points)
         report = clean_waypoints(parsed.points, grid, start, goal,
                                  to_cell=to_cell, snap_radius=self.snap_radius)
+        dropped = {k: int(v) for k, v in report.dropped.items() if v}
+        if report.snapped:
+            dropped["snapped"] = int(report.snapped)
         if not report.valid:
-            raise LLMError(f"the LLM answered {len(parsed.points)} point(s) but none is a usable "
-                           f"waypoint ({report.summary()})")
+            raise fail(f"the LLM answered {len(parsed.points)} point(s) but none is a usable "
+                       f"waypoint ({report.summary()})", parsed.points, dropped)
         prompt_path = [list(query["start"])]
         for x, y in report.valid:
             p = list(view.to_prompt(x, y))
@@ -235,12 +559,14 @@ class LLMSource:
                 prompt_path.append(p)
         if list(query["goal"]) != prompt_path[-1]:
             prompt_path.append(list(query["goal"]))
-        raw_cells = []
-        for px, py in parsed.points:
-            try:
-                raw_cells.append(tuple(int(v) for v in to_cell(px, py)))
-            except (ValueError, TypeError, OverflowError):
-                continue
+        raw_cells = cells(parsed.points)
+        call = self._call(prompt, reply, examples, retries, raw_cells, dropped)
+        log.info("LLM call: %d example(s) of %d, %s prompt tokens (%s counted by %s), %s completion "
+                 "tokens, finish %s, format %s, %d point(s), %d usable, %.2f s",
+                 call.examples_used, call.examples_available, call.prompt_tokens,
+                 call.prompt_tokens_counted, call.token_counter, call.completion_tokens,
+                 call.finish_reason, call.response_format, len(parsed.points), len(report.valid),
+                 reply.latency_s)
         return LLMWaypoints(report=report, query=query, prompt_path=prompt_path, raw_cells=raw_cells,
                             latency_s=reply.latency_s, reply_text=reply.text,
-                            parse_skipped=dict(parsed.skipped), messages=messages)
+                            parse_skipped=dict(parsed.skipped), messages=prompt.messages, call=call)

@@ -204,11 +204,17 @@ def _scan_list(text: str, pos: int, end: int):
 
 
 def _regions(text: str):
-    """Text regions to search, best first: after the last ``</think>``, then all."""
+    """Text regions to search: after the last ``</think>``, never inside reasoning.
+
+    A reasoning model drafts lists in its ``<think>`` block; only the final
+    answer counts. An unclosed ``<think>`` (a reply cut off while reasoning)
+    is reasoning up to the end, so nothing after it is read either.
+    """
     cut = text.rfind("</think>")
-    if cut >= 0:
-        yield cut + len("</think>")
-    yield 0
+    start = cut + len("</think>") if cut >= 0 else 0
+    open_at = text.find("<think>", start)
+    end = open_at if open_at >= 0 else len(text)
+    yield start, end
 
 
 def parse_reply(text) -> ParseResult:
@@ -216,9 +222,10 @@ def parse_reply(text) -> ParseResult:
 
     The list after the last ``Generated Path:`` marker that holds at least
     one valid pair wins; without one, the last ``[[x, y], ...]`` (or
-    ``[(x, y), ...]``) list with a valid pair does. When the reply contains a
-    reasoning block ending in ``</think>``, the text after it is searched
-    first, so drafts inside the reasoning lose to the final answer.
+    ``[(x, y), ...]``) list with a valid pair does, which covers the JSON
+    object a schema asks for (``{"waypoints": [[x, y], ...]}``). Text inside
+    a ``<think>`` block is never read: only the answer after the last
+    ``</think>`` counts, and nothing after an unclosed ``<think>``.
 
     Accepts JSON and Python-literal syntax: ints, floats, exponents, signs,
     tuples, quoted numbers, trailing commas, any whitespace, code fences and
@@ -255,9 +262,8 @@ def parse_reply(text) -> ParseResult:
         raise TypeError(f"an LLM reply must be str or bytes, not {type(text).__name__}")
     if len(text) > MAX_TEXT_CHARS:
         text = text[-MAX_TEXT_CHARS:]
-    end = len(text)
     best_failure = None  # skipped counts of a list that had no valid pair
-    for region in _regions(text):
+    for region, end in _regions(text):
         for source in ("marker", "last_list"):
             found = []  # (start, stop, scan) of lists holding a valid pair
             starts = (_marker_starts if source == "marker" else _list_starts)(text, region, end)

@@ -77,6 +77,7 @@ from msg_adapters import (
 from ..config import PlannerConfig, config_from_mapping
 from ..core.errors import ConfigError, InputError, PlanningError
 from ..core.grid import Grid
+from ..guidance.llm_client import redact_url
 
 __all__ = ["IllmPlannerNode", "NoMapError", "MapState", "MAP_QOS", "LATCHED_QOS", "NODE_NAME",
            "PARAMETER_DESCRIPTIONS", "inflation_cells", "main"]
@@ -129,6 +130,10 @@ PARAMETER_DESCRIPTIONS: Dict[str, tuple] = {
     "llm_api_key_env": ("name of the environment variable holding the LLM API key", None),
     "llm_max_tokens": ("max tokens of an LLM answer (>= 16)", _ints(16)),
     "llm_temperature": ("LLM sampling temperature (>= 0)", _floats()),
+    "llm_context_tokens": ("the LLM server's context size in tokens: prompt plus answer fit in it "
+                           "(1536..10000000)", _ints(1536, 10_000_000)),
+    "llm_response_format": ("how the answer schema is sent: auto | json_schema | json_object_schema | none",
+                            None),
     "prompt_max_extent": ("longest map side shown to the LLM; larger maps are pooled", _ints(16)),
     "prompt_max_segments": ("most barrier segments in a prompt", _ints(1)),
     "store_path": ("few-shot store JSON file; empty = no store (no examples, nothing learnt)", None),
@@ -459,7 +464,9 @@ class IllmPlannerNode(Node):
                 retired = planner is not old.planner and id(old.planner) not in self._users
         if retired:
             self._close_planner(old.planner)
-        self.get_logger().info("parameters updated: " + ", ".join(f"{k}={v!r}" for k, v in sorted(changes.items())))
+        # A base URL may carry user:password@; never log it in clear.
+        shown = {k: (redact_url(v) if k == "llm_base_url" and isinstance(v, str) else v) for k, v in changes.items()}
+        self.get_logger().info("parameters updated: " + ", ".join(f"{k}={v!r}" for k, v in sorted(shown.items())))
         return SetParametersResult(successful=True)
 
     @staticmethod

@@ -17,8 +17,9 @@ import pytest
 
 from illm_planner.guidance.barriers import prompt_view
 from illm_planner.core.errors import InputError
-from illm_planner.guidance.prompt import (MIN_POINTS, SYSTEM_TEMPLATE, TASK_INSTRUCTIONS, build_messages,
-                                 build_prompt, render_case, render_example)
+from illm_planner.guidance.prompt import (MAX_ANSWER_POINTS, MIN_POINTS, SYSTEM_TEMPLATE, TASK_INSTRUCTIONS,
+                                         answer_schema, build_messages, build_prompt, estimate_tokens,
+                                         render_case, render_example, rescale_example)
 
 GOLDEN = pathlib.Path(__file__).resolve().parent / "golden"
 UPDATE = os.environ.get("ILLM_UPDATE_GOLDEN") == "1"
@@ -73,14 +74,16 @@ def test_golden_from_a_prompt_view():
 
 
 def test_structure_of_messages():
-    system, user = build_messages(QUERY, EXAMPLES)
-    assert system == {"role": "system", "content": SYSTEM_TEMPLATE}
+    # One user message carrying the rules: llama-cpp-python's gemma chat
+    # format drops system messages, so a model got the query without them.
+    (user,) = build_messages(QUERY, EXAMPLES)
     assert user["role"] == "user"
+    assert user["content"].startswith(SYSTEM_TEMPLATE + "\n\n")
+    assert user["content"] == build_prompt(QUERY, EXAMPLES)
     assert user["content"].endswith("Input:\n" + render_case(QUERY) + "\nGenerated Path:")
     assert user["content"].count("Input:") == 3 and user["content"].count("Output:") == 2
     assert user["content"].index("Example 1") < user["content"].index("Example 2") \
         < user["content"].index(TASK_INSTRUCTIONS)
-    assert build_prompt(QUERY, EXAMPLES) == SYSTEM_TEMPLATE + "\n\n" + user["content"]
 
 
 def test_template_states_rules_and_formats():
@@ -133,9 +136,9 @@ def test_deterministic_and_pure():
 
 def test_dropped_note_only_when_something_was_dropped():
     assert "not listed" not in build_prompt(QUERY)
-    many = build_messages(QUERY, dropped_segments=7)[1]["content"]
+    many = build_messages(QUERY, dropped_segments=7)[-1]["content"]
     assert "the 7 shortest barrier segments of this map are not listed" in many
-    one = build_messages(QUERY, dropped_segments=1)[1]["content"]
+    one = build_messages(QUERY, dropped_segments=1)[-1]["content"]
     assert "the shortest barrier segment of this map is not listed" in one
     # The note precedes the query, which stays last.
     assert many.index("not listed") < many.index("Input:")
@@ -167,3 +170,58 @@ def test_bad_examples_and_counts_are_named():
         build_messages(QUERY, [dict(EXAMPLES[0], path=[[1, 1], [2, 2], [3]])])
     with pytest.raises(InputError, match="dropped_segments"):
         build_messages(QUERY, dropped_segments=-1)
+
+
+# -- token budget, schema, rescaled examples -------------------------------------
+
+def test_estimate_counts_every_digit_and_punctuation_mark():
+    # SmolLM2's tokenizer gives 16 tokens for this text (digits one by one).
+    assert estimate_tokens("Hello world, [2,3] -> [40,41]") >= 16
+    assert estimate_tokens("[123, 4567]") == 1 + 3 + 1 + 1 + 4 + 1  # the space before a digit too
+    assert estimate_tokens("") == 0
+
+
+def test_estimate_grows_with_the_barrier_list():
+    small = dict(QUERY, horizontal=[[1, 2, 3]])
+    big = dict(QUERY, horizontal=[[100 + i, 200, 300] for i in range(50)])
+    assert estimate_tokens(build_prompt(big)) - estimate_tokens(build_prompt(small)) >= 49 * 12
+
+
+def test_answer_schema_bounds_the_points_and_coordinates():
+    schema = answer_schema([50, 48])
+    wp = schema["properties"]["waypoints"]
+    assert schema["required"] == ["waypoints"]
+    assert wp["maxItems"] == MAX_ANSWER_POINTS and wp["minItems"] == 2
+    assert wp["items"]["minItems"] == wp["items"]["maxItems"] == 2
+    assert wp["items"]["items"] == {"type": "integer", "minimum": 0, "maximum": 49}
+    json.dumps(schema)
+
+
+def test_rescale_example_to_the_query_size():
+    ex = {"start": [5, 5], "goal": [440, 440], "size": 450, "horizontal": [[100, 0, 300]],
+          "vertical": [[200, 150, 449]], "path": [[5, 5], [320, 90], [440, 440]], "source": "llm"}
+    out = rescale_example(ex, [50, 50])
+    assert out["size"] == [50, 50]
+    assert out["start"] == [1, 1] and out["goal"] == [49, 49]
+    assert out["path"] == [[1, 1], [36, 10], [49, 49]]
+    # Walls widen outward, never open a gap: 0..300 of 450 covers 0..33 of 50.
+    assert out["horizontal"] == [[11, 0, 33]] and out["vertical"] == [[22, 16, 49]]
+    for case in (out,):
+        for x, y in case["path"] + [case["start"], case["goal"]]:
+            assert 0 <= x < 50 and 0 <= y < 50
+    render_example(out)
+
+
+def test_rescale_example_same_size_is_unchanged_and_merges_duplicates():
+    assert rescale_example(EXAMPLES[0], 64) is EXAMPLES[0]
+    ex = {"start": [0, 0], "goal": [99, 99], "size": 100, "horizontal": [[50, 0, 10], [51, 0, 10]],
+          "vertical": [], "path": [[0, 0], [1, 1], [99, 99]]}
+    out = rescale_example(ex, 10)
+    assert out["horizontal"] == [[5, 0, 1]]  # two neighbouring walls fall on one row
+    assert out["path"] == [[0, 0], [10 - 1, 10 - 1]] or out["path"][0] == [0, 0]
+    assert len(out["path"]) == 2  # [1, 1] rounds onto [0, 0] and merges
+
+
+def test_rescale_example_refuses_a_malformed_example():
+    with pytest.raises(InputError):
+        rescale_example({"start": [0, 0], "size": 10}, 20)

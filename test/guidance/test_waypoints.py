@@ -99,8 +99,24 @@ def test_truncated_json_keeps_the_complete_pairs_before_the_cut():
 def test_reasoning_block_drafts_lose_to_the_final_answer():
     text = "<think>Maybe Generated Path: [[9, 9], [8, 8]]? No.</think>\nFinal: [[1, 2], [3, 4]]"
     assert parse_waypoints(text) == [(1, 2), (3, 4)]
-    # An unclosed (cut-off) reasoning block is still searched.
-    assert parse_waypoints("<think>Generated Path: [[9, 9]]") == [(9, 9)]
+    # A reply cut off while reasoning has no answer: its drafts are not one.
+    with pytest.raises(LLMError):
+        parse_waypoints("<think>Generated Path: [[9, 9]]")
+
+
+def test_waypoints_are_never_read_from_reasoning():
+    # Before: with no list after </think>, the draft inside the block won.
+    with pytest.raises(LLMError):
+        parse_waypoints("<think>Generated Path: [[9, 9], [8, 8]]</think>\nI cannot solve this.")
+    with pytest.raises(LLMError):
+        parse_waypoints("Answer follows. <think>[[1, 2], [3, 4]]")
+    assert parse_waypoints("[[1, 2], [3, 4]] <think>[[5, 6], [7, 8]]") == [(1, 2), (3, 4)]
+
+
+def test_schema_answer_object_parses():
+    assert parse_waypoints('{"waypoints": [[2, 3], [10, 12], [45, 40]]}') == [(2, 3), (10, 12), (45, 40)]
+    assert parse_waypoints('{"waypoints":[[2,3],[4,5]]}\n') == [(2, 3), (4, 5)]
+    assert parse_reply('{ "waypoints" : [ [ 1 , 2 ] , [ 3 , 4 ] ] }').points == [(1, 2), (3, 4)]
 
 
 def test_empty_marker_list_falls_back_to_another_list():

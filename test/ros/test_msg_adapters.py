@@ -322,6 +322,22 @@ def test_diagnostics_with_fallback_warns():
     assert kv["fallback"] == "llm timeout" and float(kv["llm_ms"]) == 30000.0 and "length_m" not in kv
 
 
+def test_diagnostics_carry_the_llm_step_also_after_a_fallback():
+    llm = {"examples_used": 3, "examples_available": 10, "max_tokens": 900, "response_format": "json_object_schema"}
+    res = FakeResult(source="coarse", fallback="LLM failed: cut off", llm_ms=900.0)
+    res.llm, res.llm_reply, res.prompt_tokens, res.completion_tokens = llm, "x" * 2000, 4000, 900
+    res.finish_reason, res.llm_waypoints, res.llm_dropped = "length", [(1, 2), (3, 4)], {"off_map": 1}
+    kv = {v.key: v.value for v in diagnostics_from_result(res).status[0].values}
+    assert kv["llm_examples_used"] == "3/10" and kv["llm_prompt_tokens"] == "4000"
+    assert kv["llm_completion_tokens"] == "900" and kv["llm_finish_reason"] == "length"
+    assert kv["llm_response_format"] == "json_object_schema" and kv["llm_max_tokens"] == "900"
+    assert kv["llm_waypoints"] == "2" and kv["llm_dropped"] == "off_map=1"
+    assert kv["llm_reply"].startswith("xxx") and len(kv["llm_reply"]) < 600
+    # No LLM asked: no llm_ keys.
+    assert not any(k.startswith("llm_") and k != "llm_ms" for k in
+                   (v.key for v in diagnostics_from_result(FakeResult()).status[0].values))
+
+
 def test_diagnostics_from_failure():
     st = diagnostics_from_failure("NoPathError: no path").status[0]
     assert st.level == DiagnosticStatus.ERROR and "no path" in st.message
