@@ -19,19 +19,90 @@ still sleeping out its ``delay`` or waiting for its ``gate``.
 :attr:`LLMServer.open_connections` counts the client connections the server
 still holds open (keep-alive included), so a test can see a client close
 its session; :meth:`LLMServer.wait_until` waits, bounded, for such a state.
+
+It speaks like llama-cpp-python's server where a test needs it:
+
+* a request with ``"stream": true`` gets a chat-completion body as
+  server-sent events (``data: {...chat.completion.chunk...}`` lines, then
+  ``data: [DONE]``), with ``chunks`` content pieces ``chunk_delay`` apart;
+  a client that disconnects mid-stream is counted in
+  :attr:`LLMServer.cancelled` and the stream stops (as the real server
+  stops generating);
+* ``refuse_formats`` answers those ``response_format`` forms with the
+  recorded HTTP 500 validation error (``json_schema`` for llama-cpp-python)
+  without using a scripted reply;
+* ``n_ctx`` answers a prompt longer than that (in words) with the recorded
+  context-length 400, or, streamed, with 200 and an empty event stream;
+* ``tokenizer=True`` serves ``/extras/tokenize/count`` (words as tokens);
+  otherwise tokenize paths answer 404. Tokenize calls never use the script
+  and are recorded in :attr:`LLMServer.tokenize_requests`, not ``requests``;
+* ``Reply(drip=s)`` sends the body one byte every ``s`` seconds;
+* ``serial=True`` serves one chat request at a time, like a single-slot
+  model server: an unstreamed reply a client abandoned still holds the slot
+  for its whole ``delay``.
+
+The recorded bodies live in ``test/fixtures/llm/``.
 """
 
 from __future__ import annotations
 
+import http
 import http.server
 import json
+import pathlib
 import socket
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, Iterable, List, Optional
 
-__all__ = ["Reply", "Recorded", "LLMServer", "chat_reply", "free_port"]
+__all__ = ["Reply", "Recorded", "LLMServer", "chat_reply", "free_port", "fixture", "sse_events",
+           "prompt_words"]
+
+FIXTURES = pathlib.Path(__file__).resolve().parent / "fixtures" / "llm"
+
+
+def fixture(name: str):
+    """A recorded real-server exchange from ``test/fixtures/llm/<name>.json``."""
+    return json.loads((FIXTURES / f"{name}.json").read_text())
+
+
+def prompt_words(messages) -> int:
+    """The fake tokenizer: whitespace-separated words over all message contents."""
+    return sum(len(str(m.get("content", "")).split()) for m in messages or () if isinstance(m, dict))
+
+
+def sse_events(body: dict, pieces: int = 1, include_usage: bool = False) -> List[dict]:
+    """The chat.completion.chunk events llama-cpp-python streams for a chat-completion ``body``.
+
+    One role event, the content in ``pieces`` parts, one event carrying the
+    finish_reason, and (only when ``include_usage``) an OpenAI-style final
+    event with ``usage`` and no choices.
+    """
+    choice = body["choices"][0]
+    message = choice.get("message") or {}
+    content = message.get("content") or ""
+    if isinstance(content, list):
+        content = "".join(p.get("text", "") for p in content if isinstance(p, dict))
+    base = {"id": body.get("id", "chatcmpl-test"), "model": body.get("model", "test-model"),
+            "created": body.get("created", 0), "object": "chat.completion.chunk"}
+
+    def chunk(delta, finish=None):
+        return {**base, "choices": [{"index": 0, "delta": delta, "logprobs": None, "finish_reason": finish}]}
+
+    events = [chunk({"role": "assistant"})]
+    for key in ("reasoning_content", "reasoning"):
+        if message.get(key):
+            events.append(chunk({key: message[key]}))
+    n = max(1, pieces)
+    step = -(-len(content) // n) if content else 0
+    for i in range(n):
+        if content[i * step:(i + 1) * step]:
+            events.append(chunk({"content": content[i * step:(i + 1) * step]}))
+    events.append(chunk({}, choice.get("finish_reason")))
+    if include_usage and body.get("usage"):
+        events.append({**base, "choices": [], "usage": body["usage"]})
+    return events
 
 
 def chat_reply(text: Optional[str], *, model: str = "test-model", prompt_tokens: Optional[int] = 12,
@@ -83,6 +154,18 @@ class Reply:
         decides when a call in flight may finish; waits at most
         ``gate_timeout`` seconds, then hangs up.
     gate_timeout : float
+    stream : bool or None
+        None: a 200 chat-completion body is streamed as server-sent events
+        when the request asks for ``stream``; False: always one JSON body (a
+        server that ignores ``stream``); True: always events.
+    events : list or None
+        Explicit server-sent events (dicts sent as JSON, str / bytes as they
+        are), instead of the ones derived from ``body``; ``[DONE]`` follows
+        unless ``done`` is False.
+    done : bool
+    drip : float
+        When > 0, send the reply one byte at a time, this many seconds apart
+        (an unstreamed reply drips its status line and headers too).
     """
 
     status: int = 200
@@ -95,6 +178,10 @@ class Reply:
     hang_up: bool = False
     gate: Optional[threading.Event] = None
     gate_timeout: float = 60.0
+    stream: Optional[bool] = None
+    events: Optional[list] = None
+    done: bool = True
+    drip: float = 0.0
 
     def payload(self) -> bytes:
         if isinstance(self.body, bytes):
@@ -152,13 +239,20 @@ class LLMServer:
         The script; a dict is shorthand for ``Reply(body=dict)``.
     """
 
-    def __init__(self, replies=()):
+    def __init__(self, replies=(), *, refuse_formats: Iterable[str] = (), n_ctx: Optional[int] = None,
+                 tokenizer: bool = False, serial: bool = False):
         # Reentrant: a wait_until predicate reads the properties, which lock too.
         self._lock = threading.RLock()
         self._changed = threading.Condition(self._lock)
         self._open = 0
+        self._cancelled = 0
+        self.refuse_formats = set(refuse_formats)
+        self.n_ctx = n_ctx
+        self.tokenizer = tokenizer
+        self._slot = threading.Lock() if serial else None
         self._script: List[Reply] = []
         self._requests: List[Recorded] = []
+        self._tokenize_requests: List[Recorded] = []
         self._stop = threading.Event()
         self._server: Optional[_Server] = None
         self._thread: Optional[threading.Thread] = None
@@ -175,6 +269,18 @@ class LLMServer:
         """A snapshot of the requests received so far."""
         with self._lock:
             return list(self._requests)
+
+    @property
+    def tokenize_requests(self) -> List[Recorded]:
+        """A snapshot of the tokenize requests received so far."""
+        with self._lock:
+            return list(self._tokenize_requests)
+
+    @property
+    def cancelled(self) -> int:
+        """Streamed replies the client hung up on before they were complete."""
+        with self._lock:
+            return self._cancelled
 
     @property
     def remaining(self) -> int:
@@ -206,9 +312,48 @@ class LLMServer:
         with self._lock:
             self._requests.append(rec)
             self._changed.notify_all()
+            special = self._special(rec)
+            if special is not None:
+                return special
             if self._script:
                 return self._script.pop(0)
         return Reply(500, {"error": {"message": "LLMServer: no scripted reply left"}})
+
+    def _special(self, rec: Recorded) -> Optional[Reply]:
+        """The dialect's own answer to ``rec`` (a refusal, a context overflow), or None."""
+        body = rec.json if isinstance(rec.json, dict) else {}
+        fmt = body.get("response_format")
+        if isinstance(fmt, dict):
+            form = "json_object_schema" if fmt.get("type") == "json_object" and "schema" in fmt else fmt.get("type")
+            if form in self.refuse_formats or fmt.get("type") in self.refuse_formats:
+                return Reply(500, fixture("json_schema_refused")["body"], stream=False)
+        if self.n_ctx is not None:
+            words = prompt_words(body.get("messages"))
+            if words >= self.n_ctx:
+                if body.get("stream"):
+                    # What llama-cpp-python does: 200, event-stream headers, no event.
+                    return Reply(events=[], done=False, stream=True)
+                err = fixture("context_overflow")["body"]
+                max_tokens = body.get("max_tokens") or 0
+                err = json.loads(json.dumps(err).replace("2048", str(self.n_ctx))
+                                 .replace("6096", str(words + max_tokens)).replace("6032", str(words))
+                                 .replace("64 in the completion", f"{max_tokens} in the completion"))
+                return Reply(400, err, stream=False)
+        return None
+
+    def _tokenize(self, rec: Recorded):
+        with self._lock:
+            self._tokenize_requests.append(rec)
+            self._changed.notify_all()
+        body = rec.json if isinstance(rec.json, dict) else {}
+        if self.tokenizer and rec.path == "/extras/tokenize/count" and isinstance(body.get("input"), str):
+            return 200, {"count": len(body["input"].split())}
+        return 404, {"detail": "Not Found"}
+
+    def _cancel(self) -> None:
+        with self._changed:
+            self._cancelled += 1
+            self._changed.notify_all()
 
     # -- lifecycle ---------------------------------------------------------------
     @property
@@ -252,11 +397,77 @@ class LLMServer:
                 finally:
                     owner._connection(-1)
 
+            def _send_json(self, status, obj):
+                data = json.dumps(obj).encode()
+                self.send_response(status)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
             def _serve(self):
                 length = int(self.headers.get("Content-Length") or 0)
                 body = self.rfile.read(length) if length else b""
                 rec = Recorded(self.command, self.path, {k.lower(): v for k, v in self.headers.items()}, body)
+                if "tokenize" in self.path:
+                    self._send_json(*owner._tokenize(rec))
+                    return
                 reply = owner._next(rec)
+                if owner._slot is None:
+                    self._answer(rec, reply)
+                    return
+                with owner._slot:
+                    self._answer(rec, reply)
+
+            def _write(self, data: bytes, drip: float) -> bool:
+                """Send ``data`` (byte by byte when dripping); False when the client left."""
+                try:
+                    if drip <= 0:
+                        self.wfile.write(data)
+                        self.wfile.flush()
+                        return True
+                    for i in range(len(data)):
+                        self.wfile.write(data[i:i + 1])
+                        self.wfile.flush()
+                        if owner._stop.wait(drip):
+                            return False
+                    return True
+                except (BrokenPipeError, ConnectionResetError, ConnectionAbortedError):
+                    return False
+
+            def _stream(self, rec: Recorded, reply: Reply) -> None:
+                req = rec.json if isinstance(rec.json, dict) else {}
+                if reply.events is not None:
+                    events = list(reply.events)
+                else:
+                    usage = bool((req.get("stream_options") or {}).get("include_usage"))
+                    events = sse_events(reply.body, reply.chunks, include_usage=usage)
+                self.send_response(200)
+                for k, v in {"Content-Type": "text/event-stream; charset=utf-8", "Cache-Control": "no-store",
+                             **reply.headers}.items():
+                    self.send_header(k, v)
+                self.send_header("Transfer-Encoding", "chunked")
+                self.end_headers()
+                lines = [e if isinstance(e, bytes) else (e if isinstance(e, str) else json.dumps(e)).encode()
+                         for e in events]
+                frames = [(line if line.startswith((b":", b"data:")) else b"data: " + line) + b"\r\n\r\n"
+                          for line in lines]
+                if reply.done:
+                    frames.append(b"data: [DONE]\r\n\r\n")
+                for i, frame in enumerate(frames):
+                    chunk = b"%x\r\n%s\r\n" % (len(frame), frame)
+                    if not self._write(chunk, reply.drip):
+                        owner._cancel()
+                        self.close_connection = True
+                        return
+                    if reply.chunk_delay and i < len(frames) - 1 and owner._stop.wait(reply.chunk_delay):
+                        self.close_connection = True
+                        return
+                if not self._write(b"0\r\n\r\n", 0.0):
+                    owner._cancel()
+                    self.close_connection = True
+
+            def _answer(self, rec: Recorded, reply: Reply):
                 if reply.delay and owner._stop.wait(reply.delay):
                     self.close_connection = True
                     return
@@ -270,7 +481,25 @@ class LLMServer:
                 if reply.hang_up:
                     self.close_connection = True
                     return
+                req = rec.json if isinstance(rec.json, dict) else {}
+                chat = isinstance(reply.body, dict) and isinstance(reply.body.get("choices"), list) \
+                    and reply.body["choices"] and reply.status == 200
+                if reply.stream or reply.events is not None or (
+                        reply.stream is None and chat and req.get("stream") is True):
+                    self._stream(rec, reply)
+                    return
                 data = reply.payload()
+                if reply.drip > 0:
+                    # Status line and headers drip too: a client must bound
+                    # its wait for them as well as for the body.
+                    phrase = http.HTTPStatus(reply.status).phrase if reply.status in http.HTTPStatus._value2member_map_ \
+                        else ""
+                    head = [f"HTTP/1.1 {reply.status} {phrase}", "Content-Type: application/json",
+                            f"Content-Length: {len(data)}", "Connection: close"]
+                    head += [f"{k}: {v}" for k, v in reply.headers.items()]
+                    self.close_connection = True
+                    self._write(("\r\n".join(head) + "\r\n\r\n").encode() + data, reply.drip)
+                    return
                 self.send_response(reply.status)
                 headers = {"Content-Type": "application/json", **reply.headers}
                 for k, v in headers.items():
@@ -285,9 +514,9 @@ class LLMServer:
                 step = -(-len(data) // n) if data else 0
                 for i in range(n):
                     piece = data[i * step:(i + 1) * step]
-                    if piece:
-                        self.wfile.write(piece)
-                        self.wfile.flush()
+                    if piece and not self._write(piece, reply.drip):
+                        self.close_connection = True
+                        return
                     if reply.chunk_delay and i < n - 1 and owner._stop.wait(reply.chunk_delay):
                         self.close_connection = True
                         return

@@ -51,7 +51,10 @@ from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import requests
+import requests.adapters
 import urllib3
+import urllib3.connection
+import urllib3.connectionpool
 
 from ..core.errors import ConfigError, InputError, LLMError
 
@@ -422,6 +425,75 @@ def _socket_of(resp) -> Optional[socket.socket]:
     return sock if isinstance(sock, socket.socket) else None
 
 
+class _Watch:
+    """The connections one attempt uses, shut down when its deadline passes.
+
+    Per-read socket timeouts bound the body, but while ``requests`` reads
+    the status line and headers nothing can look at the clock: a server
+    dripping header bytes just under the read timeout would hold the call
+    for as long as it likes. A timer shutting the socket down at the
+    deadline ends every phase (connect, headers, body) on time.
+    """
+
+    current = threading.local()
+
+    def __init__(self):
+        self.connections: list = []
+        self.fired = False
+        self._lock = threading.Lock()
+
+    def add(self, conn) -> None:
+        with self._lock:
+            self.connections.append(conn)
+            fired = self.fired
+        if fired:
+            self._shut(conn)
+
+    def fire(self) -> None:
+        with self._lock:
+            self.fired = True
+            conns = list(self.connections)
+        for conn in conns:
+            self._shut(conn)
+
+    @staticmethod
+    def _shut(conn) -> None:
+        sock = getattr(conn, "sock", None)
+        if sock is not None:
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+
+
+def _watched(base):
+    class Watched(base):
+        def request(self, *args, **kwargs):
+            watch = getattr(_Watch.current, "watch", None)
+            if watch is not None:
+                watch.add(self)
+            return super().request(*args, **kwargs)
+
+    Watched.__name__ = Watched.__qualname__ = "Watched" + base.__name__
+    return Watched
+
+
+class _WatchedHTTPPool(urllib3.connectionpool.HTTPConnectionPool):
+    ConnectionCls = _watched(urllib3.connection.HTTPConnection)
+
+
+class _WatchedHTTPSPool(urllib3.connectionpool.HTTPSConnectionPool):
+    ConnectionCls = _watched(urllib3.connection.HTTPSConnection)
+
+
+class _WatchedAdapter(requests.adapters.HTTPAdapter):
+    """An HTTPAdapter whose connections register with the attempt's :class:`_Watch`."""
+
+    def init_poolmanager(self, *args, **kwargs):
+        super().init_poolmanager(*args, **kwargs)
+        self.poolmanager.pool_classes_by_scheme = {"http": _WatchedHTTPPool, "https": _WatchedHTTPSPool}
+
+
 @dataclass
 class _Answer:
     """What one successful exchange returned, before reasoning is split off."""
@@ -493,7 +565,13 @@ class LLMClient:
             raise ConfigError(f"LLMClient needs an LLMConfig, got {type(config).__name__}")
         self.config = config
         self._own_session = session is None
-        self._session = session if session is not None else requests.Session()
+        if session is None:
+            session = requests.Session()
+            # A session the caller passed is left as it is: then only the
+            # per-read timeouts bound the call, not the deadline watchdog.
+            for prefix in ("http://", "https://"):
+                session.mount(prefix, _WatchedAdapter())
+        self._session = session
         self._server = config.base_url.rstrip("/")
 
     def __repr__(self) -> str:
@@ -732,6 +810,31 @@ class LLMClient:
 
     # -- one HTTP exchange -----------------------------------------------------
     def _attempt(self, payload: dict, key: str, deadline: float, attempt: int) -> _Answer:
+        remaining = deadline - time.monotonic()
+        if not math.isfinite(remaining):
+            return self._exchange(payload, key, deadline, attempt)
+        watch = _Watch()
+        timer = threading.Timer(max(remaining, 0.0), watch.fire)
+        timer.daemon = True
+        _Watch.current.watch = watch
+        timer.start()
+        try:
+            answer = self._exchange(payload, key, deadline, attempt)
+        except (LLMError, _Retryable, _Refused, _EmptyStream):
+            if watch.fired:
+                raise LLMError(f"LLM request to {redact_url(self.config.url)} did not finish by the "
+                               f"deadline (attempt {attempt})") from None
+            raise
+        finally:
+            timer.cancel()
+            _Watch.current.watch = None
+        if watch.fired:
+            # The stream was cut by the watchdog: what arrived is not the whole answer.
+            raise LLMError(f"LLM request to {redact_url(self.config.url)} did not finish by the "
+                           f"deadline (attempt {attempt})")
+        return answer
+
+    def _exchange(self, payload: dict, key: str, deadline: float, attempt: int) -> _Answer:
         cfg = self.config
         where = redact_url(cfg.url)
         remaining = deadline - time.monotonic()
@@ -921,6 +1024,14 @@ class LLMClient:
             done = event(buf.strip())
         if events == 0:
             raise _EmptyStream()
+        if state.finish_reason is None:
+            # Every server we know ends a complete answer with a finish_reason;
+            # llama-cpp-python cuts a stream short with a bare [DONE] when
+            # another request waits (unless started with --interrupt_requests
+            # False), and a dropped connection ends it with nothing.
+            raise LLMError(f"LLM reply from {where} ended without a finish_reason"
+                           + (" ([DONE] came early: another request may have interrupted it)" if done
+                              else " (the connection closed mid-stream)") + f" after {len(content)} piece(s)")
         if done:
             # What follows [DONE] is the end of the chunked body; reading it
             # lets the connection be reused instead of closed.
