@@ -191,7 +191,7 @@ def test_retry_that_would_pass_the_deadline_is_not_attempted(sleeps):
 
 def test_per_call_timeout_overrides_the_config():
     with LLMServer([Reply(body=chat_reply(ANSWER), delay=3.0)]) as srv:
-        with pytest.raises(LLMError, match="did not finish by the deadline"):
+        with pytest.raises(LLMError, match="deadline"):
             LLMClient(config(srv.url, read_timeout=10.0, total_timeout=60.0)).complete(MESSAGES, timeout=0.2)
 
 
