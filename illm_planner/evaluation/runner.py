@@ -5,6 +5,7 @@ import functools
 import math
 import statistics
 import sys
+import threading
 import time
 import tracemalloc
 from dataclasses import dataclass
@@ -209,23 +210,91 @@ def _python_astar(ctx: _Context):
     return call
 
 
-_LLM_SOURCE = None
+_LLM_LOCAL = threading.local()
 
 
 def _llm_source(cfg: EvalConfig):
-    """One LLM source per process (a requests session is not for sharing)."""
-    global _LLM_SOURCE
-    if _LLM_SOURCE is None:
+    """This thread's LLM source (a requests session is not for sharing) and the store's examples.
+
+    Its client answers from the on-disk cache ``cfg.llm_cache`` when the same
+    request was answered before (:class:`~illm_planner.evaluation.llm_cache.CachedClient`).
+    """
+    got = getattr(_LLM_LOCAL, "source", None)
+    if got is None or got[2] != cfg:
         from ..guidance.llm_client import LLMClient, LLMConfig
         from ..guidance.sources import LLMSource
+        from .llm_cache import CachedClient
         client = LLMClient(LLMConfig(cfg.llm_url, cfg.llm_model, read_timeout=cfg.llm_timeout,
-                                     total_timeout=cfg.llm_timeout * 2))
+                                     total_timeout=cfg.llm_timeout, max_tokens=cfg.llm_max_tokens,
+                                     response_format=cfg.llm_response_format,
+                                     context_tokens=cfg.llm_context_tokens))
+        if cfg.llm_cache:
+            client = CachedClient(client, cfg.llm_cache, cfg.run_id)
         examples = []
         if cfg.store:
             from ..guidance.store import FewShotStore
             examples = FewShotStore(cfg.store).load()
-        _LLM_SOURCE = (LLMSource(client), examples)
-    return _LLM_SOURCE
+        source = LLMSource(client, context_tokens=cfg.llm_context_tokens, max_tokens=cfg.llm_max_tokens)
+        got = _LLM_LOCAL.source = (source, examples, cfg)
+    return got[0], got[1]
+
+
+def _ask_llm(source, examples, grid, start, goal) -> dict:
+    """One LLM step as the waypoint columns need it: valid points, or the error."""
+    try:
+        lw = source.waypoints(grid, start, goal, examples)
+    except LLMError as exc:
+        call = getattr(exc, "call", None)
+        return {"error": f"LLMError: {exc}", "llm_ms": None if exc.latency_s is None else exc.latency_s * 1e3,
+                "call": call}
+    return {"raw": list(lw.report.raw), "valid": list(lw.report.valid), "llm_ms": lw.latency_s * 1e3,
+            "call": lw.call, "error": None}
+
+
+def prefetch_llm(cfg: EvalConfig, tasks: Sequence[Task]) -> dict:
+    """Ask the LLM for every task first, ``cfg.llm_concurrency`` requests at a time.
+
+    The answers land in the on-disk cache, so the measuring pass that follows
+    (in any worker process) finds each one there; an interrupted prefetch
+    resumes where it stopped. Shows progress with an ETA.
+
+    Returns
+    -------
+    dict
+        ``asked`` (LLM steps run), ``answered`` (an answer with usable
+        waypoints), ``cached`` (requests served from the cache), ``sent``.
+    """
+    import concurrent.futures as cf
+    jobs = []
+    for t in tasks:
+        if not any(m in GUIDED for m in t.methods):
+            continue
+        jobs.append((t, True))
+        if "wo_incl" in t.methods and cfg.store:
+            jobs.append((t, False))
+    prog = Progress(len(jobs), cfg.progress)
+    stats = {"asked": 0, "answered": 0, "cached": 0, "sent": 0}
+    lock = threading.Lock()
+
+    def one(job):
+        task, with_store = job
+        grid, start, goal, _ = load_problem(task)
+        source, examples = _llm_source(cfg)
+        hits, misses = getattr(source.client, "hits", 0), getattr(source.client, "misses", 0)
+        res = _ask_llm(source, examples if with_store else [], grid, start, goal)
+        with lock:
+            stats["asked"] += 1
+            stats["answered"] += res["error"] is None
+            stats["cached"] += getattr(source.client, "hits", 0) - hits
+            stats["sent"] += getattr(source.client, "misses", 0) - misses
+            prog.update(f"LLM {task.family} N={task.n} run {task.run}: "
+                        + ("ok" if res["error"] is None else "failed")
+                        + f" ({stats['answered']}/{stats['asked']} usable, {stats['cached']} cached)")
+
+    with cf.ThreadPoolExecutor(max_workers=cfg.llm_concurrency, thread_name_prefix="llm") as pool:
+        for f in [pool.submit(one, j) for j in jobs]:
+            f.result()
+    return stats
 
 
 def _waypoints(ctx: _Context, opt_path) -> dict:
@@ -252,21 +321,23 @@ def _waypoints(ctx: _Context, opt_path) -> dict:
         out["raw"], out["valid"] = [tuple(p) for p in pts], list(rep.valid)
     else:
         source, examples = _llm_source(cfg)
-        try:
-            lw = source.waypoints(ctx.grid, ctx.start, ctx.goal, examples)
-            out["raw"], out["valid"] = list(lw.report.raw), list(lw.report.valid)
-            out["llm_ms"] = out["source_ms"] = lw.latency_s * 1e3
+        res = _ask_llm(source, examples, ctx.grid, ctx.start, ctx.goal)
+        call = res.get("call")
+        if call is not None:
+            out["examples_used"], out["prompt_tokens"] = call.examples_used, call.prompt_tokens
+            out["finish_reason"] = call.finish_reason
+        out["llm_ms"] = out["source_ms"] = res["llm_ms"]
+        if res["error"]:
+            out["error"] = res["error"]
+        else:
+            out["raw"], out["valid"] = res["raw"], res["valid"]
             if "wo_incl" in task.methods:
                 if examples:
-                    lw0 = source.waypoints(ctx.grid, ctx.start, ctx.goal, ())
-                    out["valid_noincl"] = list(lw0.report.valid)
-                    out["llm_ms_noincl"] = lw0.latency_s * 1e3
+                    res0 = _ask_llm(source, [], ctx.grid, ctx.start, ctx.goal)
+                    out["valid_noincl"] = res0.get("valid") or []
+                    out["llm_ms_noincl"] = res0["llm_ms"]
                 else:
                     out["valid_noincl"] = list(out["valid"])
-        except LLMError as exc:
-            out["error"] = f"LLMError: {exc}"
-            if exc.latency_s is not None:
-                out["llm_ms"] = out["source_ms"] = exc.latency_s * 1e3
     return out
 
 
@@ -396,6 +467,9 @@ def run_task(task: Task) -> dict:
         if wp is not None and m in GUIDED:
             row["wp_raw"], row["wp_valid"] = len(wp["raw"]), len(valid)
             row["source_ms"], row["llm_ms"] = wp["source_ms"], wp["llm_ms"]
+            for k in ("examples_used", "prompt_tokens", "finish_reason"):
+                if k in wp:
+                    row[k] = wp[k]
             if m == "wo_incl":
                 row["llm_ms"] = wp.get("llm_ms_noincl", wp["llm_ms"])
         if m == "opt" and ref_opt is not None:
@@ -502,6 +576,11 @@ def execute(cfg: EvalConfig, tasks: Sequence[Task]) -> Tuple[List[dict], List[di
     examples: List[dict] = []
     dead: Dict[Tuple[str, str], int] = {}
     timeouts: Dict[Tuple[str, int, str], int] = {}
+    if cfg.source == "llm":
+        stats = prefetch_llm(cfg, tasks)
+        if cfg.progress:
+            sys.stderr.write(f"LLM: {stats['answered']}/{stats['asked']} answers usable, "
+                             f"{stats['sent']} request(s) sent, {stats['cached']} from the cache\n")
     prog = Progress(len(tasks), cfg.progress)
 
     def collect(task, res):

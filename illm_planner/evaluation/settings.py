@@ -3,6 +3,7 @@
 import argparse
 import math
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Tuple
@@ -47,6 +48,12 @@ class EvalConfig:
     llm_url: str = ""
     llm_model: str = ""
     llm_timeout: float = 60.0
+    llm_concurrency: int = 1
+    llm_cache: str = ""
+    llm_context_tokens: int = 8192
+    llm_response_format: str = "auto"
+    llm_max_tokens: int = 1024
+    run_id: str = ""
     store: str = ""
     figures: bool = True
     progress: bool = True
@@ -177,6 +184,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     l.add_argument("--model", default=os.environ.get("ILLM_LLM_MODEL", ""),
                    help="model name (default $ILLM_LLM_MODEL)")
     l.add_argument("--llm-timeout", type=float, default=60.0, help="seconds per LLM request")
+    l.add_argument("--llm-concurrency", type=int, default=1,
+                   help="LLM requests in flight at once (default 1; a server with parallel slots takes more)")
+    l.add_argument("--llm-cache", default="",
+                   help="answer cache directory (default OUT/llm_cache): a rerun, an interrupted run "
+                        "resumed with the same flags, or another --out reusing it asks nothing twice")
+    l.add_argument("--llm-context-tokens", type=int, default=8192,
+                   help="the server's context size in tokens (default 8192)")
+    l.add_argument("--llm-response-format", default="auto",
+                   choices=("auto", "json_schema", "json_object_schema", "none"),
+                   help="how the answer schema is sent (default auto)")
+    l.add_argument("--llm-max-tokens", type=int, default=1024, help="most tokens of an answer (default 1024)")
     l.add_argument("--store", default="", help="few-shot store (JSON) for the learned prompt")
     o = parser.add_argument_group("output")
     o.add_argument("--tabulate", nargs="+", metavar="DIR", default=None,
@@ -224,6 +242,12 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         problems.append("--source llm needs --llm-url and --model (or ILLM_LLM_BASE_URL / ILLM_LLM_MODEL)")
     if args.scen is not None and not Path(args.scen).is_file():
         problems.append(f"--scen: no such file {args.scen!r}")
+    if args.llm_concurrency < 1:
+        problems.append(f"--llm-concurrency must be >= 1, got {args.llm_concurrency}")
+    if args.llm_context_tokens < 1536:
+        problems.append(f"--llm-context-tokens must be >= 1536, got {args.llm_context_tokens}")
+    if args.llm_max_tokens < 16:
+        problems.append(f"--llm-max-tokens must be >= 16, got {args.llm_max_tokens}")
     if args.store and args.source != "llm":
         problems.append("--store only applies to --source llm")
     try:
@@ -248,5 +272,9 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         simulated=SimulatedParams(noise=args.sim_noise, p_outlier=args.sim_outlier,
                                   p_redundant=args.sim_redundant),
         llm_url=args.llm_url, llm_model=args.model, llm_timeout=args.llm_timeout,
+        llm_concurrency=args.llm_concurrency,
+        llm_cache=args.llm_cache or str(Path(args.out) / "llm_cache"),
+        llm_context_tokens=args.llm_context_tokens, llm_response_format=args.llm_response_format,
+        llm_max_tokens=args.llm_max_tokens, run_id=f"{os.getpid()}-{time.time_ns()}",
         store=args.store, figures=not args.no_figures, progress=not args.quiet)
 

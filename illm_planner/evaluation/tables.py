@@ -203,7 +203,8 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
     # runs.csv: everything measured
     cols = ["family", "n", "run", "seed", "method", "label", "status", "length", "pct", "time_s",
             "mem_bytes", "core_mem_bytes", "expansions", "wp_raw", "wp_valid", "wp_used",
-            "wp_reached", "source", "source_ms", "llm_ms", "scen_optimal", "limit_s", "error"]
+            "wp_reached", "source", "source_ms", "llm_ms", "examples_used", "prompt_tokens", "finish_reason",
+            "scen_optimal", "limit_s", "error"]
     _write_csv(out / "runs.csv", cols, [[_csv_num(r.get(c)) for c in cols] for r in rows])
 
     summary = {"families": {}, "source": src}

@@ -468,3 +468,84 @@ def test_a_compiled_search_is_timed_by_the_median_of_its_runs():
     def py_call(_limit):
         return [(0, 0), (1, 0)], 2, next(once), {}
     assert runner._measure(py_call, 10.0, compiled=False)["time_s"] == 7.0
+
+
+def _llm_answers(seeds, n=50):
+    from llm_server import chat_reply
+    out = {}
+    for seed in seeds:
+        p = make_problem("lines", n, seed)
+        path = plan_path(p.to_grid(), p.start, p.goal).path
+        pts = [path[len(path) * k // 6].tolist() for k in range(1, 6)]
+        out[seed] = chat_reply(json.dumps({"waypoints": [list(p.start)] + pts + [list(p.goal)]}))
+    return out
+
+
+def _llm_argv(server, out, runs, *extra):
+    return ["--sizes", "50", "--runs", str(runs), "--source", "llm", "--llm-url", server.url, "--model", "m",
+            "--methods", "opt,illm", "--out", str(out), "--quiet", "--no-figures"] + list(extra)
+
+
+def test_llm_answers_are_cached_so_a_rerun_and_a_resume_ask_nothing_twice(tmp_path):
+    from llm_server import LLMServer, Reply
+    answers = _llm_answers(range(4))
+    cache = tmp_path / "cache"
+    with LLMServer([Reply(body=answers[s]) for s in (0, 1)]) as server:
+        assert ev.run(parse(_llm_argv(server, tmp_path / "a", 2, "--llm-cache", str(cache)))) == 0
+        assert len(server.requests) == 2
+    first = read_rows(tmp_path / "a")
+    # Rerun, wider (an interrupted run resumed with more runs): only the new problems are asked.
+    with LLMServer([Reply(body=answers[s]) for s in (2, 3)]) as server:
+        argv = _llm_argv(server, tmp_path / "b", 4, "--llm-cache", str(cache), "--llm-concurrency", "2")
+        assert ev.run(parse(argv)) == 0
+        # Two requests in flight at once, for the two problems not in the cache.
+        assert len(server.requests) == 2
+        starts = {r.json["messages"][-1]["content"].rsplit("start: ", 1)[1].split("\n")[0]
+                  for r in server.requests}
+        assert len(starts) == 2
+    again = read_rows(tmp_path / "b")
+    ok = {int(r["run"]): r for r in again if r["method"] == "illm"}
+    # (with two in flight the script's answers may go to either problem: only 0 and 1 are pinned)
+    assert sorted(ok) == [0, 1, 2, 3] and ok[0]["status"] == ok[1]["status"] == "ok"
+    # The cached answers give the same rows (timings aside) as the run that paid for them.
+    for r in first:
+        if r["method"] == "illm":
+            assert ok[int(r["run"])]["wp_valid"] == r["wp_valid"] and ok[int(r["run"])]["length"] == r["length"]
+    assert ok[0]["examples_used"] == "0" and int(ok[0]["prompt_tokens"]) > 0
+
+
+def test_llm_failures_are_not_replayed_to_a_later_run(tmp_path):
+    from llm_server import LLMServer, Reply
+    answers = _llm_answers([0])
+    cache = tmp_path / "cache"
+    with LLMServer([Reply(400)]) as server:
+        assert ev.run(parse(_llm_argv(server, tmp_path / "a", 1, "--llm-cache", str(cache)))) == 0
+        assert len(server.requests) == 1  # the measuring pass reused the failure, did not ask again
+    assert {r["status"] for r in read_rows(tmp_path / "a") if r["method"] == "illm"} == {"fail"}
+    with LLMServer([Reply(body=answers[0])]) as server:
+        assert ev.run(parse(_llm_argv(server, tmp_path / "b", 1, "--llm-cache", str(cache)))) == 0
+        assert len(server.requests) == 1
+    assert {r["status"] for r in read_rows(tmp_path / "b") if r["method"] == "illm"} == {"ok"}
+
+
+def test_llm_progress_shows_an_eta(tmp_path, capsys):
+    from llm_server import LLMServer, Reply
+    answers = _llm_answers([0, 1])
+    with LLMServer([Reply(body=answers[s]) for s in (0, 1)]) as server:
+        argv = [a for a in _llm_argv(server, tmp_path / "a", 2) if a != "--quiet"]
+        assert ev.run(parse(argv)) == 0
+    err = capsys.readouterr().err
+    assert "left" in err and "LLM lines N=50" in err and "2/2 answers usable, 2 request(s) sent" in err
+    assert (tmp_path / "a" / "llm_cache").is_dir()
+
+
+def test_llm_cache_key_covers_the_request(tmp_path):
+    from illm_planner.evaluation.llm_cache import request_key
+    from illm_planner.guidance.llm_client import LLMConfig
+    cfg = LLMConfig("http://127.0.0.1:1/v1", "m")
+    msgs = [{"role": "user", "content": "a"}]
+    k = request_key(cfg, msgs, 100, {"type": "object"})
+    assert k == request_key(LLMConfig("http://127.0.0.1:2/v1", "m"), msgs, 100, {"type": "object"})
+    assert len({k, request_key(cfg, msgs, 101, {"type": "object"}), request_key(cfg, msgs, 100, None),
+                request_key(LLMConfig("http://127.0.0.1:1/v1", "m2"), msgs, 100, {"type": "object"}),
+                request_key(cfg, [{"role": "user", "content": "b"}], 100, {"type": "object"})}) == 5
