@@ -73,6 +73,16 @@ class PlannerConfig:
     theta_time: float = 0.1
     theta_memory: float = 0.1
 
+    def __repr__(self) -> str:
+        # The generated repr would print llm_base_url with any user:key@ in it,
+        # and every log line that shows the config would leak it.
+        from .guidance.llm_client import redact_url
+        parts = []
+        for f in fields(self):
+            v = getattr(self, f.name)
+            parts.append(f"{f.name}={redact_url(v)!r}" if f.name == "llm_base_url" else f"{f.name}={v!r}")
+        return f"{type(self).__name__}({', '.join(parts)})"
+
     def replace(self, **changes) -> "PlannerConfig":
         """A validated copy with ``changes`` applied."""
         return validate_config(dataclasses.replace(self, **changes))

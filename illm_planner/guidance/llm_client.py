@@ -35,14 +35,11 @@ No ROS here: the node and the CLI wrap this client.
 
 from __future__ import annotations
 
-import email.utils
 import hashlib
 import json
 import logging
 import math
 import os
-import re
-import socket
 import threading
 import time
 import urllib.parse
@@ -57,13 +54,15 @@ import urllib3.connection
 import urllib3.connectionpool
 
 from ..core.errors import ConfigError, InputError, LLMError
+from .llm_http import (ContextLengthError, _Answer, _content_text, _context_error, _int_or_none,
+                       _NO_TOKENIZER, _redact, _response_format, _retry_after, _root_reason, _snippet,
+                       _socket_of, _split_reasoning, _EventStream, _TOKEN_CACHE_SIZE, _TOKENIZERS, _Watch, _WatchedAdapter,
+                       _FORMAT_MARKERS)
 
 __all__ = ["LLMConfig", "LLMReply", "LLMClient", "ContextLengthError", "RESPONSE_FORMATS", "redact_url"]
 
 log = logging.getLogger(__name__)
 
-#: Characters of an error reply quoted in the exception message.
-_SNIPPET = 300
 #: Bytes of an error reply read (more than the snippet, so that a secret
 #: echoed across the cut is redacted whole before the snippet is cut).
 _ERROR_READ = 16 * 1024
@@ -272,20 +271,6 @@ class LLMReply:
     response_format: str = "none"
 
 
-class ContextLengthError(LLMError):
-    """The server says the prompt plus ``max_tokens`` do not fit its context.
-
-    Attributes
-    ----------
-    n_ctx : int or None
-        The context size the server states in its answer, when it does.
-    """
-
-    def __init__(self, message: str, n_ctx: Optional[int] = None):
-        super().__init__(message)
-        self.n_ctx = n_ctx
-
-
 class _Retryable(Exception):
     """An attempt failed in a way another attempt may fix."""
 
@@ -311,43 +296,6 @@ class _EmptyStream(Exception):
     """The server answered 200 with an event stream that held no event."""
 
 
-def _retry_after(value: Optional[str], cap: float) -> Optional[float]:
-    """Seconds to wait from a ``Retry-After`` header (seconds or HTTP date), capped."""
-    if not value:
-        return None
-    try:
-        seconds = float(value)
-    except ValueError:
-        try:
-            when = email.utils.parsedate_to_datetime(value)
-        except (TypeError, ValueError, IndexError):
-            return None
-        if when is None or when.tzinfo is None:
-            return None
-        seconds = when.timestamp() - time.time()
-    if not math.isfinite(seconds):
-        return None
-    return min(max(seconds, 0.0), cap)
-
-
-def _int_or_none(v) -> Optional[int]:
-    return int(v) if isinstance(v, int) and not isinstance(v, bool) and v >= 0 else None
-
-
-def _redact(text: str, key: str) -> str:
-    return text.replace(key, "***") if key else text
-
-
-def _snippet(body, key: str = "") -> str:
-    """The start of an error body, the API key redacted *before* the cut.
-
-    Cutting first would leave the prefix of a key that straddles the cut.
-    """
-    text = body.decode("utf-8", errors="replace") if isinstance(body, bytes) else str(body)
-    text = _redact(text, key).strip()
-    return text[:_SNIPPET] + ("..." if len(text) > _SNIPPET else "")
-
-
 def _check_messages(messages) -> List[dict]:
     if not isinstance(messages, (list, tuple)) or not messages:
         raise InputError("LLM messages must be a non-empty list of {'role', 'content'} dicts")
@@ -355,179 +303,6 @@ def _check_messages(messages) -> List[dict]:
         if not (isinstance(m, dict) and isinstance(m.get("role"), str) and isinstance(m.get("content"), str)):
             raise InputError(f"LLM message {i} must be a dict with string 'role' and 'content'")
     return [dict(m) for m in messages]
-
-
-# What servers say when the prompt does not fit: llama-cpp-python and vLLM
-# ("This model's maximum context length is N tokens"), OpenAI
-# ("context_length_exceeded"), llama.cpp's server ("exceeds the available
-# context size", type "exceed_context_size_error", field "n_ctx").
-_CONTEXT_MARKERS = ("maximum context length", "context_length_exceeded", "context window",
-                    "available context size", "exceed_context_size", "context length")
-_N_CTX = (re.compile(r"maximum context length is (\d+)"), re.compile(r"context window of (\d+)"),
-          re.compile(r'"n_ctx"\s*:\s*(\d+)'), re.compile(r"n_ctx\D{0,4}(\d+)"))
-# What a refusal of the response_format names (pydantic's validation error
-# in llama-cpp-python: loc ('body', 'response_format', 'type')).
-_FORMAT_MARKERS = ("response_format", "json_schema", "json_object", "schema", "grammar")
-
-
-def _context_error(text: str) -> Optional[int]:
-    """-1 when ``text`` is not a context-length complaint, else the n_ctx it states (or 0)."""
-    low = text.lower()
-    if not any(m in low for m in _CONTEXT_MARKERS):
-        return -1
-    for rx in _N_CTX:
-        m = rx.search(low)
-        if m:
-            return int(m.group(1))
-    return 0
-
-
-_THINK = re.compile(r"<think>(.*?)</think>", re.DOTALL | re.IGNORECASE)
-
-
-def _split_reasoning(content: str) -> Tuple[str, Optional[str]]:
-    """``(answer, reasoning)``: ``<think>`` blocks moved out of the answer.
-
-    An unclosed ``<think>`` (the reply was cut while reasoning) is all
-    reasoning; a ``</think>`` without its opening tag (templates that put
-    ``<think>`` in the prompt) ends the reasoning.
-    """
-    thoughts = [m.strip() for m in _THINK.findall(content)]
-    answer = _THINK.sub("", content)
-    low = answer.lower()
-    if "<think>" in low:
-        k = low.index("<think>")
-        thoughts.append(answer[k + len("<think>"):].strip())
-        answer = answer[:k]
-    elif "</think>" in low:
-        k = low.index("</think>")
-        thoughts.insert(0, answer[:k].strip())
-        answer = answer[k + len("</think>"):]
-    thoughts = [t for t in thoughts if t]
-    return answer.strip(), ("\n\n".join(thoughts) if thoughts else None)
-
-
-def _content_text(value) -> Optional[str]:
-    """Message / delta content as text (some servers send a list of parts)."""
-    if isinstance(value, list):
-        return "".join(p.get("text", "") for p in value if isinstance(p, dict) and isinstance(p.get("text"), str))
-    return value if isinstance(value, str) else None
-
-
-def _socket_of(resp) -> Optional[socket.socket]:
-    """The socket under a streamed ``requests`` response, to set per-read timeouts on."""
-    raw = getattr(resp, "raw", None)
-    conn = getattr(raw, "_connection", None) or getattr(raw, "connection", None)
-    sock = getattr(conn, "sock", None)
-    if not isinstance(sock, socket.socket):
-        fp = getattr(getattr(raw, "_fp", None), "fp", None)
-        sock = getattr(getattr(fp, "raw", None), "_sock", None)
-    return sock if isinstance(sock, socket.socket) else None
-
-
-class _Watch:
-    """The connections one attempt uses, shut down when its deadline passes.
-
-    Per-read socket timeouts bound the body, but while ``requests`` reads
-    the status line and headers nothing can look at the clock: a server
-    dripping header bytes just under the read timeout would hold the call
-    for as long as it likes. A timer shutting the socket down at the
-    deadline ends every phase (connect, headers, body) on time.
-    """
-
-    current = threading.local()
-
-    def __init__(self):
-        self.connections: list = []
-        self.fired = False
-        self._lock = threading.Lock()
-
-    def add(self, conn) -> None:
-        with self._lock:
-            self.connections.append(conn)
-            fired = self.fired
-        if fired:
-            self._shut(conn)
-
-    def fire(self) -> None:
-        with self._lock:
-            self.fired = True
-            conns = list(self.connections)
-        for conn in conns:
-            self._shut(conn)
-
-    @staticmethod
-    def _shut(conn) -> None:
-        sock = getattr(conn, "sock", None)
-        if sock is not None:
-            try:
-                sock.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
-
-
-def _watched(base):
-    class Watched(base):
-        def request(self, *args, **kwargs):
-            watch = getattr(_Watch.current, "watch", None)
-            if watch is not None:
-                watch.add(self)
-            return super().request(*args, **kwargs)
-
-    Watched.__name__ = Watched.__qualname__ = "Watched" + base.__name__
-    return Watched
-
-
-class _WatchedHTTPPool(urllib3.connectionpool.HTTPConnectionPool):
-    ConnectionCls = _watched(urllib3.connection.HTTPConnection)
-
-
-class _WatchedHTTPSPool(urllib3.connectionpool.HTTPSConnectionPool):
-    ConnectionCls = _watched(urllib3.connection.HTTPSConnection)
-
-
-class _WatchedAdapter(requests.adapters.HTTPAdapter):
-    """An HTTPAdapter whose connections register with the attempt's :class:`_Watch`."""
-
-    def init_poolmanager(self, *args, **kwargs):
-        super().init_poolmanager(*args, **kwargs)
-        self.poolmanager.pool_classes_by_scheme = {"http": _WatchedHTTPPool, "https": _WatchedHTTPSPool}
-
-
-@dataclass
-class _Answer:
-    """What one successful exchange returned, before reasoning is split off."""
-
-    content: Optional[str]
-    reasoning: Optional[str]
-    prompt_tokens: Optional[int]
-    completion_tokens: Optional[int]
-    model: Optional[str]
-    finish_reason: Optional[str]
-
-
-# Tokenize endpoints, relative to the server root (base_url without /v1):
-# (path, request body, how to read the count from the answer).
-def _count_field(data) -> Optional[int]:
-    return _int_or_none(data.get("count")) if isinstance(data, dict) else None
-
-
-def _tokens_field(data) -> Optional[int]:
-    toks = data.get("tokens") if isinstance(data, dict) else None
-    return len(toks) if isinstance(toks, list) else None
-
-
-_TOKENIZERS = (
-    # llama-cpp-python's server
-    ("/extras/tokenize/count", lambda text, model: {"input": text, "model": model}, _count_field),
-    # vLLM (answers count, tokens and max_model_len)
-    ("/tokenize", lambda text, model: {"model": model, "prompt": text},
-     lambda d: _count_field(d) if _count_field(d) is not None else _tokens_field(d)),
-    # llama.cpp's server
-    ("/tokenize", lambda text, model: {"content": text}, _tokens_field),
-)
-_NO_TOKENIZER = -1
-_TOKEN_CACHE_SIZE = 1024
 
 
 class LLMClient:
@@ -958,87 +733,30 @@ class LLMClient:
         """Assemble a streamed answer from its server-sent events."""
         where = redact_url(self.config.url)
         limit = self.config.max_response_bytes
-        state = _Answer(None, None, None, None, None, None)
-        content: List[str] = []
-        reasoning: List[str] = []
-        events, size, buf, done = 0, 0, b"", False
-
-        def event(line: bytes) -> bool:
-            nonlocal events
-            if not line.startswith(b"data:"):
-                return False  # comments, event:, id:, retry: lines
-            data = line[5:].strip()
-            if data == b"[DONE]":
-                return True
-            try:
-                obj = json.loads(data)
-            except ValueError:
-                raise LLMError(f"LLM at {where} sent an event that is not JSON: {_snippet(data, key)!r}") from None
-            if not isinstance(obj, dict):
-                raise LLMError(f"LLM at {where} sent an event that is not a JSON object: {_snippet(data, key)!r}")
-            events += 1
-            if obj.get("error"):
-                text = _redact(json.dumps(obj["error"]) if not isinstance(obj["error"], str) else obj["error"], key)
-                n_ctx = _context_error(text)
-                if n_ctx >= 0:
-                    raise ContextLengthError(f"LLM at {where} says the prompt does not fit its context "
-                                             f"(in its event stream: {_snippet(text)})", n_ctx or None)
-                raise LLMError(f"LLM at {where} reported an error in its event stream: {_snippet(text)}")
-            if isinstance(obj.get("model"), str) and obj["model"]:
-                state.model = obj["model"]
-            usage = obj.get("usage")
-            if isinstance(usage, dict):
-                state.prompt_tokens = _int_or_none(usage.get("prompt_tokens"))
-                state.completion_tokens = _int_or_none(usage.get("completion_tokens"))
-            choices = obj.get("choices")
-            first = choices[0] if isinstance(choices, list) and choices and isinstance(choices[0], dict) else {}
-            delta = first.get("delta") if isinstance(first.get("delta"), dict) else first.get("message")
-            if isinstance(delta, dict):
-                piece = _content_text(delta.get("content"))
-                if piece:
-                    content.append(piece)
-                for field in ("reasoning_content", "reasoning"):
-                    if isinstance(delta.get(field), str) and delta[field]:
-                        reasoning.append(delta[field])
-                        break
-            elif isinstance(first.get("text"), str):
-                content.append(first["text"])
-            if isinstance(first.get("finish_reason"), str):
-                state.finish_reason = first["finish_reason"]
-            return False
-
+        stream = _EventStream(where, key)
+        size, buf = 0, b""
         for chunk in self._chunks(resp, deadline, "reply"):
             size += len(chunk)
             if size > limit:
                 raise LLMError(f"LLM reply from {where} exceeds max_response_bytes={limit}")
             buf += chunk
-            while not done:
+            while not stream.done:
                 nl = buf.find(b"\n")
                 if nl < 0:
                     break
                 line, buf = buf[:nl].rstrip(b"\r"), buf[nl + 1:]
-                done = event(line)
-            if done:
+                stream.feed(line)
+            if stream.done:
                 break
-        if not done and buf.strip():
-            done = event(buf.strip())
-        if events == 0:
+        if not stream.done and buf.strip():
+            stream.feed(buf.strip())
+        if stream.events == 0:
             raise _EmptyStream()
-        if state.finish_reason is None:
-            # Every server we know ends a complete answer with a finish_reason;
-            # llama-cpp-python cuts a stream short with a bare [DONE] when
-            # another request waits (unless started with --interrupt_requests
-            # False), and a dropped connection ends it with nothing.
-            raise LLMError(f"LLM reply from {where} ended without a finish_reason"
-                           + (" ([DONE] came early: another request may have interrupted it)" if done
-                              else " (the connection closed mid-stream)") + f" after {len(content)} piece(s)")
-        if done:
-            # What follows [DONE] is the end of the chunked body; reading it
-            # lets the connection be reused instead of closed.
-            self._read(resp, min(deadline, time.monotonic() + 0.05), limit=_CHUNK, what="reply", quiet=True)
-        state.content = "".join(content)
-        state.reasoning = "".join(reasoning) or None
-        return state
+        answer = stream.answer()
+        # What follows [DONE] is the end of the chunked body; reading it lets
+        # the connection be reused instead of closed.
+        self._read(resp, min(deadline, time.monotonic() + 0.05), limit=_CHUNK, what="reply", quiet=True)
+        return answer
 
     def _parse(self, body: bytes, key: str = "") -> _Answer:
         where = redact_url(self.config.url)
@@ -1065,30 +783,3 @@ class LLMClient:
         return _Answer(text, reasoning, _int_or_none(usage.get("prompt_tokens")),
                        _int_or_none(usage.get("completion_tokens")), model, finish)
 
-
-def _response_format(form: str, schema: dict) -> dict:
-    """The ``response_format`` request field for ``form``."""
-    if form == "json_schema":
-        return {"type": "json_schema", "json_schema": {"name": "answer", "schema": schema}}
-    return {"type": "json_object", "schema": schema}
-
-
-def _root_reason(exc: BaseException) -> str:
-    """The innermost cause of a requests / urllib3 error, in one short line."""
-    seen = set()
-    cur = exc
-    while True:
-        nxt = getattr(cur, "reason", None) or cur.__cause__ or cur.__context__
-        if nxt is None and cur.args and isinstance(cur.args[0], BaseException):
-            nxt = cur.args[0]
-        if not isinstance(nxt, BaseException) or id(nxt) in seen:
-            break
-        seen.add(id(cur))
-        cur = nxt
-    if isinstance(cur, OSError) and cur.strerror:
-        return cur.strerror
-    text = str(cur) or type(cur).__name__
-    # urllib3 prefixes "<connection object at 0x...>: "; the rest is the reason.
-    if ">: " in text:
-        text = text.split(">: ", 1)[1]
-    return text[:200]

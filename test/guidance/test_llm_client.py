@@ -596,3 +596,20 @@ def test_key_echoed_across_the_snippet_cut_is_redacted(monkeypatch):
         with pytest.raises(LLMError) as info:
             LLMClient(config(srv.url)).complete(MESSAGES)
     assert KEY[:5] not in str(info.value) and "***" in str(info.value)
+
+
+def test_planner_config_repr_hides_url_credentials():
+    from illm_planner.config import PlannerConfig
+    cfg = PlannerConfig(llm_base_url="http://bob:hunter2@127.0.0.1:8000/v1")
+    for text in (repr(cfg), str(cfg), f"{cfg}", repr([cfg])):
+        assert "hunter2" not in text and "bob" not in text
+    assert "llm_base_url='http://***@127.0.0.1:8000/v1'" in repr(cfg) and "llm_timeout=" in repr(cfg)
+    assert cfg.llm_base_url == "http://bob:hunter2@127.0.0.1:8000/v1"  # the value itself is untouched
+    assert repr(PlannerConfig()).startswith("PlannerConfig(map_topic='map', ")
+
+
+def test_redact_url_forms():
+    assert llm_client.redact_url("http://u:p@h:1/v1") == "http://***@h:1/v1"
+    assert llm_client.redact_url("https://key@h/v1") == "https://***@h/v1"
+    assert llm_client.redact_url("http://h/v1") == "http://h/v1"
+    assert "secret" not in llm_client.redact_url("http://u:secret@h:notaport/v1")
