@@ -451,10 +451,15 @@ class LLMClient:
                     try:
                         answer = self._attempt(payload, key, deadline, attempt)
                     except _EmptyStream:
+                        answer = None
+                    if answer is None:
                         # llama-cpp-python ends the stream without a word when
                         # the prompt does not fit its context; the same request
-                        # unstreamed is refused at once and says why.
+                        # unstreamed is refused at once and says why. The server
+                        # closes the connection it used: do not reuse it.
                         log.debug("LLM at %s sent an empty event stream; asking again without streaming", where)
+                        if self._own_session:
+                            self._session.close()
                         payload["stream"] = False
                         payload.pop("stream_options", None)
                         attempt += 1
