@@ -368,7 +368,7 @@ class LLMSource:
         if not segs or bare >= room:
             return None, 0
         per = max(1.0, (n - bare) / len(segs))
-        keep = int((room - bare) / per)
+        keep = int((room - bare) / per * 0.95)
         if keep < max(1, len(segs) // 4):
             return None, 0  # a sketch of a quarter of the walls would mislead more than help
         segs.sort(key=lambda s: -(s[1][2] - s[1][1]))
@@ -391,7 +391,7 @@ class LLMSource:
         budget = context - reserve - TEMPLATE_TOKENS
         view, query, n = self._fit_query(grid, start, goal, budget)
         chosen = []  # (store index, example), newest first
-        room = budget - n
+        room = budget - n - self._count("Here are solved examples of the same task.\n\n") - 8
         limit = len(examples) if max_examples is None else max(0, int(max_examples))
         for i in range(len(examples) - 1, -1, -1):
             if len(chosen) >= limit or room <= 0:

@@ -70,6 +70,23 @@ def test_full_store_fits_the_context(n, context):
     assert call.prompt_tokens_counted >= counted and call.token_counter == "estimate"
 
 
+def test_an_example_too_big_is_shown_with_its_longest_walls():
+    # N=450 query and N=450 examples at 8192: a whole example does not fit next to the query.
+    grid, start, goal = lines_problem(450)
+    examples = store_examples(10)
+    with LLMServer([chat_reply(answer_between(start, goal))]) as server:
+        got = source(server, context=8192).waypoints(grid, start, goal, examples)
+        _, text = sent(server)
+    assert got.call.examples_used == 1
+    shown = text.split("Example 1\n", 1)[1].split("Now plan", 1)[0]
+    newest = examples[-1]
+    listed = shown.count("], [") + 1
+    assert f"start: [{newest['start'][0]}, {newest['start'][1]}]" in shown
+    assert listed < len(newest["horizontal"]) + len(newest["vertical"])
+    longest = max(newest["horizontal"], key=lambda r: r[2] - r[1])
+    assert json.dumps(longest) in shown
+
+
 def test_more_context_holds_more_examples():
     grid, start, goal = lines_problem(150)
     examples = store_examples(10, n=150)

@@ -1,0 +1,134 @@
+"""The LLM step against a real server: does a full few-shot store still fit, and is the answer used?
+
+Builds a full store (``--store-size`` episodes of N=``--store-n`` maps, their
+paths from the coarse source, as the learning step would store them), then
+plans ``--maps`` problems per size with ``waypoint_source llm`` and prints,
+per plan: source, fallback, examples used, prompt tokens (server usage or
+the planner's count), the answer budget, finish reason, the structured-output
+form, and the LLM's round trip. Then, with ``--cache-check``, the same plan
+twice in a row (the second one after the server's prefix cache saw the
+static template and examples): first and second latency and their ratio.
+
+Needs a running OpenAI-compatible server; only 127.0.0.1 in this repository's
+measurements::
+
+    python benchmarks/bench_llm_budget.py --url http://127.0.0.1:18765/v1 --model smollm2 \\
+        --context 8192 --sizes 450,1000 --maps 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+from illm_planner.config import PlannerConfig
+from illm_planner.evaluation.generate import make_problem
+from illm_planner.guidance.barriers import prompt_view
+from illm_planner.guidance.sources import coarse_waypoints
+from illm_planner.planner import IllmPlanner
+
+
+def full_store(count: int, n: int, extent: int = 500, segments: int = 300) -> list:
+    out = []
+    for seed in range(count):
+        p = make_problem("lines", n, 1000 + seed)
+        grid = p.to_grid()
+        view = prompt_view(grid, extent, segments)
+        q = view.query(p.start, p.goal)
+        path = [q["start"]]
+        for x, y in coarse_waypoints(grid, tuple(p.start), tuple(p.goal), factor=4):
+            cell = list(view.to_prompt(x, y))
+            if cell != path[-1]:
+                path.append(cell)
+        if q["goal"] != path[-1]:
+            path.append(q["goal"])
+        out.append(dict(q, path=path, source="llm"))
+    return out
+
+
+class _Store:
+    """A read-only store holding given episodes (the planner only calls load())."""
+
+    def __init__(self, episodes):
+        self._episodes = episodes
+
+    def load(self):
+        return [dict(e) for e in self._episodes]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--url", required=True)
+    ap.add_argument("--model", default="default")
+    ap.add_argument("--context", type=int, default=8192)
+    ap.add_argument("--max-tokens", type=int, default=1024)
+    ap.add_argument("--sizes", default="450,1000")
+    ap.add_argument("--maps", type=int, default=3)
+    ap.add_argument("--store-size", type=int, default=10)
+    ap.add_argument("--store-n", type=int, default=450)
+    ap.add_argument("--timeout", type=float, default=300.0)
+    ap.add_argument("--response-format", default="auto")
+    ap.add_argument("--cache-check", action="store_true")
+    ap.add_argument("--json", action="store_true", help="one JSON line per plan")
+    args = ap.parse_args(argv)
+    store = _Store(full_store(args.store_size, args.store_n))
+    cfg = PlannerConfig(waypoint_source="llm", llm_base_url=args.url, llm_model=args.model,
+                        llm_context_tokens=args.context, llm_max_tokens=args.max_tokens,
+                        llm_timeout=args.timeout, llm_response_format=args.response_format)
+    planner = IllmPlanner(cfg, store=store)
+    print(f"store: {args.store_size} episodes of N={args.store_n}; context {args.context}, "
+          f"max_tokens {args.max_tokens}, model {args.model}", flush=True)
+    rows = []
+    for n in [int(s) for s in args.sizes.split(",")]:
+        for seed in range(args.maps):
+            p = make_problem("lines", n, seed)
+            grid = p.to_grid()
+            res = planner.plan(grid, tuple(p.start), tuple(p.goal))
+            llm = res.llm or {}
+            row = {"n": n, "seed": seed, "source": res.source, "fallback": res.fallback,
+                   "examples_used": res.examples_used, "prompt_tokens": res.prompt_tokens,
+                   "prompt_tokens_counted": llm.get("prompt_tokens_counted"),
+                   "counter": llm.get("token_counter"), "max_tokens": llm.get("max_tokens"),
+                   "completion_tokens": res.completion_tokens, "finish_reason": res.finish_reason,
+                   "format": llm.get("response_format"), "segments": llm.get("query_segments"),
+                   "dropped_segments": llm.get("dropped_segments"), "scale": llm.get("scale"),
+                   "retries": llm.get("context_retries"), "llm_s": None if res.llm_ms is None
+                   else round(res.llm_ms / 1e3, 2), "waypoints_valid": len(res.waypoints_valid),
+                   "reply": (res.llm_reply or "")[:160]}
+            rows.append(row)
+            if args.json:
+                print(json.dumps(row), flush=True)
+            else:
+                print(f"N={n} seed {seed}: source {row['source']}, examples {row['examples_used']}/"
+                      f"{args.store_size}, prompt {row['prompt_tokens']} tokens (counted "
+                      f"{row['prompt_tokens_counted']} by {row['counter']}), max_tokens {row['max_tokens']}, "
+                      f"completion {row['completion_tokens']}, finish {row['finish_reason']}, format "
+                      f"{row['format']}, segments {row['segments']} (+{row['dropped_segments']} dropped, "
+                      f"scale {row['scale']}), retries {row['retries']}, llm {row['llm_s']} s, "
+                      f"{row['waypoints_valid']} usable waypoint(s)"
+                      + (f", fallback: {row['fallback']}" if row["fallback"] else ""), flush=True)
+    used = sum(r["source"] == "llm" for r in rows)
+    print(f"source llm in {used}/{len(rows)} plans", flush=True)
+    if args.cache_check:
+        # A different query on the same map size: the prompt shares the static template and the
+        # examples (same order), only the query at the end differs.
+        n = int(args.sizes.split(",")[0])
+        lat = []
+        for seed in (50, 51, 52):
+            p = make_problem("lines", n, seed)
+            t0 = time.monotonic()
+            planner.plan(p.to_grid(), tuple(p.start), tuple(p.goal))
+            lat.append(time.monotonic() - t0)
+        print(f"prefix cache: N={n} three different queries in a row, plan latency "
+              + ", ".join(f"{t:.2f} s" for t in lat)
+              + f"; second / first = {lat[1] / lat[0]:.2f}, third / first = {lat[2] / lat[0]:.2f}",
+              flush=True)
+    planner.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
