@@ -497,12 +497,13 @@ class LLMClient:
             if key and key in str(exc):
                 # A server may echo request data in an error body.
                 exc.args = (str(exc).replace(key, "***"),) + exc.args[1:]
-            log.info("LLM call to %s failed after %.0f ms: %s", where, 1000 * (time.monotonic() - t0), exc)
+            log.debug("LLM call to %s failed after %.0f ms: %s", where, 1000 * (time.monotonic() - t0), exc)
             raise
         if schema is not None and cfg.response_format == "auto":
             with self._memory_lock:
                 self._forms[self._server] = form
-        log.info("LLM call: model=%s format=%s prompt_tokens=%s completion_tokens=%s finish_reason=%s "
+        # DEBUG: the LLM source logs the step (examples, counted tokens) at INFO.
+        log.debug("LLM call: model=%s format=%s prompt_tokens=%s completion_tokens=%s finish_reason=%s "
                  "%.0f ms, %d request(s), %s", reply.model, reply.response_format, reply.prompt_tokens,
                  reply.completion_tokens, reply.finish_reason, 1000 * reply.latency_s, reply.attempts, where)
         return reply

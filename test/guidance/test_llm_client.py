@@ -570,15 +570,15 @@ def test_only_reasoning_is_no_answer():
 
 # -- logging ---------------------------------------------------------------------------
 
-def test_one_info_line_per_call_without_secrets(monkeypatch, caplog):
+def test_one_line_per_call_without_secrets(monkeypatch, caplog):
     monkeypatch.setenv("ILLM_LLM_API_KEY", KEY)
-    caplog.set_level(logging.INFO, logger="illm_planner.guidance.llm_client")
+    caplog.set_level(logging.DEBUG, logger="illm_planner.guidance.llm_client")
     body = chat_reply(ANSWER, model="served", prompt_tokens=30, completion_tokens=9)
     with LLMServer([body]) as srv:
         url = srv.url.replace("http://", "http://bob:hunter2@")
         LLMClient(config(url)).complete(MESSAGES, schema=SCHEMA)
-    lines = [r.getMessage() for r in caplog.records if r.levelno == logging.INFO]
-    assert len(lines) == 1
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("LLM call")]
+    assert len(lines) == 1 and not [r for r in caplog.records if r.levelno >= logging.INFO]
     (line,) = lines
     for part in ("model=served", "format=json_schema", "prompt_tokens=30", "completion_tokens=9",
                  "finish_reason=stop", " ms"):
