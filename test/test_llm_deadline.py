@@ -1,0 +1,31 @@
+"""The whole LLM step of a plan ends by ``llm_timeout`` (issue 12 item 9).
+
+A server that drips a byte just under the read timeout once held a plan for
+2.9 x llm_timeout; here it would take far longer than 10 s to send its
+reply, so the assertion below is the feature itself.
+"""
+
+import time
+
+from illm_planner.config import PlannerConfig
+from illm_planner.core.grid import Grid
+from illm_planner.planner import IllmPlanner
+from llm_server import LLMServer, Reply, chat_reply
+
+import numpy as np
+
+
+def test_plan_with_a_dripping_llm_falls_back_by_the_deadline():
+    blocked = np.zeros((30, 30), dtype=bool)
+    blocked[5:25, 15] = True
+    answer = chat_reply('{"waypoints": [[10, 2], [20, 27]]}')
+    with LLMServer([Reply(body=answer, stream=False, drip=0.4)] * 4) as srv:
+        cfg = PlannerConfig(waypoint_source="llm", llm_base_url=srv.url, llm_model="m", llm_timeout=1.0,
+                            llm_context_tokens=8192, learning=False)
+        with IllmPlanner(cfg) as planner:
+            t0 = time.monotonic()
+            res = planner.plan(Grid.from_blocked(blocked), (2, 2), (27, 27))
+            elapsed = time.monotonic() - t0
+    assert res.source == "coarse" and "deadline" in res.fallback, res.fallback
+    assert len(res.path) >= 2
+    assert elapsed < 2.5, f"the plan took {elapsed:.1f} s with llm_timeout 1.0 s"
