@@ -193,6 +193,8 @@ def _print_plan(out, args):
           f"{out['search_ms']:.3f} ms search, source {out['source']}, "
           f"{len(out['waypoints_selected'])} waypoint(s){fb}"
           + (f", llm {out['llm_ms']:.0f} ms" if out["llm_ms"] is not None else "")
+          + (f" ({out['llm']['examples_used']} example(s), {out['llm']['prompt_tokens']} prompt tokens, "
+             f"finish {out['llm']['finish_reason']})" if out.get("llm") else "")
           + (f", stored: {out['stored']}" if out["stored"] is not None else ""), flush=True)
     if args.path and "path" in out:
         print("path:", out["path"])

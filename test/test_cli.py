@@ -313,6 +313,14 @@ def test_plan_json_reports_the_llm_step(capsys, map_file):
     assert llm["points"] == [[0, 7], [3, 7], [5, 1], [8, 2], [9, 0]]
 
 
+def test_plan_text_names_the_llm_step(capsys, map_file):
+    with LLMServer([chat_reply('{"waypoints": [[0, 7], [3, 7], [5, 1], [9, 0]]}')]) as server:
+        rc, out, _ = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0,
+                         "--llm-url", server.url)
+    assert rc == 0 and "source llm" in out
+    assert "(0 example(s), 12 prompt tokens, finish stop)" in out
+
+
 def test_plan_json_keeps_the_llm_answer_after_a_fallback(capsys, map_file):
     reply = "Generated Path: [[0, 7], [30, 70], [9, 0]]"
     with LLMServer([chat_reply(reply)]) as server:
