@@ -9,7 +9,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from illm_planner.evaluation.generate import make_problem
 from llama_server import MODEL_ALIAS
 from msg_adapters import DIAGNOSTIC_NAME, occupancy_grid_from_grid
-from ros_harness import RosHarness, assert_path_collision_free, make_pose, msg_cell_to_world
+from ros_harness import TIMEOUT, RosHarness, assert_path_collision_free, make_pose, msg_cell_to_world
 
 pytestmark = pytest.mark.real_llm
 
@@ -19,11 +19,12 @@ def test_node_plans_with_the_real_llm_and_reports_it(server_2048):
     msg = occupancy_grid_from_grid(problem.to_grid(), Time(sec=1))
     ros = RosHarness()
     try:
-        ros.start_planner({"waypoint_source": "llm", "llm_base_url": server_2048.url, "llm_model": MODEL_ALIAS,
+        node = ros.start_planner({"waypoint_source": "llm", "llm_base_url": server_2048.url, "llm_model": MODEL_ALIAS,
                            "llm_timeout": 120.0, "llm_max_tokens": 48, "llm_context_tokens": 2048,
                            "learning": False})
         diags = ros.subscribe(DiagnosticArray, "/diagnostics", wait_matched=True)
         ros.publish_map(msg)
+        assert node.wait_for_maps(1, TIMEOUT)
         start, goal = (make_pose(*msg_cell_to_world(msg, *problem.start)),
                        make_pose(*msg_cell_to_world(msg, *problem.goal)))
         path = ros.call(start, goal, timeout=180.0)

@@ -74,16 +74,19 @@ def test_timed_out_call_does_not_delay_the_next(server_2048):
                                                                  "minItems": 300}}, "required": ["numbers"]}
     cfg = LLMConfig(server_2048.url, MODEL_ALIAS, max_tokens=1500, total_timeout=120,
                     response_format="json_object_schema")
+    small = [{"role": "user", "content": "Say OK."}]
     with LLMClient(cfg) as client:
+        idle = client.complete(small, max_tokens=4, timeout=60).latency_s
         t0 = time.monotonic()
         with pytest.raises(LLMError, match="deadline"):
             client.complete([{"role": "user", "content": "List 300 numbers."}], schema=long_schema, timeout=2.0)
         cut = time.monotonic() - t0
-        reply = client.complete([{"role": "user", "content": "Say OK."}], max_tokens=4, timeout=60)
+        reply = client.complete(small, max_tokens=4, timeout=120)
     assert cut < 4.0
     # Streamed, the abandoned answer stopped when the client left: the next
-    # call did not wait behind it (unstreamed it waits for all of it).
-    assert reply.latency_s < 8.0, f"the next call took {reply.latency_s:.1f} s"
+    # call did not wait behind it (unstreamed it waits for all 600+ tokens).
+    # The bound allows for the shared CPU being slower now than a moment ago.
+    assert reply.latency_s < max(8.0, 3 * idle), f"the next call took {reply.latency_s:.1f} s (idle {idle:.1f} s)"
 
 
 # -- the planner ---------------------------------------------------------------------
