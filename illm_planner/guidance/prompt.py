@@ -287,7 +287,9 @@ def answer_schema(size, max_points: int = MAX_ANSWER_POINTS) -> dict:
 
     Integer coordinates within the prompt map (``0 .. max(width, height) - 1``;
     servers that ignore ``minimum`` / ``maximum`` still get the bound on the
-    count), between two and ``max_points`` points.
+    count), between :data:`MIN_POINTS` (the prompt's rule 2) and ``max_points``
+    points. With two allowed, SmolLM2 under llama.cpp's grammar answered
+    two points (often ``[[1, 2], [3, 4]]``) every time.
 
     Parameters
     ----------
@@ -299,7 +301,7 @@ def answer_schema(size, max_points: int = MAX_ANSWER_POINTS) -> dict:
     point = {"type": "array", "items": coordinate, "minItems": 2, "maxItems": 2}
     return {"type": "object",
             "properties": {"waypoints": {"type": "array", "items": point,
-                                         "minItems": 2, "maxItems": int(max_points)}},
+                                         "minItems": MIN_POINTS, "maxItems": int(max_points)}},
             "required": ["waypoints"], "additionalProperties": False}
 
 

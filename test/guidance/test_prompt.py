@@ -191,7 +191,7 @@ def test_answer_schema_bounds_the_points_and_coordinates():
     schema = answer_schema([50, 48])
     wp = schema["properties"]["waypoints"]
     assert schema["required"] == ["waypoints"]
-    assert wp["maxItems"] == MAX_ANSWER_POINTS and wp["minItems"] == 2
+    assert wp["maxItems"] == MAX_ANSWER_POINTS and wp["minItems"] == MIN_POINTS
     assert wp["items"]["minItems"] == wp["items"]["maxItems"] == 2
     assert wp["items"]["items"] == {"type": "integer", "minimum": 0, "maximum": 49}
     json.dumps(schema)
