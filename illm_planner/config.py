@@ -15,6 +15,7 @@ from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
 from .core.errors import ConfigError
+from .guidance.llm_client import redact_url
 
 __all__ = ["PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_SOURCES",
            "SELECTION_STRATEGIES", "config_from_env", "Limits", "NUMERIC_LIMITS"]
@@ -22,6 +23,8 @@ __all__ = ["PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_
 WAYPOINT_SOURCES = ("auto", "llm", "coarse", "none")
 FALLBACK_SOURCES = ("coarse", "none")
 SELECTION_STRATEGIES = ("start", "uniform", "goal", "random", "all")
+#: How the answer schema is sent (see :class:`illm_planner.guidance.llm_client.LLMConfig`).
+LLM_RESPONSE_FORMATS = ("auto", "json_schema", "json_object_schema", "none")
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,7 @@ NUMERIC_LIMITS = {
     "llm_timeout": Limits(0.0, 600.0, low_open=True),  # s
     "llm_max_tokens": Limits(16, 131_072),
     "llm_temperature": Limits(0.0, 2.0),
+    "llm_context_tokens": Limits(1536, 10_000_000),  # the rules template alone is ~600 tokens
     "prompt_max_extent": Limits(16, 4096),
     "prompt_max_segments": Limits(1, 10_000),
     "store_capacity": Limits(1, 1000),
@@ -108,6 +112,8 @@ class PlannerConfig:
     llm_api_key_env: str = "ILLM_LLM_API_KEY"
     llm_max_tokens: int = 1024
     llm_temperature: float = 0.0
+    llm_context_tokens: int = 8192
+    llm_response_format: str = "auto"
     prompt_max_extent: int = 500
     prompt_max_segments: int = 300
     # few-shot store and incremental learning
@@ -117,6 +123,16 @@ class PlannerConfig:
     theta_length: float = 0.1
     theta_time: float = 0.1
     theta_memory: float = 0.1
+
+    def __repr__(self) -> str:
+        # The generated repr would print llm_base_url with any user:key@ in it,
+        # and every log line that shows the config would leak it.
+        from .guidance.llm_client import redact_url
+        parts = []
+        for f in fields(self):
+            v = getattr(self, f.name)
+            parts.append(f"{f.name}={redact_url(v)!r}" if f.name == "llm_base_url" else f"{f.name}={v!r}")
+        return f"{type(self).__name__}({', '.join(parts)})"
 
     def replace(self, **changes) -> "PlannerConfig":
         """A validated copy with ``changes`` applied."""
@@ -168,9 +184,10 @@ def _problems(cfg: PlannerConfig):
     if cfg.waypoint_source == "llm" and not cfg.llm_base_url:
         yield "waypoint_source is 'llm' but llm_base_url is empty"
     if cfg.llm_base_url and not str(cfg.llm_base_url).startswith(("http://", "https://")):
-        yield f"llm_base_url must start with http:// or https://, got {cfg.llm_base_url!r}"
+        yield f"llm_base_url must start with http:// or https://, got {redact_url(str(cfg.llm_base_url))!r}"
     if not isinstance(cfg.llm_api_key_env, str):
         yield "llm_api_key_env must be an environment variable name"
+    yield from choice("llm_response_format", LLM_RESPONSE_FORMATS)
 
 
 def validate_config(cfg: PlannerConfig) -> PlannerConfig:

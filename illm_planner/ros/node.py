@@ -85,6 +85,7 @@ from msg_adapters import (
 from ..config import NUMERIC_LIMITS, PlannerConfig, config_from_mapping
 from ..core.errors import ConfigError, InputError, PlanningError, SearchCancelledError, short_repr
 from ..core.grid import Grid
+from ..guidance.llm_client import redact_url
 from .deferred_service import DeferredService
 from .run import run_node
 
@@ -144,6 +145,8 @@ PARAMETER_DESCRIPTIONS: Dict[str, str] = {
     "llm_api_key_env": "name of the environment variable holding the LLM API key",
     "llm_max_tokens": "max tokens of an LLM answer",
     "llm_temperature": "LLM sampling temperature",
+    "llm_context_tokens": "the LLM server's context size in tokens: prompt plus answer fit in it",
+    "llm_response_format": "how the answer schema is sent: auto | json_schema | json_object_schema | none",
     "prompt_max_extent": "longest map side shown to the LLM; larger maps are pooled",
     "prompt_max_segments": "most barrier segments in a prompt",
     "store_path": "few-shot store JSON file; empty = no store (no examples, nothing learnt)",
@@ -534,7 +537,9 @@ class IllmPlannerNode(Node):
                 retired = planner is not old.planner and id(old.planner) not in self._users
         if retired:
             self._close_planner(old.planner)
-        self._log("info", "parameters updated: " + ", ".join(f"{k}={v!r}" for k, v in sorted(changes.items())))
+        # A base URL may carry user:password@; never log it in clear.
+        shown = {k: (redact_url(v) if k == "llm_base_url" and isinstance(v, str) else v) for k, v in changes.items()}
+        self._log("info", "parameters updated: " + ", ".join(f"{k}={v!r}" for k, v in sorted(shown.items())))
         return SetParametersResult(successful=True)
 
     @staticmethod
