@@ -7,9 +7,16 @@ import pytest
 
 from illm_planner.core.errors import MapError
 from illm_planner.core.grid import Grid
-from illm_planner.core.maps import (Scenario, load_map, load_map_server_yaml, load_movingai_map,
-                               load_npy, load_scenarios, read_pgm, save_map_server_yaml)
-
+from illm_planner.core.maps import (
+    Scenario,
+    load_map,
+    load_map_server_yaml,
+    load_movingai_map,
+    load_npy,
+    load_scenarios,
+    read_pgm,
+    save_map_server_yaml,
+)
 
 # -- MovingAI .map ------------------------------------------------------------
 
@@ -389,27 +396,10 @@ def test_movingai_benchmark_maze(movingai_dir):
 # -- unbounded reads (issue 12, item 7) -----------------------------------------------
 
 import os  # noqa: E402
-import threading  # noqa: E402
+
+from bounded_call import call_within
 
 from illm_planner.core.maps import MAX_MAP_CELLS, check_scenarios  # noqa: E402
-
-
-def _bounded(fn, timeout=10.0):
-    """Run ``fn`` in a thread; fail (instead of hanging the suite) when it does not return."""
-    out = {}
-
-    def target():
-        try:
-            out["value"] = fn()
-        except BaseException as exc:  # noqa: BLE001 - handed to the test
-            out["error"] = exc
-    t = threading.Thread(target=target, daemon=True)
-    t.start()
-    t.join(timeout)
-    assert not t.is_alive(), f"call did not return within {timeout} s"
-    if "error" in out:
-        raise out["error"]
-    return out.get("value")
 
 
 @pytest.mark.parametrize("device", ["/dev/zero", "/dev/full"])
@@ -418,7 +408,7 @@ def test_yaml_image_that_is_a_device_is_refused(tmp_path, device):
         pytest.skip(f"{device} does not exist here")
     p = write_yaml(tmp_path / "m.yaml", device)
     with pytest.raises(MapError, match="not a regular file .a character device"):
-        _bounded(lambda: load_map_server_yaml(p))
+        call_within(lambda: load_map_server_yaml(p))
 
 
 @pytest.mark.parametrize("name", ["m.pgm", "m.yaml", "m.map", "m.npy", "m.scen"])
@@ -431,7 +421,7 @@ def test_a_fifo_is_refused_without_blocking(tmp_path, name):
         target = fifo
     loader = load_scenarios if name.endswith(".scen") else load_map
     with pytest.raises(MapError, match="not a regular file .a FIFO"):
-        _bounded(lambda: loader(target))
+        call_within(lambda: loader(target))
 
 
 def _npy_header(path, shape, descr="|i1", data=b""):

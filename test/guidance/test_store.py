@@ -5,15 +5,22 @@ import logging
 import multiprocessing as mp
 import os
 import stat
-import threading
 import time
 import tracemalloc
 
 import pytest
+from bounded_call import call_within
 
 from illm_planner.core.errors import ConfigError, StoreError
-from illm_planner.guidance.store import (MAX_EPISODE_BYTES, MAX_EPISODE_PATH, MAX_EPISODE_SEGMENTS,
-                                         MAX_STORE_BYTES, SCHEMA_VERSION, FewShotStore, validate_episode)
+from illm_planner.guidance.store import (
+    MAX_EPISODE_BYTES,
+    MAX_EPISODE_PATH,
+    MAX_EPISODE_SEGMENTS,
+    MAX_STORE_BYTES,
+    SCHEMA_VERSION,
+    FewShotStore,
+    validate_episode,
+)
 
 
 def episode(i, **extra):
@@ -212,7 +219,7 @@ def test_unreadable_path_is_a_store_error(tmp_path):
     assert (tmp_path / "fs.json").is_dir()
 
 
-def test_lock_wait_is_bounded(tmp_path):
+def test_lock_wait_iscall_within(tmp_path):
     import fcntl
     path = tmp_path / "fs.json"
     store = FewShotStore(path, lock_timeout=0.2)
@@ -331,22 +338,6 @@ def test_deeply_nested_file_is_quarantined(tmp_path):
 
 # -- what the store path may be (issue 12, item 7) -------------------------------
 
-def _bounded(fn, timeout=10.0):
-    """Run ``fn`` in a thread; fail (instead of hanging the suite) when it does not return."""
-    out = {}
-
-    def target():
-        try:
-            out["value"] = fn()
-        except BaseException as exc:  # noqa: BLE001 - handed to the test
-            out["error"] = exc
-    t = threading.Thread(target=target, daemon=True)
-    t.start()
-    t.join(timeout)
-    assert not t.is_alive(), f"call did not return within {timeout} s"
-    if "error" in out:
-        raise out["error"]
-    return out.get("value")
 
 
 @pytest.mark.parametrize("device", ["/dev/zero", "/dev/full", "/dev/null"])
@@ -354,14 +345,14 @@ def test_a_device_as_store_path_is_refused_up_front(device):
     if not os.path.exists(device):
         pytest.skip(f"{device} does not exist here")
     with pytest.raises(ConfigError, match="not a regular file"):
-        _bounded(lambda: FewShotStore(device))
+        call_within(lambda: FewShotStore(device))
 
 
 def test_a_fifo_as_store_path_never_blocks(tmp_path):
     fifo = tmp_path / "fs.json"
     os.mkfifo(fifo)
     with pytest.raises(ConfigError, match="not a regular file"):
-        _bounded(lambda: FewShotStore(fifo))
+        call_within(lambda: FewShotStore(fifo))
 
 
 def test_a_store_file_replaced_by_a_fifo_is_a_store_error_not_a_hang(tmp_path):
@@ -371,9 +362,9 @@ def test_a_store_file_replaced_by_a_fifo_is_a_store_error_not_a_hang(tmp_path):
     path.unlink()
     os.mkfifo(path)
     with pytest.raises(StoreError, match="not a regular file"):
-        _bounded(store.load)
+        call_within(store.load)
     with pytest.raises(StoreError, match="not a regular file"):
-        _bounded(lambda: store.append(episode(2)))
+        call_within(lambda: store.append(episode(2)))
     assert stat.S_ISFIFO(os.stat(path).st_mode)      # never moved aside or replaced
     assert not _aside(tmp_path)
 
@@ -382,7 +373,7 @@ def test_a_fifo_seed_is_a_store_error(tmp_path):
     seed = tmp_path / "seed.json"
     os.mkfifo(seed)
     with pytest.raises(StoreError, match="not a regular file"):
-        _bounded(lambda: FewShotStore(tmp_path / "fs.json", seed_path=seed))
+        call_within(lambda: FewShotStore(tmp_path / "fs.json", seed_path=seed))
 
 
 def test_a_store_file_over_the_size_cap_is_moved_aside_unread(tmp_path):
@@ -435,7 +426,7 @@ def test_temporary_files_are_left_alone_while_another_process_holds_the_lock(tmp
     fd = os.open(str(path) + ".lock", os.O_RDWR)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
-        _bounded(lambda: FewShotStore(path))         # does not wait for the lock either
+        call_within(lambda: FewShotStore(path))         # does not wait for the lock either
         assert orphan.exists()
     finally:
         os.close(fd)

@@ -17,6 +17,16 @@ import pytest
 import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from ros_harness import (
+    TIMEOUT,
+    assert_path_collision_free,
+    assert_path_matches_request,
+    make_pose,
+    msg_blocked,
+    msg_cell_to_world,
+    msg_world_to_cell,
+    wait_future,
+)
 from visualization_msgs.msg import MarkerArray
 
 from illm_planner.config import PlannerConfig
@@ -24,19 +34,10 @@ from illm_planner.core.errors import ConfigError
 from illm_planner.core.grid import Frame, Grid
 from illm_planner.ros.node import LATCHED_QOS, IllmPlannerNode
 from msg_adapters import DIAGNOSTIC_NAME, occupancy_grid_from_grid
-from ros_harness import (TIMEOUT, RosHarness, assert_path_collision_free, assert_path_matches_request,
-                         make_pose, msg_blocked, msg_cell_to_world, msg_world_to_cell, wait_future)
 
 REPO = FsPath(__file__).resolve().parents[2]
 
 
-@pytest.fixture
-def ros():
-    h = RosHarness()
-    try:
-        yield h
-    finally:
-        h.close()
 
 
 # --------------------------------------------------------------------------- maps
@@ -368,9 +369,9 @@ class GatedLearning:
 def test_learning_writes_the_store_while_calls_go_on(ros, tmp_path):
     from llm_server import LLMServer, Reply, chat_reply
 
-    from illm_planner.ros.node import LEARN_QUEUE_SIZE
-    from illm_planner.planner import IllmPlanner
     from illm_planner.guidance.store import FewShotStore
+    from illm_planner.planner import IllmPlanner
+    from illm_planner.ros.node import LEARN_QUEUE_SIZE
 
     store = tmp_path / "fewshot.json"
     planners = []
@@ -533,8 +534,8 @@ def test_robot_radius_change_reinflates_the_current_map(ros):
 
 
 def test_invalid_parameters_at_start_up_refuse_to_start():
-    from rclpy.context import Context
     import rclpy
+    from rclpy.context import Context
     from rclpy.parameter import Parameter
 
     ctx = Context()
@@ -568,8 +569,8 @@ def test_params_file_holds_the_config_defaults():
 
 def test_params_file_is_accepted_by_the_node():
     """The YAML loads through rcl's own parser (--params-file) into the same config."""
-    from rclpy.context import Context
     import rclpy
+    from rclpy.context import Context
 
     ctx = Context()
     rclpy.init(context=ctx)
@@ -584,8 +585,8 @@ def test_params_file_is_accepted_by_the_node():
 
 def test_nav2_costmap_params_file_plans_on_a_costmap():
     """config/nav2_costmap.yaml: the costmap's 99/100 are obstacles, 1..98 costs the path avoids."""
-    from rclpy.context import Context
     import rclpy
+    from rclpy.context import Context
 
     ctx = Context()
     rclpy.init(context=ctx)

@@ -19,6 +19,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.srv import GetPlan
 from rcl_interfaces.msg import ParameterType
+from ros_harness import SERVICE, TIMEOUT, assert_path_collision_free, wait_future
 
 from illm_planner import config as config_module
 from illm_planner.config import NUMERIC_LIMITS, PlannerConfig
@@ -27,7 +28,6 @@ from illm_planner.core.grid import Frame, Grid
 from illm_planner.core.search import plan_path
 from illm_planner.ros import node as node_module
 from msg_adapters import occupancy_grid_from_grid
-from ros_harness import SERVICE, TIMEOUT, RosHarness, assert_path_collision_free, wait_future
 
 REPO = FsPath(__file__).resolve().parents[2]
 LLM_ANSWER = "Generated Path: [[4, 4], [20, 31], [42, 30]]"
@@ -97,13 +97,6 @@ class NodeProcess:
         self._reader.join(TIMEOUT)
 
 
-@pytest.fixture
-def ros():
-    h = RosHarness()
-    try:
-        yield h
-    finally:
-        h.close()
 
 
 @pytest.fixture

@@ -11,19 +11,10 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from ros_harness import TIMEOUT, make_pose
 
 from illm_planner.core.grid import Frame, Grid
 from msg_adapters import occupancy_grid_from_grid
-from ros_harness import TIMEOUT, RosHarness, make_pose
-
-
-@pytest.fixture
-def ros():
-    h = RosHarness()
-    try:
-        yield h
-    finally:
-        h.close()
 
 
 def open_map():
