@@ -36,8 +36,16 @@ segment tests                :func:`supercover_free`, :func:`string_pull`
 jump point search            ``_jump*``, :func:`jps_run`,
                              :func:`trace_jump_path`
 map helpers                  :func:`stamp_disk` (robot-radius inflation),
-                             :func:`nearest_ring` (goal tolerance)
-radix heap plain A*          ``_radix_key``, :func:`astar_radix_run`
+                             :func:`nearest_ring` (goal tolerance, ring by ring)
+radix heap plain A*          ``_radix_key``, :func:`astar_radix_run`,
+                             :func:`astar_radix_cost_run` (float g, costs)
+costs                        :func:`squared_distance` (exact EDT),
+                             :func:`inflation_costs`, :func:`merge_costs`
+weighted guided A*           ``_*_cost`` twins of the guided helpers,
+                             :func:`astar_cost_run` (float g instead of the
+                             packed exact costs, so a separate loop)
+segment costs                :func:`step_cost_sum`, :func:`segment_cost`,
+                             :func:`polyline_cost`, :func:`string_pull_cost`
 ==========================  ===================================================
 """
 
