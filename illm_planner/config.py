@@ -46,11 +46,11 @@ class Limits:
 #: unbounded time or memory (an inflation disk of 1e4 m, a 1e308 timeout).
 NUMERIC_LIMITS = {
     "occupied_threshold": Limits(1, 100),
-    "robot_radius": Limits(0.0, 5.0),            # m; the node also caps it at 200 cells
+    "robot_radius": Limits(0.0, 5.0),            # m; the node also caps it at 1000 cells
     "default_tolerance": Limits(0.0, 100.0),     # m
     "connectivity": Limits(4, 8, step=4),
     "cost_weight": Limits(0.0, 100.0),
-    "inflation_radius": Limits(0.0, 50.0),       # m; one distance transform per map, whatever the radius
+    "inflation_radius": Limits(0.0, 50.0),       # m; costs only out to where they round to 0
     "cost_scaling_factor": Limits(0.0, 100.0),   # 1/m
     "top_k": Limits(1, 100_000),
     "max_expansions": Limits(0, 1_000_000_000),  # 0 = unlimited

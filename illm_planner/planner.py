@@ -504,10 +504,17 @@ class IllmPlanner:
         if self.store is None:
             return LearnOutcome(False, "no few-shot store configured")
         cfg = self.config
-        base = plan_path(grid, start, goal, connectivity=cfg.connectivity, tolerance=tolerance, cancel=cancel)
-        # Grid path against grid path: a taut length would flatter the LLM's plan.
-        length = result.search.length if result.search is not None else result.length
-        verdict = qualifies(length, base.length, result.search_ms, base.search_ms,
+        # The baseline solves the same problem: with costs on, the weighted one.
+        base = plan_path(grid, start, goal, connectivity=cfg.connectivity, tolerance=tolerance,
+                         cost_weight=cfg.cost_weight, cancel=cancel)
+        # Grid path against grid path (a taut length would flatter the LLM's plan), and with
+        # costs on, the weighted cost both searches minimised rather than the length.
+        if cfg.cost_weight > 0 and result.search is not None:
+            ours, theirs = result.search.cost, base.cost
+        else:
+            ours = result.search.length if result.search is not None else result.length
+            theirs = base.length
+        verdict = qualifies(ours, theirs, result.search_ms, base.search_ms,
                             result.node_memory_bytes, search_memory_bytes(base),
                             cfg.theta_length, cfg.theta_time, cfg.theta_memory)
         if not verdict.ok:

@@ -860,6 +860,20 @@ def test_learn_stores_a_qualifying_llm_episode(tmp_path):
     assert ep["length_ratio"] == pytest.approx(res.search.length / optimal(WALL, WALL_START, WALL_GOAL) - 1)
 
 
+def test_learn_with_costs_judges_the_weighted_cost_against_the_weighted_optimum(tmp_path):
+    store = FewShotStore(tmp_path / "store.json")
+    grid = Grid.from_blocked(WALL).with_costs(4.0, 0.5)
+    with LLMServer([chat_reply(ON_PATH)]) as server:
+        p = IllmPlanner(PlannerConfig(llm_base_url=server.url, cost_weight=3.0, **RELAXED), store=store)
+        res = p.plan(grid, WALL_START, WALL_GOAL)
+    assert res.source == "llm"
+    out = p.learn(grid, WALL_START, WALL_GOAL, res)
+    ref = dijkstra_reference(grid.blocked, WALL_START, 8, grid.costs, 3.0)[WALL_GOAL[1], WALL_GOAL[0]]
+    # The baseline is the weighted search, and what is compared is the cost both minimised.
+    assert out.verdict.length_ratio == pytest.approx(res.search.cost / ref - 1, abs=1e-9)
+    assert out.verdict.length_ratio >= -1e-9
+
+
 def test_learn_rejects_a_detour_with_the_reason(tmp_path):
     store = FewShotStore(tmp_path / "store.json")
     grid = Grid.from_blocked(WALL)

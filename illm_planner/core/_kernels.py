@@ -1459,10 +1459,19 @@ def inflation_costs(obstacle, lethal_radius, radius, scaling, top):
     and squared distances are integers, so the cost is a table lookup.
     """
     h, w = obstacle.shape
+    # Past lethal + ln(top) / scaling the cost rounds down to 0, and no cell is
+    # farther from an obstacle than the map's diagonal: a huge radius (50 m at
+    # 1 mm per cell) costs no more than the radius that matters.
+    if scaling > 0 and top >= 1:
+        radius = min(radius, lethal_radius + math.log(top) / scaling + 1.0)
+    radius = min(radius, math.sqrt(float(h) * h + float(w) * w))
     cap = int(math.floor(radius)) + 1
     r2 = int(math.floor(radius * radius))
-    table = np.zeros(r2 + 1, dtype=np.uint8)
-    for q in range(r2 + 1):
+    # Squared distances are integers: a table of their costs, unless it would
+    # outgrow the map (then each cell computes its own).
+    n_table = r2 + 1 if r2 < 4 * h * w + 1024 else 1
+    table = np.zeros(n_table, dtype=np.uint8)
+    for q in range(n_table):
         dist = math.sqrt(q)
         if dist > lethal_radius:
             table[q] = np.uint8(int(top * math.exp(-scaling * (dist - lethal_radius))))
@@ -1487,7 +1496,12 @@ def inflation_costs(obstacle, lethal_radius, radius, scaling, top):
         for x in range(w):
             q = d[x]
             if q <= r2:
-                out[y, x] = table[int(q)]
+                if n_table > 1:
+                    out[y, x] = table[int(q)]
+                else:
+                    dist = math.sqrt(q)
+                    if dist > lethal_radius:
+                        out[y, x] = np.uint8(int(top * math.exp(-scaling * (dist - lethal_radius))))
     return out
 
 

@@ -49,7 +49,11 @@ def taut_path(grid: Grid, path, cost_weight: float = 0.0) -> np.ndarray:
     p = _as_points(path)
     if len(p) <= 2:
         return p.astype(np.int32)
-    idx = K.string_pull_cost(grid.blocked_flat, grid.costs_flat, grid.width, p, cost_weight / 100.0)
+    if cost_weight == 0:
+        # Binary map: no costs to read (computing them would make the first plan on a map pay).
+        idx = K.string_pull(grid.blocked_flat, grid.width, p)
+    else:
+        idx = K.string_pull_cost(grid.blocked_flat, grid.costs_flat, grid.width, p, cost_weight / 100.0)
     return p[idx].astype(np.int32)
 
 

@@ -60,7 +60,7 @@ import queue
 import threading
 import time
 from dataclasses import dataclass, fields
-from typing import Any, Callable, Dict, Optional
+from typing import Any, Callable, Dict, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid, Path
@@ -417,13 +417,13 @@ class IllmPlannerNode(Node):
         except Exception as exc:  # noqa: BLE001 - a planner that fails to close must not stop the node
             self._log("warning", f"closing a planner failed: {type(exc).__name__}: {exc}")
 
-    def _lease_active(self) -> _Active:
-        """The current (config, planner), counted as in use until :meth:`_return_active`."""
+    def _lease_active(self) -> Tuple[_Active, Optional[MapState]]:
+        """The current (config, planner), counted as in use until :meth:`_return_active`, and its map."""
         with self._lease_lock:
             active = self._active
             key = id(active.planner)
             self._users[key] = self._users.get(key, 0) + 1
-            return active
+            return active, self._map
 
     def _return_active(self, active: _Active) -> None:
         """End a use; the last use of a replaced planner closes it."""
@@ -523,16 +523,16 @@ class IllmPlannerNode(Node):
             except (ConfigError, PlanningError) as exc:
                 self._log("warning", f"parameter change refused: {exc}")
                 return SetParametersResult(successful=False, reason=str(exc))
-            current = self._map
+            current = regridded = self._map
             if current is not None and any(getattr(config, k) != getattr(old.config, k) for k in _GRID_POLICY):
                 try:
                     grid = self._regrid(current.grid, config)
                 except InputError as exc:
                     self._log("warning", f"parameter change refused: the current map cannot use it: {exc}")
                     return SetParametersResult(successful=False, reason=f"current map cannot use it: {exc}")
-                self._map = MapState(grid, current.header, current.generation)
-            with self._lease_lock:
-                self._active = _Active(config, planner)
+                regridded = MapState(grid, current.header, current.generation)
+            with self._lease_lock:  # map and config change together: a plan never sees one without the other
+                self._map, self._active = regridded, _Active(config, planner)
                 # In use: the last call using it closes it (see _return_active).
                 retired = planner is not old.planner and id(old.planner) not in self._users
         if retired:
@@ -596,9 +596,9 @@ class IllmPlannerNode(Node):
 
     def _serve_leased(self, request: GetPlan.Request, response: GetPlan.Response):
         # Leased: a parameter change cannot close this planner under the call.
-        active = self._lease_active()
+        active, current = self._lease_active()
         try:
-            return self._serve_plan(request, response, active)
+            return self._serve_plan(request, response, active, current)
         finally:
             self._return_active(active)
 
@@ -620,11 +620,10 @@ class IllmPlannerNode(Node):
         """Requests queued or planning, not yet answered."""
         return self._plans.pending
 
-    def _serve_plan(self, request: GetPlan.Request, response: GetPlan.Response,
-                    active: _Active) -> Optional[Callable[[], None]]:
-        """Fill ``response``; returns what to publish once it is sent (None after a failure)."""
+    def _serve_plan(self, request: GetPlan.Request, response: GetPlan.Response, active: _Active,
+                    current: Optional[MapState]) -> Optional[Callable[[], None]]:
+        """Fill ``response`` from the map and config leased together; returns what to publish once sent."""
         t0 = time.perf_counter()
-        current = self._map        # one read each: the plan finishes on what it started with
         stamp = self.get_clock().now().to_msg()
         response.plan.header.stamp = stamp
         response.plan.header.frame_id = (current.grid.frame.frame_id if current is not None

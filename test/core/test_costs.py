@@ -278,3 +278,36 @@ def test_weighted_search_without_the_radix_heap_is_optimal_too(monkeypatch):
         assert abs(r.cost - ref) <= 1e-9 * max(1.0, ref)
         checked += 1
     assert checked >= 10
+
+
+# -- what a soft layer and a taut path may cost (review of the merged issues) ---------------
+
+def test_a_huge_soft_radius_costs_only_the_radius_that_matters():
+    rng = np.random.default_rng(11)
+    v = np.where(rng.random((40, 50)) < 0.05, 100, 0).astype(np.int8)
+    # 1e9 cells: a table of every squared distance up to it would need 1e18 entries.
+    huge = Grid(v, inflation_radius=1, cost_radius=1e9, cost_scaling=0.5)
+    got = huge.costs
+    # Beyond 1 + ln(98) / 0.5 + 1 cells the cost rounds to 0: the same layer as that radius.
+    enough = Grid(v, inflation_radius=1, cost_radius=1 + math.log(98) / 0.5 + 1, cost_scaling=0.5)
+    assert np.array_equal(got, enough.costs)
+    # Without decay, every free cell within the radius costs the top: bounded by the map's diagonal.
+    flat = Grid(v, inflation_radius=1, cost_radius=1e9, cost_scaling=0.0).costs
+    assert (flat[~huge.blocked] == INFLATED_COST).all()
+
+
+def test_a_taut_path_on_a_binary_map_reads_no_costs(monkeypatch):
+    rng = np.random.default_rng(12)
+    grid = Grid(np.where(rng.random((60, 60)) < 0.1, 100, 0).astype(np.int8), cost_radius=8.0,
+                cost_scaling=0.3)
+    grid.blocked_flat  # noqa: B018
+    res = plan_path(grid, (0, 0), (59, 59)) if grid.is_free(0, 0) and grid.is_free(59, 59) else None
+    path = res.path if res is not None else np.array([[1, 1], [2, 2], [3, 3]])
+
+    def no_costs(*a, **k):
+        raise AssertionError("the soft layer was computed for a binary-map taut path")
+    monkeypatch.setattr(K, "inflation_costs", no_costs)
+    monkeypatch.setattr(K, "merge_costs", no_costs)
+    v = taut_path(grid, path, 0.0)
+    assert polyline_cost(grid, v, 0.0) == pytest.approx(polyline_length(v))
+    assert polyline_length(v) <= polyline_length(path) + 1e-9
