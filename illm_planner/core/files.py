@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import os
 import stat
+import tempfile
+from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["NotRegularFileError", "FileTooLargeError", "open_regular", "read_regular", "file_kind"]
+__all__ = ["NotRegularFileError", "FileTooLargeError", "open_regular", "read_regular", "file_kind",
+           "write_atomic"]
 
 
 class NotRegularFileError(OSError):
@@ -74,3 +77,19 @@ def read_regular(path, limit: int) -> bytes:
     if len(data) > limit:   # it grew while we read
         raise FileTooLargeError(len(data), limit)
     return data
+
+
+def write_atomic(path, data: bytes) -> None:
+    """Write via a temporary file in the same directory so readers never see half a file."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise

@@ -27,15 +27,27 @@ import io
 import math
 import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Tuple
 
 import numpy as np
 
-from ._mapio import (FREE, GRID_KWARGS, MAX_DATA_BYTES, MAX_MAP_CELLS, MAX_YAML_BYTES, OCCUPIED, UNKNOWN,
-                     PathLike, check_cells, check_grid_kwargs, open_map_file, read_map_file)
+from ._mapio import (
+    FREE,
+    GRID_KWARGS,
+    MAX_DATA_BYTES,
+    MAX_MAP_CELLS,
+    MAX_YAML_BYTES,
+    OCCUPIED,
+    UNKNOWN,
+    PathLike,
+    check_cells,
+    check_grid_kwargs,
+    open_map_file,
+    read_map_file,
+)
 from .errors import MapError
+from .files import write_atomic
 from .grid import Frame, Grid
 from .movingai import Scenario, check_scenarios, load_movingai_map, load_scenarios
 
@@ -363,21 +375,6 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
     return Grid(values, frame=frame, **check_grid_kwargs(grid_kwargs))
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write via a temporary file in the same directory so readers never see half a file."""
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 def save_map_server_yaml(grid: Grid, yaml_path: PathLike) -> Path:
     """Write ``grid`` as a ``map_server`` YAML plus a trinary 8-bit PGM.
 
@@ -433,8 +430,8 @@ def save_map_server_yaml(grid: Grid, yaml_path: PathLike) -> Path:
     }
     text = yaml.safe_dump(meta, sort_keys=False, default_flow_style=None)
     try:
-        _atomic_write(image_path, pgm)
-        _atomic_write(yp, text.encode("utf-8"))
+        write_atomic(image_path, pgm)
+        write_atomic(yp, text.encode("utf-8"))
     except OSError as exc:
         raise MapError(f"cannot save map {str(yp)!r}: {exc.strerror or exc}") from None
     return image_path

@@ -20,13 +20,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
-import tempfile
 import threading
 from pathlib import Path
 from typing import Optional, Sequence
 
 from ..core.errors import LLMError
+from ..core.files import write_atomic
 from ..guidance.llm_client import ContextLengthError, LLMClient, LLMReply
 
 __all__ = ["CachedClient", "request_key"]
@@ -94,17 +93,7 @@ class CachedClient:
     def _store(self, key: str, entry: dict) -> None:
         path = self._path(key)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(entry, f)
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
+        write_atomic(path, json.dumps(entry).encode("utf-8"))
 
     def complete(self, messages: Sequence[dict], *, timeout: Optional[float] = None,
                  max_tokens: Optional[int] = None, schema: Optional[dict] = None) -> LLMReply:
