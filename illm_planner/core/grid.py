@@ -95,6 +95,16 @@ def inflate(blocked: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
+#: Cache entries that depend on the soft inflation layer (:meth:`Grid.with_costs` drops them).
+_COST_CACHE_KEYS = ("costs", "costs_flat", "has_costs")
+
+
+def _check_cost_layer(cost_radius, cost_scaling) -> None:
+    for name, v in (("cost_radius", cost_radius), ("cost_scaling", cost_scaling)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise MapError(f"{name} must be a finite number >= 0, got {v!r}")
+
+
 class Grid:
     """An immutable occupancy grid with the policy that turns values into obstacles.
 
@@ -150,9 +160,7 @@ class Grid:
             raise MapError(f"occupied_threshold must be in 1..100, got {occupied_threshold}")
         if int(inflation_radius) < 0:
             raise MapError(f"inflation_radius must be >= 0 cells, got {inflation_radius}")
-        for name, v in (("cost_radius", cost_radius), ("cost_scaling", cost_scaling)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise MapError(f"{name} must be a finite number >= 0, got {v!r}")
+        _check_cost_layer(cost_radius, cost_scaling)
         values = np.ascontiguousarray(arr)
         values.setflags(write=False)
         unknown = values == UNKNOWN
@@ -181,10 +189,20 @@ class Grid:
         return cls(np.where(b, 100, 0).astype(np.int8), frame=frame)
 
     def with_costs(self, cost_radius: float, cost_scaling: float) -> "Grid":
-        """The same map and obstacle policy with another soft inflation layer (see ``cost_radius``)."""
-        return Grid(self.values, occupied_threshold=self.occupied_threshold, allow_unknown=self.allow_unknown,
-                    inflation_radius=self.inflation_radius, frame=self.frame, cost_radius=cost_radius,
-                    cost_scaling=cost_scaling)
+        """The same map and obstacle policy with another soft inflation layer (see ``cost_radius``).
+
+        The obstacles, their inflation and every structure derived from them
+        alone are shared, not built again: only the costs are new.
+        """
+        _check_cost_layer(cost_radius, cost_scaling)
+        g = object.__new__(Grid)
+        for name in ("values", "blocked", "occupied_threshold", "allow_unknown", "inflation_radius", "frame",
+                     "_obstacles"):
+            setattr(g, name, getattr(self, name))
+        g.cost_radius = float(cost_radius)
+        g.cost_scaling = float(cost_scaling)
+        g._cache = {k: v for k, v in self._cache.items() if k not in _COST_CACHE_KEYS}
+        return g
 
     # -- shape ----------------------------------------------------------------
     @property

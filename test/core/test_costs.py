@@ -13,7 +13,7 @@ import pytest
 from path_checks import assert_grid_path, assert_polyline_free
 
 from illm_planner.core import _kernels as K
-from illm_planner.core.errors import InputError
+from illm_planner.core.errors import InputError, MapError
 from illm_planner.core.grid import INFLATED_COST, LETHAL_COST, Grid
 from illm_planner.core.search import plan_path
 from illm_planner.core.smoothing import (clearance_stats, corners, polyline_cost, polyline_length,
@@ -311,3 +311,18 @@ def test_a_taut_path_on_a_binary_map_reads_no_costs(monkeypatch):
     v = taut_path(grid, path, 0.0)
     assert polyline_cost(grid, v, 0.0) == pytest.approx(polyline_length(v))
     assert polyline_length(v) <= polyline_length(path) + 1e-9
+
+
+def test_with_costs_shares_the_obstacles_and_builds_only_the_costs():
+    rng = np.random.default_rng(13)
+    v = np.where(rng.random((30, 40)) < 0.1, 100, 0).astype(np.int8)
+    g = Grid(v, inflation_radius=2)
+    g.clearance  # noqa: B018
+    binary_costs = g.costs
+    h = g.with_costs(5.0, 0.4)
+    assert h.blocked is g.blocked and h.clearance is g.clearance
+    ref = Grid(v, inflation_radius=2, cost_radius=5.0, cost_scaling=0.4)
+    assert np.array_equal(h.costs, ref.costs) and not np.array_equal(h.costs, binary_costs)
+    assert np.array_equal(g.costs, binary_costs)  # the original keeps its own layer
+    with pytest.raises(MapError, match="cost_radius"):
+        g.with_costs(float("nan"), 0.4)
