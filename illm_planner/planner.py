@@ -139,8 +139,10 @@ class PlanResult:
         cost of the cell under each point; equals ``length`` when
         ``cost_weight`` is 0. (``search.cost`` is what the search minimised.)
     min_clearance, mean_clearance : float
-        Distance in cells from each path point (the cells of the grid path,
-        or the taut path resampled every cell) to the nearest blocked cell.
+        Distance in cells from each point of ``poses`` to the nearest blocked cell.
+    poses : ndarray, shape (M, 2)
+        The points a path message goes through, cells: the taut polyline
+        resampled every cell when ``smoothed``, else the grid path's cells.
     """
 
     path: np.ndarray = field(repr=False)
@@ -173,6 +175,7 @@ class PlanResult:
     cost: Optional[float] = None
     min_clearance: Optional[float] = None
     mean_clearance: Optional[float] = None
+    poses: Optional[np.ndarray] = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -482,7 +485,7 @@ class IllmPlanner:
         return PlanResult(path=result.path, length=length, goal=result.goal, source=wanted,
                           vertices=vertices, smoothed=cfg.smooth,
                           cost=polyline_cost(grid, vertices, cfg.cost_weight),
-                          min_clearance=min_clear, mean_clearance=mean_clear,
+                          min_clearance=min_clear, mean_clearance=mean_clear, poses=points,
                           fallback=fallback, waypoints_raw=list(raw), waypoints_valid=list(valid),
                           waypoints_selected=list(selected), dropped=dropped, llm_ms=llm_ms,
                           search_ms=result.search_ms, expansions=result.expansions,
@@ -507,14 +510,10 @@ class IllmPlanner:
         # The baseline solves the same problem: with costs on, the weighted one.
         base = plan_path(grid, start, goal, connectivity=cfg.connectivity, tolerance=tolerance,
                          cost_weight=cfg.cost_weight, cancel=cancel)
-        # Grid path against grid path (a taut length would flatter the LLM's plan), and with
-        # costs on, the weighted cost both searches minimised rather than the length.
-        if cfg.cost_weight > 0 and result.search is not None:
-            ours, theirs = result.search.cost, base.cost
-        else:
-            ours = result.search.length if result.search is not None else result.length
-            theirs = base.length
-        verdict = qualifies(ours, theirs, result.search_ms, base.search_ms,
+        # What both searches minimised (the length on a binary map, the weighted cost with costs on),
+        # of the grid paths: a taut length would flatter the LLM's plan.
+        ours = result.search.cost if result.search is not None else result.length
+        verdict = qualifies(ours, base.cost, result.search_ms, base.search_ms,
                             result.node_memory_bytes, search_memory_bytes(base),
                             cfg.theta_length, cfg.theta_time, cfg.theta_memory)
         if not verdict.ok:

@@ -160,8 +160,9 @@ PARAMETER_DESCRIPTIONS: Dict[str, str] = {
 _FIELDS = tuple(f.name for f in fields(PlannerConfig))
 _READ_ONLY = frozenset({"map_topic"})
 # Config fields that change how a map message becomes a grid.
+# (cost_weight is not: it weighs the grid's costs, computed once per grid, in the search.)
 _GRID_POLICY = frozenset({"occupied_threshold", "allow_unknown", "robot_radius", "inflation_radius",
-                          "cost_scaling_factor", "cost_weight"})
+                          "cost_scaling_factor"})
 
 
 class NoMapError(PlanningError):
@@ -230,15 +231,6 @@ def _with_soft_inflation(grid: Grid, config: PlannerConfig) -> Grid:
         grid.costs  # noqa: B018
     grid.clearance  # noqa: B018 - for the plan's clearance figures
     return grid
-
-
-def _poses_of(result):
-    """Cells (or cell-unit points) the path message goes through: the taut polyline resampled
-    at the map resolution when the plan was smoothed, else the grid path's cells."""
-    if getattr(result, "smoothed", False):
-        from ..core.smoothing import resample
-        return resample(result.vertices, 1.0)
-    return result.path
 
 
 def _default_planner_factory(config: PlannerConfig):
@@ -531,6 +523,8 @@ class IllmPlannerNode(Node):
                     self._log("warning", f"parameter change refused: the current map cannot use it: {exc}")
                     return SetParametersResult(successful=False, reason=f"current map cannot use it: {exc}")
                 regridded = MapState(grid, current.header, current.generation)
+            elif current is not None and config.cost_weight > 0:
+                current.grid.costs  # noqa: B018 - computed now, not in the next plan
             with self._lease_lock:  # map and config change together: a plan never sees one without the other
                 self._map, self._active = regridded, _Active(config, planner)
                 # In use: the last call using it closes it (see _return_active).
@@ -636,7 +630,7 @@ class IllmPlannerNode(Node):
             goal = cell_from_pose(request.goal, grid, "goal")
             tolerance = self._tolerance_cells(request.tolerance, active.config, grid)
             result = active.planner.plan(grid, start, goal, tolerance=tolerance, cancel=self._cancel)
-            response.plan = path_from_cells(_poses_of(result), grid, request.start, request.goal, stamp)
+            response.plan = path_from_cells(result.poses, grid, request.start, request.goal, stamp)
         except PlanningError as exc:
             self._fail(f"{type(exc).__name__}: {exc}", stamp)
             return None

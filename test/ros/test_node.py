@@ -135,6 +135,10 @@ def test_unsmoothed_plan_is_the_grid_path_and_costs_reshape_it(ros):
         cells = [msg_world_to_cell(msg, p.pose.position.x, p.pose.position.y) for p in path.poses]
         return float(np.mean([grid.clearance[y, x] for x, y in cells]))
     assert mean_clearance(costed) > mean_clearance(binary)
+    # cost_weight alone only weighs the costs the grid has: the grid is not built again.
+    assert all(r.successful for r in node.set_parameters([Parameter("cost_weight", value=1.0)]))
+    assert node.map_state.grid is grid and "costs" in grid._cache
+    check_plan(ros.call(start, goal), msg, start, goal)
 
 
 def test_node_started_after_the_map_still_plans(ros):
