@@ -241,8 +241,7 @@ class IllmPlanner:
                 base_url=config.llm_base_url, model=config.llm_model or "default",
                 temperature=config.llm_temperature, max_tokens=config.llm_max_tokens,
                 read_timeout=config.llm_timeout, api_key_env=config.llm_api_key_env,
-                total_timeout=config.llm_timeout, response_format=config.llm_response_format,
-                context_tokens=config.llm_context_tokens)
+                total_timeout=config.llm_timeout, response_format=config.llm_response_format)
 
     # -- LLM plumbing -----------------------------------------------------------
     @property

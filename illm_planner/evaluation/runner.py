@@ -228,8 +228,7 @@ def _llm_source(cfg: EvalConfig):
         from .llm_cache import CachedClient
         client = LLMClient(LLMConfig(cfg.llm_url, cfg.llm_model, read_timeout=cfg.llm_timeout,
                                      total_timeout=cfg.llm_timeout, max_tokens=cfg.llm_max_tokens,
-                                     response_format=cfg.llm_response_format,
-                                     context_tokens=cfg.llm_context_tokens))
+                                     response_format=cfg.llm_response_format))
         if cfg.llm_cache:
             client = CachedClient(client, cfg.llm_cache, cfg.run_id)
         examples = []

@@ -146,9 +146,6 @@ class LLMConfig:
         ``json_object_schema`` (llama-cpp-python's ``{"type": "json_object",
         "schema": ...}``), ``none`` (not sent), or ``auto``: try them in that
         order when a server refuses one, and remember per server what worked.
-    context_tokens : int, default 8192
-        The server's context size in tokens (prompt plus answer), as the
-        caller budgets it; the client itself only carries it.
 
     Raises
     ------
@@ -169,7 +166,6 @@ class LLMConfig:
     retry_after_cap: float = 10.0
     total_timeout: Optional[float] = 120.0
     response_format: str = "auto"
-    context_tokens: int = 8192
 
     def __post_init__(self):
         if not isinstance(self.base_url, str):
@@ -210,7 +206,6 @@ class LLMConfig:
         if self.response_format not in RESPONSE_FORMATS:
             raise ConfigError(f"LLM response_format must be one of {', '.join(RESPONSE_FORMATS)}, "
                               f"got {self.response_format!r}")
-        integer("context_tokens", 16)
 
     @property
     def url(self) -> str:
@@ -224,8 +219,7 @@ class LLMConfig:
                 f"connect_timeout={self.connect_timeout}, read_timeout={self.read_timeout}, "
                 f"retries={self.retries}, backoff={self.backoff}, api_key_env={self.api_key_env!r}, "
                 f"max_response_bytes={self.max_response_bytes}, retry_after_cap={self.retry_after_cap}, "
-                f"total_timeout={self.total_timeout}, response_format={self.response_format!r}, "
-                f"context_tokens={self.context_tokens})")
+                f"total_timeout={self.total_timeout}, response_format={self.response_format!r})")
 
 
 @dataclass(frozen=True)

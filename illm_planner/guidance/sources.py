@@ -244,9 +244,6 @@ class LLMWaypoints:
     raw_cells : list of (int, int)
         Every finite parsed point mapped to a map cell (before cleaning), for display.
     latency_s : float
-    reply_text : str
-    parse_skipped : dict
-    messages : list of dict
     call : LLMCall
         Token counts, examples used, the reply and its finish reason.
     """
@@ -256,9 +253,6 @@ class LLMWaypoints:
     prompt_path: list
     raw_cells: list
     latency_s: float
-    reply_text: str = field(repr=False)
-    parse_skipped: dict
-    messages: list = field(repr=False)
     call: LLMCall = field(default_factory=LLMCall, repr=False)
 
 
@@ -580,5 +574,4 @@ class LLMSource:
                  call.finish_reason, call.response_format, len(parsed.points), len(report.valid),
                  reply.latency_s)
         return LLMWaypoints(report=report, query=query, prompt_path=prompt_path, raw_cells=raw_cells,
-                            latency_s=reply.latency_s, reply_text=reply.text,
-                            parse_skipped=dict(parsed.skipped), messages=prompt.messages, call=call)
+                            latency_s=reply.latency_s, call=call)
