@@ -48,8 +48,9 @@ _DELEGATED = {
 
 
 def _add_llm_args(p: argparse.ArgumentParser) -> None:
+    from .config import LLM_RESPONSE_FORMATS, SELECTION_STRATEGIES, WAYPOINT_SOURCES
     g = p.add_argument_group("waypoint source and LLM")
-    g.add_argument("--waypoints", choices=("auto", "none", "coarse", "llm"), default="auto",
+    g.add_argument("--waypoints", choices=WAYPOINT_SOURCES, default="auto",
                    help="waypoint source (auto: llm when an LLM URL is set, else coarse)")
     g.add_argument("--llm-url", default=None, help="OpenAI-compatible base URL, e.g. http://localhost:8000/v1 "
                    "(default: $ILLM_LLM_BASE_URL)")
@@ -57,10 +58,10 @@ def _add_llm_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--llm-timeout", type=float, default=None, help="seconds per LLM request")
     g.add_argument("--llm-context-tokens", type=int, default=None,
                    help="the LLM server's context size in tokens (default 8192): prompt plus answer fit in it")
-    g.add_argument("--llm-response-format", choices=("auto", "json_schema", "json_object_schema", "none"),
+    g.add_argument("--llm-response-format", choices=LLM_RESPONSE_FORMATS,
                    default=None, help="how the answer's JSON schema is sent (default auto: the form the server takes)")
     g.add_argument("--llm-max-tokens", type=int, default=None, help="most tokens of an LLM answer (default 1024)")
-    g.add_argument("--selection", choices=("start", "uniform", "goal", "random", "all"), default=None)
+    g.add_argument("--selection", choices=SELECTION_STRATEGIES, default=None)
     g.add_argument("--select-count", type=int, default=None)
     g.add_argument("--store", default=None, help="few-shot store JSON file")
 

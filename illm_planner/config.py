@@ -15,7 +15,7 @@ from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
 from .core.errors import ConfigError
-from .guidance.llm_client import redact_url
+from .guidance.llm_client import RESPONSE_FORMATS, redact_url
 
 __all__ = ["PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_SOURCES",
            "SELECTION_STRATEGIES", "config_from_env", "Limits", "NUMERIC_LIMITS"]
@@ -24,7 +24,7 @@ WAYPOINT_SOURCES = ("auto", "llm", "coarse", "none")
 FALLBACK_SOURCES = ("coarse", "none")
 SELECTION_STRATEGIES = ("start", "uniform", "goal", "random", "all")
 #: How the answer schema is sent (see :class:`illm_planner.guidance.llm_client.LLMConfig`).
-LLM_RESPONSE_FORMATS = ("auto", "json_schema", "json_object_schema", "none")
+LLM_RESPONSE_FORMATS = RESPONSE_FORMATS
 
 
 @dataclass(frozen=True)
@@ -127,7 +127,6 @@ class PlannerConfig:
     def __repr__(self) -> str:
         # The generated repr would print llm_base_url with any user:key@ in it,
         # and every log line that shows the config would leak it.
-        from .guidance.llm_client import redact_url
         parts = []
         for f in fields(self):
             v = getattr(self, f.name)

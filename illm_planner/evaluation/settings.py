@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Tuple
 
+from ..config import LLM_RESPONSE_FORMATS, NUMERIC_LIMITS
 from ..core.errors import ConfigError
 from .catalog import (
     ABLATION_METHODS,
@@ -193,7 +194,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     l.add_argument("--llm-context-tokens", type=int, default=8192,
                    help="the server's context size in tokens (default 8192)")
     l.add_argument("--llm-response-format", default="auto",
-                   choices=("auto", "json_schema", "json_object_schema", "none"),
+                   choices=LLM_RESPONSE_FORMATS,
                    help="how the answer schema is sent (default auto)")
     l.add_argument("--llm-max-tokens", type=int, default=1024, help="most tokens of an answer (default 1024)")
     l.add_argument("--store", default="", help="few-shot store (JSON) for the learned prompt")
@@ -253,10 +254,10 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         problems.append(f"--scen: no such file {args.scen!r}")
     if args.llm_concurrency < 1:
         problems.append(f"--llm-concurrency must be >= 1, got {args.llm_concurrency}")
-    if args.llm_context_tokens < 1536:
-        problems.append(f"--llm-context-tokens must be >= 1536, got {args.llm_context_tokens}")
-    if args.llm_max_tokens < 16:
-        problems.append(f"--llm-max-tokens must be >= 16, got {args.llm_max_tokens}")
+    for flag, name in (("--llm-context-tokens", "llm_context_tokens"), ("--llm-max-tokens", "llm_max_tokens")):
+        lim, v = NUMERIC_LIMITS[name], getattr(args, name)
+        if not lim.low <= v <= lim.high:
+            problems.append(f"{flag} must be in {lim.low}..{lim.high}, got {v}")
     if args.store and args.source != "llm":
         problems.append("--store only applies to --source llm")
     try:
