@@ -36,6 +36,7 @@ It speaks like llama-cpp-python's server where a test needs it:
 * ``tokenizer=True`` serves ``/extras/tokenize/count`` (words as tokens);
   otherwise tokenize paths answer 404. Tokenize calls never use the script
   and are recorded in :attr:`LLMServer.tokenize_requests`, not ``requests``;
+  ``tokenizer_delay`` seconds pass before each tokenize answer;
 * ``Reply(drip=s)`` sends the body one byte every ``s`` seconds;
 * ``serial=True`` serves one chat request at a time, like a single-slot
   model server: an unstreamed reply a client abandoned still holds the slot
@@ -240,7 +241,7 @@ class LLMServer:
     """
 
     def __init__(self, replies=(), *, refuse_formats: Iterable[str] = (), n_ctx: Optional[int] = None,
-                 tokenizer: bool = False, serial: bool = False):
+                 tokenizer: bool = False, serial: bool = False, tokenizer_delay: float = 0.0):
         # Reentrant: a wait_until predicate reads the properties, which lock too.
         self._lock = threading.RLock()
         self._changed = threading.Condition(self._lock)
@@ -249,6 +250,7 @@ class LLMServer:
         self.refuse_formats = set(refuse_formats)
         self.n_ctx = n_ctx
         self.tokenizer = tokenizer
+        self.tokenizer_delay = tokenizer_delay
         self._slot = threading.Lock() if serial else None
         self._script: List[Reply] = []
         self._requests: List[Recorded] = []
@@ -345,6 +347,8 @@ class LLMServer:
         with self._lock:
             self._tokenize_requests.append(rec)
             self._changed.notify_all()
+        if self.tokenizer_delay:
+            self._stop.wait(self.tokenizer_delay)
         body = rec.json if isinstance(rec.json, dict) else {}
         if self.tokenizer and rec.path == "/extras/tokenize/count" and isinstance(body.get("input"), str):
             return 200, {"count": len(body["input"].split())}

@@ -29,3 +29,20 @@ def test_plan_with_a_dripping_llm_falls_back_by_the_deadline():
     assert res.source == "coarse" and "deadline" in res.fallback, res.fallback
     assert len(res.path) >= 2
     assert elapsed < 2.5, f"the plan took {elapsed:.1f} s with llm_timeout 1.0 s"
+
+
+def test_plan_with_a_slow_tokenizer_falls_back_by_the_deadline():
+    # Counting the prompt's tokens asks the server too; a tokenizer that takes 3 s per answer
+    # once held the step for a few counts of 3 s each, whatever llm_timeout said.
+    blocked = np.zeros((30, 30), dtype=bool)
+    blocked[5:25, 15] = True
+    answer = chat_reply('{"waypoints": [[10, 2], [20, 27], [25, 20], [26, 25], [12, 8]]}')
+    with LLMServer([Reply(body=answer)] * 4, tokenizer=True, tokenizer_delay=3.0) as srv:
+        cfg = PlannerConfig(waypoint_source="llm", llm_base_url=srv.url, llm_model="m", llm_timeout=1.0,
+                            llm_context_tokens=8192, learning=False)
+        with IllmPlanner(cfg) as planner:
+            t0 = time.monotonic()
+            res = planner.plan(Grid.from_blocked(blocked), (2, 2), (27, 27))
+            elapsed = time.monotonic() - t0
+    assert len(res.path) >= 2
+    assert elapsed < 2.5, f"the plan took {elapsed:.1f} s with llm_timeout 1.0 s"

@@ -74,8 +74,8 @@ class CachedClient:
     def config(self):
         return self.client.config
 
-    def count_tokens(self, text: str) -> Optional[int]:
-        return self.client.count_tokens(text)
+    def count_tokens(self, text: str, *, timeout: Optional[float] = None) -> Optional[int]:
+        return self.client.count_tokens(text, timeout=timeout)
 
     def close(self) -> None:
         self.client.close()

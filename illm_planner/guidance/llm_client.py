@@ -502,7 +502,7 @@ class LLMClient:
                  reply.completion_tokens, reply.finish_reason, 1000 * reply.latency_s, reply.attempts, where)
         return reply
 
-    def count_tokens(self, text: str) -> Optional[int]:
+    def count_tokens(self, text: str, *, timeout: Optional[float] = None) -> Optional[int]:
         """Tokens in ``text`` by the server's own tokenizer, or None when it has none.
 
         Asks llama-cpp-python's ``/extras/tokenize/count``, vLLM's and
@@ -510,6 +510,8 @@ class LLMClient:
         endpoint that answered is remembered per server, and so is a server
         without any (it is not asked again). Counts are cached per text.
         A server that cannot be reached gives None and is asked again next time.
+        ``timeout`` (seconds, for all the requests together; the caller's
+        deadline) ends the asking: None is returned, and the caller estimates.
         Chat-template tokens around each message are not included.
         """
         if not isinstance(text, str):
@@ -521,19 +523,24 @@ class LLMClient:
                 self._token_counts.move_to_end(digest)
                 return self._token_counts[digest]
             known = self._tokenizer.get(self._server)
-        if known == _NO_TOKENIZER:
+        if known == _NO_TOKENIZER or (timeout is not None and not timeout > 0):
             return None
+        end = None if timeout is None else time.monotonic() + timeout
         root = self._server[:-3] if self._server.endswith("/v1") else self._server
         headers = {"Content-Type": "application/json", "Accept": "application/json"}
         key = os.environ.get(cfg.api_key_env, "").strip()
         if key and key.isascii() and key.isprintable() and " " not in key:
             headers["Authorization"] = f"Bearer {key}"
-        wait = min(cfg.read_timeout, 10.0)
         for idx in ([known] if known is not None else range(len(_TOKENIZERS))):
             path, body, count = _TOKENIZERS[idx]
+            wait = min(cfg.read_timeout, 10.0)
+            if end is not None:
+                wait = min(wait, end - time.monotonic())
+                if wait <= 0:
+                    return None  # out of time, not a verdict on the server: asked again next time
             try:
                 resp = self._session.post(root + path, json=body(text, cfg.model), headers=headers,
-                                          timeout=(cfg.connect_timeout, wait), stream=True)
+                                          timeout=(min(cfg.connect_timeout, wait), wait), stream=True)
             except requests.exceptions.RequestException:
                 return None
             with resp:

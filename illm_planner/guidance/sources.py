@@ -317,14 +317,16 @@ class LLMSource:
         self.context_tokens = int(context_tokens)
         self.max_tokens = int(max_tokens)
         self._counter = "estimate"
+        self._deadline: Optional[float] = None  # of the LLM step in progress (time.monotonic)
 
     # -- token budget -----------------------------------------------------------
     def _count(self, text: str) -> int:
         counter = getattr(self.client, "count_tokens", None)
         n = None
         if counter is not None:
+            left = None if self._deadline is None else self._deadline - time.monotonic()
             try:
-                n = counter(text)
+                n = counter(text, timeout=left)
             except LLMError:
                 n = None
         if isinstance(n, int) and not isinstance(n, bool) and n >= 0:
@@ -434,6 +436,8 @@ class LLMSource:
         """
         examples = list(examples)
         t0 = time.monotonic()
+        # Counting tokens asks the server too: it spends the step's time, not time of its own.
+        self._deadline = None if timeout is None else t0 + timeout
         context, limit, retries = self.context_tokens, None, 0
         while True:
             try:

@@ -613,3 +613,13 @@ def test_redact_url_forms():
     assert llm_client.redact_url("https://key@h/v1") == "https://***@h/v1"
     assert llm_client.redact_url("http://h/v1") == "http://h/v1"
     assert "secret" not in llm_client.redact_url("http://u:secret@h:notaport/v1")
+
+
+def test_count_tokens_stops_at_its_timeout_and_asks_again_next_time():
+    with LLMServer([], tokenizer=True, tokenizer_delay=3.0) as srv:
+        client = LLMClient(config(srv.url))
+        t0 = time.monotonic()
+        assert client.count_tokens("a b", timeout=0.5) is None
+        assert time.monotonic() - t0 < 2.0
+        assert client.count_tokens("a b", timeout=0.0) is None  # no time left: not even asked
+        assert client._tokenizer.get(client._server) is None     # not judged as having no tokenizer
