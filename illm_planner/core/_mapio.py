@@ -6,11 +6,12 @@ Private to :mod:`illm_planner.core.maps` and :mod:`illm_planner.core.movingai`.
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Union
 
 from .errors import MapError
-from .files import FileTooLargeError, NotRegularFileError, open_regular
+from .files import FileTooLargeError, NotRegularFileError, open_regular, read_regular
 
 PathLike = Union[str, os.PathLike]
 
@@ -39,10 +40,11 @@ def check_grid_kwargs(grid_kwargs: dict) -> dict:
     return grid_kwargs
 
 
-def open_map_file(path: Path, what: str, limit: int):
-    """:func:`files.open_regular`, its errors as :class:`MapError` naming the file."""
+@contextmanager
+def _as_map_errors(path: Path, what: str, limit: int):
+    """The errors of :mod:`.files` and the OS as :class:`MapError` naming the file."""
     try:
-        return open_regular(path, limit)
+        yield
     except FileNotFoundError:
         raise MapError(f"{what} {str(path)!r} does not exist") from None
     except NotRegularFileError as exc:
@@ -56,16 +58,16 @@ def open_map_file(path: Path, what: str, limit: int):
         raise MapError(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from None
 
 
+def open_map_file(path: Path, what: str, limit: int):
+    """:func:`files.open_regular`, its errors as :class:`MapError` naming the file."""
+    with _as_map_errors(path, what, limit):
+        return open_regular(path, limit)
+
+
 def read_map_file(path: Path, what: str, limit: int = MAX_DATA_BYTES) -> bytes:
-    """Read a whole regular file, turning OS errors into :class:`MapError` naming the file."""
-    with open_map_file(path, what, limit) as f:
-        try:
-            data = f.read(limit + 1)
-        except OSError as exc:
-            raise MapError(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from None
-    if len(data) > limit:   # grew while we read
-        raise MapError(f"{what} {str(path)!r} is more than the {limit} bytes this loader reads")
-    return data
+    """:func:`files.read_regular`, its errors as :class:`MapError` naming the file."""
+    with _as_map_errors(path, what, limit):
+        return read_regular(path, limit)
 
 
 def check_cells(path: Path, width: int, height: int, what: str) -> None:
