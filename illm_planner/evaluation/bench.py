@@ -34,7 +34,6 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -48,6 +47,10 @@ from ..core.grid import Grid
 from ..core.maps import check_scenarios, load_movingai_map, load_scenarios
 from .baseline import heapq_astar
 from .generate import MIN_SIZE, make_problem
+from .tcod_reference import TCOD_CARDINAL, TCOD_DIAGONAL, tcod_graph
+from .tcod_reference import import_tcod as _import_tcod
+from .tcod_reference import median as _median
+from .tcod_reference import tcod_query as _tcod_query
 
 __all__ = ["add_arguments", "run", "bench_size", "bench_scen", "TARGETS", "PAPER_SECONDS_450"]
 
@@ -65,51 +68,11 @@ TARGETS = {
 }
 
 ALGORITHMS = ("astar", "jps")
-TCOD_CARDINAL, TCOD_DIAGONAL = 10000, 14142
 #: MovingAI optimal lengths are given to 8 decimals; anything worse is a wrong answer.
 SCEN_TOLERANCE = 1e-4
 #: Length agreement between methods on the generated maps (tcod's integer costs
 #: can pick a different path whose true length differs by ~1e-5 relative).
 LENGTH_TOLERANCE = 1e-6
-
-
-# -- optional python-tcod ---------------------------------------------------------
-
-def _import_tcod():
-    try:
-        import tcod.path  # noqa: F401  (optional 'bench' extra)
-        return tcod.path
-    except Exception:  # ImportError, or a broken binary wheel
-        return None
-
-
-def tcod_graph(tcod_path, blocked: np.ndarray):
-    """A tcod ``CustomGraph`` with our motion model: no diagonal past a blocked orthogonal cell."""
-    free = ~np.asarray(blocked, dtype=bool)
-    h, w = free.shape
-    cost = free.astype(np.int32)
-    graph = tcod_path.CustomGraph((h, w))
-    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-        graph.add_edge((dy, dx), TCOD_CARDINAL, cost=cost)
-    pad = np.zeros((h + 2, w + 2), dtype=bool)
-    pad[1:-1, 1:-1] = free
-    for dy in (-1, 1):
-        for dx in (-1, 1):
-            # The edge exists at a node only when both cells it passes are free.
-            cond = pad[1:-1, 1 + dx:w + 1 + dx] & pad[1 + dy:h + 1 + dy, 1:-1]
-            graph.add_edge((dy, dx), TCOD_DIAGONAL, cost=cost, condition=cond.astype(np.int8))
-    graph.set_heuristic(cardinal=TCOD_CARDINAL, diagonal=TCOD_DIAGONAL)
-    return graph
-
-
-def _tcod_query(tcod_path, graph, start, goal):
-    """One timed tcod query; returns (seconds, path as [x, y])."""
-    t0 = time.perf_counter()
-    pf = tcod_path.Pathfinder(graph)
-    pf.add_root((start[1], start[0]))
-    ij = pf.path_to((goal[1], goal[0]))
-    elapsed = time.perf_counter() - t0
-    return elapsed, np.ascontiguousarray(ij[:, ::-1])
 
 
 def _valid_path(blocked: np.ndarray, path: np.ndarray, start, goal) -> bool:
@@ -135,10 +98,6 @@ def _warm_up() -> None:
     tiny = Grid.from_blocked(np.zeros((8, 8), dtype=bool))
     for alg in ALGORITHMS:
         search.plan_path(tiny, (0, 0), (7, 5), algorithm=alg)
-
-
-def _median(xs):
-    return float(statistics.median(xs)) if xs else None
 
 
 def _time_search(grid, start, goal, algorithm, repeat):
@@ -498,8 +457,14 @@ def run(args) -> int:
 
 def _cost_and_smooth_figures(args, tcod_path, out) -> dict:
     """``--cost-weight`` and ``--smooth`` tables (see :mod:`illm_planner.evaluation.bench_costs`)."""
-    from .bench_costs import (COST_TARGETS, bench_costs_size, bench_smooth_scen, bench_smooth_size,
-                              costs_table, smooth_table)
+    from .bench_costs import (
+        COST_TARGETS,
+        bench_costs_size,
+        bench_smooth_scen,
+        bench_smooth_size,
+        costs_table,
+        smooth_table,
+    )
     extra = {}
     show = not args.json
     if args.cost_weight > 0:

@@ -21,7 +21,6 @@ seed)``):
 
 from __future__ import annotations
 
-import statistics
 import time
 from pathlib import Path
 from typing import List
@@ -33,6 +32,8 @@ from ..core.grid import Grid
 from ..core.maps import load_movingai_map, load_scenarios
 from ..core.smoothing import polyline_length, taut_path
 from .generate import make_problem
+from .tcod_reference import median as _median
+from .tcod_reference import tcod_graph, tcod_query
 
 __all__ = ["BENCH_INFLATION", "bench_costs_size", "bench_smooth_size", "bench_smooth_scen",
            "costs_table", "smooth_table", "COST_TARGETS"]
@@ -42,28 +43,11 @@ BENCH_INFLATION = (10.0, 0.3)
 COST_TARGETS = {"time_vs_binary": 2.0, "inflation_ms_4000": 300.0, "smooth_share": 0.10}
 
 
-def _median(xs):
-    return float(statistics.median(xs)) if xs else None
-
-
 def tcod_cost_graph(tcod_path, grid: Grid, cost_weight: float):
     """A tcod ``CustomGraph`` with our motion model and per-cell costs (integer, x100)."""
-    free = ~grid.blocked
-    h, w = free.shape
-    mult = np.where(free, np.rint(100.0 * (1.0 + cost_weight / 100.0 * grid.costs.astype(np.float64))), 0)
-    mult = mult.astype(np.int32)
-    graph = tcod_path.CustomGraph((h, w))
-    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-        graph.add_edge((dy, dx), 100, cost=mult)
-    pad = np.zeros((h + 2, w + 2), dtype=bool)
-    pad[1:-1, 1:-1] = free
-    for dy in (-1, 1):
-        for dx in (-1, 1):
-            cond = pad[1:-1, 1 + dx:w + 1 + dx] & pad[1 + dy:h + 1 + dy, 1:-1]
-            graph.add_edge((dy, dx), 141, cost=mult, condition=cond.astype(np.int8))
+    mult = np.rint(100.0 * (1.0 + cost_weight / 100.0 * grid.costs.astype(np.float64))).astype(np.int32)
     # Admissible for its own costs: every step into a free cell costs at least 100 x its edge cost.
-    graph.set_heuristic(cardinal=100 * 100, diagonal=141 * 100)
-    return graph
+    return tcod_graph(tcod_path, grid.blocked, cell_cost=mult, cardinal=100, diagonal=141, heuristic_scale=100)
 
 
 def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path=None) -> dict:
@@ -88,12 +72,9 @@ def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path
             graph = tcod_cost_graph(tcod_path, costed, cost_weight)
             runs, path = [], None
             for _ in range(repeat):
-                t0 = time.perf_counter()
-                pf = tcod_path.Pathfinder(graph)
-                pf.add_root((prob.start[1], prob.start[0]))
-                ij = pf.path_to((prob.goal[1], prob.goal[0]))
-                runs.append((time.perf_counter() - t0) * 1e3)
-                path = np.ascontiguousarray(ij[:, ::-1]).astype(np.int32)
+                sec, path = tcod_query(tcod_path, graph, prob.start, prob.goal)
+                runs.append(sec * 1e3)
+            path = path.astype(np.int32)
             from ..core import _kernels as K
             tcost = float(K.step_cost_sum(path, costed.costs_flat, costed.width, cost_weight / 100.0))
             row["tcod"] = {"ms": _median(runs), "cost": tcost}
