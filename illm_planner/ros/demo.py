@@ -293,11 +293,13 @@ def _run_ros(grid: Grid, map_path, start, goal, args, overrides) -> int:
         return 130
     finally:
         executor.shutdown(timeout_sec=10.0)
+        # The spin thread must be gone before the nodes: a wait set built from a destroyed
+        # node raised InvalidHandle in it.
+        if spinner is not None:
+            spinner.join(10.0)
         for n in reversed(nodes):
             n.destroy_node()
         rclpy.try_shutdown(context=ctx)
-        if spinner is not None:
-            spinner.join(10.0)
 
 
 def _print_summary(kv: dict, path, round_trip_ms: float, ready_s: float, start, goal) -> None:
