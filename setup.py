@@ -43,7 +43,7 @@ setup(
     install_requires=install_requires,
     extras_require={
         # colcon builds the package in a test, as a ROS workspace would.
-        "test": ["pytest>=7", "pytest-timeout", "colcon-core", "colcon-ros", "colcon-python-setup-py"],
+        "test": ["pytest>=7", "pytest-timeout", "ruff>=0.6", "colcon-core", "colcon-ros", "colcon-python-setup-py"],
         "plot": ["matplotlib>=3.7"],
         "bench": ["tcod>=16"],
         # `make test-llm`: a real OpenAI-compatible server (llama-cpp-python, a

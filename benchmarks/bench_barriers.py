@@ -72,10 +72,10 @@ def main(sizes):
         view = prompt_view(blocked)
         query = view.query((0, 0), (n - 1, n - 1))
         messages = build_messages(query, examples, dropped_segments=view.dropped)
-        t_bar = best_ms(lambda: barriers_from_grid(blocked))
-        t_view = best_ms(lambda: prompt_view(blocked))
-        t_prompt = best_ms(lambda: build_messages(view.query((0, 0), (n - 1, n - 1)), examples,
-                                                  dropped_segments=view.dropped))
+        t_bar = best_ms(lambda blocked=blocked: barriers_from_grid(blocked))
+        t_view = best_ms(lambda blocked=blocked: prompt_view(blocked))
+        t_prompt = best_ms(lambda view=view, n=n: build_messages(view.query((0, 0), (n - 1, n - 1)), examples,
+                                                                dropped_segments=view.dropped))
         chars = sum(len(m["content"]) for m in messages)
         print(f"{n:>6} {int(blocked.sum()):>9} {len(bar):>9} {t_bar:>12.1f} {t_view:>8.1f} "
               f"{t_prompt:>10.2f} {view.scale:>6} {view.dropped:>8} {chars:>7}")

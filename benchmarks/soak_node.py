@@ -151,7 +151,7 @@ def run_clients(args) -> int:
             done = threading.Event()
             t0 = time.perf_counter()
             future = client.call_async(req)
-            future.add_done_callback(lambda _f: done.set())
+            future.add_done_callback(lambda _f, done=done: done.set())
             with lock:
                 stats["sent"] += 1
             if not done.wait(CALL_TIMEOUT):
@@ -237,7 +237,8 @@ def start_clients(args, total: int):
     for i, m in enumerate(per):
         if m:
             procs.append(subprocess.Popen(
-                [sys.executable, __file__, "--worker-clients", str(m), "--worker-seed", str(i), "--size", str(args.size)],
+                [sys.executable, __file__, "--worker-clients", str(m), "--worker-seed", str(i),
+                 "--size", str(args.size)],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True))
     for p in procs:
         line = p.stdout.readline()

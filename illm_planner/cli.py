@@ -17,8 +17,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import math
 import logging
+import math
 import statistics
 import sys
 from typing import List, Optional

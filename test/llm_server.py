@@ -496,8 +496,8 @@ class LLMServer:
                 if reply.drip > 0:
                     # Status line and headers drip too: a client must bound
                     # its wait for them as well as for the body.
-                    phrase = http.HTTPStatus(reply.status).phrase if reply.status in http.HTTPStatus._value2member_map_ \
-                        else ""
+                    known = reply.status in http.HTTPStatus._value2member_map_
+                    phrase = http.HTTPStatus(reply.status).phrase if known else ""
                     head = [f"HTTP/1.1 {reply.status} {phrase}", "Content-Type: application/json",
                             f"Content-Length: {len(data)}", "Connection: close"]
                     head += [f"{k}: {v}" for k, v in reply.headers.items()]

@@ -12,15 +12,14 @@ import statistics
 
 import numpy as np
 import pytest
-
 from llm_server import LLMServer, Reply, chat_reply
 
 from illm_planner import config as config_mod
 from illm_planner import planner as planner_mod
-from illm_planner.evaluation.baseline import dijkstra_reference
 from illm_planner.cli import main
 from illm_planner.config import PlannerConfig
 from illm_planner.core.maps import load_scenarios
+from illm_planner.evaluation.baseline import dijkstra_reference
 from illm_planner.guidance.store import validate_episode
 
 # 10 x 8. Column 4 rows 2..6 and column 7 rows 4..7 are walls, row 4 columns

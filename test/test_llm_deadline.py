@@ -7,12 +7,12 @@ reply, so the assertion below is the feature itself.
 
 import time
 
+import numpy as np
+from llm_server import LLMServer, Reply, chat_reply
+
 from illm_planner.config import PlannerConfig
 from illm_planner.core.grid import Grid
 from illm_planner.planner import IllmPlanner
-from llm_server import LLMServer, Reply, chat_reply
-
-import numpy as np
 
 
 def test_plan_with_a_dripping_llm_falls_back_by_the_deadline():

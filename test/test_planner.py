@@ -17,22 +17,27 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
-
 from llm_server import LLMServer, Reply, chat_reply, free_port
 from path_checks import assert_grid_path
 
-from illm_planner.evaluation.baseline import dijkstra_reference
 from illm_planner.config import PlannerConfig
-from illm_planner.core.errors import (GoalOccupiedError, InputError, NoPathError, StoreError,
-                                 OutOfBoundsError, PlanningError, StartOccupiedError)
-from illm_planner.evaluation.generate import make_problem
+from illm_planner.core.errors import (
+    GoalOccupiedError,
+    InputError,
+    NoPathError,
+    OutOfBoundsError,
+    PlanningError,
+    StartOccupiedError,
+    StoreError,
+)
 from illm_planner.core.grid import Grid
+from illm_planner.evaluation.baseline import dijkstra_reference
+from illm_planner.evaluation.generate import make_problem
 from illm_planner.guidance.llm_client import LLMClient, LLMConfig
-from illm_planner.planner import IllmPlanner, LearnOutcome, PlanResult
 from illm_planner.guidance.sources import coarse_factor, coarse_waypoints, pooled_blocked
 from illm_planner.guidance.store import FewShotStore
+from illm_planner.planner import IllmPlanner, LearnOutcome, PlanResult
 from illm_planner.train import coarse_episode
-
 
 # -- maps -------------------------------------------------------------------
 
@@ -1103,6 +1108,7 @@ def test_learning_never_stores_an_example_the_prompt_cannot_show(tmp_path):
 @pytest.mark.parametrize("source", ["none", "coarse"])
 def test_costs_and_smoothing_through_the_planner(source):
     from path_checks import assert_polyline_free
+
     from illm_planner.core.smoothing import polyline_cost
     from illm_planner.evaluation.generate import corridor_problem
 

@@ -15,7 +15,6 @@ from typing import Tuple
 import numpy as np
 
 from . import _kernels as K
-from .errors import OutOfBoundsError
 from .grid import Grid
 
 __all__ = ["SegmentChecker", "summed_area_table"]

@@ -205,7 +205,7 @@ def _read_image(path: Path):
             return arr.mean(axis=2), None
     except MapError:
         raise
-    except Exception as exc:  # Pillow raises many types (UnidentifiedImageError, OSError, ...)
+    except Exception as exc:  # noqa: BLE001 - Pillow raises many types (UnidentifiedImageError, OSError, ...)
         raise MapError(f"cannot read image {str(path)!r}: {exc}") from None
 
 

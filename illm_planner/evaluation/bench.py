@@ -171,7 +171,7 @@ def bench_size(n: int, *, seeds=3, repeat=5, algorithms=ALGORITHMS, baseline=Tru
             s["valid"] = all(r["valid"] for r in rows)
         summary[method] = s
     ours = summary[ref_alg]["ms"]
-    for method, s in summary.items():
+    for s in summary.values():
         s["time_vs_" + ref_alg] = s["ms"] / ours if ours else None
     return {"n": n, "cells": n * n, "seeds": seeds, "repeat": repeat, "reference": ref_alg,
             "maps": maps, "summary": summary}
@@ -521,7 +521,7 @@ def _version(module: str) -> str:
     try:
         from importlib.metadata import version
         return version(module)
-    except Exception:
+    except Exception:  # noqa: BLE001 - any failure: the version is unknown
         return "?"
 
 

@@ -60,9 +60,9 @@ def run_bench_guided(sizes, seeds: int = 3, family: str = "lines") -> int:
     for n in sizes:
         prob = make_problem(family, n, 0)
         blocked = prob.blocked
-        bar_ms = _best_ms(lambda: barriers_from_grid(blocked))
+        bar_ms = _best_ms(lambda blocked=blocked: barriers_from_grid(blocked))
 
-        def prompt():
+        def prompt(blocked=blocked, prob=prob):
             view = prompt_view(blocked)
             build_messages(view.query(prob.start, prob.goal), [], view.dropped)
         p_ms = _best_ms(prompt)

@@ -169,7 +169,7 @@ class _Context:
         self.blocked = grid.blocked
         # Map conversions each method would get from its environment; built
         # before any measurement so no method pays for them in time or memory.
-        grid.passable_flat
+        grid.passable_flat  # noqa: B018 - built before any measurement
         self._obstacles = None
         self._segments = None
 
@@ -362,7 +362,7 @@ def _exercise() -> None:
     b = np.zeros((12, 12), dtype=bool)
     b[2:10, 6] = True
     g = Grid.from_blocked(b)
-    g.passable_flat
+    g.passable_flat  # noqa: B018 - built before the warm-up searches
     for kw in ({}, {"waypoints": [(8, 1)]}, {"waypoints": [(8, 1), (9, 9)], "rescore_all": True},
                {"waypoints": [(8, 1)], "top_k": 100}):
         for _ in range(2):

@@ -180,24 +180,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="probability a waypoint is an outlier (default %(default)s)")
     s.add_argument("--sim-redundant", type=float, default=SimulatedParams.p_redundant,
                    help="probability of one redundant waypoint (default %(default)s)")
-    l = parser.add_argument_group("llm source")
-    l.add_argument("--llm-url", default=os.environ.get("ILLM_LLM_BASE_URL", ""),
+    llm = parser.add_argument_group("llm source")
+    llm.add_argument("--llm-url", default=os.environ.get("ILLM_LLM_BASE_URL", ""),
                    help="OpenAI-compatible base URL (default $ILLM_LLM_BASE_URL)")
-    l.add_argument("--model", default=os.environ.get("ILLM_LLM_MODEL", ""),
+    llm.add_argument("--model", default=os.environ.get("ILLM_LLM_MODEL", ""),
                    help="model name (default $ILLM_LLM_MODEL)")
-    l.add_argument("--llm-timeout", type=float, default=60.0, help="seconds per LLM request")
-    l.add_argument("--llm-concurrency", type=int, default=1,
+    llm.add_argument("--llm-timeout", type=float, default=60.0, help="seconds per LLM request")
+    llm.add_argument("--llm-concurrency", type=int, default=1,
                    help="LLM requests in flight at once (default 1; a server with parallel slots takes more)")
-    l.add_argument("--llm-cache", default="",
+    llm.add_argument("--llm-cache", default="",
                    help="answer cache directory (default OUT/llm_cache): a rerun, an interrupted run "
                         "resumed with the same flags, or another --out reusing it asks nothing twice")
-    l.add_argument("--llm-context-tokens", type=int, default=8192,
+    llm.add_argument("--llm-context-tokens", type=int, default=8192,
                    help="the server's context size in tokens (default 8192)")
-    l.add_argument("--llm-response-format", default="auto",
+    llm.add_argument("--llm-response-format", default="auto",
                    choices=LLM_RESPONSE_FORMATS,
                    help="how the answer schema is sent (default auto)")
-    l.add_argument("--llm-max-tokens", type=int, default=1024, help="most tokens of an answer (default 1024)")
-    l.add_argument("--store", default="", help="few-shot store (JSON) for the learned prompt")
+    llm.add_argument("--llm-max-tokens", type=int, default=1024, help="most tokens of an answer (default 1024)")
+    llm.add_argument("--store", default="", help="few-shot store (JSON) for the learned prompt")
     o = parser.add_argument_group("output")
     o.add_argument("--tabulate", nargs="+", metavar="DIR", default=None,
                    help="run nothing: rebuild the tables and figures from the runs.csv of earlier "

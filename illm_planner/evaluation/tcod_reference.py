@@ -22,7 +22,7 @@ def import_tcod():
     try:
         import tcod.path  # noqa: F401  (optional 'bench' extra)
         return tcod.path
-    except Exception:  # ImportError, or a broken binary wheel
+    except Exception:  # noqa: BLE001 - ImportError, or a broken binary wheel
         return None
 
 

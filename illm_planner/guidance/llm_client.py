@@ -54,10 +54,8 @@ import urllib3.connection
 import urllib3.connectionpool
 
 from ..core.errors import ConfigError, InputError, LLMError
-from .llm_http import (ContextLengthError, _Answer, _content_text, _context_error, _int_or_none,
-                       _NO_TOKENIZER, _redact, _response_format, _retry_after, _root_reason, _snippet,
-                       _socket_of, _split_reasoning, _EventStream, _TOKEN_CACHE_SIZE, _TOKENIZERS, _Watch, _WatchedAdapter,
-                       _FORMAT_MARKERS)
+from . import llm_http as _http
+from .llm_http import ContextLengthError
 
 __all__ = ["LLMConfig", "LLMReply", "LLMClient", "ContextLengthError", "RESPONSE_FORMATS", "redact_url"]
 
@@ -339,7 +337,7 @@ class LLMClient:
             # A session the caller passed is left as it is: then only the
             # per-read timeouts bound the call, not the deadline watchdog.
             for prefix in ("http://", "https://"):
-                session.mount(prefix, _WatchedAdapter())
+                session.mount(prefix, _http._WatchedAdapter())
         self._session = session
         self._server = config.base_url.rstrip("/")
 
@@ -440,7 +438,7 @@ class LLMClient:
                 if stream_options:
                     payload["stream_options"] = {"include_usage": True}
                 if form != "none":
-                    payload["response_format"] = _response_format(form, schema)
+                    payload["response_format"] = _http._response_format(form, schema)
                 try:
                     try:
                         answer = self._attempt(payload, key, deadline, attempt)
@@ -472,7 +470,7 @@ class LLMClient:
                     continue
                 except _Retryable as exc:
                     failures += 1
-                    reason = _redact(exc.reason, key)
+                    reason = _http._redact(exc.reason, key)
                     if failures > cfg.retries:
                         raise LLMError(f"LLM request to {where} failed after {attempt} attempt(s): "
                                        f"{reason}") from None
@@ -523,7 +521,7 @@ class LLMClient:
                 self._token_counts.move_to_end(digest)
                 return self._token_counts[digest]
             known = self._tokenizer.get(self._server)
-        if known == _NO_TOKENIZER or (timeout is not None and not timeout > 0):
+        if known == _http._NO_TOKENIZER or (timeout is not None and not timeout > 0):
             return None
         end = None if timeout is None else time.monotonic() + timeout
         root = self._server[:-3] if self._server.endswith("/v1") else self._server
@@ -531,8 +529,8 @@ class LLMClient:
         key = os.environ.get(cfg.api_key_env, "").strip()
         if key and key.isascii() and key.isprintable() and " " not in key:
             headers["Authorization"] = f"Bearer {key}"
-        for idx in ([known] if known is not None else range(len(_TOKENIZERS))):
-            path, body, count = _TOKENIZERS[idx]
+        for idx in ([known] if known is not None else range(len(_http._TOKENIZERS))):
+            path, body, count = _http._TOKENIZERS[idx]
             wait = min(cfg.read_timeout, 10.0)
             if end is not None:
                 wait = min(wait, end - time.monotonic())
@@ -559,11 +557,11 @@ class LLMClient:
             with self._memory_lock:
                 self._tokenizer[self._server] = idx
                 self._token_counts[digest] = n
-                while len(self._token_counts) > _TOKEN_CACHE_SIZE:
+                while len(self._token_counts) > _http._TOKEN_CACHE_SIZE:
                     self._token_counts.popitem(last=False)
             return n
         with self._memory_lock:
-            self._tokenizer[self._server] = _NO_TOKENIZER
+            self._tokenizer[self._server] = _http._NO_TOKENIZER
         log.info("LLM server %s has no tokenize endpoint; token counts are estimated", redact_url(root))
         return None
 
@@ -577,9 +575,9 @@ class LLMClient:
         with self._memory_lock:
             return self._forms.get(self._server, _FORMS[0])
 
-    def _reply(self, answer: _Answer, t0: float, attempts: int, form: str, where: str) -> LLMReply:
+    def _reply(self, answer: _http._Answer, t0: float, attempts: int, form: str, where: str) -> LLMReply:
         content = answer.content or ""
-        text, thought = _split_reasoning(content)
+        text, thought = _http._split_reasoning(content)
         reasoning = "\n\n".join(r for r in (answer.reasoning and answer.reasoning.strip(), thought) if r) or None
         if not text:
             raise LLMError(f"LLM reply from {where} has no text in its first choice"
@@ -591,14 +589,14 @@ class LLMClient:
                         reasoning=reasoning[:RAW_CAP] if reasoning else None, response_format=form)
 
     # -- one HTTP exchange -----------------------------------------------------
-    def _attempt(self, payload: dict, key: str, deadline: float, attempt: int) -> _Answer:
+    def _attempt(self, payload: dict, key: str, deadline: float, attempt: int) -> _http._Answer:
         remaining = deadline - time.monotonic()
         if not math.isfinite(remaining):
             return self._exchange(payload, key, deadline, attempt)
-        watch = _Watch()
+        watch = _http._Watch()
         timer = threading.Timer(max(remaining, 0.0), watch.fire)
         timer.daemon = True
-        _Watch.current.watch = watch
+        _http._Watch.current.watch = watch
         timer.start()
         try:
             answer = self._exchange(payload, key, deadline, attempt)
@@ -609,14 +607,14 @@ class LLMClient:
             raise
         finally:
             timer.cancel()
-            _Watch.current.watch = None
+            _http._Watch.current.watch = None
         if watch.fired:
             # The stream was cut by the watchdog: what arrived is not the whole answer.
             raise LLMError(f"LLM request to {redact_url(self.config.url)} did not finish by the "
                            f"deadline (attempt {attempt})")
         return answer
 
-    def _exchange(self, payload: dict, key: str, deadline: float, attempt: int) -> _Answer:
+    def _exchange(self, payload: dict, key: str, deadline: float, attempt: int) -> _http._Answer:
         cfg = self.config
         where = redact_url(cfg.url)
         remaining = deadline - time.monotonic()
@@ -644,16 +642,16 @@ class LLMClient:
             raise LLMError(f"LLM at {where} sent no reply within the read timeout of "
                            f"{timeouts[1]:.3g} s") from None
         except requests.exceptions.ConnectionError as exc:
-            raise _Retryable(f"connection failed ({_root_reason(exc)})") from None
+            raise _Retryable(f"connection failed ({_http._root_reason(exc)})") from None
         except requests.exceptions.RequestException as exc:
-            raise LLMError(f"LLM request to {where} failed: {type(exc).__name__}: {_root_reason(exc)}") from None
+            raise LLMError(f"LLM request to {where} failed: {type(exc).__name__}: {_http._root_reason(exc)}") from None
         # Leaving the block closes the connection: a call cut short at its
         # deadline disconnects, which makes a streaming server stop generating.
         with resp:
             status = resp.status_code
             if status >= 300:
                 body = self._read(resp, deadline, limit=_ERROR_READ, what="error reply", quiet=True)
-                self._refuse(status, resp, _redact(body.decode("utf-8", errors="replace"), key), payload)
+                self._refuse(status, resp, _http._redact(body.decode("utf-8", errors="replace"), key), payload)
             ctype = (resp.headers.get("Content-Type") or "").lower()
             if streamed and "text/event-stream" in ctype:
                 return self._read_events(resp, deadline, key)
@@ -663,9 +661,9 @@ class LLMClient:
     def _refuse(self, status: int, resp, text: str, payload: dict) -> None:
         """Raise the error an HTTP error status means (``text`` is the redacted body)."""
         where = redact_url(self.config.url)
-        snippet = _snippet(text)
+        snippet = _http._snippet(text)
         status_line = f"HTTP {status} {resp.reason or ''}".rstrip() + (f": {snippet}" if snippet else "")
-        n_ctx = _context_error(text) if status >= 400 else -1
+        n_ctx = _http._context_error(text) if status >= 400 else -1
         if n_ctx >= 0:
             raise ContextLengthError(f"LLM at {where} says the prompt does not fit its context "
                                      f"({status_line})", n_ctx or None)
@@ -673,10 +671,10 @@ class LLMClient:
         if status in (400, 422, 500):
             if "stream_options" in payload and "stream_options" in low:
                 raise _Refused("stream_options", status_line)
-            if "response_format" in payload and any(m in low for m in _FORMAT_MARKERS):
+            if "response_format" in payload and any(m in low for m in _http._FORMAT_MARKERS):
                 raise _Refused("response_format", status_line)
         if status == 429 or status >= 500:
-            raise _Retryable(status_line, _retry_after(resp.headers.get("Retry-After"),
+            raise _Retryable(status_line, _http._retry_after(resp.headers.get("Retry-After"),
                                                         self.config.retry_after_cap))
         raise LLMError(f"LLM at {where} answered {status_line}")
 
@@ -691,7 +689,7 @@ class LLMClient:
         where = redact_url(self.config.url)
         raw = resp.raw
         read1 = getattr(raw, "read1", None)
-        sock = _socket_of(resp)
+        sock = _http._socket_of(resp)
         if read1 is None:
             pieces = resp.iter_content(chunk_size=_CHUNK)
         read_timeout = self.config.read_timeout
@@ -714,7 +712,7 @@ class LLMClient:
                         raise LLMError(f"LLM {what} from {where} was still arriving when the deadline "
                                        f"passed") from None
                     raise LLMError(f"LLM {what} from {where} stalled for longer than the read timeout") from None
-                raise LLMError(f"reading the LLM {what} from {where} failed: {_root_reason(exc)}") from None
+                raise LLMError(f"reading the LLM {what} from {where} failed: {_http._root_reason(exc)}") from None
             if not chunk:
                 return
             yield chunk
@@ -736,11 +734,11 @@ class LLMClient:
                 raise LLMError(f"LLM {what} from {where} exceeds max_response_bytes={limit}")
         return b"".join(chunks)
 
-    def _read_events(self, resp, deadline: float, key: str) -> _Answer:
+    def _read_events(self, resp, deadline: float, key: str) -> _http._Answer:
         """Assemble a streamed answer from its server-sent events."""
         where = redact_url(self.config.url)
         limit = self.config.max_response_bytes
-        stream = _EventStream(where, key)
+        stream = _http._EventStream(where, key)
         size, buf = 0, b""
         for chunk in self._chunks(resp, deadline, "reply"):
             size += len(chunk)
@@ -765,21 +763,21 @@ class LLMClient:
         self._read(resp, min(deadline, time.monotonic() + 0.05), limit=_CHUNK, what="reply", quiet=True)
         return answer
 
-    def _parse(self, body: bytes, key: str = "") -> _Answer:
+    def _parse(self, body: bytes, key: str = "") -> _http._Answer:
         where = redact_url(self.config.url)
         try:
             data = json.loads(body)
         except ValueError:
-            raise LLMError(f"LLM reply from {where} is not JSON: {_snippet(body, key)!r}") from None
+            raise LLMError(f"LLM reply from {where} is not JSON: {_http._snippet(body, key)!r}") from None
         if not isinstance(data, dict):
-            raise LLMError(f"LLM reply from {where} is JSON but not an object: {_snippet(body, key)!r}")
+            raise LLMError(f"LLM reply from {where} is JSON but not an object: {_http._snippet(body, key)!r}")
         choices = data.get("choices")
         if not isinstance(choices, list) or not choices:
-            detail = f" (error: {_snippet(str(data['error']), key)})" if data.get("error") else ""
+            detail = f" (error: {_http._snippet(str(data['error']), key)})" if data.get("error") else ""
             raise LLMError(f"LLM reply from {where} has no choices{detail}")
         first = choices[0] if isinstance(choices[0], dict) else {}
         message = first.get("message") if isinstance(first.get("message"), dict) else {}
-        text = _content_text(message.get("content"))
+        text = _http._content_text(message.get("content"))
         if text is None and isinstance(first.get("text"), str):
             text = first["text"]  # completion-style servers
         reasoning = next((message[f] for f in ("reasoning_content", "reasoning")
@@ -787,6 +785,6 @@ class LLMClient:
         finish = first.get("finish_reason") if isinstance(first.get("finish_reason"), str) else None
         usage = data.get("usage") if isinstance(data.get("usage"), dict) else {}
         model = data.get("model") if isinstance(data.get("model"), str) and data.get("model") else None
-        return _Answer(text, reasoning, _int_or_none(usage.get("prompt_tokens")),
-                       _int_or_none(usage.get("completion_tokens")), model, finish)
+        return _http._Answer(text, reasoning, _http._int_or_none(usage.get("prompt_tokens")),
+                       _http._int_or_none(usage.get("completion_tokens")), model, finish)
 

@@ -9,18 +9,15 @@ import math
 
 import numpy as np
 import pytest
-
 from path_checks import assert_grid_path, assert_polyline_free
 
 from illm_planner.core import _kernels as K
 from illm_planner.core.errors import InputError, MapError
 from illm_planner.core.grid import INFLATED_COST, LETHAL_COST, Grid
 from illm_planner.core.search import plan_path
-from illm_planner.core.smoothing import (clearance_stats, corners, polyline_cost, polyline_length,
-                                         resample, taut_path)
+from illm_planner.core.smoothing import clearance_stats, corners, polyline_cost, polyline_length, resample, taut_path
 from illm_planner.evaluation.baseline import dijkstra_reference
 from illm_planner.evaluation.generate import corridor_problem, make_problem
-
 
 # -- helpers ------------------------------------------------------------------
 

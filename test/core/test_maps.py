@@ -1,14 +1,18 @@
 """Map loaders: MovingAI .map/.scen, map_server YAML + PGM/PNG, .npy, dispatch, save."""
 
 import math
+import os
 
 import numpy as np
 import pytest
+from bounded_call import call_within
 
 from illm_planner.core.errors import MapError
 from illm_planner.core.grid import Grid
 from illm_planner.core.maps import (
+    MAX_MAP_CELLS,
     Scenario,
+    check_scenarios,
     load_map,
     load_map_server_yaml,
     load_movingai_map,
@@ -116,7 +120,7 @@ def test_scenarios_parse(tmp_path):
     sc = load_scenarios(p)
     assert sc == [Scenario(0, "t.map", 4, 3, (0, 0), (3, 2), 3.82842712),
                   Scenario(1, "my map.map", 4, 3, (1, 2), (2, 0), 2.41421356)]
-    with pytest.raises(Exception):
+    with pytest.raises(AttributeError):
         sc[0].bucket = 5  # frozen
 
 
@@ -395,11 +399,6 @@ def test_movingai_benchmark_maze(movingai_dir):
 
 # -- unbounded reads (issue 12, item 7) -----------------------------------------------
 
-import os  # noqa: E402
-
-from bounded_call import call_within
-
-from illm_planner.core.maps import MAX_MAP_CELLS, check_scenarios  # noqa: E402
 
 
 @pytest.mark.parametrize("device", ["/dev/zero", "/dev/full"])

@@ -9,16 +9,21 @@ import math
 
 import numpy as np
 import pytest
-
 from path_checks import assert_grid_path
 
-from illm_planner.evaluation.baseline import dijkstra_reference
-from illm_planner.core.errors import (GoalOccupiedError, NoPathError, OutOfBoundsError, PlanningError,
-                                 SearchLimitError, StartOccupiedError)
-from illm_planner.evaluation.generate import make_problem, random_lines
+from illm_planner.core.errors import (
+    GoalOccupiedError,
+    NoPathError,
+    OutOfBoundsError,
+    PlanningError,
+    SearchLimitError,
+    StartOccupiedError,
+)
 from illm_planner.core.grid import Grid
 from illm_planner.core.maps import load_movingai_map, load_scenarios
 from illm_planner.core.search import SearchResult, nearest_free_cell, path_length, plan_path
+from illm_planner.evaluation.baseline import dijkstra_reference
+from illm_planner.evaluation.generate import make_problem, random_lines
 
 S2 = math.sqrt(2.0)
 # (connectivity, algorithm) pairs; jump point search exists for 8-connected only.
@@ -933,7 +938,8 @@ def test_nodes_touched_counts_generated_cells(alg):
     else:
         assert res.nodes_touched == 2  # start and the goal, one jump apart
     big = Grid.from_blocked(random_lines(120, 4))
-    r = plan_path(big, (1, 1), (118, 118), algorithm=alg) if not big.blocked[1, 1] and not big.blocked[118, 118] else None
+    ends_free = not big.blocked[1, 1] and not big.blocked[118, 118]
+    r = plan_path(big, (1, 1), (118, 118), algorithm=alg) if ends_free else None
     if r is not None:
         assert r.expansions <= r.nodes_touched <= 120 * 120
 

@@ -11,7 +11,6 @@ import tracemalloc
 
 import numpy as np
 import pytest
-
 from path_checks import assert_grid_path
 
 from illm_planner.core.errors import GoalOccupiedError, SearchLimitError
@@ -38,7 +37,7 @@ def walled():
     b = np.zeros((N, N), dtype=bool)
     b[150:1350, 150:1350] = True
     g = Grid.from_blocked(b)
-    g.passable_flat  # built once, outside the measured calls
+    g.passable_flat  # noqa: B018 - built once, outside the measured calls
     return g
 
 
@@ -56,7 +55,7 @@ def test_unreachable_goal_with_huge_tolerance_needs_little_memory():
     b[0:22, 21] = True
     b[21, 0:22] = True
     g = Grid.from_blocked(b)
-    g.passable_flat
+    g.passable_flat  # noqa: B018 - built once, outside the measured calls
     res, peak = _peak_bytes(lambda: plan_path(g, (0, 0), (1400, 1400), tolerance=HUGE))
     assert res.goal == (20, 20)          # the pocket cell nearest the goal
     assert_grid_path(b, res.path, 8)
@@ -70,7 +69,7 @@ def test_huge_tolerance_on_a_fully_blocked_map_is_refused_cheaply():
     b = np.ones((N, N), dtype=bool)
     b[0, 0] = False
     g = Grid.from_blocked(b)
-    g.passable_flat
+    g.passable_flat  # noqa: B018 - built once, outside the measured calls
     # The only free cell is the start itself: the goal's nearest free cell is the start.
     (s, goal, target), peak = _peak_bytes(lambda: check_query(g, (0, 0), (N - 1, N - 1), HUGE))
     assert target == (0, 0)

@@ -5,10 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from illm_planner.evaluation.baseline import dijkstra_reference, heapq_astar
-from illm_planner.core.errors import (GoalOccupiedError, InputError, NoPathError, OutOfBoundsError,
-                                 StartOccupiedError)
+from illm_planner.core.errors import GoalOccupiedError, InputError, NoPathError, OutOfBoundsError, StartOccupiedError
 from illm_planner.core.grid import Grid
+from illm_planner.evaluation.baseline import dijkstra_reference, heapq_astar
 
 S2 = math.sqrt(2)
 

@@ -11,8 +11,8 @@ import re
 import numpy as np
 import pytest
 
-from illm_planner.evaluation import bench
 from illm_planner.core.search import path_length
+from illm_planner.evaluation import bench
 
 
 def run_bench(argv, capsys):

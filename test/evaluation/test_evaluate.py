@@ -9,14 +9,19 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from illm_planner.core.errors import SearchLimitError
+from illm_planner.core.search import plan_path
 from illm_planner.evaluation import catalog, runner, tables
 from illm_planner.evaluation import evaluate as ev
 from illm_planner.evaluation.baseline import dijkstra_reference
-from illm_planner.core.errors import SearchLimitError
-from illm_planner.evaluation.methods import (SimulatedParams, linear_astar, llm_astar_py, segments_for,
-                                       simulated_waypoints)
 from illm_planner.evaluation.generate import make_problem
-from illm_planner.core.search import plan_path
+from illm_planner.evaluation.methods import (
+    SimulatedParams,
+    linear_astar,
+    llm_astar_py,
+    segments_for,
+    simulated_waypoints,
+)
 
 S2 = math.sqrt(2)
 TABLES = ["main_lines", "details_lines", "robustness_lines", "ablation_lines", "speedup_lines",
@@ -227,7 +232,7 @@ def test_same_seed_gives_the_same_tables(tmp_path):
     for t in ("robustness_lines.md", "robustness_lines.csv", "selection.md"):
         text_a, text_b = (a / t).read_text(), (b / t).read_text()
         if t == "selection.md":  # its time and memory scores are measurements
-            text_a, text_b = [[l for l in x.splitlines() if "Path Length" in l] for x in (text_a, text_b)]
+            text_a, text_b = [[line for line in x.splitlines() if "Path Length" in line] for x in (text_a, text_b)]
         assert text_a == text_b, t
     c = evaluate(tmp_path, "--source", "simulated", "--no-figures", "--seed", "5", name="c")
     assert [r["length"] for r in read_rows(a)] != [r["length"] for r in read_rows(c)]
@@ -254,11 +259,11 @@ def test_time_limit_gives_dashes_and_larger_sizes_are_skipped(tmp_path):
     assert astar[(100, 0)] == "timeout"
     assert {astar[(150, 0)], astar[(150, 1)]} == {"skipped"}
     main = (out / "main_lines.md").read_text().splitlines()
-    row100 = next(l for l in main if l.startswith("| 100 |"))
+    row100 = next(line for line in main if line.startswith("| 100 |"))
     assert row100.split("|")[2].strip() == "---"          # A* time
     speed = (out / "speedup_lines.md").read_text()
     assert ">= " in speed                                    # a lower bound at N=100
-    assert "n/a" in next(l for l in speed.splitlines() if l.startswith("| 150 |"))
+    assert "n/a" in next(line for line in speed.splitlines() if line.startswith("| 150 |"))
 
 
 def test_py_runs_and_astar_runs_limit_the_python_baselines(tmp_path):
@@ -275,7 +280,7 @@ def test_py_runs_and_astar_runs_limit_the_python_baselines(tmp_path):
     text = (out / "main_lines.md").read_text()
     assert "A* ran on the first 1, LLM-A* (py) ran on the first 2 of the 3 problems" in text
     # a method that did not run on every problem is not a time-out: no "---"
-    assert "---" not in next(l for l in text.splitlines() if l.startswith("| 50 |"))
+    assert "---" not in next(line for line in text.splitlines() if line.startswith("| 50 |"))
 
 
 def test_movingai_scenarios(tmp_path):
@@ -428,7 +433,7 @@ def test_partial_time_outs_are_lower_bounds(tmp_path):
                  "mem_bytes": 500})
     rows.append({**base, "run": 1, "method": "llm_py", "status": "timeout", "limit_s": 60.0})
     ev.write_outputs(cfg, rows, [], tmp_path, 0.0)
-    line = next(l for l in (tmp_path / "main_lines.md").read_text().splitlines() if l.startswith("| 50 |"))
+    line = next(row for row in (tmp_path / "main_lines.md").read_text().splitlines() if row.startswith("| 50 |"))
     cells = [c.strip() for c in line.split("|")[1:-1]]
     assert ">= 30.50" in cells                      # (1 + 60) / 2
     assert "103.00 (1 t/o)" in cells

@@ -3,10 +3,19 @@
 import numpy as np
 import pytest
 
-from illm_planner.evaluation.baseline import dijkstra_reference
 from illm_planner.core.errors import InputError
-from illm_planner.evaluation.generate import (FAMILIES, Problem, connected, make_problem, obstacle_count,
-                                   random_lines, reachable_from, with_bars, with_cross)
+from illm_planner.evaluation.baseline import dijkstra_reference
+from illm_planner.evaluation.generate import (
+    FAMILIES,
+    Problem,
+    connected,
+    make_problem,
+    obstacle_count,
+    random_lines,
+    reachable_from,
+    with_bars,
+    with_cross,
+)
 
 
 def test_obstacle_count_formula():

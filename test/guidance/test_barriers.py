@@ -5,9 +5,9 @@ import itertools
 import numpy as np
 import pytest
 
-from illm_planner.guidance.barriers import Barriers, PromptMap, barriers_from_grid, pool_blocked, prompt_view
 from illm_planner.core.errors import ConfigError, InputError, MapError
 from illm_planner.core.grid import Grid
+from illm_planner.guidance.barriers import Barriers, PromptMap, barriers_from_grid, pool_blocked, prompt_view
 
 
 def cell_sets(bar):

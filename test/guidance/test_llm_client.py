@@ -7,11 +7,12 @@ import time
 import traceback
 
 import pytest
+from llm_server import LLMServer, Reply, chat_reply, fixture, free_port
 
 import illm_planner.guidance.llm_client as llm_client
+import illm_planner.guidance.llm_http as llm_http
 from illm_planner.core.errors import ConfigError, InputError, LLMError
 from illm_planner.guidance.llm_client import ContextLengthError, LLMClient, LLMConfig, LLMReply
-from llm_server import LLMServer, Reply, chat_reply, fixture, free_port
 
 MESSAGES = [{"role": "system", "content": "plan"}, {"role": "user", "content": "start: [0, 0]\nGenerated Path:"}]
 ANSWER = "Generated Path: [[0, 0], [1, 1], [2, 2], [3, 3], [4, 4]]"
@@ -107,10 +108,10 @@ def test_retry_after_is_capped(sleeps):
 
 def test_retry_after_http_date():
     soon = email.utils.formatdate(time.time() + 4, usegmt=True)
-    assert 2.0 <= llm_client._retry_after(soon, 10.0) <= 4.0
-    assert llm_client._retry_after(email.utils.formatdate(time.time() - 60, usegmt=True), 10.0) == 0.0
-    assert llm_client._retry_after("soon-ish", 10.0) is None
-    assert llm_client._retry_after("-5", 10.0) == 0.0
+    assert 2.0 <= llm_http._retry_after(soon, 10.0) <= 4.0
+    assert llm_http._retry_after(email.utils.formatdate(time.time() - 60, usegmt=True), 10.0) == 0.0
+    assert llm_http._retry_after("soon-ish", 10.0) is None
+    assert llm_http._retry_after("-5", 10.0) == 0.0
 
 
 def test_retries_run_out(sleeps):
@@ -472,7 +473,8 @@ def test_max_tokens_per_call():
 def test_context_overflow_recorded_400_is_a_context_length_error(sleeps):
     rec = fixture("context_overflow")
     with LLMServer([Reply(rec["status"], rec["body"])]) as srv:
-        with pytest.raises(ContextLengthError, match="does not fit its context.*maximum context length is 2048") as info:
+        match = "does not fit its context.*maximum context length is 2048"
+        with pytest.raises(ContextLengthError, match=match) as info:
             LLMClient(config(srv.url)).complete(MESSAGES)
         assert len(srv.requests) == 1 and sleeps == []
     assert info.value.n_ctx == 2048 and isinstance(info.value, LLMError)
@@ -558,7 +560,7 @@ def test_reasoning_content_field_streamed_and_not():
     ("<THINK>a</THINK>b<think>c</think>", "b", "a\n\nc"),
 ])
 def test_split_reasoning(content, text, reasoning):
-    assert llm_client._split_reasoning(content) == (text or "", reasoning)
+    assert llm_http._split_reasoning(content) == (text or "", reasoning)
 
 
 def test_only_reasoning_is_no_answer():

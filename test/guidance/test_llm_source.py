@@ -3,6 +3,7 @@
 import json
 
 import pytest
+from llm_server import LLMServer, Reply, chat_reply
 
 from illm_planner.core.errors import LLMError
 from illm_planner.evaluation.generate import make_problem
@@ -10,8 +11,6 @@ from illm_planner.guidance.barriers import prompt_view
 from illm_planner.guidance.llm_client import LLMClient, LLMConfig
 from illm_planner.guidance.prompt import MAX_ANSWER_POINTS, estimate_tokens
 from illm_planner.guidance.sources import REPLY_CAP, LLMSource
-
-from llm_server import LLMServer, Reply, chat_reply
 
 
 def lines_problem(n, seed=1):

@@ -15,11 +15,21 @@ import pathlib
 import numpy as np
 import pytest
 
-from illm_planner.guidance.barriers import prompt_view
 from illm_planner.core.errors import InputError
-from illm_planner.guidance.prompt import (MAX_ANSWER_POINTS, MIN_POINTS, SYSTEM_TEMPLATE, TASK_INSTRUCTIONS,
-                                         answer_schema, build_messages, build_prompt, estimate_tokens,
-                                         render_case, render_example, rescale_example)
+from illm_planner.guidance.barriers import prompt_view
+from illm_planner.guidance.prompt import (
+    MAX_ANSWER_POINTS,
+    MIN_POINTS,
+    SYSTEM_TEMPLATE,
+    TASK_INSTRUCTIONS,
+    answer_schema,
+    build_messages,
+    build_prompt,
+    estimate_tokens,
+    render_case,
+    render_example,
+    rescale_example,
+)
 
 GOLDEN = pathlib.Path(__file__).resolve().parent / "golden"
 UPDATE = os.environ.get("ILLM_UPDATE_GOLDEN") == "1"

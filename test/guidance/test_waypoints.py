@@ -7,9 +7,16 @@ import pytest
 
 from illm_planner.core.errors import ConfigError, LLMError, OutOfBoundsError
 from illm_planner.core.grid import Grid
-from illm_planner.guidance.waypoints import (DROP_REASONS, MAX_POINTS, MAX_TEXT_CHARS, STRATEGIES,
-                                    clean_waypoints, parse_reply, parse_waypoints,
-                                    select_waypoints)
+from illm_planner.guidance.waypoints import (
+    DROP_REASONS,
+    MAX_POINTS,
+    MAX_TEXT_CHARS,
+    STRATEGIES,
+    clean_waypoints,
+    parse_reply,
+    parse_waypoints,
+    select_waypoints,
+)
 
 # -- parsing ---------------------------------------------------------------
 

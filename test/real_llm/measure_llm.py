@@ -25,12 +25,13 @@ import requests
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path[:0] = [str(HERE), str(HERE.parent)]
 
+from llama_server import MODEL_ALIAS, LlamaServer  # noqa: E402
+
 from illm_planner.config import PlannerConfig  # noqa: E402
 from illm_planner.core.errors import LLMError  # noqa: E402
 from illm_planner.evaluation.generate import make_problem  # noqa: E402
 from illm_planner.guidance.llm_client import LLMClient, LLMConfig  # noqa: E402
 from illm_planner.planner import IllmPlanner  # noqa: E402
-from llama_server import MODEL_ALIAS, LlamaServer  # noqa: E402
 
 LONG = {"type": "object", "properties": {"numbers": {"type": "array", "items": {"type": "integer"},
                                                       "minItems": 40}}, "required": ["numbers"]}

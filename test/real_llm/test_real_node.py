@@ -5,11 +5,11 @@ import json
 import pytest
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
+from llama_server import MODEL_ALIAS
+from ros_harness import TIMEOUT, RosHarness, assert_path_collision_free, make_pose, msg_cell_to_world
 
 from illm_planner.evaluation.generate import make_problem
-from llama_server import MODEL_ALIAS
 from msg_adapters import DIAGNOSTIC_NAME, occupancy_grid_from_grid
-from ros_harness import TIMEOUT, RosHarness, assert_path_collision_free, make_pose, msg_cell_to_world
 
 pytestmark = pytest.mark.real_llm
 

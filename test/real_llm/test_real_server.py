@@ -13,13 +13,13 @@ import time
 
 import numpy as np
 import pytest
+from llama_server import MODEL_ALIAS, LlamaServer
 
 from illm_planner.config import PlannerConfig
 from illm_planner.core.errors import LLMError
 from illm_planner.evaluation.generate import make_problem
 from illm_planner.guidance.llm_client import ContextLengthError, LLMClient, LLMConfig
 from illm_planner.planner import IllmPlanner
-from llama_server import MODEL_ALIAS, LlamaServer
 
 pytestmark = pytest.mark.real_llm
 

@@ -1,7 +1,6 @@
 """Fixtures shared by the node tests."""
 
 import pytest
-
 from ros_harness import RosHarness
 
 

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from illm_planner.ros.demo import DEMO_GOAL, DEMO_START, default_map_path, demo_grid, run_demo
 from illm_planner.core.maps import load_map_server_yaml
+from illm_planner.ros.demo import DEMO_GOAL, DEMO_START, default_map_path, demo_grid, run_demo
 
 
 def test_bundled_map_is_the_generated_one():

@@ -13,10 +13,20 @@ from visualization_msgs.msg import Marker
 
 from illm_planner.core.errors import InputError, MapError, OutOfBoundsError
 from illm_planner.core.grid import Frame, Grid
-from msg_adapters import (DIAGNOSTIC_NAME, FrameMismatchError, cell_from_pose, cells_from_path,
-                          diagnostics_from_failure, diagnostics_from_result, grid_from_occupancy_grid,
-                          markers_from_waypoints, occupancy_grid_from_grid, path_from_cells,
-                          quaternion_from_yaw, yaw_from_quaternion)
+from msg_adapters import (
+    DIAGNOSTIC_NAME,
+    FrameMismatchError,
+    cell_from_pose,
+    cells_from_path,
+    diagnostics_from_failure,
+    diagnostics_from_result,
+    grid_from_occupancy_grid,
+    markers_from_waypoints,
+    occupancy_grid_from_grid,
+    path_from_cells,
+    quaternion_from_yaw,
+    yaw_from_quaternion,
+)
 
 
 def make_msg(values, *, res=0.5, ox=1.0, oy=-2.0, yaw=0.0, frame="map"):
