@@ -26,7 +26,7 @@ import time
 from illm_planner.config import PlannerConfig
 from illm_planner.evaluation.generate import make_problem
 from illm_planner.guidance.barriers import prompt_view
-from illm_planner.guidance.sources import coarse_waypoints
+from illm_planner.guidance.coarse import coarse_waypoints
 from illm_planner.planner import IllmPlanner
 
 

@@ -44,9 +44,10 @@ from .core.errors import ConfigError, InputError, LLMError, PlanningError, Store
 from .core.grid import Grid
 from .core.search import SearchResult, check_query, plan_path
 from .core.smoothing import clearance_stats, corners, polyline_cost, polyline_length, resample, taut_path
+from .guidance.coarse import coarse_factor, coarse_waypoints
 from .guidance.learning import Verdict, qualifies
 from .guidance.llm_client import LLMClient, LLMConfig
-from .guidance.sources import LLMSource, coarse_factor, coarse_waypoints
+from .guidance.llm_source import LLMSource
 from .guidance.store import FewShotStore
 from .guidance.waypoints import select_waypoints
 
@@ -124,7 +125,7 @@ class PlanResult:
         The LLM's points dropped by reason, also after a fallback.
     llm : dict or None
         Everything about the LLM step (:meth:`LLMCall.as_dict
-        <illm_planner.guidance.sources.LLMCall.as_dict>`), when an LLM was asked.
+        <illm_planner.guidance.llm_source.LLMCall.as_dict>`), when an LLM was asked.
     episode : dict or None
         The prompt-space query and the LLM's path, for the few-shot store.
     vertices : ndarray of int32, shape (K, 2)

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 from .core.search import plan_path
 from .guidance.barriers import prompt_view
+from .guidance.coarse import coarse_factor, coarse_waypoints
 from .guidance.learning import qualifies
-from .guidance.sources import coarse_factor, coarse_waypoints
 from .guidance.waypoints import clean_waypoints, select_waypoints
 from .planner import IllmPlanner, LearnOutcome, search_memory_bytes
 

@@ -33,8 +33,8 @@ from illm_planner.core.errors import (
 from illm_planner.core.grid import Grid
 from illm_planner.evaluation.baseline import dijkstra_reference
 from illm_planner.evaluation.generate import make_problem
+from illm_planner.guidance.coarse import coarse_factor, coarse_waypoints, pooled_blocked
 from illm_planner.guidance.llm_client import LLMClient, LLMConfig
-from illm_planner.guidance.sources import coarse_factor, coarse_waypoints, pooled_blocked
 from illm_planner.guidance.store import FewShotStore
 from illm_planner.planner import IllmPlanner, LearnOutcome, PlanResult
 from illm_planner.train import coarse_episode
@@ -1016,7 +1016,7 @@ def test_first_plan_after_warmup_compiles_nothing():
 # -- the coarse sketch behind a large concave wall ------------------------------------
 
 def test_coarse_sketch_falls_back_to_an_optimal_search_when_the_greedy_one_floods(monkeypatch):
-    import illm_planner.guidance.sources as sources
+    import illm_planner.guidance.coarse as sources
     from illm_planner.core.errors import SearchLimitError
     from illm_planner.core.search import path_length, plan_path
     # As if the map were large: small coarse maps are sketched optimally anyway.
@@ -1045,7 +1045,7 @@ def test_coarse_source_goes_round_giant_walls_on_the_short_side(monkeypatch, fam
     # 104.6 % of optimal: it went round the giant obstacle the long way.
     # Both the greedy sketch with its fallback (as on a large map) and the
     # small-map optimal sketch must go the short way.
-    import illm_planner.guidance.sources as sources
+    import illm_planner.guidance.coarse as sources
     monkeypatch.setattr(sources, "OPTIMAL_SKETCH_CELLS", optimal_cells)
     p = make_problem(family, 600, seed)
     g = p.to_grid()
@@ -1058,7 +1058,7 @@ def test_coarse_source_goes_round_giant_walls_on_the_short_side(monkeypatch, fam
 
 
 def test_small_coarse_maps_are_sketched_optimally():
-    import illm_planner.guidance.sources as sources
+    import illm_planner.guidance.coarse as sources
     from illm_planner.core.search import path_length, plan_path
     p = make_problem("lines", 300, 4)
     g = Grid.from_blocked(pooled_blocked(p.to_grid(), 2))

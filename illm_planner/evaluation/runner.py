@@ -224,7 +224,7 @@ def _llm_source(cfg: EvalConfig):
     got = getattr(_LLM_LOCAL, "source", None)
     if got is None or got[2] != cfg:
         from ..guidance.llm_client import LLMClient, LLMConfig
-        from ..guidance.sources import LLMSource
+        from ..guidance.llm_source import LLMSource
         from .llm_cache import CachedClient
         client = LLMClient(LLMConfig(cfg.llm_url, cfg.llm_model, read_timeout=cfg.llm_timeout,
                                      total_timeout=cfg.llm_timeout, max_tokens=cfg.llm_max_tokens,
@@ -306,7 +306,7 @@ def _waypoints(ctx: _Context, opt_path) -> dict:
            "error": None}
     if cfg.source == "coarse":
         from ..config import PlannerConfig
-        from ..guidance.sources import coarse_factor, coarse_waypoints
+        from ..guidance.coarse import coarse_factor, coarse_waypoints
         t0 = time.perf_counter()
         # The pooling factor the planner uses for this map.
         out["factor"] = coarse_factor(ctx.grid, PlannerConfig().coarse_extent)

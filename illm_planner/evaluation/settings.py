@@ -81,7 +81,7 @@ class EvalConfig:
             return self.simulated.describe()
         if self.source == "coarse":
             return ("coarse waypoints (no LLM): corners of a taut path on a max-pooled copy "
-                    "of the map (illm_planner.guidance.sources.coarse_waypoints)")
+                    "of the map (illm_planner.guidance.coarse.coarse_waypoints)")
         return f"llm: model {self.llm_model!r} (few-shot store: {self.store or 'none'})"
 
 

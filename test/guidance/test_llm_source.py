@@ -9,8 +9,8 @@ from illm_planner.core.errors import LLMError
 from illm_planner.evaluation.generate import make_problem
 from illm_planner.guidance.barriers import prompt_view
 from illm_planner.guidance.llm_client import LLMClient, LLMConfig
+from illm_planner.guidance.llm_source import REPLY_CAP, LLMSource
 from illm_planner.guidance.prompt import MAX_ANSWER_POINTS, estimate_tokens
-from illm_planner.guidance.sources import REPLY_CAP, LLMSource
 
 
 def lines_problem(n, seed=1):
