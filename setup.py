@@ -32,7 +32,7 @@ if not os.environ.get("ROS_DISTRO"):
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=[PACKAGE] + [f"{PACKAGE}.{layer}" for layer in LAYERS] + ["msg_adapters"],
+    packages=[PACKAGE] + [f"{PACKAGE}.{layer}" for layer in LAYERS] + [f"{PACKAGE}.core.kernels", "msg_adapters"],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),

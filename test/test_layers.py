@@ -182,10 +182,9 @@ def test_no_import_cycles():
     assert import_cycles(REPO) == []
 
 
-def test_no_module_is_over_800_lines_but_the_kernels():
-    # _kernels.py keeps its parts together (they share the inlined helpers); its header maps it.
+def test_no_module_is_over_800_lines():
     long = {str(p.relative_to(REPO)): n for p in (REPO / "illm_planner").rglob("*.py")
-            if (n := len(p.read_text().splitlines())) > 800 and p.name != "_kernels.py"}
+            if (n := len(p.read_text().splitlines())) > 800}
     assert long == {}
 
 

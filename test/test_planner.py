@@ -980,7 +980,7 @@ def test_coarse_teacher_episode(tmp_path):
 _JIT_PROBE = r"""
 import json
 import numpy as np
-from illm_planner.core import _kernels as K
+from illm_planner.core import kernels as K
 from illm_planner.config import PlannerConfig
 from illm_planner.core.grid import Grid
 from illm_planner.planner import IllmPlanner

@@ -14,7 +14,7 @@ from typing import Tuple
 
 import numpy as np
 
-from . import _kernels as K
+from . import kernels as K
 from .grid import Grid
 
 __all__ = ["SegmentChecker", "summed_area_table"]

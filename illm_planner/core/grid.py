@@ -86,7 +86,7 @@ def inflate(blocked: np.ndarray, radius: int) -> np.ndarray:
         raise ValueError(f"inflation radius must be >= 0, got {radius}")
     if radius == 0 or not blocked.any():
         return blocked.copy()
-    from ._kernels import squared_distance, stamp_disk
+    from .kernels import squared_distance, stamp_disk
     obstacles = np.ascontiguousarray(blocked, dtype=bool)
     if radius > STAMP_MAX_RADIUS:
         return squared_distance(obstacles) <= int(radius) ** 2
@@ -325,7 +325,7 @@ class Grid:
         cells hold :data:`LETHAL_COST` (the search never enters them).
         """
         def build():
-            from ._kernels import inflation_costs, merge_costs
+            from .kernels import inflation_costs, merge_costs
             soft = np.zeros((0, 0), dtype=np.uint8)
             if self.cost_radius > 0:
                 soft = inflation_costs(np.ascontiguousarray(self._obstacles), float(self.inflation_radius),
@@ -352,7 +352,7 @@ class Grid:
         ``inf`` everywhere on a map without a blocked cell; computed once per grid.
         """
         def build():
-            from ._kernels import EDT_NONE, squared_distance
+            from .kernels import EDT_NONE, squared_distance
             d2 = squared_distance(np.ascontiguousarray(self.blocked))
             d = np.sqrt(d2.astype(np.float32))
             d[d2 == EDT_NONE] = np.inf

@@ -33,7 +33,7 @@ from typing import Iterable, Optional, Tuple
 
 import numpy as np
 
-from . import _kernels as K
+from . import kernels as K
 from .errors import (
     GoalOccupiedError,
     InputError,
@@ -114,7 +114,7 @@ class _Search:
     map cell: they explore a large share of the map. :func:`K.astar_run`
     (every guided search) stores them in 16 x 16 tiles taken from a pool
     that starts small and doubles, so its memory follows the area it
-    explores (see ``_kernels._slot``).
+    explores (see :mod:`.kernels.tiles`).
     """
 
     def __init__(self, grid: Grid, jps: bool = False, radix: bool = False, costed: bool = False):
@@ -191,7 +191,7 @@ class _Search:
         else:
             hf, hp = self.queue
             hf[0] = h
-            hp[0] = K._pack(cell, 0, h)
+            hp[0] = K._pack.py_func(cell, 0, h)
         self.st[K.ST_HEAP] = 1
         self.st[K.ST_PEAK] = 1
 
@@ -436,38 +436,30 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
         3 * (1.0 + cost_weight) * (grid.width + grid.height) * max(grid.width, grid.height) < _RADIX_LIMIT
     s = _Search(grid, jps, radix, costed)
     costs = grid.costs_flat if costed else None
-    cw = cost_weight / 100.0
+    cw = K.per_unit(cost_weight)
     start_i = start[1] * w + start[0]
     goal_i = goal_cell[1] * w + goal_cell[0]
     wp_arr = np.asarray(wps, dtype=np.int64) if wps else np.zeros(1, dtype=np.int64)
     guided = len(wps) > 0
     conn8 = connectivity == 8
     tail = _chain_tail(wps, goal_i, w, conn8) if guided and guidance == "chain" else _NO_TAIL
-    h_wp = K._h(start[0], start[1], wps[0] % w, wps[0] // w, conn8) if guided else 0.0
+    h_wp = _octile(start[0], start[1], wps[0] % w, wps[0] // w, conn8) if guided else 0.0
     if guided and guidance == "chain":
-        h0 = weight * (float(K._val(tail[0, 0], tail[0, 1])) + h_wp)
+        h0 = weight * (float(K._val.py_func(tail[0, 0], tail[0, 1])) + h_wp)
     else:
-        h0 = K._h(start[0], start[1], goal_cell[0], goal_cell[1], conn8) + h_wp
+        h0 = _octile(start[0], start[1], goal_cell[0], goal_cell[1], conn8) + h_wp
     s.push_start(start_i, h0)
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
-        if radix and costed:
-            status = K.astar_radix_cost_run(passable, costs, cw, w, grid.height, goal_i, conn8, s.gcost,
-                                            s.parent, s.state, *s.queue, s.heads, s.st, _BUDGET,
-                                            max_expansions)
-        elif radix:
-            status = K.astar_radix_run(passable, w, grid.height, goal_i, conn8, s.gcost, s.parent,
-                                       s.state, *s.queue, s.heads, s.st, _BUDGET, max_expansions)
-        elif costed:
-            status = K.astar_cost_run(passable, costs, cw, w, grid.height, goal_i, wp_arr, len(wps), conn8,
-                                      guided, s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st, _BUDGET,
-                                      max_expansions, top_k, rescore_all, tail, reach, weight)
+        if radix:
+            status = K.astar_radix_run(passable, costs, cw, w, grid.height, goal_i, conn8, s.gcost,
+                                       s.parent, s.state, *s.queue, s.heads, s.st, _BUDGET, max_expansions)
         elif jps:
             status = K.jps_run(passable, w, grid.height, start_i, goal_i, s.gcost, s.parent, s.state,
                                *s.queue, s.st, _BUDGET, max_expansions)
         else:
-            status = K.astar_run(passable, w, grid.height, goal_i, wp_arr, len(wps), conn8, guided,
-                                 s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st, _BUDGET,
+            status = K.astar_run(passable, costs, cw, w, grid.height, goal_i, wp_arr, len(wps), conn8,
+                                 guided, s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st, _BUDGET,
                                  max_expansions, top_k, rescore_all, tail, reach, weight)
         if status == K.FOUND:
             break
@@ -531,13 +523,18 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
 _NO_TAIL = np.array([[-1, 0]], dtype=np.int64)
 
 
+def _octile(x, y, gx, gy, conn8):
+    """The kernels' heuristic, evaluated in Python (their compiled helpers are for the kernels)."""
+    return K._val.py_func(*K._h2.py_func(x, y, gx, gy, conn8))
+
+
 def _chain_tail(wps, goal_i, width, conn8):
     """``tail[k]``: exact octile cost from waypoint k through the later ones to the goal."""
     pts = list(wps) + [goal_i]
     tail = np.zeros((len(wps) + 1, 2), dtype=np.int64)
     for k in range(len(wps) - 1, -1, -1):
         a, b = pts[k], pts[k + 1]
-        da, db = K._h2(a % width, a // width, b % width, b // width, conn8)
+        da, db = K._h2.py_func(a % width, a // width, b % width, b // width, conn8)
         tail[k, 0] = tail[k + 1, 0] + da
         tail[k, 1] = tail[k + 1, 1] + db
     return tail
@@ -564,56 +561,30 @@ def warmup() -> None:
 
 def _warm_kernels() -> None:
     g = Grid(np.zeros((4, 4), dtype=np.int8))
-    passable = g.passable_flat
-    wp = np.array([5], dtype=np.int64)
-    tail = _chain_tail([5], 15, 4, True)
-    s = _Search(g, radix=True)
-    s.push_start(0, 0.0)
-    K.astar_radix_run(passable, 4, 4, 15, True, s.gcost, s.parent, s.state, *s.queue, s.heads, s.st,
-                      1 << 20, 0)
-    K.trace_path(s.parent, 4, 0, 15, s.tiles)
-    s = _Search(g, jps=True)
-    s.push_start(0, 0.0)
-    K.jps_run(passable, 4, 4, 0, 15, s.gcost, s.parent, s.state, *s.queue, s.st, 1 << 20, 0)
-    for conn in (8, 4):
-        for guided in (False, True):
-            for rescore in (False, True):
-                s = _Search(g)
-                s.push_start(0, 0.0)
-                K.astar_run(passable, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided,
-                            s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st,
-                            1 << 20, 0, 1, rescore, tail if guided else _NO_TAIL, 0, 1.0)
-    K.trace_path(s.parent, 4, 0, 15, s.tiles)
-    s.grow_tiles()
+    wp = [5]
     walled = Grid(np.array([[100, 0, 0, 0]] * 4, dtype=np.int8), cost_radius=2.0, cost_scaling=1.0)
-    walled.costs  # noqa: B018 - the soft inflation layer (distance transform)
-    walled.clearance  # noqa: B018 - the planner's clearance figures
-    costs = g.costs_flat
-    s = _Search(g, radix=True, costed=True)
-    s.push_start(0, 0.0)
-    K.astar_radix_cost_run(passable, costs, 0.01, 4, 4, 15, True, s.gcost, s.parent, s.state, *s.queue,
-                           s.heads, s.st, 1 << 20, 0)
-    for conn in (8, 4):
-        for guided in (False, True):
-            for rescore in (False, True):
-                s = _Search(g, costed=True)
-                s.push_start(0, 0.0)
-                K.astar_cost_run(passable, costs, 0.01, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided,
-                                 s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st,
-                                 1 << 20, 0, 1, rescore, tail if guided else _NO_TAIL, 0, 1.0)
-    s.grow_tiles()
-    path = np.zeros((2, 2), dtype=np.int32)
-    K.step_cost_sum(path, costs, 4, 0.01)
-    K.string_pull_cost(g.blocked_flat, costs, 4, path.astype(np.int64), 0.01)
-    K.trace_jump_path(np.zeros(16, dtype=np.int32), 4, 0, 0)
-    K.string_pull(g.blocked_flat, 4, np.zeros((2, 2), dtype=np.int64))  # read-only, as in use
+    walled.clearance  # noqa: B018 - the planner's clearance figures (distance transform)
+    for costed in (False, True):
+        cw = 1.0 if costed else 0.0
+        for conn in (8, 4):
+            _warm_search(walled, [], conn, cw)
+            _warm_search(walled, wp, conn, cw)
+            _warm_search(walled, wp, conn, cw, guidance="chain")
+        path = _warm_search(walled, [], 8, cw).path
+        K.string_pull(walled.blocked_flat, walled.costs_flat if costed else None, 4,
+                      path.astype(np.int64), cw / 100)
+    K.step_cost_sum(path, walled.costs_flat, 4, 0.01)
+    K.polyline_cost(walled.costs_flat, 4, path.astype(np.int64), 0.01)
+    _warm_search(g, [], 8, 0.0, algorithm="jps")
     K.path_cost(np.zeros((2, 2), dtype=np.int64))
-    # _run calls these two from Python for the start's f; without this their
-    # first dispatch (a cache load) lands inside the first query's search time.
-    K._h(0, 0, 1, 1, True)
-    K._val(np.int64(0), np.int64(0))
     K.supercover_free(g.blocked_flat, 4, 0, 0, 3, 3)
     # The tolerance scan, over the map and over a dense and a tiled search's CLOSED.
     _nearest(g, (0, 0), 1.0)
     _nearest(g, (0, 0), 1.0, _Search(g, radix=True))
     _nearest(g, (0, 0), 1.0, _Search(g))
+
+
+def _warm_search(grid, wps, connectivity, cost_weight, **options):
+    """One tiny search through :func:`_run`, so each kernel is called with the types of real use."""
+    return _run(grid, (1, 0), (3, 3), list(wps), connectivity, 1, 0, None, False, 0.0, (3, 3),
+         time.perf_counter(), options.pop("algorithm", "auto"), cost_weight=cost_weight, **options)

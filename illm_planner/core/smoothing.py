@@ -3,7 +3,7 @@
 The search returns 8-connected cells; a robot would rather drive the
 straight lines between them. :func:`taut_path` shortcuts the path between
 cell centres wherever the straight segment is free (the exact supercover
-test of :func:`illm_planner.core._kernels.supercover_free`, so a segment never
+test of :func:`illm_planner.core.kernels.supercover_free`, so a segment never
 touches a blocked cell, corners included) and, with costs, only where the
 segment costs no more than the cells it replaces. Costs of any polyline are
 measured one way, :func:`polyline_cost`: the line integral of
@@ -28,7 +28,7 @@ from typing import Tuple
 
 import numpy as np
 
-from . import _kernels as K
+from . import kernels as K
 from .grid import Grid
 
 __all__ = ["taut_path", "corners", "polyline_length", "polyline_cost", "resample", "clearance_stats"]
@@ -49,11 +49,9 @@ def taut_path(grid: Grid, path, cost_weight: float = 0.0) -> np.ndarray:
     p = _as_points(path)
     if len(p) <= 2:
         return p.astype(np.int32)
-    if cost_weight == 0:
-        # Binary map: no costs to read (computing them would make the first plan on a map pay).
-        idx = K.string_pull(grid.blocked_flat, grid.width, p)
-    else:
-        idx = K.string_pull_cost(grid.blocked_flat, grid.costs_flat, grid.width, p, cost_weight / 100.0)
+    # Binary map: no costs to read (computing them would make the first plan on a map pay).
+    costs = grid.costs_flat if cost_weight > 0 else None
+    idx = K.string_pull(grid.blocked_flat, costs, grid.width, p, K.per_unit(cost_weight))
     return p[idx].astype(np.int32)
 
 
@@ -86,7 +84,7 @@ def polyline_cost(grid: Grid, vertices, cost_weight: float) -> float:
         return 0.0
     if cost_weight == 0:
         return polyline_length(p)
-    return float(K.polyline_cost(grid.costs_flat, grid.width, p, cost_weight / 100.0))
+    return float(K.polyline_cost(grid.costs_flat, grid.width, p, K.per_unit(cost_weight)))
 
 
 def resample(vertices, step: float = 1.0) -> np.ndarray:

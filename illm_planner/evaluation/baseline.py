@@ -30,6 +30,7 @@ from ..core.errors import (
     OutOfBoundsError,
     StartOccupiedError,
 )
+from ..core.kernels import per_unit, step_factor
 
 __all__ = ["heapq_astar", "dijkstra_reference", "SQRT2"]
 
@@ -229,10 +230,9 @@ def dijkstra_reference(blocked, start, connectivity: int = 8, costs=None,
         raise StartOccupiedError(f"start ({sx}, {sy}) is blocked")
     free = (~grid).ravel().tolist()
     n = w * h
-    cw = cost_weight / 100.0
     factor = None
     if costs is not None and cost_weight > 0:
-        factor = [1.0 + cw * float(c) for c in np.asarray(costs).ravel().tolist()]
+        factor = step_factor(per_unit(cost_weight), np.asarray(costs, dtype=np.float64).ravel()).tolist()
     dist = [math.inf] * n
     done = [False] * n
     s = sy * w + sx

@@ -29,6 +29,7 @@ import numpy as np
 
 from ..core import search
 from ..core.grid import Grid
+from ..core.kernels import per_unit, step_cost_sum, step_factor
 from ..core.maps import load_movingai_map, load_scenarios
 from ..core.smoothing import polyline_length, taut_path
 from .generate import make_problem
@@ -45,7 +46,7 @@ COST_TARGETS = {"time_vs_binary": 2.0, "inflation_ms_4000": 300.0, "smooth_share
 
 def tcod_cost_graph(tcod_path, grid: Grid, cost_weight: float):
     """A tcod ``CustomGraph`` with our motion model and per-cell costs (integer, x100)."""
-    mult = np.rint(100.0 * (1.0 + cost_weight / 100.0 * grid.costs.astype(np.float64))).astype(np.int32)
+    mult = np.rint(100.0 * step_factor(per_unit(cost_weight), grid.costs.astype(np.float64))).astype(np.int32)
     # Admissible for its own costs: every step into a free cell costs at least 100 x its edge cost.
     return tcod_graph(tcod_path, grid.blocked, cell_cost=mult, cardinal=100, diagonal=141, heuristic_scale=100)
 
@@ -75,8 +76,7 @@ def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path
                 sec, path = tcod_query(tcod_path, graph, prob.start, prob.goal)
                 runs.append(sec * 1e3)
             path = path.astype(np.int32)
-            from ..core import _kernels as K
-            tcost = float(K.step_cost_sum(path, costed.costs_flat, costed.width, cost_weight / 100.0))
+            tcost = float(step_cost_sum(path, costed.costs_flat, costed.width, per_unit(cost_weight)))
             row["tcod"] = {"ms": _median(runs), "cost": tcost}
         rows.append(row)
     summary = {"inflation_ms": _median([r["inflation_ms"] for r in rows])}

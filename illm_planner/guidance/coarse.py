@@ -11,7 +11,7 @@ from typing import List, Optional, Tuple
 
 import numpy as np
 
-from ..core import _kernels as K
+from ..core import kernels as K
 from ..core.errors import NoPathError, SearchLimitError
 from ..core.grid import Grid
 from ..core.search import nearest_free_cell, plan_path
@@ -124,7 +124,7 @@ def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2,
         if f == 1:
             return []
         f //= 2
-    corners = K.string_pull(cg.blocked_flat, cg.width, coarse.astype(np.int64))
+    corners = K.string_pull(cg.blocked_flat, None, cg.width, coarse.astype(np.int64), 0.0)
     out: List[Cell] = []
     for i in corners[1:-1]:
         cx, cy = int(coarse[i, 0]), int(coarse[i, 1])

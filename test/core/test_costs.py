@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from path_checks import assert_grid_path, assert_polyline_free
 
-from illm_planner.core import _kernels as K
+from illm_planner.core import kernels as K
 from illm_planner.core.errors import InputError, MapError
 from illm_planner.core.grid import INFLATED_COST, LETHAL_COST, Grid
 from illm_planner.core.search import plan_path

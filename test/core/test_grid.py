@@ -68,7 +68,7 @@ def test_inflation_matches_brute_force_on_random_masks():
 
 
 def test_large_inflation_radii_use_a_distance_transform_with_the_same_disks(monkeypatch):
-    import illm_planner.core._kernels as K
+    import illm_planner.core.kernels as K
     from illm_planner.core.grid import STAMP_MAX_RADIUS
     rng = np.random.default_rng(5)
     b = rng.random((70, 90)) < 0.004

@@ -180,7 +180,7 @@ def test_tcod_with_costs_finds_our_weighted_optimum():
     tcod_path = bench._import_tcod()
     if tcod_path is None:
         pytest.skip("python-tcod (the bench extra) is not installed")
-    from illm_planner.core import _kernels as K
+    from illm_planner.core import kernels as K
     from illm_planner.core.search import plan_path
     from illm_planner.evaluation.bench_costs import tcod_cost_graph
     from illm_planner.evaluation.generate import make_problem
