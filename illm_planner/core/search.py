@@ -135,7 +135,7 @@ class _Search:
         # A* stores a move code; a jump spans many cells, so JPS stores the parent cell.
         self.parent = np.empty(slots, dtype=np.int32 if jps else np.int8)
         self.radix = radix
-        cap = 1024 if self.tiled else max(1024, min(cells + 16, 1 << 16))
+        cap = 4096 if self.tiled else max(1024, min(cells + 16, 1 << 16))
         # OPEN is either the 4-ary heap (f, packed key) or the radix heap's
         # entry pool (key, cell, next) with its bucket heads.
         self.queue = self._alloc(cap)
@@ -200,8 +200,9 @@ class _Search:
                 + sum(a.nbytes for a in self.queue) + self.heads.nbytes)
 
 
-# A tiled search's pool starts at 8 (+4) tiles of 16 x 16 cells (31 KB) and doubles.
-_POOL_START_TILES = 8
+# A tiled search's pool starts at 64 (+4) tiles of 16 x 16 cells (170 KB, untouched pages cost
+# nothing) and doubles: a guided search at N = 450 then never stops to grow it.
+_POOL_START_TILES = 64
 _NO_TILES = np.zeros(0, dtype=np.int32)
 # Radix keys are floor(f * 2**32) in an int64, so f must stay below 2**30.
 _RADIX_LIMIT = 2 ** 30
@@ -414,11 +415,23 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         # A jump only stops on the target current when it runs, so later
         # targets in already scanned space would be missed.
         raise InputError("jump point search plans without waypoints; use algorithm='astar'")
-    warmup()
+    _warm_for(_kernel_kind(grid, wps, algorithm, cost_weight), cost_weight > 0, tolerance > 0)
     t0 = time.perf_counter()
     return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
                 time_limit, rescore_all, tolerance, (gx, gy), t0, algorithm, guidance,
                 int(reach), float(weight), float(cost_weight), cancel)
+
+
+def _kernel_kind(grid, wps, algorithm, cost_weight) -> str:
+    """Which search kernel a query runs: "jps", "radix" (plain A*) or "astar" (tiled, guided or not)."""
+    if algorithm == "jps":
+        return "jps"
+    # Plain A* has monotone f: the radix heap serves it (its keys need f < 2**30).
+    # With costs a move costs up to (1 + 0.99 * cost_weight) times its length.
+    if not wps and 3 * (1.0 + cost_weight) * (grid.width + grid.height) * max(grid.width, grid.height) \
+            < _RADIX_LIMIT:
+        return "radix"
+    return "astar"
 
 
 def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
@@ -426,14 +439,10 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
          weight=1.0, cost_weight=0.0, cancel=None):
     w = grid.width
     passable = grid.passable_flat
-    if algorithm == "auto":
-        algorithm = "astar"
-    jps = algorithm == "jps"
+    kind = _kernel_kind(grid, wps, algorithm, cost_weight)
+    jps = kind == "jps"
+    radix = kind == "radix"
     costed = cost_weight > 0
-    # Plain A* has monotone f: the radix heap serves it (its keys need f < 2**30).
-    # With costs a move costs up to (1 + 0.99 * cost_weight) times its length.
-    radix = not jps and not wps and \
-        3 * (1.0 + cost_weight) * (grid.width + grid.height) * max(grid.width, grid.height) < _RADIX_LIMIT
     s = _Search(grid, jps, radix, costed)
     costs = grid.costs_flat if costed else None
     cw = K.per_unit(cost_weight)
@@ -540,51 +549,64 @@ def _chain_tail(wps, goal_i, width, conn8):
     return tail
 
 
-_WARM = False
+_WARMED = set()
 _WARM_LOCK = threading.Lock()
 
 
 def warmup() -> None:
     """Compile (or load from the on-disk cache) every kernel once, on a tiny map.
 
-    Thread-safe: a second caller waits for the first instead of timing a
-    compile as part of its own search.
+    :func:`plan_path` itself compiles only the kernel a query needs, the
+    first time it needs it; this compiles everything up front (benchmarks,
+    the build's cache, see ``setup.py``). Thread-safe: a second caller waits
+    for the first instead of timing a compile as part of its own search.
     """
-    global _WARM
-    if _WARM:
+    for kind in ("radix", "astar", "jps"):
+        for costed in (False, True):
+            if kind != "jps" or not costed:
+                _warm_for(kind, costed, True)
+    for costed in (False, True):
+        _warm_for("smooth", costed, False)
+
+
+def _warm_for(kind: str, costed: bool, tolerance: bool) -> None:
+    """Compile what a query of this ``kind`` of kernel (and costs, tolerance) runs, once per process."""
+    wanted = [(kind, costed)] + ([("tolerance", False)] if tolerance else [])
+    if all(w in _WARMED for w in wanted):
         return
     with _WARM_LOCK:
-        if not _WARM:
-            _warm_kernels()
-            _WARM = True
+        for w in wanted:
+            if w not in _WARMED:
+                _warm_kernels(*w)
+                _WARMED.add(w)
 
 
-def _warm_kernels() -> None:
-    g = Grid(np.zeros((4, 4), dtype=np.int8))
-    wp = [5]
+def _warm_kernels(kind: str, costed: bool) -> None:
+    cw = 1.0 if costed else 0.0
+    # Free except the first column, so that costs (the soft inflation layer) are not all 0.
     walled = Grid(np.array([[100, 0, 0, 0]] * 4, dtype=np.int8), cost_radius=2.0, cost_scaling=1.0)
-    walled.clearance  # noqa: B018 - the planner's clearance figures (distance transform)
-    for costed in (False, True):
-        cw = 1.0 if costed else 0.0
-        for conn in (8, 4):
-            _warm_search(walled, [], conn, cw)
-            _warm_search(walled, wp, conn, cw)
-            _warm_search(walled, wp, conn, cw, guidance="chain")
-        path = _warm_search(walled, [], 8, cw).path
-        K.string_pull(walled.blocked_flat, walled.costs_flat if costed else None, 4,
-                      path.astype(np.int64), cw / 100)
-    K.step_cost_sum(path, walled.costs_flat, 4, 0.01)
-    K.polyline_cost(walled.costs_flat, 4, path.astype(np.int64), 0.01)
-    _warm_search(g, [], 8, 0.0, algorithm="jps")
-    K.path_cost(np.zeros((2, 2), dtype=np.int64))
-    K.supercover_free(g.blocked_flat, 4, 0, 0, 3, 3)
-    # The tolerance scan, over the map and over a dense and a tiled search's CLOSED.
-    _nearest(g, (0, 0), 1.0)
-    _nearest(g, (0, 0), 1.0, _Search(g, radix=True))
-    _nearest(g, (0, 0), 1.0, _Search(g))
+    if kind == "radix":
+        K.path_cost(_warm_search(walled, [], 8, cw).path.astype(np.int64))
+    elif kind == "astar":
+        for guidance in ("paper", "chain"):
+            _warm_search(walled, [5], 8, cw, guidance=guidance)
+    elif kind == "jps":
+        _warm_search(walled, [], 8, 0.0, algorithm="jps")
+    elif kind == "smooth":
+        path = _warm_search(walled, [], 8, cw).path.astype(np.int64)
+        K.string_pull(walled.blocked_flat, walled.costs_flat if costed else None, 4, path, K.per_unit(cw))
+        K.supercover_free(walled.blocked_flat, 4, 1, 0, 3, 3)
+        walled.clearance  # noqa: B018 - the planner's clearance figures (distance transform)
+        if costed:
+            K.polyline_cost(walled.costs_flat, 4, path, 0.01)
+    elif kind == "tolerance":
+        # The scan over the map and over a dense and a tiled search's CLOSED.
+        _nearest(walled, (0, 0), 1.0)
+        _nearest(walled, (0, 0), 1.0, _Search(walled, radix=True))
+        _nearest(walled, (0, 0), 1.0, _Search(walled))
 
 
 def _warm_search(grid, wps, connectivity, cost_weight, **options):
     """One tiny search through :func:`_run`, so each kernel is called with the types of real use."""
     return _run(grid, (1, 0), (3, 3), list(wps), connectivity, 1, 0, None, False, 0.0, (3, 3),
-         time.perf_counter(), options.pop("algorithm", "auto"), cost_weight=cost_weight, **options)
+                time.perf_counter(), options.pop("algorithm", "auto"), cost_weight=cost_weight, **options)

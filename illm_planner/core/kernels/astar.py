@@ -41,6 +41,7 @@ from .common import (
     ST_WP,
     TILES_FULL,
     _h2,
+    _move_ok,
     _stop_reason,
     _val,
     f_plain,
@@ -73,10 +74,8 @@ def _target_xy(st, wps, n_wp, goal, width):
 
 
 @inline
-def _fval(cell, g, width, gx, gy, tx, ty, conn8, guided, ca, cb, hw):
-    """(f, h) of a cell with g ``g`` (packed exact or float); ``(ca, cb)`` is the chain tail or (-1, 0)."""
-    x = cell % width
-    y = cell // width
+def _fval(x, y, g, gx, gy, tx, ty, conn8, guided, ca, cb, hw):
+    """(f, h) of cell (x, y) with g ``g`` (packed exact or float); ``(ca, cb)`` is the chain tail or (-1, 0)."""
     if ca >= 0:
         ha, hb = ca, cb
     else:
@@ -126,7 +125,7 @@ def _advance_target(st, wps, n_wp, tiles, state, goal, width, gcost, hf, hp, top
         for i in range(size):
             c = hp[i] & CELL_MASK
             g = gcost[_slot(tiles, width, c % width, c // width)]
-            f, h = _fval(c, g, width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
+            f, h = _fval(c % width, c // width, g, gx, gy, tx, ty, conn8, True, ca, cb, hw)
             hf[i] = f
             hp[i] = _pack(c, gen, h)
         for i in range((size - 2) // 4, -1, -1):
@@ -146,7 +145,7 @@ def _advance_target(st, wps, n_wp, tiles, state, goal, width, gcost, hf, hp, top
     for i in range(cnt):
         c = cells[i]
         g = gcost[_slot(tiles, width, c % width, c // width)]
-        f, h = _fval(c, g, width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
+        f, h = _fval(c % width, c // width, g, gx, gy, tx, ty, conn8, True, ca, cb, hw)
         _push(st, hf, hp, f, _pack(c, gen, h))
 
 
@@ -165,7 +164,7 @@ def _relax(nb, mv, nx, ny, gcur, tiles, width, gcost, parent, state, hf, hp, n, 
     gcost[sl] = ng
     parent[sl] = mv
     state[sl] = 1
-    f, h = _fval(nb, ng, width, gx, gy, tx, ty, conn8, guided, ca, cb, hw)
+    f, h = _fval(nx, ny, ng, gx, gy, tx, ty, conn8, guided, ca, cb, hw)
     return _push_n(hf, hp, n, f, _pack(nb, gen, h)), 1 if sn == 0 else 0
 
 
@@ -215,7 +214,7 @@ def astar_run(passable, cost, cw, width, height, goal, wps, n_wp, conn8, guided,
         gcur = gcost[sl]
         if guided and ((p >> CELL_BITS) & GEN_MASK) != (gen & GEN_MASK):
             # Delayed heuristic update: scored for an old target; re-score now.
-            nf, h = _fval(cur, gcur, width, gx, gy, tx, ty, conn8, True, ca, cb, hw)
+            nf, h = _fval(x, y, gcur, gx, gy, tx, ty, conn8, True, ca, cb, hw)
             if n > 0 and nf > hf[0]:
                 n = _push_n(hf, hp, n, nf, _pack(cur, gen, h))
                 continue
@@ -245,38 +244,12 @@ def astar_run(passable, cost, cw, width, height, goal, wps, n_wp, conn8, guided,
             ca, cb = _tail(st, tail, n_wp)
             wp_next = wps[st[ST_WP]] if st[ST_WP] < n_wp else -1
         n0 = n
-        if e:
-            n, nw = _relax(cur + 1, 0, x + 1, y, gcur, tiles, width, gcost, parent, state, hf, hp,
-                           n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw, cost, cw)
-            touched += nw
-        if w:
-            n, nw = _relax(cur - 1, 1, x - 1, y, gcur, tiles, width, gcost, parent, state, hf, hp,
-                           n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw, cost, cw)
-            touched += nw
-        if s:
-            n, nw = _relax(cur + width, 2, x, y + 1, gcur, tiles, width, gcost, parent, state, hf, hp,
-                           n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw, cost, cw)
-            touched += nw
-        if no:
-            n, nw = _relax(cur - width, 3, x, y - 1, gcur, tiles, width, gcost, parent, state, hf, hp,
-                           n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw, cost, cw)
-            touched += nw
-        if conn8:
-            if s and e and passable[cur + width + 1] != 0:
-                n, nw = _relax(cur + width + 1, 4, x + 1, y + 1, gcur, tiles, width, gcost, parent, state, hf, hp,
-                               n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw, cost, cw)
-                touched += nw
-            if s and w and passable[cur + width - 1] != 0:
-                n, nw = _relax(cur + width - 1, 5, x - 1, y + 1, gcur, tiles, width, gcost, parent, state, hf, hp,
-                               n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw, cost, cw)
-                touched += nw
-            if no and e and passable[cur - width + 1] != 0:
-                n, nw = _relax(cur - width + 1, 6, x + 1, y - 1, gcur, tiles, width, gcost, parent, state, hf, hp,
-                               n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw, cost, cw)
-                touched += nw
-            if no and w and passable[cur - width - 1] != 0:
-                n, nw = _relax(cur - width - 1, 7, x - 1, y - 1, gcur, tiles, width, gcost, parent, state, hf, hp,
-                               n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw, cost, cw)
+        for mv in range(8 if conn8 else 4):
+            ok = _move_ok(mv, e, w, s, no, passable, cur, width)
+            if ok:
+                n, nw = _relax(cur + DX[mv] + DY[mv] * width, mv, x + DX[mv], y + DY[mv], gcur, tiles, width,
+                               gcost, parent, state, hf, hp, n, gx, gy, tx, ty, gen, conn8, guided, ca, cb, hw,
+                               cost, cw)
                 touched += nw
         if n > peak:
             peak = n
@@ -346,24 +319,8 @@ def astar_radix_run(passable, cost, cw, width, height, goal, conn8, gcost, paren
         wok = x0 > 0 and passable[cur - 1] != 0
         sok = y0 + 1 < height and passable[cur + width] != 0
         nok = y0 > 0 and passable[cur - width] != 0
-        nmoves = 8 if conn8 else 4
-        for mv in range(nmoves):
-            if mv == 0:
-                ok = eok
-            elif mv == 1:
-                ok = wok
-            elif mv == 2:
-                ok = sok
-            elif mv == 3:
-                ok = nok
-            elif mv == 4:
-                ok = sok and eok and passable[cur + width + 1] != 0
-            elif mv == 5:
-                ok = sok and wok and passable[cur + width - 1] != 0
-            elif mv == 6:
-                ok = nok and eok and passable[cur - width + 1] != 0
-            else:
-                ok = nok and wok and passable[cur - width - 1] != 0
+        for mv in range(8 if conn8 else 4):
+            ok = _move_ok(mv, eok, wok, sok, nok, passable, cur, width)
             if not ok:
                 continue
             nb = cur + DX[mv] + DY[mv] * width

@@ -108,6 +108,29 @@ def _unpack_g(gp):
 
 
 @inline
+def _move_ok(mv, e, w, s, n, passable, cur, width):
+    """Whether move ``mv`` from ``cur`` stays on free cells; ``e``, ``w``, ``s``, ``n``: the straight ones do.
+
+    A diagonal move needs both straight neighbours free (no corner cutting).
+    """
+    if mv == 0:
+        return e
+    if mv == 1:
+        return w
+    if mv == 2:
+        return s
+    if mv == 3:
+        return n
+    if mv == 4:
+        return s and e and passable[cur + width + 1] != 0
+    if mv == 5:
+        return s and w and passable[cur + width - 1] != 0
+    if mv == 6:
+        return n and e and passable[cur - width + 1] != 0
+    return n and w and passable[cur - width - 1] != 0
+
+
+@inline
 def _stop_reason(full, done, budget, exp, max_expansions):
     """Why a run must return before its next pop (HEAP_FULL, PAUSED, LIMIT), or -1.
 
