@@ -15,7 +15,7 @@ $(PY):
 	$(PY) -m pip install --quiet --upgrade pip
 
 # Re-install only when the packaging changes; `pip install -e` keeps the sources live.
-$(VENV)/.installed: $(PY) setup.py setup.cfg package.xml ruff.toml
+$(VENV)/.installed: $(PY) setup.py setup.cfg pyproject.toml package.xml ruff.toml
 	$(PY) -m pip install --quiet -e ".[test,plot,bench]"
 	touch $@
 
