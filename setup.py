@@ -39,8 +39,6 @@ class BuildPyWithKernels(build_py):
     def run(self):
         super().run()
         root = os.path.abspath(os.path.dirname(__file__) if self.editable_mode else self.build_lib)
-        if os.environ.get("ILLM_PLANNER_NO_PRECOMPILE"):
-            return
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
         env.pop("NUMBA_CACHE_DIR", None)  # the cache must land beside the sources

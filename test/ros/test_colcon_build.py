@@ -62,3 +62,37 @@ def test_installed_node_runs(install):
                           env=env, capture_output=True, text=True, timeout=120, cwd=install)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "connectivity" in proc.stdout + proc.stderr
+
+
+# Every compiled kernel of the installed package, and whether numba had to compile it.
+_CACHE_REPORT = """
+import importlib, pkgutil
+from numba.core.registry import CPUDispatcher
+import illm_planner.core.kernels as kernels
+from illm_planner.core.search import warmup
+warmup()
+loaded, compiled = 0, []
+for info in pkgutil.iter_modules(kernels.__path__):
+    mod = importlib.import_module("illm_planner.core.kernels." + info.name)
+    for name, obj in vars(mod).items():
+        if isinstance(obj, CPUDispatcher) and obj.__module__ == mod.__name__ and obj.signatures:
+            stats = obj.stats
+            loaded += sum(stats.cache_hits.values())
+            if sum(stats.cache_misses.values()):
+                compiled.append(info.name + "." + name)
+print("loaded", loaded, "compiled", compiled)
+"""
+
+
+def test_installed_kernels_load_from_the_cache_the_build_made(install):
+    """The build compiled the kernels beside the installed sources: a fresh process compiles none of them."""
+    site = next((install / "lib").glob("python3*/site-packages"))
+    assert list((site / "illm_planner" / "core" / "kernels" / "__pycache__").glob("*.nbi"))
+    env = dict(os.environ, PYTHONPATH=str(site))
+    env.pop("NUMBA_CACHE_DIR", None)  # numba would look there instead of beside the sources
+    proc = subprocess.run([sys.executable, "-c", _CACHE_REPORT], env=env, capture_output=True, text=True,
+                          timeout=600, cwd=install)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    loaded, compiled = proc.stdout.split("loaded ")[1].split(" compiled ")
+    assert compiled.strip() == "[]"
+    assert int(loaded) >= 10
