@@ -86,17 +86,17 @@ def main(argv=None) -> int:
             p = make_problem("lines", n, seed)
             grid = p.to_grid()
             res = planner.plan(grid, tuple(p.start), tuple(p.goal))
-            llm = res.llm or {}
+            llm = res.as_dict()["llm"] or {}
             row = {"n": n, "seed": seed, "source": res.source, "fallback": res.fallback,
-                   "examples_used": res.examples_used, "prompt_tokens": res.prompt_tokens,
+                   "examples_used": llm.get("examples_used"), "prompt_tokens": llm.get("prompt_tokens"),
                    "prompt_tokens_counted": llm.get("prompt_tokens_counted"),
                    "counter": llm.get("token_counter"), "max_tokens": llm.get("max_tokens"),
-                   "completion_tokens": res.completion_tokens, "finish_reason": res.finish_reason,
+                   "completion_tokens": llm.get("completion_tokens"), "finish_reason": llm.get("finish_reason"),
                    "format": llm.get("response_format"), "segments": llm.get("query_segments"),
                    "dropped_segments": llm.get("dropped_segments"), "scale": llm.get("scale"),
                    "retries": llm.get("context_retries"), "llm_s": None if res.llm_ms is None
                    else round(res.llm_ms / 1e3, 2), "waypoints_valid": len(res.waypoints_valid),
-                   "reply": (res.llm_reply or "")[:160]}
+                   "reply": (llm.get("reply") or "")[:160]}
             rows.append(row)
             if args.json:
                 print(json.dumps(row), flush=True)

@@ -37,6 +37,8 @@ illm_planner:
     llm_temperature: 0.0  # LLM sampling temperature (>= 0)
     llm_context_tokens: 8192  # the LLM server's context size in tokens: prompt plus answer fit in it (1536..10000000)
     llm_response_format: "auto"  # how the answer schema is sent: auto | json_schema | json_object_schema | none
+    llm_route_guard: true  # use no LLM waypoints whose route is longer than the coarse sketch's by over llm_route_margin
+    llm_route_margin: 0.05  # how much longer (a fraction) the LLM's route may be than the coarse sketch's (0..10)
     prompt_max_extent: 500  # longest map side shown to the LLM; larger maps are pooled
     prompt_max_segments: 300  # most barrier segments in a prompt
     # -- few-shot store and incremental learning

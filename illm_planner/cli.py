@@ -18,7 +18,6 @@ import argparse
 import importlib
 import json
 import logging
-import math
 import statistics
 import sys
 from typing import List, Optional
@@ -180,15 +179,8 @@ def _run_plan(args) -> int:
             for _ in range(reps):
                 result = planner.plan(grid, start, goal, tolerance=args.tolerance)
                 times.append(result.search_ms)
-            out.update(found=True, length=round(result.length, 6), expansions=result.expansions,
-                       search_ms=round(statistics.median(times), 4), source=result.source,
-                       fallback=result.fallback, waypoints=[list(w) for w in result.waypoints_selected],
-                       waypoints_raw=[list(w) for w in result.waypoints_raw],
-                       waypoints_selected=[list(w) for w in result.waypoints_selected],
-                       llm_ms=None if result.llm_ms is None else round(result.llm_ms, 1),
-                       reached=list(result.goal), cost=round(result.cost, 6),
-                       min_clearance=_rounded(result.min_clearance), mean_clearance=_rounded(result.mean_clearance),
-                       smoothed=result.smoothed, vertices=result.vertices.tolist(), llm=result.llm)
+            out.update(result.as_dict(), found=True, search_ms=round(statistics.median(times), 4))
+            out["waypoints"] = out["waypoints_selected"]
             if args.path:
                 out["path"] = result.path.tolist()
             if args.learn:
@@ -203,11 +195,6 @@ def _run_plan(args) -> int:
             worst = max(worst, EXIT_INPUT)
         _print_plan(out, args)
     return worst
-
-
-def _rounded(v):
-    """A float for JSON: rounded, and None for inf / nan (no obstacle on the map)."""
-    return round(float(v), 4) if v is not None and math.isfinite(v) else None
 
 
 def _print_plan(out, args):

@@ -16,12 +16,14 @@ from typing import Any, Mapping
 
 from .core.errors import ConfigError
 from .guidance.llm_client import RESPONSE_FORMATS, redact_url
+from .guidance.registry import FALLBACK_SOURCES, PLANNER_SOURCES
+from .guidance.source import resolve_source
 
 __all__ = ["PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_SOURCES",
            "SELECTION_STRATEGIES", "config_from_env", "Limits", "NUMERIC_LIMITS"]
 
-WAYPOINT_SOURCES = ("auto", "llm", "coarse", "none")
-FALLBACK_SOURCES = ("coarse", "none")
+#: ``auto`` and every registered source the planner can run (guidance.registry).
+WAYPOINT_SOURCES = ("auto",) + PLANNER_SOURCES
 SELECTION_STRATEGIES = ("start", "uniform", "goal", "random", "all")
 #: How the answer schema is sent (see :class:`illm_planner.guidance.llm_client.LLMConfig`).
 LLM_RESPONSE_FORMATS = RESPONSE_FORMATS
@@ -63,6 +65,7 @@ NUMERIC_LIMITS = {
     "llm_max_tokens": Limits(16, 131_072),
     "llm_temperature": Limits(0.0, 2.0),
     "llm_context_tokens": Limits(1536, 10_000_000),  # the rules template alone is ~600 tokens
+    "llm_route_margin": Limits(0.0, 10.0),       # fraction of the coarse route's length
     "prompt_max_extent": Limits(16, 4096),
     "prompt_max_segments": Limits(1, 10_000),
     "store_capacity": Limits(1, 1000),
@@ -114,6 +117,8 @@ class PlannerConfig:
     llm_temperature: float = 0.0
     llm_context_tokens: int = 8192
     llm_response_format: str = "auto"
+    llm_route_guard: bool = True
+    llm_route_margin: float = 0.05
     prompt_max_extent: int = 500
     prompt_max_segments: int = 300
     # few-shot store and incremental learning
@@ -139,10 +144,9 @@ class PlannerConfig:
 
     @property
     def resolved_source(self) -> str:
-        """``auto`` means ``llm`` when an LLM base URL is configured, else ``coarse``."""
-        if self.waypoint_source == "auto":
-            return "llm" if self.llm_base_url else "coarse"
-        return self.waypoint_source
+        """The source ``waypoint_source`` names (:func:`~illm_planner.guidance.source.resolve_source`:
+        ``auto`` is ``llm`` when an LLM base URL is configured, else ``coarse``)."""
+        return resolve_source(self.waypoint_source, bool(self.llm_base_url))
 
 
 def _problems(cfg: PlannerConfig):
@@ -163,7 +167,7 @@ def _problems(cfg: PlannerConfig):
         if v not in options:
             yield f"{name} must be one of {', '.join(options)}, got {v!r}"
 
-    for name in ("allow_unknown", "learning", "smooth"):
+    for name in ("allow_unknown", "learning", "smooth", "llm_route_guard"):
         if not isinstance(getattr(cfg, name), bool):
             # bool("false") is True: a string here would silently free unknown space.
             yield f"{name} must be true or false, got {getattr(cfg, name)!r}"

@@ -4,23 +4,17 @@ No ROS here: the node (and the CLI, and the evaluation) hand a
 :class:`~illm_planner.core.grid.Grid` and two cells to :meth:`IllmPlanner.plan`
 and get a :class:`PlanResult` back.
 
-How each source guides the search:
-
-``llm``
-    The paper's method. The prompt carries the map's barriers and the
-    few-shot examples of the store; the answer is parsed, cleaned and mapped
-    to free cells; at most ``select_count`` waypoints nearest the start are
-    kept (``selection``); Opt-A* searches with ``f = g + h(s, goal) +
-    h(s, target)`` and the delayed top-k update. Any LLM failure falls back
-    to ``fallback_source`` and the result says why.
-``coarse``
-    No LLM: the corners of a taut path on a max-pooled copy of the map. They
-    are reliable, so all of them guide the search, with the ``chain``
-    heuristic (the cost through the remaining corners to the goal, weighted
-    by 1.1) and a reach radius of the pooling factor: the path stays within
-    a few percent of optimal at a small fraction of the expansions.
-``none``
-    Plain Opt-A*, optimal.
+The waypoints come from a source chosen by name
+(:mod:`illm_planner.guidance.registry`: ``llm``, the paper's method;
+``coarse``, a sketch on a max-pooled map; ``none``, plain Opt-A*); each
+source also says how its waypoints guide the search. The planner keeps the
+fallback logic: an LLM failure, or an LLM answer whose route is longer than
+the coarse sketch's by more than ``llm_route_margin``
+(:mod:`~illm_planner.guidance.route_guard`), gives way to
+``fallback_source`` and the result says why. ``time_limit`` and
+``max_expansions`` bound every search of the plan together
+(:class:`~illm_planner.guidance.source.Budget`): the source's sketches and
+the final search.
 
 Lifetime: each thread that asks the LLM gets its own HTTP session (a
 ``requests.Session`` keeps sockets open between calls). :meth:`IllmPlanner.close`
@@ -29,27 +23,30 @@ closes them; a planner is also a context manager that closes on exit.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
 import time
 from dataclasses import dataclass, field
 from numbers import Real
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
 from .config import WAYPOINT_SOURCES, PlannerConfig, validate_config
-from .core.errors import ConfigError, InputError, LLMError, PlanningError, StoreError
+from .core.errors import ConfigError, InputError, PlanningError, StoreError
 from .core.grid import Grid
 from .core.search import SearchResult, check_query, plan_path
 from .core.smoothing import clearance_stats, corners, polyline_cost, polyline_length, resample, taut_path
-from .guidance.coarse import coarse_factor, coarse_waypoints
+from .guidance.errors import LLMError, SourceError
 from .guidance.learning import Verdict, qualifies
 from .guidance.llm_client import LLMClient, LLMConfig
-from .guidance.llm_source import LLMSource
+from .guidance.llm_source import LLMCall
+from .guidance.registry import PLANNER_SOURCES, SOURCES, make_source
+from .guidance.route_guard import RouteCheck, check_route
+from .guidance.source import Budget, Guidance, SourceJob, resolve_source
 from .guidance.store import FewShotStore
-from .guidance.waypoints import select_waypoints
 
 __all__ = ["IllmPlanner", "PlanResult", "LearnOutcome", "search_memory_bytes"]
 
@@ -59,12 +56,6 @@ Cell = Tuple[int, int]
 
 # Bytes a hash-based search keeps per node it touched (g, parent, state) and per
 # OPEN entry (f, packed key): the memory the paper's thresholds compare.
-# Weight on the coarse source's chain heuristic: measured on the paper's map
-# families (illm-planner bench-guided), 1.1 cuts expansions about 4x against
-# 1.0 for a few tenths of a percent of path length.
-COARSE_WEIGHT = 1.1
-MAX_COARSE_WAYPOINTS = 4000
-
 NODE_BYTES = 10
 OPEN_ENTRY_BYTES = 16
 
@@ -109,23 +100,15 @@ class PlanResult:
         Of the final search (see :class:`~illm_planner.core.search.SearchResult`
         and :func:`search_memory_bytes`).
     source_ms : float
-        Time spent producing waypoints (LLM call or coarse sketch).
-    llm_reply : str or None
-        The LLM's answer as received (reasoning removed), capped; also after a fallback.
-    finish_reason : str or None
-        Why the LLM stopped (``stop``, ``length``, ...).
-    prompt_tokens, completion_tokens : int or None
-        Prompt tokens (the server's ``usage``, else the budget's count) and answer tokens.
-    examples_used : int or None
-        Few-shot examples the prompt carried (None when no LLM was asked).
-    llm_waypoints : list of (x, y)
-        The LLM's points as map cells, kept after a fallback (then
-        ``waypoints_raw`` holds the fallback source's points).
-    llm_dropped : dict
-        The LLM's points dropped by reason, also after a fallback.
-    llm : dict or None
-        Everything about the LLM step (:meth:`LLMCall.as_dict
-        <illm_planner.guidance.llm_source.LLMCall.as_dict>`), when an LLM was asked.
+        Time spent producing waypoints (LLM call, coarse sketch, route check).
+    llm : LLMCall or None
+        Everything about the LLM step (:class:`~illm_planner.guidance.llm_source.LLMCall`:
+        reply, finish reason, tokens, examples used, the LLM's own points as
+        map cells and what was dropped of them), when an LLM was asked; kept
+        after a fallback, when ``waypoints_raw`` holds the fallback source's points.
+    route_check : RouteCheck or None
+        The route guard's verdict on the LLM's waypoints
+        (:class:`~illm_planner.guidance.route_guard.RouteCheck`), when it ran.
     episode : dict or None
         The prompt-space query and the LLM's path, for the few-shot store.
     vertices : ndarray of int32, shape (K, 2)
@@ -161,14 +144,8 @@ class PlanResult:
     memory_bytes: int
     node_memory_bytes: int
     source_ms: float = 0.0
-    llm_reply: Optional[str] = field(default=None, repr=False)
-    finish_reason: Optional[str] = None
-    prompt_tokens: Optional[int] = None
-    completion_tokens: Optional[int] = None
-    examples_used: Optional[int] = None
-    llm_waypoints: List[Cell] = field(default_factory=list)
-    llm_dropped: Dict[str, int] = field(default_factory=dict)
-    llm: Optional[dict] = field(default=None, repr=False)
+    llm: Optional[LLMCall] = field(default=None, repr=False)
+    route_check: Optional[RouteCheck] = None
     episode: Optional[dict] = field(default=None, repr=False)
     search: Optional[SearchResult] = field(default=None, repr=False)
     vertices: Optional[np.ndarray] = field(default=None, repr=False)
@@ -177,6 +154,49 @@ class PlanResult:
     min_clearance: Optional[float] = None
     mean_clearance: Optional[float] = None
     poses: Optional[np.ndarray] = field(default=None, repr=False)
+
+    def as_dict(self) -> dict:
+        """The plan as plain JSON values, the one serialisation of a result.
+
+        The CLI's ``--json`` prints it, the node's ``/diagnostics`` (and so
+        the demo's picture) are formatted from it. Lengths and costs are in
+        cells, rounded to 1e-6; clearances to 1e-4 (None when no obstacle is
+        in sight); times in ms. ``llm`` is :meth:`LLMCall.as_dict
+        <illm_planner.guidance.llm_source.LLMCall.as_dict>` with the route
+        guard's verdict as ``route_check``, or None when no LLM was asked.
+        """
+        llm = None
+        if self.llm is not None:
+            llm = dict(self.llm.as_dict(),
+                       route_check=None if self.route_check is None else self.route_check.as_dict())
+        return {
+            "source": self.source,
+            "fallback": self.fallback,
+            "reached": [int(v) for v in self.goal],
+            "length": round(float(self.length), 6),
+            "cost": _rounded(self.cost, 6),
+            "expansions": int(self.expansions),
+            "search_ms": round(float(self.search_ms), 4),
+            "source_ms": round(float(self.source_ms), 3),
+            "llm_ms": None if self.llm_ms is None else round(float(self.llm_ms), 1),
+            "memory_bytes": int(self.memory_bytes),
+            "node_memory_bytes": int(self.node_memory_bytes),
+            "waypoints_raw": [[int(v) for v in w] for w in self.waypoints_raw],
+            "waypoints_valid": [[int(v) for v in w] for w in self.waypoints_valid],
+            "waypoints_selected": [[int(v) for v in w] for w in self.waypoints_selected],
+            "dropped": {k: int(v) for k, v in self.dropped.items()},
+            "path_cells": int(len(self.path)),
+            "smoothed": bool(self.smoothed),
+            "vertices": [] if self.vertices is None else np.asarray(self.vertices).tolist(),
+            "min_clearance": _rounded(self.min_clearance, 4),
+            "mean_clearance": _rounded(self.mean_clearance, 4),
+            "llm": llm,
+        }
+
+
+def _rounded(v: Optional[float], digits: int) -> Optional[float]:
+    """A float for JSON: rounded, and None for None, inf and nan."""
+    return round(float(v), digits) if v is not None and math.isfinite(v) else None
 
 
 @dataclass(frozen=True)
@@ -187,6 +207,17 @@ class LearnOutcome:
     reason: str
     verdict: Optional[Verdict] = None
     store_size: Optional[int] = None
+
+
+@dataclass(frozen=True)
+class _Choice:
+    """The guidance a plan uses, why it is not the wanted source's, and the LLM step."""
+
+    guidance: Guidance
+    fallback: Optional[str]
+    call: Optional[LLMCall]
+    llm_ms: Optional[float]
+    route_check: Optional[RouteCheck]
 
 
 @dataclass(eq=False)
@@ -236,6 +267,7 @@ class IllmPlanner:
         self._sessions: List[_Session] = []
         self._running = 0
         self._closed = False
+        self._sources = {name: make_source(name, self.config) for name in PLANNER_SOURCES}
         self._llm_config = None
         if llm is None and config.llm_base_url:
             self._llm_config = LLMConfig(
@@ -249,21 +281,16 @@ class IllmPlanner:
     def has_llm(self) -> bool:
         return self._shared_llm is not None or self._llm_config is not None
 
-    def _llm_waypoints(self, grid, start, goal):
-        cfg = self.config
-        examples = self._examples()
-        kw = dict(max_extent=cfg.prompt_max_extent, max_segments=cfg.prompt_max_segments,
-                  snap_radius=cfg.snap_radius, context_tokens=cfg.llm_context_tokens,
-                  max_tokens=cfg.llm_max_tokens, cost_aware=cfg.cost_weight > 0)
+    @contextlib.contextmanager
+    def _lease(self) -> Iterator[LLMClient]:
+        """An LLM client for one call: the shared one behind its lock, or this thread's session."""
         if self._shared_llm is not None:
             with self._llm_lock:
-                return LLMSource(self._shared_llm, **kw).waypoints(grid, start, goal, examples,
-                                                                   timeout=cfg.llm_timeout)
+                yield self._shared_llm
+            return
         session = self._checkout()
         try:
-            # One deadline for the whole step, context-length retries included.
-            return LLMSource(session.client, **kw).waypoints(grid, start, goal, examples,
-                                                             timeout=cfg.llm_timeout)
+            yield session.client
         finally:
             self._checkin(session)
 
@@ -412,62 +439,17 @@ class IllmPlanner:
             raise InputError(f"tolerance must be a finite number of cells >= 0, got {tolerance!r}")
         # Checked before any LLM round trip, with the search's own rules.
         start, goal, target = check_query(grid, start, goal, tolerance)
-        wanted = source or cfg.waypoint_source
-        if wanted == "auto":
-            # An injected client counts as a configured LLM, like a base URL.
-            wanted = "llm" if self.has_llm else "coarse"
-        if wanted == "llm" and not self.has_llm:
-            wanted, fallback = cfg.fallback_source, "no LLM configured (llm_base_url is empty)"
-        else:
-            fallback = None
-        raw: List[Cell] = []
-        valid: List[Cell] = []
-        dropped: Dict[str, int] = {}
-        llm_ms = None
-        episode = None
-        call = None
+        # time_limit and max_expansions bound every search of the plan, the source's included.
+        budget = Budget(cfg.time_limit, cfg.max_expansions, cancel)
+        job = SourceJob(budget=budget, llm=self._lease if self.has_llm else None, examples=self._examples)
         t0 = time.perf_counter()
-        if wanted == "llm":
-            try:
-                got = self._llm_waypoints(grid, start, target)
-            except LLMError as exc:
-                fallback = f"LLM failed: {exc}"
-                call = getattr(exc, "call", None)
-                if exc.latency_s is not None:
-                    llm_ms = exc.latency_s * 1e3
-                wanted = cfg.fallback_source
-                log.warning("waypoint source llm failed, falling back to %s: %s", wanted, exc)
-            else:
-                call = got.call
-                llm_ms = got.latency_s * 1e3
-                report = got.report
-                raw = list(got.raw_cells)
-                valid = [tuple(map(int, p)) for p in report.valid]
-                dropped = {k: int(v) for k, v in report.dropped.items() if v}
-                if report.snapped:
-                    dropped["snapped"] = int(report.snapped)
-                episode = dict(got.query, path=got.prompt_path, source="llm")
-        search_kw = dict(connectivity=cfg.connectivity, tolerance=tolerance, top_k=cfg.top_k,
-                         max_expansions=cfg.max_expansions, time_limit=cfg.time_limit or None,
-                         cost_weight=cfg.cost_weight, cancel=cancel)
-        if wanted == "llm":
-            selected = select_waypoints(valid, start, target, cfg.selection, cfg.select_count,
-                                        seed=cfg.selection_seed)
-            guide = dict(guidance="paper")
-        elif wanted == "coarse":
-            factor = coarse_factor(grid, cfg.coarse_extent)
-            valid = raw = coarse_waypoints(grid, start, target, factor=factor,
-                                           costs=grid.costs if cfg.cost_weight > 0 else None)
-            # A heap entry holds 12 bits of target generation; a sketch of a
-            # huge maze can have more corners, so keep an even subset.
-            step = -(-len(valid) // MAX_COARSE_WAYPOINTS) if valid else 1
-            selected = list(valid[step - 1::step]) if step > 1 else list(valid)
-            guide = dict(guidance="chain", reach=factor, weight=COARSE_WEIGHT)
-        else:
-            selected = []
-            guide = {}
+        chosen = self._choose(resolve_source(source or cfg.waypoint_source, self.has_llm),
+                              grid, start, target, job)
+        guidance = chosen.guidance
         source_ms = (time.perf_counter() - t0) * 1e3
-        result = plan_path(grid, start, goal, waypoints=selected, **search_kw, **guide)
+        result = budget.search(f"search from {start} to {target}", grid, start, goal,
+                               waypoints=guidance.selected, connectivity=cfg.connectivity, tolerance=tolerance,
+                               top_k=cfg.top_k, cost_weight=cfg.cost_weight, **guidance.search)
         if cfg.smooth:
             vertices = taut_path(grid, result.path, cfg.cost_weight)
             length = polyline_length(vertices)
@@ -475,23 +457,54 @@ class IllmPlanner:
         else:
             vertices, length, points = corners(result.path), result.length, result.path
         min_clear, mean_clear = clearance_stats(grid, points)
-        llm_kw = {}
-        if call is not None:
-            llm_kw = dict(llm_reply=call.reply, finish_reason=call.finish_reason,
-                          prompt_tokens=call.prompt_tokens, completion_tokens=call.completion_tokens,
-                          examples_used=call.examples_used,
-                          llm_waypoints=[tuple(map(int, p)) for p in call.points],
-                          llm_dropped=dict(call.dropped), llm=call.as_dict())
-        return PlanResult(path=result.path, length=length, goal=result.goal, source=wanted,
+        return PlanResult(path=result.path, length=length, goal=result.goal, source=guidance.source,
                           vertices=vertices, smoothed=cfg.smooth,
                           cost=polyline_cost(grid, vertices, cfg.cost_weight),
                           min_clearance=min_clear, mean_clearance=mean_clear, poses=points,
-                          fallback=fallback, waypoints_raw=list(raw), waypoints_valid=list(valid),
-                          waypoints_selected=list(selected), dropped=dropped, llm_ms=llm_ms,
+                          fallback=chosen.fallback, waypoints_raw=list(guidance.raw),
+                          waypoints_valid=list(guidance.valid), waypoints_selected=list(guidance.selected),
+                          dropped=dict(guidance.dropped), llm_ms=chosen.llm_ms,
                           search_ms=result.search_ms, expansions=result.expansions,
                           memory_bytes=result.memory_bytes,
                           node_memory_bytes=search_memory_bytes(result), source_ms=source_ms,
-                          episode=episode, search=result, **llm_kw)
+                          episode=guidance.episode, search=result, llm=chosen.call,
+                          route_check=chosen.route_check)
+
+    def _choose(self, wanted: str, grid: Grid, start: Cell, target: Cell, job: SourceJob) -> "_Choice":
+        """Guidance from the ``wanted`` source, or from the fallback source and why.
+
+        The fallback logic, the only part of waypoint production the planner
+        keeps: a source that cannot deliver (:class:`SourceError`, e.g. the
+        LLM timed out) or an LLM answer the route guard refuses
+        (:func:`~illm_planner.guidance.route_guard.check_route`) gives way to
+        ``fallback_source``; the LLM step is reported either way.
+        """
+        cfg = self.config
+        fallback = call = llm_ms = check = None
+        if SOURCES[wanted].uses_llm and not self.has_llm:
+            wanted, fallback = cfg.fallback_source, "no LLM configured (llm_base_url is empty)"
+        try:
+            guidance = self._sources[wanted].propose(grid, start, target, job)
+        except SourceError as exc:
+            fallback = f"LLM failed: {exc}" if isinstance(exc, LLMError) else f"source {wanted} failed: {exc}"
+            call = exc.call
+            llm_ms = None if exc.latency_s is None else exc.latency_s * 1e3
+            log.warning("waypoint source %s failed, falling back to %s: %s", wanted, cfg.fallback_source, exc)
+            guidance = self._sources[cfg.fallback_source].propose(grid, start, target, job)
+        else:
+            call = guidance.call
+            llm_ms = None if guidance.latency_s is None else guidance.latency_s * 1e3
+        if SOURCES[guidance.source].uses_llm and cfg.llm_route_guard:
+            t0 = time.perf_counter()
+            sketch = self._sources["coarse"].propose(grid, start, target, job)
+            check = check_route(grid, start, target, guidance.selected, sketch.raw, cfg.llm_route_margin,
+                                cfg.connectivity, t0=t0)
+            if check.reason is not None:
+                fallback = f"LLM answer not used: {check.reason}"
+                log.info("waypoint source llm refused, falling back to %s: %s", cfg.fallback_source, check.reason)
+                guidance = sketch if cfg.fallback_source == "coarse" else \
+                    self._sources[cfg.fallback_source].propose(grid, start, target, job)
+        return _Choice(guidance, fallback, call, llm_ms, check)
 
     # -- incremental learning ---------------------------------------------------
     def learn(self, grid: Grid, start: Cell, goal: Cell, result: PlanResult,

@@ -93,63 +93,79 @@ def _fmt_ms(v: Optional[float]) -> str:
     return "n/a" if v is None else f"{float(v):.3f}"
 
 
+def _opt(v) -> str:
+    return "n/a" if v is None else str(v)
+
+
 def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] = None) -> DiagnosticArray:
     """One ``DiagnosticStatus`` describing a finished plan.
 
+    Parameters
+    ----------
+    result : PlanResult
+        Read through its one serialisation, :meth:`PlanResult.as_dict
+        <illm_planner.planner.PlanResult.as_dict>`.
+    stamp : builtin_interfaces.msg.Time or rclpy.time.Time, optional
+    resolution : float, optional
+        Metres per cell, for ``length_m``.
+
+    Notes
+    -----
     Level OK, or WARN when the waypoint source fell back (e.g. the LLM was
     unreachable). Keys: source, fallback, waypoints_raw, waypoints_valid,
     waypoints_selected, dropped, llm_ms, search_ms, expansions, length_cells,
     length_m (when ``resolution`` is given), path_cells, memory_bytes; when
     the result has them cost, min_clearance and mean_clearance (cells); and
     when an LLM was asked (also after a fallback): llm_examples_used,
-    llm_prompt_tokens, llm_completion_tokens, llm_finish_reason,
+    llm_prompt_tokens, llm_completion_tokens, llm_max_tokens, llm_finish_reason,
     llm_response_format, llm_waypoints (the LLM's points, count), llm_dropped,
-    llm_reply (capped at :data:`LLM_REPLY_CHARS`).
+    llm_reply (capped at :data:`LLM_REPLY_CHARS`), and llm_route_check (the
+    route guard's verdict) when it ran.
     """
     t = to_time_msg(stamp)
-    fallback = getattr(result, "fallback", None)
-    path = getattr(result, "path", ())
-    dropped = getattr(result, "dropped", None) or {}
-    length = float(getattr(result, "length", 0.0))
+    d = result.as_dict()
+    fallback = d["fallback"]
+    length = float(d["length"])
     values = [
-        ("source", str(getattr(result, "source", ""))),
+        ("source", str(d["source"])),
         ("fallback", fallback or ""),
-        ("waypoints_raw", str(len(getattr(result, "waypoints_raw", ()) or ()))),
-        ("waypoints_valid", str(len(getattr(result, "waypoints_valid", ()) or ()))),
-        ("waypoints_selected", str(len(getattr(result, "waypoints_selected", ()) or ()))),
-        ("dropped", ", ".join(f"{k}={v}" for k, v in sorted(dropped.items()))),
-        ("llm_ms", _fmt_ms(getattr(result, "llm_ms", None))),
-        ("search_ms", _fmt_ms(getattr(result, "search_ms", None))),
-        ("expansions", str(int(getattr(result, "expansions", 0)))),
+        ("waypoints_raw", str(len(d["waypoints_raw"]))),
+        ("waypoints_valid", str(len(d["waypoints_valid"]))),
+        ("waypoints_selected", str(len(d["waypoints_selected"]))),
+        ("dropped", ", ".join(f"{k}={v}" for k, v in sorted(d["dropped"].items()))),
+        ("llm_ms", _fmt_ms(d["llm_ms"])),
+        ("search_ms", _fmt_ms(d["search_ms"])),
+        ("expansions", str(d["expansions"])),
         ("length_cells", f"{length:.3f}"),
     ]
     if resolution is not None:
         values.append(("length_m", f"{length * float(resolution):.3f}"))
     values += [
-        ("path_cells", str(len(path))),
-        ("memory_bytes", str(int(getattr(result, "memory_bytes", 0) or 0))),
+        ("path_cells", str(d["path_cells"])),
+        ("memory_bytes", str(d["memory_bytes"])),
     ]
     for key in ("cost", "min_clearance", "mean_clearance"):
-        v = getattr(result, key, None)
-        if v is not None:
-            values.append((key, f"{float(v):.3f}"))
-    llm = getattr(result, "llm", None)
+        if d[key] is not None:
+            values.append((key, f"{float(d[key]):.3f}"))
+    llm = d["llm"]
     if llm:
-        def opt(v):
-            return "n/a" if v is None else str(v)
-        llm_dropped = getattr(result, "llm_dropped", None) or {}
-        reply = getattr(result, "llm_reply", None) or ""
+        reply = llm["reply"] or ""
         values += [
-            ("llm_examples_used", f"{opt(llm.get('examples_used'))}/{opt(llm.get('examples_available'))}"),
-            ("llm_prompt_tokens", opt(getattr(result, "prompt_tokens", None))),
-            ("llm_completion_tokens", opt(getattr(result, "completion_tokens", None))),
-            ("llm_max_tokens", opt(llm.get("max_tokens"))),
-            ("llm_finish_reason", opt(getattr(result, "finish_reason", None))),
-            ("llm_response_format", opt(llm.get("response_format"))),
-            ("llm_waypoints", str(len(getattr(result, "llm_waypoints", ()) or ()))),
-            ("llm_dropped", ", ".join(f"{k}={v}" for k, v in sorted(llm_dropped.items()))),
+            ("llm_examples_used", f"{_opt(llm['examples_used'])}/{_opt(llm['examples_available'])}"),
+            ("llm_prompt_tokens", _opt(llm["prompt_tokens"])),
+            ("llm_completion_tokens", _opt(llm["completion_tokens"])),
+            ("llm_max_tokens", _opt(llm["max_tokens"])),
+            ("llm_finish_reason", _opt(llm["finish_reason"])),
+            ("llm_response_format", _opt(llm["response_format"])),
+            ("llm_waypoints", str(len(llm["points"]))),
+            ("llm_dropped", ", ".join(f"{k}={v}" for k, v in sorted(llm["dropped"].items()))),
             ("llm_reply", reply[:LLM_REPLY_CHARS] + ("..." if len(reply) > LLM_REPLY_CHARS else "")),
         ]
+        check = llm["route_check"]
+        if check:
+            values.append(("llm_route_check", check["reason"] or
+                           f"used: route {check['llm_route']:.1f} cells against the coarse "
+                           f"{check['coarse_route']:.1f} (margin {100 * check['margin']:g} %)"))
     st = DiagnosticStatus()
     st.name = DIAGNOSTIC_NAME
     st.hardware_id = HARDWARE_ID

@@ -464,12 +464,14 @@ def test_llm_good_answer():
 def test_llm_step_is_reported_on_success():
     res, reqs = plan_wall(['{"waypoints": [[2, 6], [5, 10], [10, 12], [15, 10], [18, 6]]}'])
     assert (res.source, res.fallback) == ("llm", None)
-    assert res.llm_reply == '{"waypoints": [[2, 6], [5, 10], [10, 12], [15, 10], [18, 6]]}'
-    assert (res.finish_reason, res.prompt_tokens, res.completion_tokens) == ("stop", 12, 7)
-    assert res.examples_used == 0 and res.llm["examples_available"] == 0
-    assert res.llm_waypoints == res.waypoints_raw == [(2, 6), (5, 10), (10, 12), (15, 10), (18, 6)]
-    assert res.llm_dropped == {"endpoint": 2} and res.llm["max_tokens"] == reqs[0].json["max_tokens"]
-    json.dumps(res.llm)
+    call = res.llm
+    assert call.reply == '{"waypoints": [[2, 6], [5, 10], [10, 12], [15, 10], [18, 6]]}'
+    assert (call.finish_reason, call.prompt_tokens, call.completion_tokens) == ("stop", 12, 7)
+    assert call.examples_used == 0 and call.examples_available == 0
+    assert call.points == res.waypoints_raw == [(2, 6), (5, 10), (10, 12), (15, 10), (18, 6)]
+    assert call.dropped == {"endpoint": 2} and call.max_tokens == reqs[0].json["max_tokens"]
+    llm = json.loads(json.dumps(res.as_dict()))["llm"]
+    assert llm["reply"] == call.reply and llm["points"][0] == [2, 6] and llm["route_check"]["reason"] is None
 
 
 def test_llm_step_is_reported_after_a_fallback():
@@ -477,9 +479,9 @@ def test_llm_step_is_reported_after_a_fallback():
     answer = "Generated Path: [[2, 6], [5, 30], [10, 40], [18, 6]]"
     res, _ = plan_wall([answer])
     assert_fell_back(res, "none is a usable waypoint")
-    assert res.llm_reply == answer and res.finish_reason == "stop"
-    assert res.llm_waypoints == [(2, 6), (18, 6)]  # the off-map ones have no cell
-    assert res.llm_dropped == {"off_map": 2, "endpoint": 2}
+    assert res.llm.reply == answer and res.llm.finish_reason == "stop"
+    assert res.llm.points == [(2, 6), (18, 6)]  # the off-map ones have no cell
+    assert res.llm.dropped == {"off_map": 2, "endpoint": 2}
     assert res.waypoints_raw == coarse_waypoints(Grid.from_blocked(WALL), WALL_START, WALL_GOAL)
 
 
@@ -487,21 +489,21 @@ def test_llm_reply_cut_off_at_length_falls_back():
     res, _ = plan_wall([Reply(body=chat_reply("Generated Path: [[2, 6], [5, 10], [10, 12], [1",
                                               finish_reason="length"))])
     assert_fell_back(res, "cut off", "finish_reason length")
-    assert res.finish_reason == "length" and (5, 10) in res.llm_waypoints
+    assert res.llm.finish_reason == "length" and (5, 10) in res.llm.points
 
 
 def test_llm_without_a_server_reports_no_reply():
     res = planner(llm_base_url=f"http://127.0.0.1:{free_port()}/v1", llm_timeout=2.0).plan(
         Grid.from_blocked(WALL), WALL_START, WALL_GOAL)
-    assert res.source == "coarse" and res.llm_reply is None and res.llm_waypoints == []
-    assert res.examples_used == 0 and res.prompt_tokens > 0  # the counted prompt
+    assert res.source == "coarse" and res.llm.reply is None and res.llm.points == []
+    assert res.llm.examples_used == 0 and res.llm.prompt_tokens > 0  # the counted prompt
 
 
 def test_llm_context_and_format_reach_the_request():
     res, reqs = plan_wall([GOOD], llm_context_tokens=2048, llm_max_tokens=2000,
                           llm_response_format="json_object_schema")
     body = reqs[0].json
-    assert body["max_tokens"] < 2000 and body["max_tokens"] + res.llm["prompt_tokens_counted"] == 2048
+    assert body["max_tokens"] < 2000 and body["max_tokens"] + res.llm.prompt_tokens_counted == 2048
     assert body["response_format"]["type"] == "json_object"
     assert res.source == "llm"
 
@@ -564,8 +566,16 @@ def test_llm_only_points_inside_walls():
 
 def test_llm_waypoint_in_an_enclosed_pocket_still_gives_a_path():
     b = pocket()
-    res, _ = plan_wall(["Generated Path: [[2, 6], [15, 10], [18, 6]]"], blocked=b)
+    res, _ = plan_wall(["Generated Path: [[2, 6], [15, 10], [18, 6]]"], blocked=b, llm_route_guard=False)
     assert res.source == "llm" and res.waypoints_selected == [(15, 10)]
+
+
+def test_llm_waypoint_in_an_enclosed_pocket_is_not_used_by_the_route_guard():
+    # Before: the waypoint the start cannot reach guided the search (source llm).
+    res, _ = plan_wall(["Generated Path: [[2, 6], [15, 10], [18, 6]]"], blocked=pocket())
+    assert res.source == "coarse" and "another connected component" in res.fallback
+    assert res.fallback.startswith("LLM answer not used") and res.episode is None
+    assert res.route_check.reason in res.fallback and res.llm.points == [(2, 6), (15, 10), (18, 6)]
 
 
 def test_llm_off_map_points_are_dropped():
@@ -883,7 +893,8 @@ def test_learn_rejects_a_detour_with_the_reason(tmp_path):
     store = FewShotStore(tmp_path / "store.json")
     grid = Grid.from_blocked(WALL)
     with LLMServer([chat_reply(DETOUR)]) as server:
-        p = IllmPlanner(PlannerConfig(llm_base_url=server.url, **RELAXED), store=store)
+        # The route guard would refuse the detour before the search; learning must refuse it too.
+        p = IllmPlanner(PlannerConfig(llm_base_url=server.url, llm_route_guard=False, **RELAXED), store=store)
         res = p.plan(grid, WALL_START, WALL_GOAL)
     assert res.source == "llm" and res.waypoints_selected == [(5, 13), (19, 0)]
     out = p.learn(grid, WALL_START, WALL_GOAL, res)
@@ -943,8 +954,10 @@ def test_store_capacity_and_order(tmp_path):
 def test_stored_examples_appear_in_the_next_prompt(tmp_path):
     grid = Grid.from_blocked(WALL)
     with LLMServer([chat_reply(ON_PATH), chat_reply(GOOD)]) as server:
+        # From (0, 0) GOOD's two nearest points lead below the wall, 8 % longer than the coarse
+        # sketch over it: the route guard would refuse them, and this test is about the prompt.
         p = IllmPlanner(PlannerConfig(llm_base_url=server.url, store_path=str(tmp_path / "s.json"),
-                                      **RELAXED))
+                                      llm_route_guard=False, **RELAXED))
         first = p.plan(grid, WALL_START, WALL_GOAL)
         assert p.learn(grid, WALL_START, WALL_GOAL, first).stored
         second = p.plan(grid, (0, 0), WALL_GOAL)

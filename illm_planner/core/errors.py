@@ -18,7 +18,6 @@ __all__ = [
     "SearchLimitError",
     "SearchCancelledError",
     "ConfigError",
-    "LLMError",
     "StoreError",
     "short_repr",
 ]
@@ -62,21 +61,6 @@ class SearchCancelledError(SearchLimitError):
 
 class ConfigError(InputError):
     """A configuration value is out of range or inconsistent."""
-
-
-class LLMError(PlanningError):
-    """The LLM could not be reached or its answer was unusable.
-
-    Attributes
-    ----------
-    latency_s : float or None
-        Seconds the LLM took to answer, when it did answer (an unusable
-        answer still cost that long); None when no answer came.
-    """
-
-    def __init__(self, *args, latency_s=None):
-        super().__init__(*args)
-        self.latency_s = latency_s
 
 
 class StoreError(PlanningError):

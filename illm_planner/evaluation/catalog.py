@@ -1,12 +1,8 @@
 """Method keys, labels and the paper's published figures that the evaluation compares with."""
 
-import math
 from typing import Dict, Optional
 
-SQRT2 = math.sqrt(2.0)
-
-
-SQRT2 = math.sqrt(2.0)
+from ..guidance.registry import SOURCES as REGISTERED
 
 #: Method keys in table order, and their labels.
 LABELS = {
@@ -34,7 +30,8 @@ SELECTION_METHODS = tuple(k for k in METHODS if k.startswith("sel_"))
 #: Plain-Python methods: time-limited, optionally run on fewer problems.
 PY_METHODS = ("astar", "llm_py", "wo_opt")
 GUIDED = tuple(k for k in METHODS if k not in ("astar", "opt"))
-SOURCES = ("coarse", "simulated", "llm")
+#: The registered waypoint sources that propose waypoints (``none`` does not).
+SOURCES = tuple(name for name, cls in REGISTERED.items() if name != "none")
 DEFAULT_SIZES = tuple(range(50, 451, 50))
 #: The paper's per-run limit was 10 min; ours is shorter by default.
 DEFAULT_PY_TIMEOUT = 60.0

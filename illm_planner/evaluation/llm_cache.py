@@ -24,8 +24,8 @@ import threading
 from pathlib import Path
 from typing import Optional, Sequence
 
-from ..core.errors import LLMError
 from ..core.files import write_atomic
+from ..guidance.errors import LLMError
 from ..guidance.llm_client import ContextLengthError, LLMClient, LLMReply
 
 __all__ = ["CachedClient", "request_key"]

@@ -1,5 +1,6 @@
 """Running the methods: one seeded problem measured by every method, and many problems over worker processes."""
 
+import contextlib
 import dataclasses
 import functools
 import math
@@ -14,9 +15,14 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..core.errors import InputError, LLMError, PlanningError, SearchLimitError
+from ..config import PlannerConfig
+from ..core.errors import InputError, PlanningError, SearchLimitError
+from ..guidance.errors import SourceError
+from ..guidance.registry import SOURCES, make_source
+from ..guidance.simulated import SimulatedParams
+from ..guidance.source import Guidance, SourceJob
 from .catalog import GUIDED, LABELS, METHODS, PY_METHODS
-from .methods import linear_astar, llm_astar_py, segments_for, simulated_waypoints
+from .methods import linear_astar, llm_astar_py, segments_for
 from .settings import EvalConfig
 
 SQRT2 = math.sqrt(2.0)
@@ -215,16 +221,36 @@ def _python_astar(ctx: _Context):
 _LLM_LOCAL = threading.local()
 
 
-def _llm_source(cfg: EvalConfig):
-    """This thread's LLM source (a requests session is not for sharing) and the store's examples.
+@dataclass(frozen=True)
+class SourceSettings(PlannerConfig):
+    """The settings the registered sources read: the planner's, with the run's LLM values.
 
-    Its client answers from the on-disk cache ``cfg.llm_cache`` when the same
+    Attributes
+    ----------
+    simulated : SimulatedParams
+        The ``simulated`` source's parameters.
+    """
+
+    simulated: SimulatedParams = SimulatedParams()
+
+
+def source_settings(cfg: EvalConfig) -> SourceSettings:
+    """What every source of the run is built from (the coarse source keeps the planner's defaults)."""
+    return SourceSettings(llm_base_url=cfg.llm_url, llm_model=cfg.llm_model, llm_timeout=cfg.llm_timeout,
+                          llm_context_tokens=cfg.llm_context_tokens, llm_max_tokens=cfg.llm_max_tokens,
+                          llm_response_format=cfg.llm_response_format, top_k=cfg.top_k,
+                          simulated=cfg.simulated)
+
+
+def _llm_client(cfg: EvalConfig):
+    """This thread's LLM client (a requests session is not for sharing) and the store's examples.
+
+    The client answers from the on-disk cache ``cfg.llm_cache`` when the same
     request was answered before (:class:`~illm_planner.evaluation.llm_cache.CachedClient`).
     """
-    got = getattr(_LLM_LOCAL, "source", None)
+    got = getattr(_LLM_LOCAL, "client", None)
     if got is None or got[2] != cfg:
         from ..guidance.llm_client import LLMClient, LLMConfig
-        from ..guidance.llm_source import LLMSource
         from .llm_cache import CachedClient
         client = LLMClient(LLMConfig(cfg.llm_url, cfg.llm_model, read_timeout=cfg.llm_timeout,
                                      total_timeout=cfg.llm_timeout, max_tokens=cfg.llm_max_tokens,
@@ -235,21 +261,37 @@ def _llm_source(cfg: EvalConfig):
         if cfg.store:
             from ..guidance.store import FewShotStore
             examples = FewShotStore(cfg.store).load()
-        source = LLMSource(client, context_tokens=cfg.llm_context_tokens, max_tokens=cfg.llm_max_tokens)
-        got = _LLM_LOCAL.source = (source, examples, cfg)
+        got = _LLM_LOCAL.client = (client, examples, cfg)
     return got[0], got[1]
 
 
-def _ask_llm(source, examples, grid, start, goal) -> dict:
-    """One LLM step as the waypoint columns need it: valid points, or the error."""
+@dataclass(frozen=True)
+class _Proposal:
+    """One source call: its guidance (None when it failed), the error, the LLM's time and step."""
+
+    guidance: Optional[Guidance]
+    error: Optional[str]
+    llm_ms: Optional[float]
+    call: object
+
+
+def _propose(cfg: EvalConfig, grid, start, goal, examples=None, **job) -> _Proposal:
+    """The run's source (from the registry) on one query.
+
+    ``examples`` (the LLM source) defaults to the store's; ``job`` holds the
+    other :class:`~illm_planner.guidance.source.SourceJob` fields.
+    """
+    source = make_source(cfg.source, source_settings(cfg))
+    if source.uses_llm:
+        client, stored = _llm_client(cfg)
+        shown = stored if examples is None else examples
+        job = dict(job, llm=lambda: contextlib.nullcontext(client), examples=lambda: shown)
     try:
-        lw = source.waypoints(grid, start, goal, examples)
-    except LLMError as exc:
-        call = getattr(exc, "call", None)
-        return {"error": f"LLMError: {exc}", "llm_ms": None if exc.latency_s is None else exc.latency_s * 1e3,
-                "call": call}
-    return {"raw": list(lw.report.raw), "valid": list(lw.report.valid), "llm_ms": lw.latency_s * 1e3,
-            "call": lw.call, "error": None}
+        got = source.propose(grid, start, goal, SourceJob(**job))
+    except SourceError as exc:
+        return _Proposal(None, f"{type(exc).__name__}: {exc}",
+                         None if exc.latency_s is None else exc.latency_s * 1e3, exc.call)
+    return _Proposal(got, None, None if got.latency_s is None else got.latency_s * 1e3, got.call)
 
 
 def prefetch_llm(cfg: EvalConfig, tasks: Sequence[Task]) -> dict:
@@ -280,16 +322,16 @@ def prefetch_llm(cfg: EvalConfig, tasks: Sequence[Task]) -> dict:
     def one(job):
         task, with_store = job
         grid, start, goal, _ = load_problem(task)
-        source, examples = _llm_source(cfg)
-        hits, misses = getattr(source.client, "hits", 0), getattr(source.client, "misses", 0)
-        res = _ask_llm(source, examples if with_store else [], grid, start, goal)
+        client, _ = _llm_client(cfg)
+        hits, misses = getattr(client, "hits", 0), getattr(client, "misses", 0)
+        error = _propose(cfg, grid, start, goal, None if with_store else []).error
         with lock:
             stats["asked"] += 1
-            stats["answered"] += res["error"] is None
-            stats["cached"] += getattr(source.client, "hits", 0) - hits
-            stats["sent"] += getattr(source.client, "misses", 0) - misses
+            stats["answered"] += error is None
+            stats["cached"] += getattr(client, "hits", 0) - hits
+            stats["sent"] += getattr(client, "misses", 0) - misses
             prog.update(f"LLM {task.family} N={task.n} run {task.run}: "
-                        + ("ok" if res["error"] is None else "failed")
+                        + ("ok" if error is None else "failed")
                         + f" ({stats['answered']}/{stats['asked']} usable, {stats['cached']} cached)")
 
     with cf.ThreadPoolExecutor(max_workers=cfg.llm_concurrency, thread_name_prefix="llm") as pool:
@@ -299,46 +341,33 @@ def prefetch_llm(cfg: EvalConfig, tasks: Sequence[Task]) -> dict:
 
 
 def _waypoints(ctx: _Context, opt_path) -> dict:
-    """The source's waypoints: raw, valid (all), and for ``llm`` also without the store."""
-    from ..guidance.waypoints import clean_waypoints
+    """The run's source (from the registry): raw and valid waypoints, its search settings, and for
+    ``llm`` also the valid ones without the store."""
     cfg, task = ctx.task.cfg, ctx.task
     out = {"raw": [], "valid": [], "valid_noincl": None, "source_ms": None, "llm_ms": None,
-           "error": None}
-    if cfg.source == "coarse":
-        from ..config import PlannerConfig
-        from ..guidance.coarse import coarse_factor, coarse_waypoints
-        t0 = time.perf_counter()
-        # The pooling factor the planner uses for this map.
-        out["factor"] = coarse_factor(ctx.grid, PlannerConfig().coarse_extent)
-        wps = coarse_waypoints(ctx.grid, ctx.start, ctx.goal, factor=out["factor"])
-        out["source_ms"] = (time.perf_counter() - t0) * 1e3
-        rep = clean_waypoints(wps, ctx.grid, ctx.start, ctx.goal, snap_radius=0)
-        out["raw"], out["valid"] = [tuple(map(int, p)) for p in wps], list(rep.valid)
-    elif cfg.source == "simulated":
-        rng = np.random.default_rng([task.problem_seed, family_code(task.family), task.n, 7,
-                                     max(task.scen_index, 0)])
-        pts = simulated_waypoints(opt_path, ctx.grid.shape, rng, cfg.simulated)
-        rep = clean_waypoints(pts, ctx.grid, ctx.start, ctx.goal, snap_radius=3)
-        out["raw"], out["valid"] = [tuple(p) for p in pts], list(rep.valid)
-    else:
-        source, examples = _llm_source(cfg)
-        res = _ask_llm(source, examples, ctx.grid, ctx.start, ctx.goal)
-        call = res.get("call")
-        if call is not None:
-            out["examples_used"], out["prompt_tokens"] = call.examples_used, call.prompt_tokens
-            out["finish_reason"] = call.finish_reason
-        out["llm_ms"] = out["source_ms"] = res["llm_ms"]
-        if res["error"]:
-            out["error"] = res["error"]
+           "error": None, "search": {}}
+    seed = (task.problem_seed, family_code(task.family), task.n, 7, max(task.scen_index, 0))
+    t0 = time.perf_counter()
+    got = _propose(cfg, ctx.grid, ctx.start, ctx.goal, reference_path=opt_path, seed=seed)
+    uses_llm = SOURCES[cfg.source].uses_llm
+    # An LLM source's time is the LLM's round trip; another's, the time it took.
+    out["source_ms"] = got.llm_ms if uses_llm else (time.perf_counter() - t0) * 1e3
+    out["error"], out["llm_ms"] = got.error, got.llm_ms
+    if got.call is not None:
+        out["examples_used"], out["prompt_tokens"] = got.call.examples_used, got.call.prompt_tokens
+        out["finish_reason"] = got.call.finish_reason
+    if got.guidance is None:
+        return out
+    out["raw"], out["valid"] = list(got.guidance.raw), list(got.guidance.valid)
+    out["search"] = dict(got.guidance.search)
+    if "wo_incl" in task.methods and uses_llm:
+        _, examples = _llm_client(cfg)
+        if examples:
+            without = _propose(cfg, ctx.grid, ctx.start, ctx.goal, [])
+            out["valid_noincl"] = list(without.guidance.valid) if without.guidance is not None else []
+            out["llm_ms_noincl"] = without.llm_ms
         else:
-            out["raw"], out["valid"] = res["raw"], res["valid"]
-            if "wo_incl" in task.methods:
-                if examples:
-                    res0 = _ask_llm(source, [], ctx.grid, ctx.start, ctx.goal)
-                    out["valid_noincl"] = res0.get("valid") or []
-                    out["llm_ms_noincl"] = res0["llm_ms"]
-                else:
-                    out["valid_noincl"] = list(out["valid"])
+            out["valid_noincl"] = list(out["valid"])
     return out
 
 
@@ -416,11 +445,10 @@ def run_task(task: Task) -> dict:
             wps = valid or [goal]
             return _compiled(ctx, wps, rescore_all=True), cfg.time_limit, valid
         if m == "planner":
-            if cfg.source != "coarse":
+            if wp["search"].get("guidance") != "chain":
                 return None, None, None
-            from ..planner import COARSE_WEIGHT
-            return (_compiled(ctx, valid, top_k=cfg.top_k, guidance="chain", reach=wp["factor"],
-                              weight=COARSE_WEIGHT), cfg.time_limit, valid)
+            # As the planner guides with this source: its own search settings.
+            return _compiled(ctx, valid, top_k=cfg.top_k, **wp["search"]), cfg.time_limit, valid
         if m == "illm":
             return _compiled(ctx, selected, top_k=cfg.top_k), cfg.time_limit, selected
         if m == "wo_wds":

@@ -14,10 +14,21 @@ import numpy as np
 from ..core import _kernels as K
 from ..core.errors import NoPathError, SearchLimitError
 from ..core.grid import Grid
-from ..core.search import nearest_free_cell, plan_path
+from ..core.search import nearest_free_cell
+from .source import Budget, Guidance, SourceJob, WaypointSource
 from .waypoints import HIGH_COST, nearest_open_cell
 
-__all__ = ["coarse_waypoints", "coarse_factor", "pooled_blocked"]
+__all__ = ["CoarseSource", "coarse_waypoints", "coarse_factor", "pooled_blocked", "COARSE_WEIGHT",
+           "MAX_COARSE_WAYPOINTS"]
+
+# Weight on the coarse source's chain heuristic: measured on the paper's map
+# families (illm-planner bench-guided), 1.1 cuts expansions about 4x against
+# 1.0 for a few tenths of a percent of path length.
+COARSE_WEIGHT = 1.1
+# A heap entry holds 12 bits of target generation; a sketch of a huge maze
+# can have more corners, so an even subset of at most this many guides.
+MAX_COARSE_WAYPOINTS = 4000
+
 
 def coarse_factor(grid: Grid, extent: int = 2048) -> int:
     """Pooling factor for the coarse source: at least 2, and the coarse map at most ``extent`` cells wide."""
@@ -60,7 +71,7 @@ OPTIMAL_SKETCH_CELLS = 512 * 512
 SKETCH_GREEDY_BUDGET = 8
 
 
-def _sketch(cg: Grid, cs: Cell, ce: Cell) -> np.ndarray:
+def _sketch(cg: Grid, cs: Cell, ce: Cell, budget: Optional[Budget] = None) -> np.ndarray:
     """A start-to-goal path on the coarse map: optimal, or greedy where that is much cheaper.
 
     Small coarse maps get plain Opt-A* (see :data:`OPTIMAL_SKETCH_CELLS`).
@@ -73,19 +84,23 @@ def _sketch(cg: Grid, cs: Cell, ce: Cell) -> np.ndarray:
     Opt-A* plans the sketch instead: on such maps it is about as fast (its
     radix heap is several times cheaper per expansion) and optimal on the
     coarse map, which brings the guided path from 105 % to about 100.5 %.
+    Every search spends the plan's ``budget``.
     """
+    budget = budget if budget is not None else Budget()
+    what = f"coarse sketch from {cs} to {ce} on the {cg.width} x {cg.height} map"
     if cg.width * cg.height <= OPTIMAL_SKETCH_CELLS:
-        return plan_path(cg, cs, ce).path
+        return budget.search(what, cg, cs, ce).path
     distance = max(abs(cs[0] - ce[0]), abs(cs[1] - ce[1]))
     try:
-        return plan_path(cg, cs, ce, waypoints=[ce],
-                         max_expansions=SKETCH_GREEDY_BUDGET * distance + 1024).path
+        return budget.search(what, cg, cs, ce, waypoints=[ce],
+                             max_expansions=SKETCH_GREEDY_BUDGET * distance + 1024).path
     except SearchLimitError:
-        return plan_path(cg, cs, ce).path
+        # Only the greedy search's own cap: the budget's end propagates from search().
+        return budget.search(what, cg, cs, ce).path
 
 
 def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2,
-                     costs: Optional[np.ndarray] = None) -> List[Cell]:
+                     costs: Optional[np.ndarray] = None, budget: Optional[Budget] = None) -> List[Cell]:
     """Corner waypoints of a taut coarse path from ``start`` to ``goal``.
 
     Parameters
@@ -103,13 +118,23 @@ def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2,
         corner that lands on a cell costing ``HIGH_COST`` or more moves to
         the nearest cheaper free cell within the block size, so the
         waypoints do not pull the path against the walls.
+    budget : Budget, optional
+        The plan's limits, shared by the sketch and its retries at finer
+        factors (default: none).
 
     Returns
     -------
     list of (int, int)
         Free fine cells in path order, start and goal excluded; empty when
         the straight line already suffices or no coarse path exists.
+
+    Raises
+    ------
+    SearchLimitError
+        The budget ran out (a sealed goal on a huge map is searched at
+        every factor down to the fine map).
     """
+    budget = budget if budget is not None else Budget()
     f = max(1, int(factor))
     while True:
         cg = _coarse_grid(grid, f) if f > 1 else grid
@@ -117,7 +142,7 @@ def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2,
         ce = _nearest_free(cg, (goal[0] // f, goal[1] // f), 2)
         if cs is not None and ce is not None:
             try:
-                coarse = _sketch(cg, cs, ce)
+                coarse = _sketch(cg, cs, ce, budget)
                 break
             except NoPathError:
                 pass
@@ -135,3 +160,24 @@ def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2,
         if cell is not None and cell != tuple(start) and cell != tuple(goal) and cell not in out:
             out.append(cell)
     return out
+
+
+class CoarseSource(WaypointSource):
+    """``coarse``: the corners of a taut sketch on a max-pooled copy of the map; no LLM.
+
+    The corners are free cells near an optimal path, so all of them guide
+    the search, with the admissible ``chain`` heuristic weighted by
+    :data:`COARSE_WEIGHT` and a reach radius of the pooling factor. Reads
+    ``settings.coarse_extent`` and ``settings.cost_weight``.
+    """
+
+    name = "coarse"
+
+    def propose(self, grid: Grid, start: Cell, goal: Cell, job: SourceJob) -> Guidance:
+        factor = coarse_factor(grid, self.settings.coarse_extent)
+        corners = coarse_waypoints(grid, start, goal, factor=factor, budget=job.budget,
+                                   costs=grid.costs if self.settings.cost_weight > 0 else None)
+        step = -(-len(corners) // MAX_COARSE_WAYPOINTS) if corners else 1
+        selected = list(corners[step - 1::step]) if step > 1 else list(corners)
+        return Guidance(self.name, raw=list(corners), valid=list(corners), selected=selected,
+                        search=dict(guidance="chain", reach=factor, weight=COARSE_WEIGHT))

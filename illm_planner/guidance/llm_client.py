@@ -53,8 +53,9 @@ import urllib3
 import urllib3.connection
 import urllib3.connectionpool
 
-from ..core.errors import ConfigError, InputError, LLMError
+from ..core.errors import ConfigError, InputError
 from . import llm_http as _http
+from .errors import LLMError
 from .llm_http import ContextLengthError
 
 __all__ = ["LLMConfig", "LLMReply", "LLMClient", "ContextLengthError", "RESPONSE_FORMATS", "redact_url"]

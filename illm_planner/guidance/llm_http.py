@@ -22,7 +22,7 @@ import requests.adapters
 import urllib3.connection
 import urllib3.connectionpool
 
-from ..core.errors import LLMError
+from .errors import LLMError
 
 #: Characters of an error reply quoted in the exception message.
 SNIPPET = 300

@@ -13,14 +13,16 @@ import time
 from dataclasses import dataclass, field
 from typing import List, Optional, Sequence, Tuple
 
-from ..core.errors import InputError, LLMError, OutOfBoundsError
+from ..core.errors import InputError, OutOfBoundsError
 from ..core.grid import Grid
 from .barriers import prompt_view
+from .errors import LLMError
 from .llm_client import ContextLengthError, LLMClient
 from .prompt import answer_schema, build_messages, build_prompt, estimate_tokens, render_example, rescale_example
-from .waypoints import WaypointReport, clean_waypoints, parse_reply
+from .source import Guidance, SourceJob, WaypointSource
+from .waypoints import WaypointReport, clean_waypoints, parse_reply, select_waypoints
 
-__all__ = ["LLMSource", "LLMWaypoints", "LLMCall", "REPLY_CAP"]
+__all__ = ["LLMWaypointSource", "LLMSource", "LLMWaypoints", "LLMCall", "REPLY_CAP"]
 
 Cell = Tuple[int, int]
 
@@ -315,14 +317,12 @@ class LLMSource:
             try:
                 prompt = self.fit(grid, start, goal, examples, context, limit)
             except LLMError as exc:
-                exc.call = LLMCall(examples_available=len(examples), context_tokens=context,
-                                   context_retries=retries)
-                raise
+                raise LLMError(str(exc), call=LLMCall(examples_available=len(examples), context_tokens=context,
+                                                      context_retries=retries)) from exc
             left = None if timeout is None else timeout - (time.monotonic() - t0)
             if left is not None and left <= 0:
-                exc = LLMError(f"the LLM step ran out of its {timeout:g} s before a retry")
-                exc.call = self._call(prompt, None, examples, retries)
-                raise exc
+                raise LLMError(f"the LLM step ran out of its {timeout:g} s before a retry",
+                               call=self._call(prompt, None, examples, retries))
             try:
                 reply = self.client.complete(prompt.messages, timeout=left, max_tokens=prompt.max_tokens,
                                              schema=answer_schema(prompt.query["size"]))
@@ -331,8 +331,7 @@ class LLMSource:
                 log.info("LLM context exceeded with %d example(s), %d counted prompt tokens "
                          "(server n_ctx %s): %s", len(prompt.shown), prompt.tokens, exc.n_ctx, exc)
                 if retries >= 2:
-                    exc.call = self._call(prompt, None, examples, retries)
-                    raise
+                    raise LLMError(str(exc), call=self._call(prompt, None, examples, retries)) from exc
                 retries += 1
                 limit = len(prompt.shown) // 2 if retries == 1 else 0
                 if exc.n_ctx and int(exc.n_ctx) < context:
@@ -341,14 +340,9 @@ class LLMSource:
                     # Nothing left to leave out and no size stated: the count was short.
                     context = int(context * 0.8)
             except LLMError as exc:
-                exc.call = self._call(prompt, None, examples, retries)
-                raise
-        try:
-            return self._read_reply(reply, prompt, examples, retries, grid, start, goal)
-        except LLMError as exc:
-            # The answer was unusable but it came: its round trip is still reported.
-            exc.latency_s = reply.latency_s
-            raise
+                raise LLMError(str(exc), latency_s=exc.latency_s,
+                               call=self._call(prompt, None, examples, retries)) from exc
+        return self._read_reply(reply, prompt, examples, retries, grid, start, goal)
 
     def _call(self, prompt: _Prompt, reply, examples, retries, points=(), dropped=None) -> LLMCall:
         usage = getattr(reply, "prompt_tokens", None) if reply is not None else None
@@ -410,9 +404,9 @@ class LLMSource:
             return out
 
         def fail(message, points=(), dropped=None):
-            exc = LLMError(message)
-            exc.call = self._call(prompt, reply, examples, retries, cells(points), dropped)
-            return exc
+            # The answer was unusable but it came: its round trip is still reported.
+            return LLMError(message, latency_s=reply.latency_s,
+                            call=self._call(prompt, reply, examples, retries, cells(points), dropped))
 
         try:
             parsed = parse_reply(reply.text)
@@ -451,3 +445,40 @@ class LLMSource:
                  reply.latency_s)
         return LLMWaypoints(report=report, query=query, prompt_path=prompt_path, raw_cells=raw_cells,
                             latency_s=reply.latency_s, call=call)
+
+
+class LLMWaypointSource(WaypointSource):
+    """``llm``: the paper's method, as a registered waypoint source.
+
+    Asks the client ``job.llm`` lends with the store's examples
+    (:class:`LLMSource`), then keeps at most ``select_count`` of the cleaned
+    waypoints by ``selection`` (the paper: the nearest the start) for the
+    ``paper`` guidance. Reads the ``prompt_*``, ``llm_*``, ``snap_radius``,
+    ``cost_weight`` and selection settings.
+
+    Raises
+    ------
+    LLMError
+        No LLM configured, the server failed, or its answer is unusable; its
+        ``call`` says what was sent and received.
+    """
+
+    name = "llm"
+    uses_llm = True
+
+    def propose(self, grid: Grid, start: Cell, goal: Cell, job: SourceJob) -> Guidance:
+        cfg = self.settings
+        if job.llm is None:
+            raise LLMError("no LLM configured (llm_base_url is empty)")
+        examples = list(job.examples())
+        with job.llm() as client:
+            # One deadline for the whole step, context-length retries included.
+            got = LLMSource(client, max_extent=cfg.prompt_max_extent, max_segments=cfg.prompt_max_segments,
+                            snap_radius=cfg.snap_radius, context_tokens=cfg.llm_context_tokens,
+                            max_tokens=cfg.llm_max_tokens, cost_aware=cfg.cost_weight > 0,
+                            ).waypoints(grid, start, goal, examples, timeout=cfg.llm_timeout)
+        valid = [tuple(map(int, p)) for p in got.report.valid]
+        selected = select_waypoints(valid, start, goal, cfg.selection, cfg.select_count, seed=cfg.selection_seed)
+        return Guidance(self.name, raw=list(got.raw_cells), valid=valid, selected=selected,
+                        dropped=dict(got.call.dropped), search=dict(guidance="paper"), call=got.call,
+                        latency_s=got.latency_s, episode=dict(got.query, path=got.prompt_path, source="llm"))

@@ -23,7 +23,8 @@ from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..core.errors import ConfigError, LLMError, OutOfBoundsError
+from ..core.errors import ConfigError, OutOfBoundsError
+from .errors import LLMError
 
 __all__ = [
     "HIGH_COST",

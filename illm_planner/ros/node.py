@@ -147,6 +147,8 @@ PARAMETER_DESCRIPTIONS: Dict[str, str] = {
     "llm_temperature": "LLM sampling temperature",
     "llm_context_tokens": "the LLM server's context size in tokens: prompt plus answer fit in it",
     "llm_response_format": "how the answer schema is sent: auto | json_schema | json_object_schema | none",
+    "llm_route_guard": "use no LLM waypoints whose route is longer than the coarse sketch's by over llm_route_margin",
+    "llm_route_margin": "how much longer (a fraction) the LLM's route may be than the coarse sketch's",
     "prompt_max_extent": "longest map side shown to the LLM; larger maps are pooled",
     "prompt_max_segments": "most barrier segments in a prompt",
     "store_path": "few-shot store JSON file; empty = no store (no examples, nothing learnt)",

@@ -11,7 +11,8 @@ from llm_server import LLMServer, Reply, chat_reply, fixture, free_port
 
 import illm_planner.guidance.llm_client as llm_client
 import illm_planner.guidance.llm_http as llm_http
-from illm_planner.core.errors import ConfigError, InputError, LLMError
+from illm_planner.core.errors import ConfigError, InputError
+from illm_planner.guidance.errors import LLMError
 from illm_planner.guidance.llm_client import ContextLengthError, LLMClient, LLMConfig, LLMReply
 
 MESSAGES = [{"role": "system", "content": "plan"}, {"role": "user", "content": "start: [0, 0]\nGenerated Path:"}]

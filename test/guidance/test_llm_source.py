@@ -5,9 +5,9 @@ import json
 import pytest
 from llm_server import LLMServer, Reply, chat_reply
 
-from illm_planner.core.errors import LLMError
 from illm_planner.evaluation.generate import make_problem
 from illm_planner.guidance.barriers import prompt_view
+from illm_planner.guidance.errors import LLMError
 from illm_planner.guidance.llm_client import LLMClient, LLMConfig
 from illm_planner.guidance.llm_source import REPLY_CAP, LLMSource
 from illm_planner.guidance.prompt import MAX_ANSWER_POINTS, estimate_tokens

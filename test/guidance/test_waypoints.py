@@ -5,8 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from illm_planner.core.errors import ConfigError, LLMError, OutOfBoundsError
+from illm_planner.core.errors import ConfigError, OutOfBoundsError
 from illm_planner.core.grid import Grid
+from illm_planner.guidance.errors import LLMError
 from illm_planner.guidance.waypoints import (
     DROP_REASONS,
     MAX_POINTS,

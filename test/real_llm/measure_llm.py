@@ -28,8 +28,8 @@ sys.path[:0] = [str(HERE), str(HERE.parent)]
 from llama_server import MODEL_ALIAS, LlamaServer  # noqa: E402
 
 from illm_planner.config import PlannerConfig  # noqa: E402
-from illm_planner.core.errors import LLMError  # noqa: E402
 from illm_planner.evaluation.generate import make_problem  # noqa: E402
+from illm_planner.guidance.errors import LLMError  # noqa: E402
 from illm_planner.guidance.llm_client import LLMClient, LLMConfig  # noqa: E402
 from illm_planner.planner import IllmPlanner  # noqa: E402
 
@@ -49,13 +49,13 @@ def parse_rate(args) -> None:
                 for seed in range(args.prompts):
                     p = make_problem("lines", args.size, seed)
                     res = planner.plan(p.to_grid(), p.start, p.goal)
-                    call = res.llm or {}
+                    call = res.as_dict()["llm"] or {}
                     ok = bool(call.get("points"))
                     parsed += ok
                     usable += res.source == "llm"
                     print(json.dumps({"mode": mode, "seed": seed, "format": call.get("response_format"),
-                                      "parsed": ok, "source": res.source, "finish": res.finish_reason,
-                                      "fallback": res.fallback, "reply": (res.llm_reply or "")[:160],
+                                      "parsed": ok, "source": res.source, "finish": call.get("finish_reason"),
+                                      "fallback": res.fallback, "reply": (call.get("reply") or "")[:160],
                                       "llm_ms": res.llm_ms}), flush=True)
             print(f"SUMMARY mode={mode}: {parsed}/{args.prompts} replies parsed, {usable}/{args.prompts} "
                   f"usable (source llm), {time.monotonic() - t0:.0f} s", flush=True)

@@ -16,8 +16,8 @@ import pytest
 from llama_server import MODEL_ALIAS, LlamaServer
 
 from illm_planner.config import PlannerConfig
-from illm_planner.core.errors import LLMError
 from illm_planner.evaluation.generate import make_problem
+from illm_planner.guidance.errors import LLMError
 from illm_planner.guidance.llm_client import ContextLengthError, LLMClient, LLMConfig
 from illm_planner.planner import IllmPlanner
 
@@ -95,12 +95,12 @@ def test_planner_llm_source_parses_schema_answers(server_2048):
     with IllmPlanner(planner_config(server_2048.url, llm_context_tokens=2048)) as planner:
         res = planner.plan(problem.to_grid(), problem.start, problem.goal)
     assert_valid_path(res, problem)
-    call = res.llm
+    call = res.as_dict()["llm"]
     assert call is not None and call["response_format"] == "json_object_schema"
     # The grammar makes the reply a JSON object: it parses, whether or not its points are usable.
-    assert json.loads(res.llm_reply)["waypoints"] and call["points"], res.fallback
+    assert json.loads(call["reply"])["waypoints"] and call["points"], res.fallback
     assert res.source == "llm" or res.fallback  # a fallback says why
-    assert res.examples_used == 0 and res.prompt_tokens and res.prompt_tokens + call["max_tokens"] <= 2048
+    assert call["examples_used"] == 0 and call["prompt_tokens"] and call["prompt_tokens"] + call["max_tokens"] <= 2048
 
 
 @pytest.mark.parametrize("n_ctx", [2048, 8192])
@@ -113,16 +113,16 @@ def test_context_budget_with_a_full_store(n_ctx, request, full_store):
     with IllmPlanner(cfg) as planner:
         res = planner.plan(problem.to_grid(), problem.start, problem.goal)
     assert_valid_path(res, problem)
-    call = res.llm
+    call = res.as_dict()["llm"]
     # The prompt was fitted before it was sent: the server never said "maximum context length".
     assert call["context_retries"] == 0, res.fallback
     assert "context" not in (res.fallback or "")
     assert call["prompt_tokens_counted"] + call["max_tokens"] <= n_ctx
     assert call["token_counter"] == "server"  # llama-cpp-python's /extras/tokenize/count
-    assert call["examples_available"] == 10 and res.examples_used == call["examples_used"]
+    assert call["examples_available"] == 10 and call["examples_used"] == call["examples_used"]
     if n_ctx == 8192:
-        assert res.examples_used >= 1
-    print(f"n_ctx {n_ctx}: prompt tokens {call['prompt_tokens_counted']}, examples used {res.examples_used}, "
+        assert call["examples_used"] >= 1
+    print(f"n_ctx {n_ctx}: prompt tokens {call['prompt_tokens_counted']}, examples used {call['examples_used']}, "
           f"max_tokens {call['max_tokens']}, source {res.source}, fallback {res.fallback}")
 
 

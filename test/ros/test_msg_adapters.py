@@ -2,7 +2,6 @@
 
 import array
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
@@ -13,6 +12,8 @@ from visualization_msgs.msg import Marker
 
 from illm_planner.core.errors import InputError, MapError, OutOfBoundsError
 from illm_planner.core.grid import Frame, Grid
+from illm_planner.guidance.llm_source import LLMCall
+from illm_planner.planner import PlanResult
 from msg_adapters import (
     DIAGNOSTIC_NAME,
     FrameMismatchError,
@@ -296,24 +297,18 @@ def test_markers_without_waypoints():
 
 
 # --------------------------------------------------------------------------- diagnostics
-@dataclass
-class FakeResult:
-    path: np.ndarray = field(default_factory=lambda: np.array([[0, 0], [1, 1], [2, 1]], np.int32))
-    length: float = 2.414
-    source: str = "coarse"
-    fallback: object = None
-    waypoints_raw: list = field(default_factory=lambda: [(1, 1), (5, 5), (9, 9)])
-    waypoints_valid: list = field(default_factory=lambda: [(1, 1), (5, 5)])
-    waypoints_selected: list = field(default_factory=lambda: [(1, 1)])
-    dropped: dict = field(default_factory=lambda: {"off_map": 1})
-    llm_ms: object = None
-    search_ms: float = 1.25
-    expansions: int = 42
-    memory_bytes: int = 1000
+def plan_result(**changes) -> PlanResult:
+    """A PlanResult as the planner returns one, with ``changes``."""
+    path = np.array([[0, 0], [1, 1], [2, 1]], np.int32)
+    base = dict(path=path, length=2.414, goal=(2, 1), source="coarse", fallback=None,
+                waypoints_raw=[(1, 1), (5, 5), (9, 9)], waypoints_valid=[(1, 1), (5, 5)],
+                waypoints_selected=[(1, 1)], dropped={"off_map": 1}, llm_ms=None, search_ms=1.25,
+                expansions=42, memory_bytes=1000, node_memory_bytes=500, vertices=path)
+    return PlanResult(**dict(base, **changes))
 
 
 def test_diagnostics_from_result():
-    arr = diagnostics_from_result(FakeResult(), Time(sec=4), resolution=0.05)
+    arr = diagnostics_from_result(plan_result(), Time(sec=4), resolution=0.05)
     assert arr.header.stamp.sec == 4 and len(arr.status) == 1
     st = arr.status[0]
     assert st.name == DIAGNOSTIC_NAME and st.level == DiagnosticStatus.OK
@@ -326,17 +321,17 @@ def test_diagnostics_from_result():
 
 
 def test_diagnostics_with_fallback_warns():
-    st = diagnostics_from_result(FakeResult(source="coarse", fallback="llm timeout", llm_ms=30000.0)).status[0]
+    st = diagnostics_from_result(plan_result(source="coarse", fallback="llm timeout", llm_ms=30000.0)).status[0]
     assert st.level == DiagnosticStatus.WARN and "llm timeout" in st.message
     kv = {v.key: v.value for v in st.values}
     assert kv["fallback"] == "llm timeout" and float(kv["llm_ms"]) == 30000.0 and "length_m" not in kv
 
 
 def test_diagnostics_carry_the_llm_step_also_after_a_fallback():
-    llm = {"examples_used": 3, "examples_available": 10, "max_tokens": 900, "response_format": "json_object_schema"}
-    res = FakeResult(source="coarse", fallback="LLM failed: cut off", llm_ms=900.0)
-    res.llm, res.llm_reply, res.prompt_tokens, res.completion_tokens = llm, "x" * 2000, 4000, 900
-    res.finish_reason, res.llm_waypoints, res.llm_dropped = "length", [(1, 2), (3, 4)], {"off_map": 1}
+    call = LLMCall(examples_used=3, examples_available=10, max_tokens=900, response_format="json_object_schema",
+                   reply="x" * 2000, prompt_tokens=4000, completion_tokens=900, finish_reason="length",
+                   points=[(1, 2), (3, 4)], dropped={"off_map": 1})
+    res = plan_result(source="coarse", fallback="LLM failed: cut off", llm_ms=900.0, llm=call)
     kv = {v.key: v.value for v in diagnostics_from_result(res).status[0].values}
     assert kv["llm_examples_used"] == "3/10" and kv["llm_prompt_tokens"] == "4000"
     assert kv["llm_completion_tokens"] == "900" and kv["llm_finish_reason"] == "length"
@@ -345,7 +340,7 @@ def test_diagnostics_carry_the_llm_step_also_after_a_fallback():
     assert kv["llm_reply"].startswith("xxx") and len(kv["llm_reply"]) < 600
     # No LLM asked: no llm_ keys.
     assert not any(k.startswith("llm_") and k != "llm_ms" for k in
-                   (v.key for v in diagnostics_from_result(FakeResult()).status[0].values))
+                   (v.key for v in diagnostics_from_result(plan_result()).status[0].values))
 
 
 def test_diagnostics_from_failure():
