@@ -48,7 +48,18 @@ class GoalOccupiedError(PlanningError):
 
 
 class NoPathError(PlanningError):
-    """Start and goal are not connected."""
+    """Start and goal are not connected.
+
+    Attributes
+    ----------
+    expansions : int or None
+        Expansions the search spent finding out (every cell it could
+        reach), when a search raised it; a plan's budget counts them.
+    """
+
+    def __init__(self, *args, expansions=None):
+        super().__init__(*args)
+        self.expansions = expansions
 
 
 class SearchLimitError(PlanningError):

@@ -511,9 +511,11 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                             cancel=cancel)
             raise NoPathError(
                 f"no path from {start} to goal {requested_goal} or any free cell within "
-                f"tolerance {tolerance:g} cells ({int(s.st[K.ST_EXP])} cells reachable)")
+                f"tolerance {tolerance:g} cells ({int(s.st[K.ST_EXP])} cells reachable)",
+                expansions=int(s.st[K.ST_EXP]))
         raise NoPathError(f"no path from {start} to {goal_cell}: the goal is not reachable "
-                          f"({int(s.st[K.ST_EXP])} cells reachable from the start)")
+                          f"({int(s.st[K.ST_EXP])} cells reachable from the start)",
+                          expansions=int(s.st[K.ST_EXP]))
     if jps:
         path = K.trace_jump_path(s.parent, w, start_i, goal_i)
     else:

@@ -23,7 +23,7 @@ from typing import Any, Callable, ContextManager, Dict, List, Mapping, Optional,
 
 import numpy as np
 
-from ..core.errors import SearchCancelledError, SearchLimitError
+from ..core.errors import NoPathError, SearchCancelledError, SearchLimitError
 from ..core.grid import Grid
 from ..core.search import SearchResult, plan_path
 from .errors import SourceError
@@ -104,6 +104,9 @@ class Budget:
             result = plan_path(grid, start, goal, max_expansions=cap, time_limit=time_left,
                                cancel=self.cancel, **kw)
         except SearchCancelledError:
+            raise
+        except NoPathError as exc:
+            self.spent += exc.expansions or 0  # the flood that found out was spent too
             raise
         except SearchLimitError:
             if cap:

@@ -314,7 +314,9 @@ def test_eight_concurrent_calls_are_all_answered(ros):
 
 
 # --------------------------------------------------------------------------- LLM and learning
-LLM_ANSWER = "Generated Path: [[4, 4], [20, 31], [33, 4], [200, 200], [42, 30]]"
+# Through both wall gaps, close enough to their ends that the route guard takes them (its route
+# is shorter than the coarse sketch's).
+LLM_ANSWER = "Generated Path: [[4, 4], [20, 29], [32, 6], [200, 200], [42, 30]]"
 
 
 def diag_values(diags, seen):
