@@ -17,6 +17,7 @@ from typing import Dict, List
 import numpy as np
 
 __all__ = ["write_figures"]
+from ..guidance.registry import SOURCES
 from .catalog import LABELS, MAIN_METHODS
 from .generate import make_problem
 from .runner import load_scen
@@ -44,8 +45,7 @@ def write_figures(cfg, rows: List[dict], examples: List[dict], out: Path) -> Lis
     fams = sorted({r["family"] for r in rows})
     written = []
     methods = [m for m in MAIN_METHODS + ("wo_wds", "wo_opt") if m in cfg.methods]
-    src = {"simulated": "simulated waypoints (not an LLM)", "coarse": "coarse waypoints (no LLM)",
-           "llm": "LLM waypoints"}[cfg.source]
+    src = SOURCES[cfg.source].label
     for fam in fams:
         sizes = sorted({n for (f, n, _) in agg if f == fam})
         for metric, key, ylabel, scale in (("time", "time_mean", "search time (s)", 1.0),

@@ -15,15 +15,13 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..config import PlannerConfig
 from ..core.errors import InputError, PlanningError, SearchLimitError
 from ..guidance.errors import SourceError
 from ..guidance.registry import SOURCES, make_source
-from ..guidance.simulated import SimulatedParams
 from ..guidance.source import Guidance, SourceJob
 from .catalog import GUIDED, LABELS, METHODS, PY_METHODS
 from .methods import linear_astar, llm_astar_py, segments_for
-from .settings import EvalConfig
+from .settings import EvalConfig, source_settings
 
 SQRT2 = math.sqrt(2.0)
 
@@ -219,27 +217,6 @@ def _python_astar(ctx: _Context):
 
 
 _LLM_LOCAL = threading.local()
-
-
-@dataclass(frozen=True)
-class SourceSettings(PlannerConfig):
-    """The settings the registered sources read: the planner's, with the run's LLM values.
-
-    Attributes
-    ----------
-    simulated : SimulatedParams
-        The ``simulated`` source's parameters.
-    """
-
-    simulated: SimulatedParams = SimulatedParams()
-
-
-def source_settings(cfg: EvalConfig) -> SourceSettings:
-    """What every source of the run is built from (the coarse source keeps the planner's defaults)."""
-    return SourceSettings(llm_base_url=cfg.llm_url, llm_model=cfg.llm_model, llm_timeout=cfg.llm_timeout,
-                          llm_context_tokens=cfg.llm_context_tokens, llm_max_tokens=cfg.llm_max_tokens,
-                          llm_response_format=cfg.llm_response_format, top_k=cfg.top_k,
-                          simulated=cfg.simulated)
 
 
 def _llm_client(cfg: EvalConfig):
@@ -605,7 +582,7 @@ def execute(cfg: EvalConfig, tasks: Sequence[Task]) -> Tuple[List[dict], List[di
     examples: List[dict] = []
     dead: Dict[Tuple[str, str], int] = {}
     timeouts: Dict[Tuple[str, int, str], int] = {}
-    if cfg.source == "llm":
+    if SOURCES[cfg.source].uses_llm:
         stats = prefetch_llm(cfg, tasks)
         if cfg.progress:
             sys.stderr.write(f"LLM: {stats['answered']}/{stats['asked']} answers usable, "

@@ -8,8 +8,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Tuple
 
-from ..config import LLM_RESPONSE_FORMATS, NUMERIC_LIMITS
+from ..config import LLM_RESPONSE_FORMATS, NUMERIC_LIMITS, PlannerConfig
 from ..core.errors import ConfigError
+from ..guidance.registry import SOURCES as REGISTERED
+from ..guidance.registry import make_source
+from ..guidance.simulated import SimulatedParams
 from .catalog import (
     ABLATION_METHODS,
     DEFAULT_PY_TIMEOUT,
@@ -21,9 +24,7 @@ from .catalog import (
     SELECTION_METHODS,
     SOURCES,
 )
-from .methods import SimulatedParams
 
-SQRT2 = math.sqrt(2.0)
 
 @dataclass(frozen=True)
 class EvalConfig:
@@ -76,13 +77,35 @@ class EvalConfig:
         return self.py_run_count if method in PY_METHODS else self.runs
 
     def source_label(self) -> str:
-        """How the tables name the waypoint source."""
-        if self.source == "simulated":
-            return self.simulated.describe()
-        if self.source == "coarse":
-            return ("coarse waypoints (no LLM): corners of a taut path on a max-pooled copy "
-                    "of the map (illm_planner.guidance.coarse.coarse_waypoints)")
-        return f"llm: model {self.llm_model!r} (few-shot store: {self.store or 'none'})"
+        """How the tables name the waypoint source (its :meth:`~WaypointSource.describe`)."""
+        return make_source(self.source, source_settings(self)).describe()
+
+    @property
+    def uses_llm(self) -> bool:
+        """The source asks an LLM (so the run needs a server, and the store and w/o IncL apply)."""
+        return REGISTERED[self.source].uses_llm
+
+
+@dataclass(frozen=True)
+class SourceSettings(PlannerConfig):
+    """The settings the registered sources read: the planner's, with the run's LLM values.
+
+    Attributes
+    ----------
+    simulated : SimulatedParams
+        The ``simulated`` source's parameters.
+    """
+
+    simulated: SimulatedParams = SimulatedParams()
+
+
+def source_settings(cfg: EvalConfig) -> SourceSettings:
+    """What every source of the run is built from (the coarse source keeps the planner's defaults)."""
+    return SourceSettings(llm_base_url=cfg.llm_url, llm_model=cfg.llm_model, llm_timeout=cfg.llm_timeout,
+                          store_path=cfg.store,
+                          llm_context_tokens=cfg.llm_context_tokens, llm_max_tokens=cfg.llm_max_tokens,
+                          llm_response_format=cfg.llm_response_format, top_k=cfg.top_k,
+                          simulated=cfg.simulated)
 
 
 def _parse_sizes(text: str) -> Tuple[int, ...]:
@@ -248,8 +271,8 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         v = getattr(args, flag)
         if not (math.isfinite(v) and v >= 0) or (flag != "sim_noise" and v > 1):
             problems.append(f"--{flag.replace('_', '-')} out of range: {v}")
-    if args.source == "llm" and not (args.llm_url and args.model):
-        problems.append("--source llm needs --llm-url and --model (or ILLM_LLM_BASE_URL / ILLM_LLM_MODEL)")
+    if REGISTERED[args.source].uses_llm and not (args.llm_url and args.model):
+        problems.append(f"--source {args.source} needs --llm-url and --model (or ILLM_LLM_BASE_URL / ILLM_LLM_MODEL)")
     if args.scen is not None and not Path(args.scen).is_file():
         problems.append(f"--scen: no such file {args.scen!r}")
     if args.llm_concurrency < 1:
@@ -258,8 +281,8 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         lim, v = NUMERIC_LIMITS[name], getattr(args, name)
         if not lim.low <= v <= lim.high:
             problems.append(f"{flag} must be in {lim.low}..{lim.high}, got {v}")
-    if args.store and args.source != "llm":
-        problems.append("--store only applies to --source llm")
+    if args.store and not REGISTERED[args.source].uses_llm:
+        problems.append("--store only applies to a source that asks an LLM (--source llm)")
     try:
         sizes = _parse_sizes(args.sizes)
     except ConfigError as exc:

@@ -3,7 +3,6 @@
 import csv
 import dataclasses
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Dict, Iterable, List, Optional, Sequence, Tuple
@@ -26,7 +25,6 @@ from .catalog import (
 from .runner import clock_text, family_code
 from .settings import EvalConfig
 
-SQRT2 = math.sqrt(2.0)
 
 def aggregate(rows: Iterable[dict]) -> Dict[Tuple[str, int, str], dict]:
     """Per (family, n, method): counts and mean / std / max of the metrics."""
@@ -283,7 +281,7 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
                     continue
                 arows.append([name, lab] + [_cell(agg.get((fam, n, m)), metric) for n in sizes])
         _write_csv(out / f"ablation_{fam}.csv", ah, arows)
-        incl_note = ("" if cfg.source == "llm" else
+        incl_note = ("" if cfg.uses_llm else
                      " w/o IncL (the LLM without the few-shot store) is not applicable to a "
                      "non-LLM source (n/a).")
         t = (f"## Ablation: {fam}\n\nWaypoint source: {src}.{incl_note} w/o LLM = Opt-A*; "

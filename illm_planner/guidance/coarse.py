@@ -172,6 +172,11 @@ class CoarseSource(WaypointSource):
     """
 
     name = "coarse"
+    label = "coarse waypoints (no LLM)"
+
+    def describe(self) -> str:
+        return ("coarse waypoints (no LLM): corners of a taut path on a max-pooled copy "
+                "of the map (illm_planner.guidance.coarse.coarse_waypoints)")
 
     def propose(self, grid: Grid, start: Cell, goal: Cell, job: SourceJob) -> Guidance:
         factor = coarse_factor(grid, self.settings.coarse_extent)

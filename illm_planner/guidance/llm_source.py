@@ -465,6 +465,10 @@ class LLMWaypointSource(WaypointSource):
 
     name = "llm"
     uses_llm = True
+    label = "LLM waypoints"
+
+    def describe(self) -> str:
+        return f"llm: model {self.settings.llm_model!r} (few-shot store: {self.settings.store_path or 'none'})"
 
     def propose(self, grid: Grid, start: Cell, goal: Cell, job: SourceJob) -> Guidance:
         cfg = self.settings

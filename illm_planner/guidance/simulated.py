@@ -109,6 +109,10 @@ class SimulatedSource(WaypointSource):
 
     name = "simulated"
     needs_reference = True
+    label = "simulated waypoints (not an LLM)"
+
+    def describe(self) -> str:
+        return self.settings.simulated.describe()
 
     def propose(self, grid: Grid, start: Cell, goal: Cell, job: SourceJob) -> Guidance:
         if job.reference_path is None:

@@ -208,9 +208,15 @@ class WaypointSource(ABC):
     uses_llm: bool = False
     #: It needs ``job.reference_path``, so only the evaluation can run it.
     needs_reference: bool = False
+    #: A few words naming its waypoints (the evaluation's figures).
+    label: str = ""
 
     def __init__(self, settings):
         self.settings = settings
+
+    def describe(self) -> str:
+        """One line naming the source and what it depends on (the evaluation's result files)."""
+        return self.label or self.name
 
     @abstractmethod
     def propose(self, grid: Grid, start: Cell, goal: Cell, job: SourceJob) -> Guidance:
@@ -221,6 +227,7 @@ class NoWaypoints(WaypointSource):
     """``none``: no waypoints, plain Opt-A* (optimal)."""
 
     name = "none"
+    label = "no waypoints (plain Opt-A*)"
 
     def propose(self, grid: Grid, start: Cell, goal: Cell, job: SourceJob) -> Guidance:
         return Guidance(self.name)
