@@ -1,11 +1,21 @@
-"""Two-stage segment collision test against an exact reference written in plain Python."""
+"""The line-of-sight test smoothing and the coarse sketch use (the compiled supercover walk),
+against an exact reference written in plain Python."""
 
 import numpy as np
 import pytest
 
-from illm_planner.core.collision import SegmentChecker, summed_area_table
-from illm_planner.core.errors import OutOfBoundsError
+from illm_planner.core import _kernels as K
 from illm_planner.core.grid import Grid
+
+
+class SegmentTest:
+    """``segment_free(a, b)``: :func:`K.supercover_free` between the centres of cells ``a`` and ``b``."""
+
+    def __init__(self, grid: Grid):
+        self.grid = grid
+
+    def segment_free(self, a, b) -> bool:
+        return bool(K.supercover_free(self.grid.blocked_flat, self.grid.width, a[0], a[1], b[0], b[1]))
 
 
 def supercover_reference(a, b):
@@ -39,7 +49,7 @@ def sampled_cells(a, b, samples=4001):
 
 def checker_for(rows):
     b = np.array([[c == "#" for c in r] for r in rows], dtype=bool)
-    return SegmentChecker(Grid.from_blocked(b))
+    return SegmentTest(Grid.from_blocked(b))
 
 
 def test_reference_itself_matches_sampling():
@@ -62,13 +72,12 @@ def test_segment_free_matches_exact_reference_on_random_grids(density):
     for _ in range(8):
         h, w = (int(v) for v in rng.integers(8, 26, size=2))
         blocked = rng.random((h, w)) < density
-        chk = SegmentChecker(Grid.from_blocked(blocked))
+        chk = SegmentTest(Grid.from_blocked(blocked))
         for _ in range(150):
             a = (int(rng.integers(w)), int(rng.integers(h)))
             b = (int(rng.integers(w)), int(rng.integers(h)))
             expected = not any(blocked[y, x] for x, y in supercover_reference(a, b))
             got = chk.segment_free(a, b)
-            assert isinstance(got, bool)
             if got != expected or chk.segment_free(b, a) != expected:
                 mismatches.append((a, b, got, expected))
             if any(blocked[y, x] for x, y in sampled_cells(a, b)):
@@ -108,64 +117,3 @@ def test_blocked_end_points_and_degenerate_segment():
     assert not chk.segment_free((1, 0), (2, 2))
     assert chk.segment_free((1, 1), (1, 1))
     assert not chk.segment_free((2, 2), (2, 2))
-
-
-@pytest.mark.parametrize("a,b,msg", [
-    ((0, 0), (10, 0), r"segment end \(10, 0\) is off the map \(width 10, height 5\)"),
-    ((-1, 2), (3, 3), r"segment start \(-1, 2\) is off the map"),
-    ((0, 5), (0, 0), r"segment start \(0, 5\) is off the map"),
-    ((0.5, 0), (0, 0), r"segment start \(0.5, 0\) is not an integer cell"),
-])
-def test_out_of_bounds_raises(a, b, msg):
-    chk = SegmentChecker(Grid.from_blocked(np.zeros((5, 10), dtype=bool)))
-    with pytest.raises(OutOfBoundsError, match=msg):
-        chk.segment_free(a, b)
-    assert chk.stage1_hits == chk.stage2_calls == 0
-
-
-def test_stage_counters():
-    chk = checker_for(["......",
-                       "......",
-                       "....#.",
-                       "......"])
-    # Empty box: answered by the summed-area table alone.
-    assert chk.segment_free((0, 0), (3, 3))
-    assert (chk.stage1_hits, chk.stage2_calls) == (1, 0)
-    # Box holds the obstacle but the segment misses it: the walk decides "free".
-    assert chk.segment_free((0, 3), (5, 0))
-    assert (chk.stage1_hits, chk.stage2_calls) == (1, 1)
-    # Box holds it and the segment hits it.
-    assert not chk.segment_free((0, 2), (5, 2))
-    assert (chk.stage1_hits, chk.stage2_calls) == (1, 2)
-    assert chk.box_count((0, 0), (5, 3)) == 1
-    assert chk.box_count((5, 3), (0, 0)) == 1
-    assert chk.box_count((0, 0), (3, 3)) == 0
-
-
-def test_path_free_checks_every_leg():
-    chk = checker_for([".....",
-                       "..#..",
-                       "....."])
-    assert chk.path_free([(0, 0), (4, 0), (4, 2)])
-    assert not chk.path_free([(0, 0), (4, 0), (0, 2)])
-    assert chk.path_free([(0, 0)])
-
-
-def test_summed_area_table_and_box_count_match_brute_force():
-    rng = np.random.default_rng(4)
-    blocked = rng.random((13, 17)) < 0.3
-    sat = summed_area_table(blocked)
-    assert sat.shape == (14, 18) and not sat.flags.writeable
-    for y in range(14):
-        for x in range(18):
-            assert sat[y, x] == blocked[:y, :x].sum()
-    chk = SegmentChecker(Grid.from_blocked(blocked))
-    for _ in range(200):
-        x0, x1 = sorted(int(v) for v in rng.integers(0, 17, size=2))
-        y0, y1 = sorted(int(v) for v in rng.integers(0, 13, size=2))
-        assert chk.box_count((x1, y0), (x0, y1)) == blocked[y0:y1 + 1, x0:x1 + 1].sum()
-
-
-def test_checkers_of_one_grid_share_the_table():
-    g = Grid.from_blocked(np.eye(6, dtype=bool))
-    assert SegmentChecker(g).sat is SegmentChecker(g).sat
