@@ -9,11 +9,11 @@ the ones shipped in ``config/illm_planner.yaml``.
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
+from .core.checks import is_finite_real, is_int
 from .core.errors import ConfigError
 from .guidance.llm_client import RESPONSE_FORMATS, redact_url
 from .guidance.registry import FALLBACK_SOURCES, PLANNER_SOURCES
@@ -154,12 +154,11 @@ def _problems(cfg: PlannerConfig):
         v, lim = getattr(cfg, name), NUMERIC_LIMITS[name]
         low = f"{'>' if lim.low_open else '>='} {lim.low:g}"
         if isinstance(getattr(_DEFAULTS, name), int):
-            if isinstance(v, bool) or not isinstance(v, int) or v < lim.low or v > lim.high \
+            if not is_int(v) or v < lim.low or v > lim.high \
                     or (v - lim.low) % lim.step:
                 every = f" in steps of {lim.step}" if lim.step > 1 else ""
                 yield f"{name} must be an integer in {lim.low}..{lim.high}{every}, got {v!r}"
-        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                or (v <= lim.low if lim.low_open else v < lim.low) or v > lim.high:
+        elif not is_finite_real(v) or (v <= lim.low if lim.low_open else v < lim.low) or v > lim.high:
             yield f"{name} must be a finite number {low} and <= {lim.high:g}, got {v!r}"
 
     def choice(name, options):
@@ -224,7 +223,7 @@ def config_from_mapping(values: Mapping[str, Any], base: PlannerConfig | None = 
     coerced = {}
     for key, value in values.items():
         default = getattr(_DEFAULTS, key)
-        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        if isinstance(default, float) and is_int(value):
             value = float(value)
         coerced[key] = value
     return validate_config(dataclasses.replace(base, **coerced))

@@ -29,12 +29,12 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from numbers import Real
 from typing import Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
 from .config import WAYPOINT_SOURCES, PlannerConfig, validate_config
+from .core.checks import is_finite_real
 from .core.errors import ConfigError, InputError, PlanningError, StoreError
 from .core.grid import Grid
 from .core.search import SearchResult, check_query, plan_path
@@ -359,8 +359,7 @@ class IllmPlanner:
         An ``llm`` client passed to the constructor belongs to the caller and
         is left open. :meth:`learn` needs no LLM and keeps working.
         """
-        if isinstance(timeout, bool) or not isinstance(timeout, Real) or not math.isfinite(timeout) \
-                or timeout < 0:
+        if not is_finite_real(timeout) or timeout < 0:
             raise InputError(f"close timeout must be a finite number of seconds >= 0, got {timeout!r}")
         with self._cond:
             self._closed = True
@@ -434,8 +433,7 @@ class IllmPlanner:
         cfg = self.config
         if source is not None and source not in WAYPOINT_SOURCES:
             raise ConfigError(f"source must be one of {', '.join(WAYPOINT_SOURCES)}, got {source!r}")
-        if isinstance(tolerance, bool) or not isinstance(tolerance, Real) or not math.isfinite(tolerance) \
-                or tolerance < 0:
+        if not is_finite_real(tolerance) or tolerance < 0:
             raise InputError(f"tolerance must be a finite number of cells >= 0, got {tolerance!r}")
         # Checked before any LLM round trip, with the search's own rules.
         start, goal, target = check_query(grid, start, goal, tolerance)

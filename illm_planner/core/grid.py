@@ -20,6 +20,7 @@ from typing import Tuple
 
 import numpy as np
 
+from .checks import is_finite_real
 from .errors import MapError, OutOfBoundsError, short_repr
 
 __all__ = ["Frame", "Grid", "inflate", "MAX_ORIGIN_M", "INFLATED_COST", "LETHAL_COST"]
@@ -101,7 +102,7 @@ _COST_CACHE_KEYS = ("costs", "costs_flat", "has_costs")
 
 def _check_cost_layer(cost_radius, cost_scaling) -> None:
     for name, v in (("cost_radius", cost_radius), ("cost_scaling", cost_scaling)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+        if not is_finite_real(v) or v < 0:
             raise MapError(f"{name} must be a finite number >= 0, got {v!r}")
 
 

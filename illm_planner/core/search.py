@@ -28,12 +28,12 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from numbers import Real
 from typing import Iterable, Optional, Tuple
 
 import numpy as np
 
 from . import _kernels as K
+from .checks import is_finite_real
 from .errors import (
     GoalOccupiedError,
     InputError,
@@ -382,21 +382,19 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         raise InputError(f"top_k must be >= 1, got {top_k}")
     if algorithm not in ("auto", "astar", "jps"):
         raise InputError(f"algorithm must be auto, astar or jps, got {algorithm!r}")
-    if isinstance(tolerance, bool) or not isinstance(tolerance, Real) or not math.isfinite(tolerance) \
-            or tolerance < 0:
+    if not is_finite_real(tolerance) or tolerance < 0:
         raise InputError(f"tolerance must be a finite number of cells >= 0, got {tolerance!r}")
     tolerance = float(tolerance)
     if int(reach) != reach or reach < 0:
         raise InputError(f"reach must be an integer >= 0, got {reach!r}")
-    if isinstance(weight, bool) or not isinstance(weight, Real) or not (math.isfinite(weight) and weight >= 1.0):
+    if not is_finite_real(weight) or weight < 1.0:
         raise InputError(f"weight must be a finite number >= 1, got {weight!r}")
     if guidance not in ("paper", "chain"):
         raise InputError(f"guidance must be paper or chain, got {guidance!r}")
     if algorithm == "jps" and connectivity != 8:
         raise InputError("jump point search needs connectivity 8")
     check_deadline = None if time_limit is None or time_limit <= 0 else time.perf_counter() + time_limit
-    if isinstance(cost_weight, bool) or not isinstance(cost_weight, Real) or not math.isfinite(cost_weight) \
-            or cost_weight < 0:
+    if not is_finite_real(cost_weight) or cost_weight < 0:
         raise InputError(f"cost_weight must be a finite number >= 0, got {cost_weight!r}")
     if algorithm == "jps" and cost_weight > 0:
         raise InputError("jump point search plans on binary maps; use algorithm='astar' with cost_weight > 0")

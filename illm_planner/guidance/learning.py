@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from numbers import Real
 
+from ..core.checks import is_finite_real
 from ..core.errors import ConfigError, InputError
 
 __all__ = ["Verdict", "qualifies", "ratio"]
@@ -64,13 +64,13 @@ def ratio(value: float, base: float) -> float:
 
 
 def _measure(v, name: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, Real) or not math.isfinite(v) or v < 0:
+    if not is_finite_real(v) or v < 0:
         raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
     return float(v)
 
 
 def _threshold(v, name: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, Real) or not math.isfinite(v) or v < 0:
+    if not is_finite_real(v) or v < 0:
         raise ConfigError(f"{name} must be a finite number >= 0, got {v!r}")
     return float(v)
 

@@ -53,6 +53,7 @@ import urllib3
 import urllib3.connection
 import urllib3.connectionpool
 
+from ..core.checks import is_finite_real, is_int
 from ..core.errors import ConfigError, InputError
 from . import llm_http as _http
 from .errors import LLMError
@@ -178,8 +179,7 @@ class LLMConfig:
 
         def number(name, lo, hi=math.inf, lo_open=False):
             v = getattr(self, name)
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) \
-                and (v > lo if lo_open else v >= lo) and v <= hi
+            ok = is_finite_real(v) and (v > lo if lo_open else v >= lo) and v <= hi
             if not ok:
                 bound = f"> {lo}" if lo_open else f">= {lo}"
                 raise ConfigError(f"LLM {name} must be a finite number {bound}"
@@ -187,7 +187,7 @@ class LLMConfig:
 
         def integer(name, lo):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            if not is_int(v) or v < lo:
                 raise ConfigError(f"LLM {name} must be an integer >= {lo}, got {v!r}")
 
         number("temperature", 0.0, 2.0)
@@ -411,13 +411,12 @@ class LLMClient:
         msgs = _check_messages(messages)
         if max_tokens is None:
             max_tokens = cfg.max_tokens
-        elif isinstance(max_tokens, bool) or not isinstance(max_tokens, int) or max_tokens < 1:
+        elif not is_int(max_tokens) or max_tokens < 1:
             raise InputError(f"LLM max_tokens must be an integer >= 1, got {max_tokens!r}")
         if schema is not None and not isinstance(schema, dict):
             raise InputError(f"LLM schema must be a JSON schema dict, got {type(schema).__name__}")
         budget = cfg.total_timeout if timeout is None else timeout
-        if budget is not None and (isinstance(budget, bool) or not isinstance(budget, (int, float))
-                                   or not (math.isfinite(budget) and budget > 0)):
+        if budget is not None and not (is_finite_real(budget) and budget > 0):
             raise InputError(f"LLM call timeout must be a finite number > 0, got {timeout!r}")
         key = os.environ.get(cfg.api_key_env, "").strip()
         if key and not (key.isascii() and key.isprintable() and " " not in key):

@@ -22,6 +22,7 @@ import requests.adapters
 import urllib3.connection
 import urllib3.connectionpool
 
+from ..core.checks import is_int
 from .errors import LLMError
 
 #: Characters of an error reply quoted in the exception message.
@@ -61,7 +62,7 @@ def _retry_after(value: Optional[str], cap: float) -> Optional[float]:
 
 
 def _int_or_none(v) -> Optional[int]:
-    return int(v) if isinstance(v, int) and not isinstance(v, bool) and v >= 0 else None
+    return int(v) if is_int(v) and v >= 0 else None
 
 
 def _redact(text: str, key: str) -> str:

@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass, field
 from typing import List, Optional, Sequence, Tuple
 
+from ..core.checks import is_int
 from ..core.errors import InputError, OutOfBoundsError
 from ..core.grid import Grid
 from .barriers import prompt_view
@@ -203,7 +204,7 @@ class LLMSource:
                 n = counter(text, timeout=left)
             except LLMError:
                 n = None
-        if isinstance(n, int) and not isinstance(n, bool) and n >= 0:
+        if is_int(n) and n >= 0:
             self._counter = "server"
             return n
         self._counter = "estimate"

@@ -36,6 +36,7 @@ from typing import List, Sequence
 
 import numpy as np
 
+from ..core.checks import is_int
 from ..core.errors import InputError
 from .barriers import barriers_from_grid
 
@@ -138,10 +139,10 @@ def _tuples(v, n: int, what: str) -> str:
 
 
 def _size(v, what: str) -> List[int]:
-    if isinstance(v, int) and not isinstance(v, bool):
+    if is_int(v):
         v = [v, v]
     items = _seq(v, what)
-    if len(items) != 2 or any(isinstance(s, bool) or not isinstance(s, int) or s <= 0 for s in items):
+    if len(items) != 2 or any(not is_int(s) or s <= 0 for s in items):
         raise InputError(f"{what} must be a positive int or [width, height] of positive ints, got {v!r:.60}")
     return [int(s) for s in items]
 
@@ -205,7 +206,7 @@ def render_example(example: dict, what: str = "example") -> str:
 
 
 def _user_message(query: dict, examples: Sequence[dict], dropped_segments: int) -> str:
-    if isinstance(dropped_segments, bool) or not isinstance(dropped_segments, int) or dropped_segments < 0:
+    if not is_int(dropped_segments) or dropped_segments < 0:
         raise InputError(f"dropped_segments must be an int >= 0, got {dropped_segments!r}")
     examples = _seq(examples, "examples")
     parts = []

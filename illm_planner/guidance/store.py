@@ -36,6 +36,7 @@ import time
 from numbers import Real
 from typing import List, Optional, Tuple
 
+from ..core.checks import is_finite_real, is_int
 from ..core.errors import ConfigError, StoreError
 from ..core.files import FileTooLargeError, NotRegularFileError, file_kind, read_regular
 
@@ -68,12 +69,8 @@ class _Invalid(Exception):
     """Internal: why a file's content is not a store."""
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, Real) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _check_pair(v, what: str):
-    if not (isinstance(v, (list, tuple)) and len(v) == 2 and all(_is_number(c) for c in v)):
+    if not (isinstance(v, (list, tuple)) and len(v) == 2 and all(is_finite_real(c) for c in v)):
         raise StoreError(f"{what} must be a pair of finite numbers [x, y], got {v!r:.80}")
 
 
@@ -89,7 +86,7 @@ def _check_segments(v, what: str):
     if len(v) > MAX_EPISODE_SEGMENTS:
         raise StoreError(f"{what} has {len(v)} barrier segments, at most {MAX_EPISODE_SEGMENTS}")
     for i, seg in enumerate(v):
-        if not (isinstance(seg, (list, tuple)) and len(seg) == 3 and all(_is_number(c) for c in seg)):
+        if not (isinstance(seg, (list, tuple)) and len(seg) == 3 and all(is_finite_real(c) for c in seg)):
             raise StoreError(f"{what}[{i}] must be three finite numbers, got {seg!r:.80}")
 
 
@@ -137,9 +134,8 @@ def _validate_episode(episode) -> dict:
     _check_pair(episode["start"], "episode 'start'")
     _check_pair(episode["goal"], "episode 'goal'")
     size = episode["size"]
-    size_ok = (isinstance(size, int) and not isinstance(size, bool) and size > 0) or (
-        isinstance(size, (list, tuple)) and len(size) == 2
-        and all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size))
+    size_ok = (is_int(size) and size > 0) or (
+        isinstance(size, (list, tuple)) and len(size) == 2 and all(is_int(s) and s > 0 for s in size))
     if not size_ok:
         raise StoreError(f"episode 'size' must be a positive int or [width, height], got {size!r:.80}")
     dims = (size, size) if isinstance(size, int) else tuple(size)
@@ -166,7 +162,7 @@ def _validate_episode(episode) -> dict:
         raise StoreError(f"episode 'created' must be an ISO 8601 time string, got {created!r:.80}") from None
     for k in METRIC_KEYS:
         v = episode.get(k)
-        if v is not None and not (_is_number(v) and v >= 0):
+        if v is not None and not (is_finite_real(v) and v >= 0):
             raise StoreError(f"episode {k!r} must be a finite number >= 0 or null, got {v!r:.80}")
     try:
         # The round trip both proves serialisability and detaches the copy.
@@ -272,7 +268,7 @@ class FewShotStore:
     """
 
     def __init__(self, path, capacity: int = 10, seed_path=None, *, lock_timeout: float = 10.0):
-        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+        if not is_int(capacity) or capacity < 1:
             raise ConfigError(f"few-shot store capacity must be an integer >= 1, got {capacity!r}")
         if not (isinstance(lock_timeout, Real) and math.isfinite(lock_timeout) and lock_timeout > 0):
             raise ConfigError(f"lock_timeout must be a positive number of seconds, got {lock_timeout!r}")
