@@ -29,8 +29,8 @@ from .core.errors import (
     PlanningError,
     SearchLimitError,
     StartOccupiedError,
-    StoreError,
 )
+from .guidance.store import StoreError
 
 __all__ = ["main", "build_parser"]
 

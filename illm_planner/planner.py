@@ -35,7 +35,7 @@ import numpy as np
 
 from .config import WAYPOINT_SOURCES, PlannerConfig, validate_config
 from .core.checks import is_finite_real
-from .core.errors import ConfigError, InputError, PlanningError, StoreError
+from .core.errors import ConfigError, InputError, PlanningError
 from .core.grid import Grid
 from .core.search import SearchResult, check_query, plan_path
 from .core.smoothing import clearance_stats, corners, polyline_cost, polyline_length, resample, taut_path
@@ -46,7 +46,7 @@ from .guidance.llm_source import LLMCall
 from .guidance.registry import PLANNER_SOURCES, SOURCES, make_source
 from .guidance.route_guard import RouteCheck, check_route
 from .guidance.source import Budget, Guidance, SourceJob, resolve_source
-from .guidance.store import FewShotStore
+from .guidance.store import FewShotStore, StoreError
 
 __all__ = ["IllmPlanner", "PlanResult", "LearnOutcome", "search_memory_bytes"]
 

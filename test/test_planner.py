@@ -28,14 +28,13 @@ from illm_planner.core.errors import (
     OutOfBoundsError,
     PlanningError,
     StartOccupiedError,
-    StoreError,
 )
 from illm_planner.core.grid import Grid
 from illm_planner.evaluation.baseline import dijkstra_reference
 from illm_planner.evaluation.generate import make_problem
 from illm_planner.guidance.coarse import coarse_factor, coarse_waypoints, pooled_blocked
 from illm_planner.guidance.llm_client import LLMClient, LLMConfig
-from illm_planner.guidance.store import FewShotStore
+from illm_planner.guidance.store import FewShotStore, StoreError
 from illm_planner.planner import IllmPlanner, LearnOutcome, PlanResult
 from illm_planner.train import coarse_episode
 

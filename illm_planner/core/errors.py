@@ -18,7 +18,6 @@ __all__ = [
     "SearchLimitError",
     "SearchCancelledError",
     "ConfigError",
-    "StoreError",
     "short_repr",
 ]
 
@@ -72,10 +71,6 @@ class SearchCancelledError(SearchLimitError):
 
 class ConfigError(InputError):
     """A configuration value is out of range or inconsistent."""
-
-
-class StoreError(PlanningError):
-    """The few-shot store could not be read or written."""
 
 
 def short_repr(value, limit: int = 64) -> str:

@@ -37,11 +37,15 @@ from numbers import Real
 from typing import List, Optional, Tuple
 
 from ..core.checks import is_finite_real, is_int
-from ..core.errors import ConfigError, StoreError
+from ..core.errors import ConfigError, PlanningError
 from ..core.files import FileTooLargeError, NotRegularFileError, file_kind, read_regular
 
 __all__ = ["SCHEMA_VERSION", "REQUIRED_KEYS", "METRIC_KEYS", "MAX_EPISODE_SEGMENTS", "MAX_EPISODE_PATH",
-           "MAX_EPISODE_BYTES", "MAX_STORE_BYTES", "FewShotStore", "validate_episode"]
+           "MAX_EPISODE_BYTES", "MAX_STORE_BYTES", "FewShotStore", "StoreError", "validate_episode"]
+
+
+class StoreError(PlanningError):
+    """The few-shot store could not be read or written."""
 
 _log = logging.getLogger(__name__)
 

@@ -11,7 +11,7 @@ import tracemalloc
 import pytest
 from bounded_call import call_within
 
-from illm_planner.core.errors import ConfigError, StoreError
+from illm_planner.core.errors import ConfigError
 from illm_planner.guidance.store import (
     MAX_EPISODE_BYTES,
     MAX_EPISODE_PATH,
@@ -19,6 +19,7 @@ from illm_planner.guidance.store import (
     MAX_STORE_BYTES,
     SCHEMA_VERSION,
     FewShotStore,
+    StoreError,
     validate_episode,
 )
 
