@@ -73,3 +73,20 @@ def test_a_plan_spends_one_budget_for_sketch_and_search():
     with pytest.raises(SearchLimitError, match=f"stopped at max_expansions={res.expansions} of the whole plan"):
         IllmPlanner(cfg.replace(max_expansions=res.expansions)).plan(grid, start, goal)
     assert IllmPlanner(cfg.replace(max_expansions=10 * res.expansions)).plan(grid, start, goal).length == res.length
+
+
+def test_the_llm_wait_does_not_spend_the_time_limit():
+    # The LLM's wait has its own deadline (llm_timeout); time_limit bounds the searches around it,
+    # the route guard's sketch after the answer included.
+    from llm_server import LLMServer, Reply, chat_reply
+
+    b = np.zeros((60, 60), dtype=bool)
+    b[5:55, 30] = True
+    grid, start, goal = Grid.from_blocked(b), (10, 30), (50, 30)
+    answer = '{"waypoints": [[29, 3], [31, 3]]}'
+    with LLMServer([Reply(body=chat_reply(answer), delay=0.8)]) as server:
+        cfg = PlannerConfig(llm_base_url=server.url, time_limit=0.3, smooth=False)
+        with IllmPlanner(cfg) as planner:
+            res = planner.plan(grid, start, goal)
+    assert res.source == "llm" and res.fallback is None and res.llm_ms >= 800
+    assert res.route_check is not None and res.route_check.reason is None

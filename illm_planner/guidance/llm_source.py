@@ -476,7 +476,7 @@ class LLMWaypointSource(WaypointSource):
         if job.llm is None:
             raise LLMError("no LLM configured (llm_base_url is empty)")
         examples = list(job.examples())
-        with job.llm() as client:
+        with job.budget.paused(), job.llm() as client:
             # One deadline for the whole step, context-length retries included.
             got = LLMSource(client, max_extent=cfg.prompt_max_extent, max_segments=cfg.prompt_max_segments,
                             snap_radius=cfg.snap_radius, context_tokens=cfg.llm_context_tokens,

@@ -15,11 +15,12 @@ goes.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, Callable, ContextManager, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Callable, ContextManager, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -46,7 +47,8 @@ class Budget:
 
     Every search of the plan runs through :meth:`search`, which hands the
     search what is left and counts what it spent, so a coarse sketch, its
-    retries at finer factors and the final search share one limit.
+    retries at finer factors and the final search share one limit. The
+    wait for an LLM runs :meth:`paused`: ``llm_timeout`` bounds it.
 
     Parameters
     ----------
@@ -65,6 +67,16 @@ class Budget:
         self.deadline = None if self.time_limit is None else time.perf_counter() + self.time_limit
         self.cancel = cancel
         self.spent = 0
+
+    @contextlib.contextmanager
+    def paused(self) -> Iterator[None]:
+        """Time inside does not count: the LLM's wait has its own deadline (``llm_timeout``)."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            if self.deadline is not None:
+                self.deadline += time.perf_counter() - t0
 
     def _check(self, what: str) -> None:
         if self.cancel is not None and self.cancel.is_set():
