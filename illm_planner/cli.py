@@ -60,6 +60,10 @@ def _add_llm_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--llm-response-format", choices=LLM_RESPONSE_FORMATS,
                    default=None, help="how the answer's JSON schema is sent (default auto: the form the server takes)")
     g.add_argument("--llm-max-tokens", type=int, default=None, help="most tokens of an LLM answer (default 1024)")
+    g.add_argument("--llm-route-guard", action=argparse.BooleanOptionalAction, default=None,
+                   help="do not use LLM waypoints whose route is longer than the coarse sketch's (default on)")
+    g.add_argument("--llm-route-margin", type=float, default=None,
+                   help="how much longer (a fraction) the LLM's route may be (default 0.05)")
     g.add_argument("--selection", choices=SELECTION_STRATEGIES, default=None)
     g.add_argument("--select-count", type=int, default=None)
     g.add_argument("--store", default=None, help="few-shot store JSON file")
@@ -82,6 +86,10 @@ def _config_from_args(args):
         changes["llm_response_format"] = args.llm_response_format
     if getattr(args, "llm_max_tokens", None) is not None:
         changes["llm_max_tokens"] = args.llm_max_tokens
+    if getattr(args, "llm_route_guard", None) is not None:
+        changes["llm_route_guard"] = bool(args.llm_route_guard)
+    if getattr(args, "llm_route_margin", None) is not None:
+        changes["llm_route_margin"] = float(args.llm_route_margin)
     if getattr(args, "selection", None):
         changes["selection"] = args.selection
     if getattr(args, "select_count", None) is not None:

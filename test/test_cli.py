@@ -313,6 +313,23 @@ def test_plan_json_reports_the_llm_step(capsys, map_file):
     assert llm["points"] == [[0, 7], [3, 7], [5, 1], [8, 2], [9, 0]]
 
 
+def test_plan_json_reports_the_route_guard(capsys, map_file):
+    # Up the left edge, then along the top: a third longer than the sketch; the guard refuses it.
+    reply = '{"waypoints": [[0, 1], [0, 0]]}'
+    outs = []
+    for flags in ([], ["--no-llm-route-guard"], ["--llm-route-margin", 5]):
+        with LLMServer([chat_reply(reply)]) as server:
+            rc, out, err = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0,
+                               "--llm-url", server.url, "--json", *flags)
+        assert rc == 0, err
+        outs.append(json_lines(out)[0])
+    guarded, off, wide = outs
+    assert guarded["source"] == "coarse" and "longer than the coarse sketch" in guarded["fallback"]
+    assert guarded["llm"]["route_check"]["reason"] in guarded["fallback"]
+    assert off["source"] == "llm" and off["llm"]["route_check"] is None
+    assert wide["source"] == "llm" and wide["llm"]["route_check"]["margin"] == 5
+
+
 def test_plan_text_names_the_llm_step(capsys, map_file):
     with LLMServer([chat_reply('{"waypoints": [[0, 7], [3, 7], [5, 1], [9, 0]]}')]) as server:
         rc, out, _ = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0,

@@ -430,3 +430,16 @@ class TestHostileRequests:
         msg.info.origin.position.x = 1e308
         with pytest.raises(MapError, match="origin_x 1e\\+308 m is beyond"):
             grid_from_occupancy_grid(msg)
+
+
+def test_diagnostics_carry_the_route_guard_verdict():
+    from illm_planner.guidance.route_guard import RouteCheck
+    call = LLMCall(points=[(1, 2)])
+    refused = RouteCheck(llm_route=30.0, coarse_route=20.0, ratio=1.5, margin=0.05,
+                         reason="the LLM's route is 50.0 % longer", check_ms=2.0)
+    kv = {v.key: v.value for v in diagnostics_from_result(
+        plan_result(llm=call, route_check=refused, fallback="LLM answer not used: ...")).status[0].values}
+    assert kv["llm_route_check"] == "the LLM's route is 50.0 % longer"
+    used = RouteCheck(llm_route=20.5, coarse_route=20.0, ratio=1.025, margin=0.05, reason=None, check_ms=2.0)
+    kv = {v.key: v.value for v in diagnostics_from_result(plan_result(llm=call, route_check=used)).status[0].values}
+    assert kv["llm_route_check"] == "used: route 20.5 cells against the coarse 20.0 (margin 5 %)"
