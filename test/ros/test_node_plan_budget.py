@@ -21,7 +21,8 @@ def sealed_map():
     return grid_msg(v, res=RES), ((g + 0.5) * RES, (g + 0.5) * RES)
 
 
-def test_four_sealed_goals_are_answered_within_the_time_limit_and_the_node_serves_on(ros, node_process):
+def test_four_sealed_goals_are_answered_within_the_time_limit_and_the_node_serves_on(  # noqa: F811 - the fixture
+        ros, node_process):
     # Before: each plan searched the pooled maps and then the whole fine map without a limit
     # (6.4 s alone for time_limit 0.5 on this map); four at once held the node's planning threads.
     node = node_process("learning:=false", "waypoint_source:=coarse", "time_limit:=0.5")
