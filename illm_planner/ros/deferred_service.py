@@ -152,7 +152,10 @@ class DeferredService:
 
     def _deliver(self, job: _Job) -> None:
         with self._lock:
-            self._jobs.pop(id(job.response), None)
+            # Whoever removes the job sends its one answer: a worker, or stop() for a
+            # plan abandoned at shutdown (whose worker may still finish later).
+            if self._jobs.pop(id(job.response), None) is None:
+                return
         if self._send_response(job.response, job.header) and job.after_send is not None:
             try:
                 job.after_send()
@@ -174,18 +177,52 @@ class DeferredService:
             self._stopping = True
 
     def stop(self, timeout: float) -> int:
-        """:meth:`begin_stop`, then wait at most ``timeout`` s for the workers; returns how many are still busy.
+        """Answer every accepted request, waiting at most ``timeout`` s for the workers; returns those still busy.
 
-        A worker still busy (e.g. waiting on an LLM answer) is a daemon
-        thread: it is abandoned, and its late reply goes nowhere.
+        Queued requests are answered "shutting down" here, at once, since
+        every worker may be waiting (e.g. on an LLM answer). A request still
+        being served when ``timeout`` ends gets that answer too, in a fresh
+        response: its worker is a daemon thread, abandoned, and its late
+        result goes nowhere.
         """
         self.begin_stop()
         deadline = time.monotonic() + timeout
+        while True:
+            try:
+                job = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if job is not _STOP:
+                self._answer_stopping(job, job.response)
         for _ in self._threads:
             try:
                 self._queue.put(_STOP, timeout=max(0.0, deadline - time.monotonic()))
-            except queue.Full:
+            except queue.Full:  # refilled by requests racing begin_stop; answered below
                 break
         for t in self._threads:
             t.join(max(0.0, deadline - time.monotonic()))
+        with self._lock:
+            abandoned = list(self._jobs.values())
+        for job in abandoned:
+            self._answer_stopping(job, type(job.response)())
         return sum(t.is_alive() for t in self._threads)
+
+    def _answer_stopping(self, job: _Job, response) -> None:
+        """Send ``response``, filled as "shutting down", as ``job``'s one answer (if it has none yet)."""
+        self._refuse(job.request, response, "ShuttingDownError: the node is shutting down", False)
+        with job.lock:
+            header = job.header
+        if header is None:
+            # The executor has not handed over the request header yet (the callback is
+            # returning): it sends the response when it does.
+            if response is job.response:
+                with job.lock:
+                    job.served = True
+                    ready = job.header is not None
+                if ready:
+                    self._deliver(job)
+            return
+        with self._lock:
+            if self._jobs.pop(id(job.response), None) is None:
+                return
+        self._send_response(response, header)

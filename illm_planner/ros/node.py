@@ -764,7 +764,8 @@ class IllmPlannerNode(Node):
         busy = self._plans.stop(SHUTDOWN_GRACE) if hasattr(self, "_plans") else 0
         if busy:
             # Waiting on an LLM answer: daemon threads, abandoned; their replies go nowhere.
-            self._log("warning", f"shutting down with {busy} plan(s) still waiting (LLM call in flight)")
+            self._log("warning", f"shutting down with {busy} plan(s) still waiting (LLM call in flight), "
+                                 "answered \"shutting down\"")
         self._stop_learning_worker()
 
     def destroy_node(self) -> None:

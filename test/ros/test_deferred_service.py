@@ -86,3 +86,22 @@ def test_a_full_queue_is_refused_at_once_and_stop_answers_what_is_queued():
     assert sent["h1"]["plan"] == "plan for running"   # in flight: finished
     assert sent["h2"]["plan"] is None                  # queued: answered "shutting down"
     assert served == ["running"]
+
+
+def test_stop_answers_queued_and_abandoned_requests_while_every_worker_is_blocked():
+    """Issue 18 item 4: the workers never come back (a stalled LLM); each request still gets one answer."""
+    ds, svc, gate, served, refused, published = make(workers=2, queue_size=8)
+    for i in range(2):
+        executor_call(ds, svc, f"running{i}", f"r{i}")
+    while ds._queue.qsize():  # both workers took one and wait on the gate
+        threading.Event().wait(0.01)
+    for i in range(5):
+        executor_call(ds, svc, f"queued{i}", f"q{i}")
+    assert ds.stop(0.2) == 2                           # both workers still blocked
+    sent = svc.wait_sent(7)
+    assert sorted(h for _r, h in sent) == ["q0", "q1", "q2", "q3", "q4", "r0", "r1"]
+    assert all(r["plan"] is None for r, _h in sent)
+    assert sum("ShuttingDownError" in why for _req, why in refused) == 7
+    gate.set()                                         # the late results go nowhere
+    threading.Event().wait(0.3)
+    assert len(svc.sent) == 7 and ds.pending == 0 and published == []
