@@ -6,12 +6,20 @@ itself (except ``illm_planner.ros.node`` and the demo) never does.
 """
 
 from .occupancy import (
+                        MAX_FRAME_ID_BYTES,
                         grid_from_occupancy_grid,
                         occupancy_grid_from_grid,
                         quaternion_from_yaw,
                         yaw_from_quaternion,
 )
-from .poses import FrameMismatchError, cell_from_pose, cells_from_path, path_from_cells, pose_frame
+from .poses import (
+                        FrameMismatchError,
+                        cell_from_pose,
+                        cells_from_path,
+                        path_from_cells,
+                        pose_frame,
+                        reply_frame_id,
+)
 from .viz import (
                         DIAGNOSTIC_NAME,
                         WAYPOINT_NAMESPACES,
@@ -30,6 +38,8 @@ __all__ = [
     "cells_from_path",
     "path_from_cells",
     "pose_frame",
+    "reply_frame_id",
+    "MAX_FRAME_ID_BYTES",
     "markers_from_waypoints",
     "diagnostics_from_result",
     "diagnostics_from_failure",

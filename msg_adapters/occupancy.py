@@ -19,10 +19,10 @@ from nav_msgs.msg import OccupancyGrid
 from illm_planner.core.errors import MapError
 from illm_planner.core.grid import Frame, Grid
 
-from ._common import to_time_msg
+from ._common import MAX_FRAME_ID_BYTES, frame_id_too_long, to_time_msg
 
 __all__ = ["grid_from_occupancy_grid", "occupancy_grid_from_grid", "yaw_from_quaternion",
-           "quaternion_from_yaw"]
+           "quaternion_from_yaw", "MAX_FRAME_ID_BYTES"]
 
 # A quaternion read from YAML or computed in float32 is a little off unit
 # length; anything further off is a bug in the publisher, not rounding.
@@ -106,8 +106,8 @@ def grid_from_occupancy_grid(msg: OccupancyGrid, *, occupied_threshold: int = 65
     MapError
         Naming the offending field and its value: empty or inconsistent size,
         resolution not finite and > 0, non-finite origin, a quaternion that is
-        not normalised or not planar, values outside -1..100, or an empty
-        frame id.
+        not normalised or not planar, values outside -1..100, or a frame id
+        that is empty or longer than :data:`MAX_FRAME_ID_BYTES` bytes.
     """
     info = msg.info
     width, height = int(info.width), int(info.height)
@@ -129,6 +129,9 @@ def grid_from_occupancy_grid(msg: OccupancyGrid, *, occupied_threshold: int = 65
     frame_id = msg.header.frame_id
     if not frame_id:
         raise MapError("header.frame_id is empty: a map must name the frame its origin is in")
+    too_long = frame_id_too_long(frame_id, "header.frame_id")
+    if too_long:
+        raise MapError(too_long)
 
     flat = _data_view(msg.data, width * height)
     lo, hi = int(flat.min()), int(flat.max())

@@ -8,7 +8,7 @@ map's is refused (the node has no TF buffer, and silently treating an
 from __future__ import annotations
 
 import math
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -19,9 +19,10 @@ from std_msgs.msg import Header
 from illm_planner.core.errors import InputError, OutOfBoundsError, short_repr
 from illm_planner.core.grid import Grid
 
-from ._common import to_time_msg
+from ._common import frame_id_too_long, to_time_msg
 
-__all__ = ["FrameMismatchError", "cell_from_pose", "path_from_cells", "pose_frame", "cells_from_path"]
+__all__ = ["FrameMismatchError", "cell_from_pose", "path_from_cells", "pose_frame", "cells_from_path",
+           "reply_frame_id"]
 
 
 class FrameMismatchError(InputError):
@@ -31,6 +32,17 @@ class FrameMismatchError(InputError):
 def pose_frame(pose_stamped: PoseStamped, grid: Grid) -> str:
     """The frame a pose is in; an empty frame id means the map's frame."""
     return pose_stamped.header.frame_id or grid.frame.frame_id
+
+
+def reply_frame_id(goal_pose: PoseStamped, grid: Optional[Grid]) -> str:
+    """The frame id an answer's header names: the map's, else (no map yet) the goal's or ``map``.
+
+    A goal frame id longer than :data:`MAX_FRAME_ID_BYTES` is not echoed (``map`` instead).
+    """
+    if grid is not None:
+        return grid.frame.frame_id
+    frame = goal_pose.header.frame_id
+    return frame if frame and frame_id_too_long(frame, "goal") is None else "map"
 
 
 def cell_from_pose(pose_stamped: PoseStamped, grid: Grid, what: str = "pose") -> Tuple[int, int]:
@@ -47,6 +59,8 @@ def cell_from_pose(pose_stamped: PoseStamped, grid: Grid, what: str = "pose") ->
 
     Raises
     ------
+    InputError
+        The frame id is longer than :data:`MAX_FRAME_ID_BYTES` bytes.
     FrameMismatchError
         The pose names another frame; the message names both frames (cut
         to a readable length).
@@ -57,6 +71,9 @@ def cell_from_pose(pose_stamped: PoseStamped, grid: Grid, what: str = "pose") ->
         there would be copied into the path (the goal's orientation is its
         last pose's).
     """
+    too_long = frame_id_too_long(pose_stamped.header.frame_id, f"{what} header.frame_id")
+    if too_long:
+        raise InputError(too_long)
     frame = pose_frame(pose_stamped, grid)
     if frame != grid.frame.frame_id:
         raise FrameMismatchError(

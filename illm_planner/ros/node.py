@@ -80,6 +80,7 @@ from msg_adapters import (
     grid_from_occupancy_grid,
     markers_from_waypoints,
     path_from_cells,
+    reply_frame_id,
 )
 
 from ..config import NUMERIC_LIMITS, PlannerConfig, config_from_mapping
@@ -603,8 +604,7 @@ class IllmPlannerNode(Node):
             current = self._map
             response.plan = Path()
             response.plan.header.stamp = stamp
-            response.plan.header.frame_id = (current.grid.frame.frame_id if current is not None
-                                             else (request.goal.header.frame_id or "map"))
+            response.plan.header.frame_id = reply_frame_id(request.goal, current and current.grid)
             self._fail(reason, stamp, error=error)
         except Exception:  # noqa: BLE001 - the empty response still goes out
             pass
@@ -620,8 +620,7 @@ class IllmPlannerNode(Node):
         t0 = time.perf_counter()
         stamp = self.get_clock().now().to_msg()
         response.plan.header.stamp = stamp
-        response.plan.header.frame_id = (current.grid.frame.frame_id if current is not None
-                                         else (request.goal.header.frame_id or "map"))
+        response.plan.header.frame_id = reply_frame_id(request.goal, current and current.grid)
         try:
             if current is None:
                 raise NoMapError(f"no map received yet on {self._map_sub.topic_name!r}")

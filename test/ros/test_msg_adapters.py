@@ -415,9 +415,9 @@ class TestHostileRequests:
 
     def test_a_huge_frame_id_is_not_echoed_whole(self):
         frame = "x" * 10_000
-        with pytest.raises(FrameMismatchError) as ei:
+        with pytest.raises(InputError) as ei:   # refused for its length before it is compared
             cell_from_pose(pose(2.5, 2.5, frame=frame), self.grid, "goal")
-        assert len(str(ei.value)) < 400 and "10000 characters" in str(ei.value)
+        assert len(str(ei.value)) < 400 and "10000 bytes" in str(ei.value)
 
     def test_a_huge_map_frame_id_is_not_echoed_whole(self):
         g = Grid(np.zeros((5, 5), dtype=np.int8), frame=Frame(1.0, 0.0, 0.0, 0.0, "m" * 10_000))
@@ -435,3 +435,15 @@ class TestHostileRequests:
         msg.info.origin.position.x = 1e308
         with pytest.raises(MapError, match="origin_x 1e\\+308 m is beyond"):
             grid_from_occupancy_grid(msg)
+
+
+def test_frame_ids_are_counted_in_utf8_bytes_and_capped():
+    from msg_adapters import MAX_FRAME_ID_BYTES
+    ok = "é" * (MAX_FRAME_ID_BYTES // 2)              # 2 bytes a character: exactly at the cap
+    assert grid_from_occupancy_grid(make_msg(np.zeros((3, 3)), frame=ok)).frame.frame_id == ok
+    with pytest.raises(MapError, match=r"header.frame_id is 258 bytes long, more than the 256"):
+        grid_from_occupancy_grid(make_msg(np.zeros((3, 3)), frame=ok + "é"))
+    grid = grid_from_occupancy_grid(make_msg(np.zeros((3, 3)), frame=ok))
+    with pytest.raises(InputError, match=r"goal header.frame_id is \d+ bytes long") as err:
+        cell_from_pose(pose(1.2, -1.8, frame="x" * (1 << 20)), grid, "goal")
+    assert len(str(err.value)) < 200

@@ -59,7 +59,7 @@ def test_hostile_requests_get_a_clear_failure_and_nothing_non_finite(ros):
     path = ros.call(start, make_pose(1.55, 1.55, frame="f" * 10_000))
     assert len(path.poses) == 0
     st = _failure(diags, seen)
-    assert "FrameMismatchError" in st.message and len(st.message) < 1000
+    assert "frame_id is 10000 bytes long" in st.message and len(st.message) < 1000
 
 
 def test_a_map_with_an_absurd_origin_is_rejected_and_the_previous_one_kept(ros):
