@@ -147,8 +147,6 @@ def _queries(args, grid):
 
 def _run_plan(args) -> int:
     from .core.maps import load_map
-    from .core.search import warmup
-    from .planner import IllmPlanner
     if args.repeat < 1:
         raise InputError(f"--repeat must be >= 1, got {args.repeat}")
     if args.limit < 0:
@@ -163,6 +161,10 @@ def _run_plan(args) -> int:
         grid = grid.with_costs(args.inflation_radius,
                                CLI_COST_SCALING if args.cost_scaling is None else args.cost_scaling)
     queries = _queries(args, grid)
+    # Imported once the map and the queries are good: a bad file is refused in a
+    # fraction of a second, without loading the search kernels.
+    from .core.search import warmup
+    from .planner import IllmPlanner
     planner = IllmPlanner(cfg)
     warmup()
     worst = EXIT_OK
@@ -321,7 +323,17 @@ def _run_bench_guided(args) -> int:
 
 
 # -- main ----------------------------------------------------------------------
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
+    """The ``illm-planner`` parser.
+
+    Parameters
+    ----------
+    command : str, optional
+        The subcommand about to run: only its module is imported among the
+        delegated ones (``bench-search`` loads the search kernels, a second
+        that ``plan`` refusing a bad map file should not pay). None imports
+        them all.
+    """
     parser = argparse.ArgumentParser(prog="illm-planner", description=__doc__.split("\n")[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -330,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bench_guided(sub)
     for name, (module, help_text) in _DELEGATED.items():
         p = sub.add_parser(name, help=help_text)
+        if command is not None and name != command:
+            continue
         try:
             mod = importlib.import_module(module)
         except ImportError as exc:  # pragma: no cover - a missing optional part
@@ -346,7 +360,8 @@ def _missing(name, exc) -> int:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    parser = build_parser()
+    words = sys.argv[1:] if argv is None else argv
+    parser = build_parser(next((w for w in words if not w.startswith("-")), ""))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")

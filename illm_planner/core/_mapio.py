@@ -30,6 +30,11 @@ MAX_MAP_CELLS = 1 << 30
 MAX_DATA_BYTES = 8 * MAX_MAP_CELLS + (1 << 20)
 MAX_YAML_BYTES = 1 << 20
 MAX_SCEN_BYTES = 1 << 29
+#: Bytes read first to find a header (a .map's four lines, a PGM's fields).
+HEAD_BYTES = 1 << 16
+#: Bytes a file may hold beyond what its header implies (trailing blank
+#: lines, comments, metadata), before it is refused unread.
+SLACK_BYTES = 1 << 20
 
 
 def check_grid_kwargs(grid_kwargs: dict) -> dict:
@@ -68,6 +73,22 @@ def read_map_file(path: Path, what: str, limit: int = MAX_DATA_BYTES) -> bytes:
     """:func:`files.read_regular`, its errors as :class:`MapError` naming the file."""
     with _as_map_errors(path, what, limit):
         return read_regular(path, limit)
+
+
+def check_file_size(path: Path, size: int, allowed: int, what: str) -> None:
+    """Refuse a file larger than its header implies, before its data is read.
+
+    A 3 GB sparse file with a small (or a 32768 x 32768) header was read
+    whole, at twice its size in memory, only to be refused afterwards.
+    """
+    if size > allowed:
+        raise MapError(f"{str(path)!r} is {size} bytes, but its header ({what}) allows at most "
+                       f"{allowed}: refused unread")
+
+
+def read_rest(f, head: bytes, size: int) -> bytes:
+    """``head`` (the bytes already read from ``f``) and the rest of ``f``, at most ``size`` bytes in all."""
+    return head + f.read(max(0, size - len(head)))
 
 
 def check_cells(path: Path, width: int, height: int, what: str) -> None:

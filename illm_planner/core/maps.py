@@ -18,12 +18,13 @@ Every failure raises :class:`~illm_planner.core.errors.MapError` naming the file
 and the problem (for text formats, also the line). Only regular files are
 read (a FIFO or a device such as ``/dev/zero`` is refused before the first
 byte, never waited on or read forever), no file beyond its format's size
-cap, and no map beyond :data:`MAX_MAP_CELLS` cells.
+cap or beyond what its header implies (a ``.map``'s height and width, a
+PGM's or PNG's size, checked against the file's size before its data is
+read), and no map beyond :data:`MAX_MAP_CELLS` cells.
 """
 
 from __future__ import annotations
 
-import io
 import math
 import os
 import re
@@ -35,16 +36,20 @@ import numpy as np
 from ._mapio import (
     FREE,
     GRID_KWARGS,
+    HEAD_BYTES,
     MAX_DATA_BYTES,
     MAX_MAP_CELLS,
     MAX_YAML_BYTES,
     OCCUPIED,
+    SLACK_BYTES,
     UNKNOWN,
     PathLike,
     check_cells,
+    check_file_size,
     check_grid_kwargs,
     open_map_file,
     read_map_file,
+    read_rest,
 )
 from .errors import MapError
 from .files import write_atomic
@@ -72,8 +77,11 @@ __all__ = [
 _WS = b" \t\r\n\v\f"
 
 
-def _pgm_header(data: bytes, path: Path):
-    """Parse ``magic width height maxval``; returns them and the offset just past maxval."""
+def _pgm_header(data: bytes, path: Path, whole: bool = True):
+    """Parse ``magic width height maxval``; returns them and the offset just past maxval.
+
+    ``whole``: ``data`` is the whole file, not just its first bytes.
+    """
     pos = 0
     tokens = []
     n = len(data)
@@ -85,11 +93,14 @@ def _pgm_header(data: bytes, path: Path):
                 pos += 1
             continue
         if pos >= n:
-            raise MapError(f"image {str(path)!r}: PGM header is truncated "
+            raise MapError(f"image {str(path)!r}: PGM header is "
+                           f"{'truncated' if whole else f'longer than {n} bytes'} "
                            f"(got {len(tokens)} of 4 fields: magic, width, height, maxval)")
         start = pos
         while pos < n and data[pos] not in _WS and data[pos] != ord("#"):
             pos += 1
+        if pos >= n and not whole:
+            raise MapError(f"image {str(path)!r}: PGM header is longer than {n} bytes")
         tokens.append(data[start:pos])
     magic = tokens[0]
     vals = []
@@ -128,7 +139,27 @@ def read_pgm(path: PathLike) -> Tuple[np.ndarray, int]:
         Missing file, not a P2/P5 PGM, truncated data or samples above maxval.
     """
     p = Path(path)
-    return _parse_pgm(read_map_file(p, "map image"), p)
+    with open_map_file(p, "map image", MAX_DATA_BYTES) as f:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(HEAD_BYTES)
+        if head[:2] not in (b"P5", b"P2"):
+            return _parse_pgm(head, p)  # refused for its magic
+        data = _read_pgm_data(f, head, size, p)
+    return _parse_pgm(data, p)
+
+
+def _read_pgm_data(f, head: bytes, size: int, p: Path) -> bytes:
+    """The whole PGM file open as ``f`` (``head`` read already), its size checked against its header first."""
+    magic, w, h, maxval, pos = _pgm_header(head, p, whole=len(head) >= size)
+    check_cells(p, w, h, "PGM size")
+    if magic == b"P5":
+        # One whitespace byte, then the raster of 1 or 2 bytes a sample.
+        allowed = pos + 1 + w * h * (2 if maxval > 255 else 1) + SLACK_BYTES
+    else:
+        # Plain: decimal samples, each with some whitespace around it.
+        allowed = pos + w * h * (len(str(maxval)) + 4) + SLACK_BYTES
+    check_file_size(p, size, allowed, f"{magic.decode('ascii', 'replace')} {w} x {h}, maxval {maxval}")
+    return read_rest(f, head, size)
 
 
 def _parse_pgm(data: bytes, p: Path) -> Tuple[np.ndarray, int]:
@@ -173,18 +204,30 @@ def _read_image(path: Path):
     greyscale images); ``alpha`` is ``None`` for images without alpha,
     else the opacity in 0..1 (1 = opaque), the convention PNG uses.
     """
-    data = read_map_file(path, "map image")
-    if data[:2] in (b"P5", b"P2"):
-        pixels, maxval = _parse_pgm(data, path)
-        return pixels.astype(np.float64) / maxval, None
+    with open_map_file(path, "map image", MAX_DATA_BYTES) as f:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(HEAD_BYTES)
+        if head[:2] in (b"P5", b"P2"):
+            pixels, maxval = _parse_pgm(_read_pgm_data(f, head, size, path), path)
+            return pixels.astype(np.float64) / maxval, None
+        f.seek(0)
+        return _read_pillow_image(f, size, path)
+
+
+def _read_pillow_image(f, size: int, path: Path):
+    """:func:`_read_image` for what Pillow reads, from the open file ``f`` of ``size`` bytes."""
     try:
         from PIL import Image  # optional dependency, only for non-PGM images
     except ImportError:
         raise MapError(f"image {str(path)!r} is not a PGM; reading {path.suffix or 'this'} images "
                        "needs Pillow (pip install pillow), which is not installed") from None
     try:
-        with Image.open(io.BytesIO(data)) as img:
+        with Image.open(f) as img:  # reads the header only
             check_cells(path, img.width, img.height, "image size")
+            # A compressed image is smaller than its samples (up to 8 bytes a pixel:
+            # 16-bit RGBA) but for chunk overhead; metadata fits in the slack.
+            check_file_size(path, size, 2 * img.width * img.height * 8 + SLACK_BYTES,
+                            f"{img.format} {img.width} x {img.height}")
             img.load()
             mode = img.mode
             if mode == "P":

@@ -8,6 +8,7 @@ Re-exported by :mod:`illm_planner.core.maps`, which documents the formats.
 from __future__ import annotations
 
 import math
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,7 +16,21 @@ from typing import List, Tuple
 
 import numpy as np
 
-from ._mapio import FREE, MAX_SCEN_BYTES, OCCUPIED, PathLike, check_cells, check_grid_kwargs, read_map_file
+from ._mapio import (
+    FREE,
+    HEAD_BYTES,
+    MAX_DATA_BYTES,
+    MAX_SCEN_BYTES,
+    OCCUPIED,
+    SLACK_BYTES,
+    PathLike,
+    check_cells,
+    check_file_size,
+    check_grid_kwargs,
+    open_map_file,
+    read_map_file,
+    read_rest,
+)
 from .errors import MapError
 from .grid import Grid
 
@@ -53,6 +68,51 @@ def _header_int(path: Path, lineno: int, key: str, value: str) -> int:
     return n
 
 
+def _read_header(path: Path, head: bytes, whole: bool) -> Tuple[int, int, int, int]:
+    """``height, width``, the body's first line index and byte offset, from the file's first bytes.
+
+    ``whole``: ``head`` is the whole file (else its last line may be cut).
+    """
+    lines = head.split(b"\n")
+    if not whole:
+        lines.pop()  # possibly cut off by the read
+    header = {}
+    body_start = None
+    for i, raw in enumerate(lines):
+        lineno = i + 1
+        try:
+            text = raw.decode("ascii").strip()
+        except UnicodeDecodeError:
+            raise MapError(f"{path}: line {lineno}: header is not ASCII text") from None
+        if text == "map":
+            body_start = i + 1
+            break
+        if not text and i == len(lines) - 1:
+            continue  # the empty piece after the file's last line end
+        parts = text.split()
+        if len(parts) != 2 or parts[0] not in ("type", "height", "width"):
+            raise MapError(f"{path}: line {lineno}: expected a header line 'type octile', 'height H', "
+                           f"'width W' or 'map', got {text[:60]!r}")
+        key, value = parts
+        if key in header:
+            raise MapError(f"{path}: line {lineno}: header '{key}' given twice")
+        if key == "type":
+            if value != "octile":
+                raise MapError(f"{path}: line {lineno}: map type {value!r} is not supported "
+                               "(only 'octile')")
+            header[key] = value
+        else:
+            header[key] = _header_int(path, lineno, key, value)
+    if body_start is None:
+        where = "" if whole else f" in its first {len(head)} bytes"
+        raise MapError(f"{path}: no 'map' line{where}: header incomplete (is this a MovingAI .map file?)")
+    for key in ("type", "height", "width"):
+        if key not in header:
+            raise MapError(f"{path}: header has no '{key}' line before 'map' (line {body_start})")
+    body_offset = sum(len(raw) + 1 for raw in lines[:body_start])
+    return header["height"], header["width"], body_start, body_offset
+
+
 def load_movingai_map(path: PathLike, **grid_kwargs) -> Grid:
     """Load a MovingAI ``.map`` benchmark map.
 
@@ -81,40 +141,15 @@ def load_movingai_map(path: PathLike, **grid_kwargs) -> Grid:
         message names the file and the line.
     """
     p = Path(path)
-    data = read_map_file(p, "MovingAI map")
+    with open_map_file(p, "MovingAI map", MAX_DATA_BYTES) as f:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(HEAD_BYTES)
+        h, w, body_start, body_offset = _read_header(p, head, whole=len(head) >= size)
+        check_cells(p, w, h, "map size")
+        # A row is W characters and a line end (LF or CRLF).
+        check_file_size(p, size, body_offset + h * (w + 2) + SLACK_BYTES, f"height {h}, width {w}")
+        data = read_rest(f, head, size)
     lines = _split_lines(data)
-    header = {}
-    body_start = None
-    for i, raw in enumerate(lines):
-        lineno = i + 1
-        try:
-            text = raw.decode("ascii").strip()
-        except UnicodeDecodeError:
-            raise MapError(f"{p}: line {lineno}: header is not ASCII text") from None
-        if text == "map":
-            body_start = i + 1
-            break
-        parts = text.split()
-        if len(parts) != 2 or parts[0] not in ("type", "height", "width"):
-            raise MapError(f"{p}: line {lineno}: expected a header line 'type octile', 'height H', "
-                           f"'width W' or 'map', got {text[:60]!r}")
-        key, value = parts
-        if key in header:
-            raise MapError(f"{p}: line {lineno}: header '{key}' given twice")
-        if key == "type":
-            if value != "octile":
-                raise MapError(f"{p}: line {lineno}: map type {value!r} is not supported "
-                               "(only 'octile')")
-            header[key] = value
-        else:
-            header[key] = _header_int(p, lineno, key, value)
-    if body_start is None:
-        raise MapError(f"{p}: no 'map' line: header incomplete (is this a MovingAI .map file?)")
-    for key in ("type", "height", "width"):
-        if key not in header:
-            raise MapError(f"{p}: header has no '{key}' line before 'map' (line {body_start})")
-    h, w = header["height"], header["width"]
-    check_cells(p, w, h, "map size")
     rows = lines[body_start:]
     # Blank lines after the last row are harmless; anything else must match.
     while len(rows) > h and rows[-1].strip() == b"":
