@@ -182,7 +182,8 @@ def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseS
         elsewhere (a goal tolerance moved it off an obstacle) it is the centre
         of the cell actually reached, so the path never ends inside an
         obstacle. Every pose but the last faces the next pose (world
-        coordinates already include the map's yaw); the last keeps the goal's
+        coordinates already include the map's yaw), the first one from the
+        centre of its cell, i.e. along the path; the last keeps the goal's
         orientation, normalised. A goal quaternion of all zeros (no
         orientation given) makes the last pose face the way the path arrives,
         as Nav2's planners do with ``use_final_approach_orientation``. A
@@ -205,6 +206,10 @@ def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseS
     if len(xs) == 1:
         # Start and goal share a cell: the path is the straight move between them.
         xs, ys, zs = xs * 2, ys * 2, zs * 2
+    # The path's own first point (its start cell's centre): the first pose faces along
+    # the path from there, not from the requested start, which may lie anywhere in
+    # that cell (towards the next centre from a cell corner is 45 degrees off).
+    first_x, first_y = xs[0], ys[0]
     sp, gp = start_pose.pose.position, goal_pose.pose.position
     xs[0], ys[0], zs[0] = float(sp.x), float(sp.y), float(sp.z)
     last = (int(math.floor(pts[-1, 0] + 0.5)), int(math.floor(pts[-1, 1] + 0.5)))
@@ -220,6 +225,8 @@ def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseS
     # already include the map's yaw); a zero-length segment (start exactly at
     # the goal) takes the orientation that follows.
     ax, ay = np.asarray(xs), np.asarray(ys)
+    if len(pts) > 1:
+        ax[0], ay[0] = first_x, first_y
     dx, dy = np.diff(ax), np.diff(ay)
     half = np.arctan2(dy, dx) / 2.0
     qz, qw = np.sin(half).tolist(), np.cos(half).tolist()
@@ -228,10 +235,14 @@ def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseS
     gq = (float(go.x), float(go.y), float(go.z), float(go.w))
     if not all(math.isfinite(c) for c in gq):
         raise InputError(f"goal orientation (x={go.x}, y={go.y}, z={go.z}, w={go.w}) is not finite")
-    norm = math.sqrt(sum(c * c for c in gq))
     orientations = [None] * n
-    if norm > 0.0:
-        orientations[-1] = _quaternion(*(c / norm for c in gq))
+    # Scaled by its largest component first: squaring 1e308 overflows (the norm
+    # became inf and the goal's orientation (0, 0, 0, 0)), squaring 1e-200 underflows.
+    largest = max(abs(c) for c in gq)
+    if largest > 0.0:
+        scaled = [c / largest for c in gq]
+        norm = math.sqrt(sum(c * c for c in scaled))
+        orientations[-1] = _quaternion(*(c / norm for c in scaled))
     for i in range(n - 2, -1, -1):
         orientations[i] = orientations[i + 1] if still[i] else _quaternion(0.0, 0.0, qz[i], qw[i])
     # Without a goal orientation the end faces the way of the last move,

@@ -225,7 +225,7 @@ class TestPathFromCells:
         xy = [(p.pose.position.x, p.pose.position.y) for p in path.poses]
         assert xy == [(0.2, 0.3), (1.5, 1.5), (2.5, 1.5), (2.7, 2.6)]
         yaws = [yaw_of(p.pose.orientation) for p in path.poses]
-        assert yaws[0] == pytest.approx(math.atan2(1.2, 1.3))
+        assert yaws[0] == pytest.approx(math.pi / 4)  # along the path: cell (0, 0) -> (1, 1)
         assert yaws[1] == pytest.approx(0.0)
         assert yaws[2] == pytest.approx(math.atan2(1.1, 0.2))
         assert yaws[3] == pytest.approx(-1.0)  # the goal's own orientation
@@ -245,6 +245,25 @@ class TestPathFromCells:
         assert yaws[4] == pytest.approx(0.0)
         for p, c in zip(path.poses[1:-1], cells[1:-1]):
             assert (p.pose.position.x, p.pose.position.y) == pytest.approx(g.cell_to_world(*c))
+
+    def test_the_first_pose_faces_along_the_path_from_anywhere_in_the_start_cell(self):
+        """Issue 18 item 12: from the start cell's corner the first pose faced 45 degrees off (135 for 180)."""
+        g = Grid(np.zeros((10, 10), dtype=np.int8), frame=Frame(0.05, 0.0, 0.0, 0.0, "map"))
+        cells = [(4, 4), (3, 4), (2, 4), (1, 4)]          # straight towards -x
+        for start in [(0.2, 0.2), (0.2, 0.2499), (0.2499, 0.2), (0.225, 0.225)]:
+            path = path_from_cells(cells, g, pose(*start), pose(0.075, 0.225, yaw=math.pi))
+            assert (path.poses[0].pose.position.x, path.poses[0].pose.position.y) == start
+            assert angle_diff(yaw_of(path.poses[0].pose.orientation), math.pi) < 1e-9, start
+
+    @pytest.mark.parametrize("q, unit", [((1e308, 1e308, 0.0, 0.0), (0.5 ** 0.5, 0.5 ** 0.5, 0.0, 0.0)),
+                                         ((0.0, 0.0, -1e-200, 1e-200), (0.0, 0.0, -(0.5 ** 0.5), 0.5 ** 0.5)),
+                                         ((0.0, 0.0, 3e300, 4e300), (0.0, 0.0, 0.6, 0.8))])
+    def test_an_extreme_goal_quaternion_is_normalised_without_overflow(self, q, unit):
+        """Issue 18 item 11: (1e308, 1e308, 0, 0) came back as (0, 0, 0, 0)."""
+        goal = pose(2.5, 1.5, q=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
+        last = path_from_cells([(0, 0), (1, 1), (2, 1)], self.grid, pose(0.5, 0.5), goal).poses[-1]
+        o = last.pose.orientation
+        assert (o.x, o.y, o.z, o.w) == pytest.approx(unit)
 
     def test_goal_moved_by_tolerance_ends_at_the_reached_cell(self):
         cells = [(0, 0), (1, 0), (2, 0)]
