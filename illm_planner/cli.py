@@ -136,7 +136,7 @@ def _queries(args, grid):
     if args.scen:
         from .core.maps import check_scenarios, load_scenarios
         scen = load_scenarios(args.scen)
-        check_scenarios(scen, grid, args.scen)
+        check_scenarios(scen, grid, args.scen, map_path=args.map)
         if args.limit:
             scen = scen[: args.limit]
         return [(s.start, s.goal, s.optimal) for s in scen]

@@ -570,3 +570,16 @@ def test_plan_smooth_costs_and_clearance_in_json(capsys, map_file):
     assert costed["cost"] > costed["length"] >= grid_o["length"] - 1e-9
     rc, _, err = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0, "--cost-weight", "-1")
     assert rc == 2 and "cost_weight" in err
+
+
+def test_scen_for_another_map_of_the_same_size_exits_2(capsys, map_file, tmp_path):
+    """Issue 18 item 11: it was planned on --map and its optimum reported against the wrong map."""
+    scen = tmp_path / "other.scen"
+    scen.write_text("version 1\n0\tmaps/other.map\t10\t8\t0\t7\t9\t0\t12.0\n")
+    rc, out, err = run(capsys, "plan", "--map", map_file, "--scen", scen, "--waypoints", "none")
+    assert rc == 2 and out == ""
+    assert "problem 1 is for the map 'maps/other.map', not 'small.map'" in err
+    # The same map in a directory, or converted to another format, is the same map.
+    scen.write_text("version 1\n0\tdao/small.map\t10\t8\t0\t7\t9\t0\t12.0\n")
+    rc, out, err = run(capsys, "plan", "--map", map_file, "--scen", scen, "--waypoints", "none")
+    assert rc == 0, err

@@ -6,6 +6,7 @@ refused; a YAML naming a 3 GB ``.pgm`` went on to build a 32768² grid (46 s,
 an implementation that reads the file fails here instead of swapping the machine.
 """
 
+import re
 import resource
 import subprocess
 import sys
@@ -70,3 +71,34 @@ def test_a_3gb_png_exits_2_unread(tmp_path):
     out = _plan(yaml_path)
     assert out.returncode == 2, out.stderr[-2000:]
     assert "but its header (PNG 4 x 4) allows at most" in out.stderr
+
+
+def _laughs(levels: int) -> str:
+    """A map YAML whose ``image`` is 9**levels strings through nested aliases (a "billion laughs")."""
+    lines = ['l0: &l0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    for i in range(1, levels):
+        lines.append(f"l{i}: &l{i} [" + ", ".join([f"*l{i - 1}"] * 9) + "]")
+    lines.append(f"image: *l{levels - 1}")
+    return "\n".join(lines) + "\nresolution: 0.05\norigin: [0, 0, 0]\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+
+
+def test_a_billion_laughs_map_yaml_exits_2_with_a_short_reason(tmp_path):
+    """Issue 18 item 11: 600 bytes took 6-11 s and 0.8 GB, and printed a 226 MB error line."""
+    path = tmp_path / "laughs.yaml"
+    path.write_text(_laughs(8))
+    assert path.stat().st_size < 700
+    out = _plan(path)
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert re.search(r"the YAML holds \d{9} values once its aliases are expanded, more than the 10000",
+                     out.stderr), out.stderr[:2000]
+    assert len(out.stderr) < 500
+
+
+def test_a_nested_yaml_value_is_echoed_short(tmp_path):
+    """Under the alias cap, a value still reaches an error message: cut to a readable size."""
+    path = tmp_path / "nested.yaml"
+    path.write_text(_laughs(3))          # 819 values: accepted, but "image" is no file name
+    out = _plan(path)
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert "'image' must name the map image file, got [[[...], [...]" in out.stderr
+    assert len(out.stderr) < 400

@@ -20,7 +20,9 @@ read (a FIFO or a device such as ``/dev/zero`` is refused before the first
 byte, never waited on or read forever), no file beyond its format's size
 cap or beyond what its header implies (a ``.map``'s height and width, a
 PGM's or PNG's size, checked against the file's size before its data is
-read), and no map beyond :data:`MAX_MAP_CELLS` cells.
+read), no YAML beyond :data:`MAX_YAML_VALUES` values with its aliases
+expanded, and no map beyond :data:`MAX_MAP_CELLS` cells. Values echoed in
+an error message are cut short.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import reprlib
 from pathlib import Path
 from typing import Tuple
 
@@ -265,6 +268,60 @@ _MODES = ("trinary", "scale", "raw")
 _YAML_FLOAT = re.compile(r"[-+]?(\.[0-9]+|[0-9]+(\.[0-9]*)?)([eE][-+]?[0-9]+)?")
 
 
+#: Most values a map YAML may hold once its aliases are expanded. A
+#: map_server file holds about ten; 600 bytes of nested aliases ("billion
+#: laughs") expand to 10^9, which one repr in an error message then wrote out.
+MAX_YAML_VALUES = 10_000
+
+_ECHO = reprlib.Repr()
+_ECHO.maxlevel, _ECHO.maxlist, _ECHO.maxtuple, _ECHO.maxdict = 2, 4, 4, 4
+_ECHO.maxstring, _ECHO.maxother = 60, 60
+
+
+def _echo(value) -> str:
+    """A YAML value for an error message: nesting, lengths and the whole cut short."""
+    text = _ECHO.repr(value)
+    return text if len(text) <= 120 else text[:120] + "..."
+
+
+def _load_yaml(raw: bytes, path: Path):
+    """``yaml.safe_load(raw)``, refusing a document over :data:`MAX_YAML_VALUES` values with aliases expanded."""
+    import yaml
+
+    loader = yaml.SafeLoader(raw)
+    try:
+        root = loader.get_single_node()
+        if root is None:
+            return None
+        # Values under each node, aliases expanded: memoised per node (an alias is
+        # the same node object), so this is linear in the file, not in the expansion.
+        sizes = {}
+        open_nodes = set()  # on the current path from the root
+        stack = [(root, False)]
+        while stack:
+            node, children_done = stack.pop()
+            if id(node) in sizes:
+                continue
+            kids = ([c for pair in node.value for c in pair] if isinstance(node, yaml.MappingNode)
+                    else node.value if isinstance(node, yaml.SequenceNode) else [])
+            if children_done:
+                open_nodes.discard(id(node))
+                sizes[id(node)] = 1 + sum(sizes[id(k)] for k in kids)
+                continue
+            if any(id(k) in open_nodes for k in kids) or id(node) in open_nodes:
+                raise MapError(f"{path}: the YAML refers to itself through an alias (a recursive value)")
+            open_nodes.add(id(node))
+            stack.append((node, True))
+            stack.extend((k, False) for k in kids if id(k) not in sizes)
+        total = sizes[id(root)]
+        if total > MAX_YAML_VALUES:
+            raise MapError(f"{path}: the YAML holds {total} values once its aliases are expanded, "
+                           f"more than the {MAX_YAML_VALUES} a map file may have")
+        return loader.construct_document(root)
+    finally:
+        loader.dispose()
+
+
 def _as_number(v):
     """``v`` as a float when it is a number or a string spelling one, else None."""
     if isinstance(v, bool):
@@ -281,7 +338,7 @@ def _yaml_number(path: Path, doc: dict, key: str) -> float:
         raise MapError(f"{path}: required key '{key}' is missing")
     v = _as_number(doc[key])
     if v is None:
-        raise MapError(f"{path}: '{key}' must be a number, got {doc[key]!r:.80}")
+        raise MapError(f"{path}: '{key}' must be a number, got {_echo(doc[key])}")
     if not math.isfinite(v):
         raise MapError(f"{path}: '{key}' must be finite, got {v}")
     return v
@@ -354,7 +411,7 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
     p = Path(path)
     raw = read_map_file(p, "map YAML", MAX_YAML_BYTES)
     try:
-        doc = yaml.safe_load(raw)
+        doc = _load_yaml(raw, p)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -365,7 +422,7 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
 
     image = doc.get("image")
     if not isinstance(image, str) or not image.strip():
-        raise MapError(f"{p}: 'image' must name the map image file, got {image!r}")
+        raise MapError(f"{p}: 'image' must name the map image file, got {_echo(image)}")
     image_path = Path(image)
     if not image_path.is_absolute():
         image_path = p.parent / image_path
@@ -376,12 +433,12 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
 
     origin = doc.get("origin")
     if not isinstance(origin, (list, tuple)) or len(origin) != 3:
-        raise MapError(f"{p}: 'origin' must be a list [x, y, yaw], got {origin!r}")
+        raise MapError(f"{p}: 'origin' must be a list [x, y, yaw], got {_echo(origin)}")
     ox, oy, oyaw = (_as_number(v) for v in origin)
     if None in (ox, oy, oyaw):
-        raise MapError(f"{p}: 'origin' entries must be numbers, got {origin!r:.80}")
+        raise MapError(f"{p}: 'origin' entries must be numbers, got {_echo(origin)}")
     if not all(math.isfinite(v) for v in (ox, oy, oyaw)):
-        raise MapError(f"{p}: 'origin' entries must be finite, got {origin!r}")
+        raise MapError(f"{p}: 'origin' entries must be finite, got {_echo(origin)}")
 
     occ_th = _yaml_number(p, doc, "occupied_thresh")
     free_th = _yaml_number(p, doc, "free_thresh")
@@ -393,7 +450,7 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
 
     mode = doc.get("mode", "trinary")
     if not isinstance(mode, str) or mode.strip().lower() not in _MODES:
-        raise MapError(f"{p}: 'mode' must be one of {', '.join(_MODES)}, got {mode!r}")
+        raise MapError(f"{p}: 'mode' must be one of {', '.join(_MODES)}, got {_echo(mode)}")
     mode = mode.strip().lower()
     if mode == "scale" and free_th == occ_th:
         raise MapError(f"{p}: scale mode needs free_thresh < occupied_thresh (both {occ_th})")
@@ -402,7 +459,7 @@ def load_map_server_yaml(path: PathLike, **grid_kwargs) -> Grid:
     if isinstance(negate, bool):
         negate = int(negate)
     if negate not in (0, 1):
-        raise MapError(f"{p}: 'negate' must be 0 or 1 (or true/false), got {negate!r}")
+        raise MapError(f"{p}: 'negate' must be 0 or 1 (or true/false), got {_echo(negate)}")
 
     try:
         shade, alpha = _read_image(image_path)

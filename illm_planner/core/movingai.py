@@ -12,7 +12,7 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from ._mapio import (
     read_map_file,
     read_rest,
 )
-from .errors import MapError
+from .errors import MapError, short_repr
 from .grid import Grid
 
 __all__ = ["Scenario", "load_movingai_map", "load_scenarios", "check_scenarios"]
@@ -277,18 +277,27 @@ def load_scenarios(path: PathLike) -> List[Scenario]:
     return out
 
 
-def check_scenarios(scenarios, grid: Grid, path: PathLike = "scenario file") -> None:
-    """Refuse scenarios made for another map size than ``grid``'s.
+def check_scenarios(scenarios, grid: Grid, path: PathLike = "scenario file",
+                    map_path: Optional[PathLike] = None) -> None:
+    """Refuse scenarios made for another map than ``grid``.
 
-    A MovingAI scenario names the width and height of its map; one of a
-    different size would plan on cells that mean something else.
+    A MovingAI scenario names its map's file and size; one made for another
+    map would plan on cells that mean something else, and its optimum would
+    be reported against the wrong map. The size must match; with
+    ``map_path``, so must the map's name (its file name without directory
+    and extension: ``maps/arena.map`` fits ``arena.map`` and ``arena.yaml``).
 
     Raises
     ------
     MapError
-        Naming the first mismatching problem (1-based), its size and the map's.
+        Naming the first mismatching problem (1-based), its map and the one given.
     """
+    given = None if map_path is None else Path(map_path).stem
     for i, sc in enumerate(scenarios):
         if (sc.width, sc.height) != (grid.width, grid.height):
             raise MapError(f"{path}: problem {i + 1} is for a {sc.width} x {sc.height} map "
                            f"({sc.map_name!r}), but the map is {grid.width} x {grid.height}")
+        if given is not None and Path(sc.map_name.replace("\\", "/")).stem != given:
+            raise MapError(f"{path}: problem {i + 1} is for the map {short_repr(sc.map_name)}, not "
+                           f"{short_repr(Path(map_path).name)} (same size, {sc.width} x {sc.height}, but "
+                           "other cells): plan it on its own map")
