@@ -224,8 +224,14 @@ def assert_path_matches_request(path: Path, start: PoseStamped, goal: PoseStampe
     assert (first.position.x, first.position.y) == (start.pose.position.x, start.pose.position.y)
     assert (last.position.x, last.position.y) == (goal.pose.position.x, goal.pose.position.y)
     assert angle_diff(pose_yaw(path.poses[-1]), pose_yaw(goal)) < 1e-9
-    for a, b in zip(path.poses[:-1], path.poses[1:]):
+    for i, (a, b) in enumerate(zip(path.poses[:-1], path.poses[1:])):
         dx = b.pose.position.x - a.pose.position.x
         dy = b.pose.position.y - a.pose.position.y
-        if dx or dy:
+        if not (dx or dy):
+            continue
+        if i == 0:
+            # The first faces along the path from its start cell's centre; the start
+            # pose lies somewhere in that cell: never backwards from there.
+            assert angle_diff(pose_yaw(a), math.atan2(dy, dx)) < math.pi / 2
+        else:
             assert angle_diff(pose_yaw(a), math.atan2(dy, dx)) < 1e-6
