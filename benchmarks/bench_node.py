@@ -4,9 +4,13 @@ Run: ``.venv/bin/python benchmarks/bench_node.py [--calls 20] [--size 1000]``. P
 
 * ``round trip``: median (and min/max) milliseconds from ``call_async`` to the
   response of ``/illm_planner/plan_path`` on a paper-style 1000 x 1000
-  random-line map with the ``coarse`` waypoint source (target <= 50 ms);
+  random-line map with the ``coarse`` waypoint source (target <= 40 ms);
 * ``conversion``: median milliseconds of ``grid_from_occupancy_grid`` on a
   4000 x 4000 ``OccupancyGrid`` over 10 runs (target <= 150 ms);
+* ``node's share``: of the same calls, milliseconds from the node's service
+  callback receiving the request to ``send_response`` returning, i.e.
+  planning, building and serialising the Path (target at 4000 x 4000:
+  <= 60 ms; ``--large``);
 * ``start-up``: seconds from launching ``python -m illm_planner.ros.node`` to its
   "ready" log line (target <= 3 s).
 
@@ -132,15 +136,49 @@ class _Client:
 
 NODE_PARAMS = ["-p", "waypoint_source:=coarse", "-p", "learning:=false"]
 
+# Run in the node's process before main(): print, per answered request, the
+# node's own share of the round trip, from the service callback receiving the
+# request to send_response returning (planning, building the Path and
+# serialising it into DDS). The node itself is not changed for this.
+NODE_SHARE_PRELUDE = """
+import time
+from illm_planner.ros import deferred_service as _ds
+_received = {}
+_on_request, _send = _ds.DeferredService.on_request, _ds.DeferredService._send_response
+def _timed_request(self, request, response):
+    _received[id(response)] = time.perf_counter()
+    return _on_request(self, request, response)
+def _timed_send(self, response, header):
+    sent = _send(self, response, header)
+    t0 = _received.pop(id(response), None)
+    if t0 is not None:
+        print(f"NODE_SHARE_MS {(time.perf_counter() - t0) * 1e3:.3f} {len(response.plan.poses)}", flush=True)
+    return sent
+_ds.DeferredService.on_request, _ds.DeferredService._send_response = _timed_request, _timed_send
+from illm_planner.ros.node import main
+raise SystemExit(main())
+"""
+
 
 def bench_round_trip(n: int, calls: int):
-    """Node in its own process (as a navigation stack would call it); client here."""
+    """Node in its own process (as a navigation stack would call it); client here.
+
+    Returns the client's round trips (ms), the poses per answer, the seconds
+    from launch to ready, and the node's own share of each timed call (ms).
+    """
     grid, start, goal = _problem_grid(n)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "illm_planner.ros.node", "--ros-args", *NODE_PARAMS],
+    proc = subprocess.Popen([sys.executable, "-c", NODE_SHARE_PRELUDE, "--ros-args", *NODE_PARAMS],
                             cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     client = None
+    shares = []
+
+    def read_logs():
+        for line in proc.stdout:
+            if line.startswith("NODE_SHARE_MS "):
+                shares.append(float(line.split()[1]))
+
     try:
         for line in proc.stdout:
             if "ready in" in line:
@@ -148,7 +186,7 @@ def bench_round_trip(n: int, calls: int):
         else:
             raise RuntimeError("node exited before it was ready")
         launch_to_ready = time.perf_counter() - t0
-        threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()  # drain logs
+        threading.Thread(target=read_logs, daemon=True).start()
         client = _Client()
         if not client.client.wait_for_service(timeout_sec=TIMEOUT):
             raise TimeoutError("service did not appear")
@@ -156,8 +194,13 @@ def bench_round_trip(n: int, calls: int):
         req = GetPlan.Request()
         req.start, req.goal = _pose(grid, start), _pose(grid, goal)
         client.first_path(req)  # also builds the per-map caches (pooled grid, tables)
+        time.sleep(0.5)
+        warm = len(shares)
         times, poses = client.timed_calls(req, calls)
-        return times, poses, launch_to_ready
+        deadline = time.monotonic() + 5.0
+        while len(shares) < warm + calls and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return times, poses, launch_to_ready, shares[warm:]
     finally:
         if client is not None:
             client.close()
@@ -212,7 +255,6 @@ def bench_in_process(n: int, calls: int):
 
 def bench_parts(n: int, runs: int = 10):
     """Where a round trip goes: planning, Path building, (de)serialising the response."""
-    from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Path
     from rclpy.serialization import deserialize_message, serialize_message
 
@@ -224,11 +266,13 @@ def bench_parts(n: int, runs: int = 10):
     planner = IllmPlanner(PlannerConfig(waypoint_source="coarse", learning=False))
     parts = {"plan": [], "build Path": [], "serialise": [], "deserialise": []}
     planner.plan(grid, start, goal)
+    start_pose, goal_pose = _pose(grid, start), _pose(grid, goal)
     for _ in range(runs):
         t = time.perf_counter()
         r = planner.plan(grid, start, goal)
         t1 = time.perf_counter()
-        path = path_from_cells(r.path, grid, PoseStamped(), PoseStamped())
+        # What the node answers: r.poses (the taut path resampled, with the default smoothing).
+        path = path_from_cells(r.poses, grid, start_pose, goal_pose)
         t2 = time.perf_counter()
         data = serialize_message(path)
         t3 = time.perf_counter()
@@ -252,20 +296,32 @@ def bench_conversion(n: int = 4000, runs: int = 10):
     return times
 
 
+def _median_text(ms) -> str:
+    if not ms:
+        return "not measured"
+    return f"median {statistics.median(ms):.1f} ms (min {min(ms):.1f}, max {max(ms):.1f})"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--calls", type=int, default=20)
     ap.add_argument("--size", type=int, default=1000)
+    ap.add_argument("--large", type=int, default=4000, help="second map size for the node's share; 0 = skip")
     args = ap.parse_args(argv)
 
     conv = bench_conversion()
     print(f"conversion 4000x4000: median {statistics.median(conv):.1f} ms "
           f"(min {min(conv):.1f}, max {max(conv):.1f}; target <= 150 ms)")
-    times, poses, launch = bench_round_trip(args.size, args.calls)
+    times, poses, launch, shares = bench_round_trip(args.size, args.calls)
     print(f"round trip {args.size}x{args.size} coarse, node in its own process, {args.calls} calls: "
           f"median {statistics.median(times):.1f} ms (min {min(times):.1f}, max {max(times):.1f}; "
-          f"{poses} poses; target <= 50 ms)")
+          f"{poses} poses; target <= 40 ms)")
+    print(f"  node's share (request received to response sent): {_median_text(shares)}")
     print(f"start-up: process launch to ready {launch:.2f} s (target <= 3 s)")
+    if args.large:
+        times, poses, _launch, shares = bench_round_trip(args.large, args.calls)
+        print(f"round trip {args.large}x{args.large} coarse: median {statistics.median(times):.1f} ms, {poses} poses; "
+              f"node's share {_median_text(shares)} (target <= 60 ms)")
     times, ready = bench_in_process(args.size, args.calls)
     print(f"round trip, node and client in one process (one GIL): median {statistics.median(times):.1f} ms; "
           f"construct to service discoverable {ready:.2f} s")

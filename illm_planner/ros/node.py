@@ -88,6 +88,7 @@ from ..core.errors import ConfigError, InputError, PlanningError, SearchCancelle
 from ..core.grid import Grid
 from ..guidance.llm_client import redact_url
 from .deferred_service import DeferredService
+from .latched import LatchedOnDemandPublisher
 from .run import run_node
 
 __all__ = ["IllmPlannerNode", "NoMapError", "MapState", "MAP_QOS", "LATCHED_QOS", "NODE_NAME",
@@ -353,7 +354,7 @@ class IllmPlannerNode(Node):
 
         self._map_group = MutuallyExclusiveCallbackGroup()
         self._service_group = ReentrantCallbackGroup()
-        self._plan_pub = self.create_publisher(Path, "plan", LATCHED_QOS)
+        self._plan_pub = LatchedOnDemandPublisher(self, Path, "plan", LATCHED_QOS, self._log)
         self._markers_pub = self.create_publisher(MarkerArray, "~/waypoints", LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._map_sub = self.create_subscription(OccupancyGrid, config.map_topic, self._on_map, MAP_QOS,

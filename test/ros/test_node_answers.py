@@ -30,3 +30,26 @@ def test_the_first_pose_faces_along_the_path_and_an_extreme_goal_quaternion_surv
     assert abs(math.remainder(_yaw(first.orientation) - math.pi, 2 * math.pi)) < 1e-6
     o = path.poses[-1].pose.orientation
     assert (o.x, o.y, o.z, o.w) == pytest.approx((0.5 ** 0.5, 0.5 ** 0.5, 0.0, 0.0))
+
+
+def test_plan_is_latched_for_a_subscriber_that_comes_after_the_plans(ros):
+    """With nobody on ``plan`` the node keeps the last plan unsent; a late subscriber still gets it."""
+    from nav_msgs.msg import Path
+
+    from illm_planner.ros.node import LATCHED_QOS
+
+    for sub in list(ros.client_node.subscriptions):
+        if sub.topic_name == "/plan":
+            ros.client_node.destroy_subscription(sub)
+    node = ros.start_planner()
+    ros.publish_map(grid_msg(np.zeros((20, 40), dtype=np.int8)))
+    assert node.wait_for_maps(1, TIMEOUT)
+    ros.call((0.525, 0.525), (1.025, 0.525))
+    second = ros.call((0.525, 0.525), (1.525, 0.775))
+    assert len(second.poses) >= 2
+    late = ros.subscribe(Path, "plan", LATCHED_QOS)
+    got = late.wait_for(lambda m: len(m.poses) == len(second.poses))
+    assert got.poses[-1].pose.position.x == second.poses[-1].pose.position.x
+    third = ros.call((0.525, 0.525), (0.525, 0.775))       # subscribed now: published at once
+    late.wait_for(lambda m: len(m.poses) == len(third.poses) and m.poses[-1].pose.position.y == 0.775)
+    assert len(late.messages) == 2
