@@ -208,14 +208,14 @@ class DeferredService:
         return sum(t.is_alive() for t in self._threads)
 
     def _answer_stopping(self, job: _Job, response) -> None:
-        """Send ``response``, filled as "shutting down", as ``job``'s one answer (if it has none yet)."""
-        self._refuse(job.request, response, "ShuttingDownError: the node is shutting down", False)
+        """Fill ``response`` as "shutting down" and send it as ``job``'s one answer, unless it has one."""
         with job.lock:
             header = job.header
         if header is None:
             # The executor has not handed over the request header yet (the callback is
-            # returning): it sends the response when it does.
+            # returning): a queued job is marked served, and the executor sends it.
             if response is job.response:
+                self._refuse(job.request, response, "ShuttingDownError: the node is shutting down", False)
                 with job.lock:
                     job.served = True
                     ready = job.header is not None
@@ -224,5 +224,6 @@ class DeferredService:
             return
         with self._lock:
             if self._jobs.pop(id(job.response), None) is None:
-                return
+                return  # its worker answered meanwhile
+        self._refuse(job.request, response, "ShuttingDownError: the node is shutting down", False)
         self._send_response(response, header)
