@@ -172,7 +172,7 @@ class DeferredService:
 
     # -- stopping ---------------------------------------------------------------
     def begin_stop(self) -> None:
-        """Refuse new requests; queued ones are answered "shutting down" by the workers."""
+        """Refuse new requests; a worker answers a queued one it takes "shutting down" (stop() answers the rest)."""
         with self._lock:
             self._stopping = True
 
