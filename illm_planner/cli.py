@@ -18,7 +18,6 @@ import argparse
 import importlib
 import json
 import logging
-import math
 import statistics
 import sys
 from typing import List, Optional
@@ -30,8 +29,8 @@ from .core.errors import (
     PlanningError,
     SearchLimitError,
     StartOccupiedError,
-    StoreError,
 )
+from .guidance.store import StoreError
 
 __all__ = ["main", "build_parser"]
 
@@ -61,6 +60,10 @@ def _add_llm_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--llm-response-format", choices=LLM_RESPONSE_FORMATS,
                    default=None, help="how the answer's JSON schema is sent (default auto: the form the server takes)")
     g.add_argument("--llm-max-tokens", type=int, default=None, help="most tokens of an LLM answer (default 1024)")
+    g.add_argument("--llm-route-guard", action=argparse.BooleanOptionalAction, default=None,
+                   help="do not use LLM waypoints whose route is longer than the coarse sketch's (default on)")
+    g.add_argument("--llm-route-margin", type=float, default=None,
+                   help="how much longer (a fraction) the LLM's route may be (default 0.05)")
     g.add_argument("--selection", choices=SELECTION_STRATEGIES, default=None)
     g.add_argument("--select-count", type=int, default=None)
     g.add_argument("--store", default=None, help="few-shot store JSON file")
@@ -83,6 +86,10 @@ def _config_from_args(args):
         changes["llm_response_format"] = args.llm_response_format
     if getattr(args, "llm_max_tokens", None) is not None:
         changes["llm_max_tokens"] = args.llm_max_tokens
+    if getattr(args, "llm_route_guard", None) is not None:
+        changes["llm_route_guard"] = bool(args.llm_route_guard)
+    if getattr(args, "llm_route_margin", None) is not None:
+        changes["llm_route_margin"] = float(args.llm_route_margin)
     if getattr(args, "selection", None):
         changes["selection"] = args.selection
     if getattr(args, "select_count", None) is not None:
@@ -182,15 +189,8 @@ def _run_plan(args) -> int:
             for _ in range(reps):
                 result = planner.plan(grid, start, goal, tolerance=args.tolerance)
                 times.append(result.search_ms)
-            out.update(found=True, length=round(result.length, 6), expansions=result.expansions,
-                       search_ms=round(statistics.median(times), 4), source=result.source,
-                       fallback=result.fallback, waypoints=[list(w) for w in result.waypoints_selected],
-                       waypoints_raw=[list(w) for w in result.waypoints_raw],
-                       waypoints_selected=[list(w) for w in result.waypoints_selected],
-                       llm_ms=None if result.llm_ms is None else round(result.llm_ms, 1),
-                       reached=list(result.goal), cost=round(result.cost, 6),
-                       min_clearance=_rounded(result.min_clearance), mean_clearance=_rounded(result.mean_clearance),
-                       smoothed=result.smoothed, vertices=result.vertices.tolist(), llm=result.llm)
+            out.update(result.as_dict(), found=True, search_ms=round(statistics.median(times), 4))
+            out["waypoints"] = out["waypoints_selected"]
             if args.path:
                 out["path"] = result.path.tolist()
             if args.learn:
@@ -205,11 +205,6 @@ def _run_plan(args) -> int:
             worst = max(worst, EXIT_INPUT)
         _print_plan(out, args)
     return worst
-
-
-def _rounded(v):
-    """A float for JSON: rounded, and None for inf / nan (no obstacle on the map)."""
-    return round(float(v), 4) if v is not None and math.isfinite(v) else None
 
 
 def _print_plan(out, args):
