@@ -7,7 +7,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 
-.PHONY: run test test-llm bench venv clean
+.PHONY: run test test-llm bench venv clean params
 .DEFAULT_GOAL := run
 
 $(PY):
@@ -37,6 +37,11 @@ $(VENV)/.installed-llm: $(VENV)/.installed
 
 test-llm: $(VENV)/.installed-llm
 	$(PY) -m pytest -q -m real_llm test/real_llm
+
+# config/illm_planner.yaml and the parameter table of docs/ros2_node.md, from the declarations in
+# illm_planner/config.py (test/test_parameters.py fails when they differ).
+params: venv
+	$(PY) -m illm_planner.parameter_docs .
 
 bench: venv
 	$(VENV)/bin/illm-planner bench-search

@@ -23,6 +23,7 @@ import statistics
 import sys
 from typing import List, Optional
 
+from .config import add_config_arguments
 from .core.errors import (
     GoalOccupiedError,
     InputError,
@@ -47,58 +48,29 @@ _DELEGATED = {
 }
 
 
-def _add_llm_args(p: argparse.ArgumentParser) -> None:
-    from .config import LLM_RESPONSE_FORMATS, SELECTION_STRATEGIES, WAYPOINT_SOURCES
-    g = p.add_argument_group("waypoint source and LLM")
-    g.add_argument("--waypoints", choices=WAYPOINT_SOURCES, default="auto",
-                   help="waypoint source (auto: llm when an LLM URL is set, else coarse)")
-    g.add_argument("--llm-url", default=None, help="OpenAI-compatible base URL, e.g. http://localhost:8000/v1 "
-                   "(default: $ILLM_LLM_BASE_URL)")
-    g.add_argument("--model", default=None, help="model name (default: $ILLM_LLM_MODEL)")
-    g.add_argument("--llm-timeout", type=float, default=None, help="seconds per LLM request")
-    g.add_argument("--llm-context-tokens", type=int, default=None,
-                   help="the LLM server's context size in tokens (default 8192): prompt plus answer fit in it")
-    g.add_argument("--llm-response-format", choices=LLM_RESPONSE_FORMATS,
-                   default=None, help="how the answer's JSON schema is sent (default auto: the form the server takes)")
-    g.add_argument("--llm-max-tokens", type=int, default=None, help="most tokens of an LLM answer (default 1024)")
-    g.add_argument("--selection", choices=SELECTION_STRATEGIES, default=None)
-    g.add_argument("--select-count", type=int, default=None)
-    g.add_argument("--store", default=None, help="few-shot store JSON file")
-
-
 def _config_from_args(args):
-    from .config import PlannerConfig, config_from_env, config_from_mapping
-    changes = {}
-    if getattr(args, "waypoints", None):
-        changes["waypoint_source"] = args.waypoints
-    if getattr(args, "llm_url", None):
-        changes["llm_base_url"] = args.llm_url
-    if getattr(args, "model", None):
-        changes["llm_model"] = args.model
-    if getattr(args, "llm_timeout", None) is not None:
-        changes["llm_timeout"] = args.llm_timeout
-    if getattr(args, "llm_context_tokens", None) is not None:
-        changes["llm_context_tokens"] = args.llm_context_tokens
-    if getattr(args, "llm_response_format", None):
-        changes["llm_response_format"] = args.llm_response_format
-    if getattr(args, "llm_max_tokens", None) is not None:
-        changes["llm_max_tokens"] = args.llm_max_tokens
-    if getattr(args, "selection", None):
-        changes["selection"] = args.selection
-    if getattr(args, "select_count", None) is not None:
-        changes["select_count"] = args.select_count
-    if getattr(args, "store", None):
-        changes["store_path"] = args.store
-    if getattr(args, "connectivity", None):
-        changes["connectivity"] = args.connectivity
-    if getattr(args, "cost_weight", None) is not None:
-        changes["cost_weight"] = float(args.cost_weight)
-    if getattr(args, "smooth", None) is not None:
-        changes["smooth"] = bool(args.smooth)
+    """The config the parameter flags given (:func:`illm_planner.config.add_config_arguments`) make."""
+    from .config import PlannerConfig, config_changes_from_args, config_from_env, config_from_mapping
+    changes = config_changes_from_args(args)
     base = config_from_env(PlannerConfig())
     if changes.get("waypoint_source") == "llm" and not (changes.get("llm_base_url") or base.llm_base_url):
         raise InputError("--waypoints llm needs --llm-url or ILLM_LLM_BASE_URL")
     return config_from_mapping(changes, base)
+
+
+def _cell_policy(args, cfg):
+    """The map policy of ``plan``: the config's, with the distances of the cell flags (one cell = 1)."""
+    from .map_policy import MAX_INFLATION_CELLS, MapPolicy
+    if not 0 <= args.inflate <= MAX_INFLATION_CELLS:
+        raise InputError(f"--inflate must be 0..{MAX_INFLATION_CELLS} cells, got {args.inflate}")
+    if args.cost_scaling is not None and not (args.cost_scaling >= 0 and args.cost_scaling < float("inf")):
+        raise InputError(f"--cost-scaling must be a finite number >= 0, got {args.cost_scaling}")
+    if args.inflation_radius and not (args.inflation_radius > 0 and args.inflation_radius < float("inf")):
+        raise InputError(f"--inflation-radius must be a finite number of cells >= 0, got {args.inflation_radius}")
+    return MapPolicy(occupied_threshold=cfg.occupied_threshold, allow_unknown=cfg.allow_unknown,
+                     robot_radius=float(args.inflate), inflation_radius=args.inflation_radius,
+                     cost_scaling_factor=CLI_COST_SCALING if args.cost_scaling is None else args.cost_scaling,
+                     cost_weight=cfg.cost_weight)
 
 
 # -- plan ----------------------------------------------------------------------
@@ -111,24 +83,19 @@ def _add_plan(sub):
     q.add_argument("--scen", help="MovingAI .scen file: plan every problem in it")
     p.add_argument("--goal", nargs=2, type=int, metavar=("X", "Y"))
     p.add_argument("--limit", type=int, default=0, help="with --scen: first K problems only")
-    p.add_argument("--connectivity", type=int, choices=(4, 8), default=8)
     p.add_argument("--tolerance", type=float, default=0.0, help="goal tolerance in cells")
     p.add_argument("--repeat", type=int, default=1, help="repeat each search R times, report the median")
     p.add_argument("--path", action="store_true", help="include the path cells")
     p.add_argument("--json", action="store_true", help="one JSON object per query")
     p.add_argument("--learn", action="store_true", help="after planning with the LLM, evaluate and store the episode")
-    p.add_argument("--allow-unknown", action="store_true", help="treat unknown cells as free")
     p.add_argument("--inflate", type=int, default=0, help="inflate obstacles by R cells")
-    c = p.add_argument_group("costs and smoothing (cells; the node takes metres)")
-    c.add_argument("--cost-weight", type=float, default=0.0,
-                   help="a move of length d into a cell of cost v costs d*(1 + W*v/100); 0 (default): binary map")
+    c = p.add_argument_group("soft inflation (cells; the node takes metres)")
     c.add_argument("--inflation-radius", type=float, default=0.0,
                    help="soft inflation (Nav2 inflation layer) out to this many cells; 0 (default): off")
     c.add_argument("--cost-scaling", type=float, default=None,
                    help="soft inflation decay per cell beyond --inflate (default 0.15)")
-    c.add_argument("--smooth", action=argparse.BooleanOptionalAction, default=False,
-                   help="pull the path taut (any-angle); off by default, so `length` is the grid path's")
-    _add_llm_args(p)
+    g = p.add_argument_group("parameters (as the node's; distances of the node in metres are the cell flags above)")
+    add_config_arguments(g, defaults={"smooth": False})  # off: `length` is the grid path's
     p.set_defaults(func=_run_plan)
 
 
@@ -154,14 +121,8 @@ def _run_plan(args) -> int:
     if args.limit < 0:
         raise InputError(f"--limit must be >= 0 (0: every problem), got {args.limit}")
     cfg = _config_from_args(args)
-    grid = load_map(args.map, allow_unknown=args.allow_unknown, inflation_radius=args.inflate)
-    if args.cost_scaling is not None and not (args.cost_scaling >= 0 and args.cost_scaling < float("inf")):
-        raise InputError(f"--cost-scaling must be a finite number >= 0, got {args.cost_scaling}")
-    if args.inflation_radius:
-        if not (args.inflation_radius > 0 and args.inflation_radius < float("inf")):
-            raise InputError(f"--inflation-radius must be a finite number of cells >= 0, got {args.inflation_radius}")
-        grid = grid.with_costs(args.inflation_radius,
-                               CLI_COST_SCALING if args.cost_scaling is None else args.cost_scaling)
+    policy = _cell_policy(args, cfg)
+    grid = policy.finish(load_map(args.map, **policy.grid_kwargs(1.0)), 1.0)
     queries = _queries(args, grid)
     planner = IllmPlanner(cfg)
     warmup()
@@ -246,38 +207,21 @@ def _add_train(sub):
     p.add_argument("--family", choices=("lines", "cross", "bars"), default="lines")
     p.add_argument("--teacher", choices=("llm", "coarse"), default="llm",
                    help="who proposes waypoints: the LLM, or the coarse planner (no LLM needed)")
-    p.add_argument("--store", required=True, help="few-shot store JSON file")
-    p.add_argument("--capacity", type=int, default=None)
-    for name in ("length", "time", "memory"):
-        p.add_argument(f"--theta-{name}", type=float, default=None,
-                       help=f"admission threshold on the {name} ratio (default 0.1, the paper's)")
-    p.add_argument("--llm-url", default=None)
-    p.add_argument("--model", default=None)
-    p.add_argument("--llm-timeout", type=float, default=None)
+    add_config_arguments(p, ("store_path", "store_capacity", "theta_length", "theta_time", "theta_memory",
+                             "llm_base_url", "llm_model", "llm_timeout"))
     p.set_defaults(func=_run_train)
 
 
 def _run_train(args) -> int:
-    from .config import PlannerConfig, config_from_env, config_from_mapping
     from .core.search import warmup
     from .evaluation.generate import make_problem
     from .planner import IllmPlanner
     from .train import coarse_episode
     if args.maps < 1 or args.size < 20:
         raise InputError("--maps must be >= 1 and --size >= 20")
-    changes = {"store_path": args.store}
-    if args.capacity is not None:
-        changes["store_capacity"] = args.capacity
-    for name in ("length", "time", "memory"):
-        if getattr(args, f"theta_{name}") is not None:
-            changes[f"theta_{name}"] = getattr(args, f"theta_{name}")
-    if args.llm_url:
-        changes["llm_base_url"] = args.llm_url
-    if args.model:
-        changes["llm_model"] = args.model
-    if args.llm_timeout is not None:
-        changes["llm_timeout"] = args.llm_timeout
-    cfg = config_from_mapping(changes, config_from_env(PlannerConfig()))
+    if not args.store_path:
+        raise InputError("train needs --store FILE (the few-shot store to fill)")
+    cfg = _config_from_args(args)
     if args.teacher == "llm" and not cfg.llm_base_url:
         raise InputError("--teacher llm needs --llm-url or ILLM_LLM_BASE_URL (or use --teacher coarse)")
     planner = IllmPlanner(cfg)
@@ -298,7 +242,7 @@ def _run_train(args) -> int:
         size = outcome.store_size if outcome.store_size is not None else len(planner.store)
         print(f"map {i + 1}/{args.maps} (seed {args.seed + i}): {'stored' if outcome.stored else 'rejected'}"
               f" - {outcome.reason}; store holds {size}", flush=True)
-    print(f"{stored} of {args.maps} episodes stored in {args.store}", flush=True)
+    print(f"{stored} of {args.maps} episodes stored in {args.store_path}", flush=True)
     return EXIT_OK
 
 

@@ -1,24 +1,33 @@
-"""The one frozen configuration object, and the pure function that validates it.
+"""The one frozen configuration object: every parameter declared once, and the pure function that validates it.
 
-The ROS node builds a :class:`PlannerConfig` from its parameters, the CLI
-from its flags; both go through :func:`validate_config`, so a bad value is
-refused with the same reason wherever it comes from. The defaults here are
-the ones shipped in ``config/illm_planner.yaml``.
+Each field of :class:`PlannerConfig` is declared with :func:`_param`: its
+name, type and default are the field's, and the same line gives its
+description, bounds or choices, whether it is re-applied to the current map
+when it changes, whether the node lets it change after start-up, and its CLI
+flag. Everything else reads :data:`PARAMETERS`, the table built from those
+fields: :func:`validate_config`, the ROS node's ParameterDescriptors
+(:mod:`illm_planner.ros.parameters`), the CLI and evaluation flags
+(:func:`add_config_arguments`), ``config/illm_planner.yaml`` and the table in
+``docs/ros2_node.md`` (:mod:`illm_planner.parameter_docs`, kept equal by a
+test). Adding a parameter is one ``_param`` line here and its consumer.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import os
-from dataclasses import dataclass, fields
-from typing import Any, Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
 
 from .core.errors import ConfigError
 from .guidance.llm_client import RESPONSE_FORMATS, redact_url
 
 __all__ = ["PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_SOURCES",
-           "SELECTION_STRATEGIES", "config_from_env", "Limits", "NUMERIC_LIMITS"]
+           "SELECTION_STRATEGIES", "config_from_env", "Limits", "NUMERIC_LIMITS", "Parameter",
+           "PARAMETERS", "MAP_POLICY_FIELDS", "READ_ONLY_FIELDS", "add_config_arguments",
+           "config_changes_from_args"]
 
 WAYPOINT_SOURCES = ("auto", "llm", "coarse", "none")
 FALLBACK_SOURCES = ("coarse", "none")
@@ -40,36 +49,58 @@ class Limits:
     low_open: bool = False
 
 
-#: Every numeric field's range. validate_config checks these and the node's
-#: ParameterDescriptors state them, so both give the same numbers; a new
-#: numeric field adds its line here. Upper bounds keep one value from costing
-#: unbounded time or memory (an inflation disk of 1e4 m, a 1e308 timeout).
-NUMERIC_LIMITS = {
-    "occupied_threshold": Limits(1, 100),
-    "robot_radius": Limits(0.0, 5.0),            # m; the node also caps it at 1000 cells
-    "default_tolerance": Limits(0.0, 100.0),     # m
-    "connectivity": Limits(4, 8, step=4),
-    "cost_weight": Limits(0.0, 100.0),
-    "inflation_radius": Limits(0.0, 50.0),       # m; costs only out to where they round to 0
-    "cost_scaling_factor": Limits(0.0, 100.0),   # 1/m
-    "top_k": Limits(1, 100_000),
-    "max_expansions": Limits(0, 1_000_000_000),  # 0 = unlimited
-    "time_limit": Limits(0.0, 3600.0),           # s, 0 = unlimited
-    "select_count": Limits(1, 64),
-    "selection_seed": Limits(0, 2 ** 31 - 1),
-    "snap_radius": Limits(0, 1000),
-    "coarse_extent": Limits(8, 4096),
-    "llm_timeout": Limits(0.0, 600.0, low_open=True),  # s
-    "llm_max_tokens": Limits(16, 131_072),
-    "llm_temperature": Limits(0.0, 2.0),
-    "llm_context_tokens": Limits(1536, 10_000_000),  # the rules template alone is ~600 tokens
-    "prompt_max_extent": Limits(16, 4096),
-    "prompt_max_segments": Limits(1, 10_000),
-    "store_capacity": Limits(1, 1000),
-    "theta_length": Limits(0.0, 1e6),
-    "theta_time": Limits(0.0, 1e6),
-    "theta_memory": Limits(0.0, 1e6),
-}
+@dataclass(frozen=True)
+class Parameter:
+    """One parameter of the planner and its node, as declared on its :class:`PlannerConfig` field.
+
+    Attributes
+    ----------
+    name, type, default
+        The field's name, type (bool, int, float or str) and default.
+    description : str
+        One line: what it does, with its unit.
+    limits : Limits or None
+        The range of a numeric parameter (every numeric one has a finite upper bound).
+    choices : tuple
+        The allowed values of a string parameter (empty: any string).
+    map_policy : bool
+        Changing it re-applies the map policy to the current map
+        (:class:`illm_planner.map_policy.MapPolicy`).
+    read_only : bool
+        Fixed at the node's start-up.
+    flags : tuple of str
+        The CLI flags that set it (first is the main one); empty: node only.
+    """
+
+    name: str
+    type: type
+    default: Any
+    description: str
+    limits: Optional[Limits] = None
+    choices: Tuple[str, ...] = ()
+    map_policy: bool = False
+    read_only: bool = False
+    flags: Tuple[str, ...] = ()
+
+    @property
+    def span(self) -> str:
+        """The range as text, e.g. ``1..100``, ``> 0..600``, ``4..8 step 4`` (empty without limits)."""
+        lim = self.limits
+        if lim is None:
+            return ""
+        low, high = (f"{int(lim.low)}", f"{int(lim.high)}") if self.type is int else (f"{lim.low:g}", f"{lim.high:g}")
+        return f"{'> ' if lim.low_open else ''}{low}..{high}{f' step {lim.step}' if lim.step > 1 else ''}"
+
+
+_NO_FLAG = ()
+
+
+def _param(default, description: str, *, limits: Optional[Limits] = None, choices: Tuple[str, ...] = (),
+           map_policy: bool = False, read_only: bool = False, flags: Optional[Tuple[str, ...]] = None):
+    """A :class:`PlannerConfig` field and its :class:`Parameter` declaration (``flags=None``: ``--name``)."""
+    meta = dict(description=description, limits=limits, choices=choices, map_policy=map_policy,
+                read_only=read_only, flags=flags)
+    return field(default=default, metadata={"parameter": meta})
 
 
 @dataclass(frozen=True)
@@ -78,51 +109,82 @@ class PlannerConfig:
 
     Distances the node exposes in metres (``robot_radius``, ``default_tolerance``,
     ``inflation_radius``; ``cost_scaling_factor`` is per metre) are converted
-    to cells with the map's resolution when a map arrives.
+    to cells with the map's resolution when a map arrives. Each field's
+    declaration (:func:`_param`) is the one place that parameter is described.
     """
 
-    # map and motion model
-    map_topic: str = "map"
-    occupied_threshold: int = 65
-    allow_unknown: bool = False
-    robot_radius: float = 0.0
-    default_tolerance: float = 0.0
-    connectivity: int = 8
-    # costs and smoothing
-    cost_weight: float = 0.0
-    inflation_radius: float = 0.0
-    cost_scaling_factor: float = 3.0
-    smooth: bool = True
-    # search
-    top_k: int = 100
-    max_expansions: int = 0
-    time_limit: float = 5.0
-    # waypoints
-    waypoint_source: str = "auto"
-    fallback_source: str = "coarse"
-    selection: str = "start"
-    select_count: int = 2
-    selection_seed: int = 0
-    snap_radius: int = 3
-    coarse_extent: int = 2048
-    # LLM
-    llm_base_url: str = ""
-    llm_model: str = ""
-    llm_timeout: float = 30.0
-    llm_api_key_env: str = "ILLM_LLM_API_KEY"
-    llm_max_tokens: int = 1024
-    llm_temperature: float = 0.0
-    llm_context_tokens: int = 8192
-    llm_response_format: str = "auto"
-    prompt_max_extent: int = 500
-    prompt_max_segments: int = 300
-    # few-shot store and incremental learning
-    store_path: str = ""
-    store_capacity: int = 10
-    learning: bool = True
-    theta_length: float = 0.1
-    theta_time: float = 0.1
-    theta_memory: float = 0.1
+    # -- map and motion model
+    map_topic: str = _param("map", "OccupancyGrid topic to plan on (read-only after start-up)",
+                            read_only=True, flags=_NO_FLAG)
+    max_map_cells: int = _param(
+        64_000_000, "largest map taken from the topic, in cells (width x height); a larger one is refused "
+        "before it is converted",
+        limits=Limits(1, 1_000_000_000), flags=_NO_FLAG)
+    occupied_threshold: int = _param(65, "map values >= this are obstacles", limits=Limits(1, 100),
+                                     map_policy=True)
+    allow_unknown: bool = _param(False, "plan through unknown (-1) cells", map_policy=True)
+    robot_radius: float = _param(0.0, "obstacle inflation radius in metres (rounded up to cells)",
+                                 limits=Limits(0.0, 5.0), map_policy=True, flags=_NO_FLAG)
+    default_tolerance: float = _param(0.0, "goal tolerance in metres when a request asks for 0",
+                                      limits=Limits(0.0, 100.0), flags=_NO_FLAG)
+    connectivity: int = _param(8, "grid connectivity: 4 or 8 (8 = no corner cutting)",
+                               limits=Limits(4, 8, step=4))
+    # -- costs and smoothing
+    cost_weight: float = _param(
+        0.0, "a move of length d into a cell of cost v costs d*(1 + cost_weight*v/100); 0 = binary map",
+        limits=Limits(0.0, 100.0), map_policy=True)
+    inflation_radius: float = _param(
+        0.0, "soft inflation (Nav2 inflation layer) out to this many metres; 0 = off",
+        limits=Limits(0.0, 50.0), map_policy=True, flags=_NO_FLAG)
+    cost_scaling_factor: float = _param(3.0, "soft inflation decay per metre beyond robot_radius",
+                                        limits=Limits(0.0, 100.0), map_policy=True, flags=_NO_FLAG)
+    smooth: bool = _param(True, "pull the path taut (any-angle) and resample it at the map resolution")
+    # -- search
+    top_k: int = _param(100, "OPEN entries re-scored at once on a waypoint switch", limits=Limits(1, 100_000))
+    max_expansions: int = _param(0, "search expansion limit per plan, 0 = unlimited",
+                                 limits=Limits(0, 1_000_000_000))
+    time_limit: float = _param(5.0, "search time limit per plan in seconds, 0 = unlimited",
+                               limits=Limits(0.0, 3600.0))
+    # -- waypoints
+    waypoint_source: str = _param(
+        "auto", "auto | llm | coarse | none (auto = llm when llm_base_url is set, else coarse)",
+        choices=WAYPOINT_SOURCES, flags=("--waypoints", "--waypoint-source"))
+    fallback_source: str = _param("coarse", "coarse | none: used when the LLM fails", choices=FALLBACK_SOURCES)
+    selection: str = _param("start", "waypoint selection: start | uniform | goal | random | all",
+                            choices=SELECTION_STRATEGIES)
+    select_count: int = _param(2, "waypoints kept by the selection", limits=Limits(1, 64))
+    selection_seed: int = _param(0, "seed of the random selection", limits=Limits(0, 2 ** 31 - 1))
+    snap_radius: int = _param(3, "cells an occupied waypoint may be moved to a free cell", limits=Limits(0, 1000))
+    coarse_extent: int = _param(2048, "longest side of the coarse planner's pooled grid", limits=Limits(8, 4096))
+    # -- LLM (OpenAI-compatible chat completions)
+    llm_base_url: str = _param(
+        "", "OpenAI-compatible base URL (http:// or https://), empty = no LLM (read-only after start-up: "
+        "the API key goes to no other server)", read_only=True, flags=("--llm-url", "--llm-base-url"))
+    llm_model: str = _param("", "LLM model name", flags=("--model", "--llm-model"))
+    llm_timeout: float = _param(30.0, "LLM request timeout in seconds", limits=Limits(0.0, 600.0, low_open=True))
+    llm_api_key_env: str = _param(
+        "ILLM_LLM_API_KEY", "name of the environment variable holding the LLM API key (read-only after "
+        "start-up)", read_only=True)
+    llm_max_tokens: int = _param(1024, "max tokens of an LLM answer", limits=Limits(16, 131_072))
+    llm_temperature: float = _param(0.0, "LLM sampling temperature", limits=Limits(0.0, 2.0))
+    # The rules template alone is ~600 tokens.
+    llm_context_tokens: int = _param(8192, "the LLM server's context size in tokens: prompt plus answer fit in it",
+                                     limits=Limits(1536, 10_000_000))
+    llm_response_format: str = _param(
+        "auto", "how the answer schema is sent: auto | json_schema | json_object_schema | none",
+        choices=LLM_RESPONSE_FORMATS)
+    prompt_max_extent: int = _param(500, "longest map side shown to the LLM; larger maps are pooled",
+                                    limits=Limits(16, 4096))
+    prompt_max_segments: int = _param(300, "most barrier segments in a prompt", limits=Limits(1, 10_000))
+    # -- few-shot store and incremental learning
+    store_path: str = _param("", "few-shot store JSON file; empty = no store (no examples, nothing learnt)",
+                             flags=("--store", "--store-path"))
+    store_capacity: int = _param(10, "most few-shot examples kept", limits=Limits(1, 1000),
+                                 flags=("--store-capacity", "--capacity"))
+    learning: bool = _param(True, "store plans that beat the plain baseline as few-shot examples", flags=_NO_FLAG)
+    theta_length: float = _param(0.1, "learning threshold: relative path length gain", limits=Limits(0.0, 1e6))
+    theta_time: float = _param(0.1, "learning threshold: relative search time gain", limits=Limits(0.0, 1e6))
+    theta_memory: float = _param(0.1, "learning threshold: relative memory gain", limits=Limits(0.0, 1e6))
 
     def __repr__(self) -> str:
         # The generated repr would print llm_base_url with any user:key@ in it,
@@ -145,48 +207,59 @@ class PlannerConfig:
         return self.waypoint_source
 
 
+def _declared(f: dataclasses.Field) -> Parameter:
+    meta = dict(f.metadata["parameter"])
+    if meta["flags"] is None:
+        meta["flags"] = ("--" + f.name.replace("_", "-"),)
+    return Parameter(name=f.name, type=type(f.default), default=f.default, **meta)
+
+
+#: name -> :class:`Parameter`, in declaration order: the one table every consumer reads.
+PARAMETERS: Dict[str, Parameter] = {f.name: _declared(f) for f in fields(PlannerConfig)}
+#: Every numeric field's range (validate_config and the node's descriptors state the same numbers).
+NUMERIC_LIMITS: Dict[str, Limits] = {p.name: p.limits for p in PARAMETERS.values() if p.limits is not None}
+#: Fields that change how a map message becomes a grid: a change re-applies them to the current map.
+MAP_POLICY_FIELDS = frozenset(p.name for p in PARAMETERS.values() if p.map_policy)
+#: Fields the node fixes at start-up.
+READ_ONLY_FIELDS = frozenset(p.name for p in PARAMETERS.values() if p.read_only)
+
+
+def _value_problem(p: Parameter, v) -> Optional[str]:
+    """Why ``v`` is not a valid value of ``p``, or None."""
+    if p.type is bool:
+        # bool("false") is True: a string here would silently free unknown space.
+        return None if isinstance(v, bool) else f"{p.name} must be true or false, got {v!r}"
+    if p.type is str:
+        if not isinstance(v, str):
+            return f"{p.name} must be a string, got {v!r}"
+        if p.choices and v not in p.choices:
+            return f"{p.name} must be one of {', '.join(p.choices)}, got {v!r}"
+        return None
+    lim = p.limits
+    if p.type is int:
+        if isinstance(v, bool) or not isinstance(v, int) or v < lim.low or v > lim.high or (v - lim.low) % lim.step:
+            every = f" in steps of {lim.step}" if lim.step > 1 else ""
+            return f"{p.name} must be an integer in {lim.low}..{lim.high}{every}, got {v!r}"
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+            or (v <= lim.low if lim.low_open else v < lim.low) or v > lim.high:
+        return f"{p.name} must be a finite number {'>' if lim.low_open else '>='} {lim.low:g} and <= {lim.high:g}, " \
+               f"got {v!r}"
+    return None
+
+
 def _problems(cfg: PlannerConfig):
-    def in_limits(name):
-        v, lim = getattr(cfg, name), NUMERIC_LIMITS[name]
-        low = f"{'>' if lim.low_open else '>='} {lim.low:g}"
-        if isinstance(getattr(_DEFAULTS, name), int):
-            if isinstance(v, bool) or not isinstance(v, int) or v < lim.low or v > lim.high \
-                    or (v - lim.low) % lim.step:
-                every = f" in steps of {lim.step}" if lim.step > 1 else ""
-                yield f"{name} must be an integer in {lim.low}..{lim.high}{every}, got {v!r}"
-        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                or (v <= lim.low if lim.low_open else v < lim.low) or v > lim.high:
-            yield f"{name} must be a finite number {low} and <= {lim.high:g}, got {v!r}"
-
-    def choice(name, options):
-        v = getattr(cfg, name)
-        if v not in options:
-            yield f"{name} must be one of {', '.join(options)}, got {v!r}"
-
-    for name in ("allow_unknown", "learning", "smooth"):
-        if not isinstance(getattr(cfg, name), bool):
-            # bool("false") is True: a string here would silently free unknown space.
-            yield f"{name} must be true or false, got {getattr(cfg, name)!r}"
-    for name in ("llm_model", "store_path", "llm_base_url"):
-        if not isinstance(getattr(cfg, name), str):
-            yield f"{name} must be a string, got {getattr(cfg, name)!r}"
-    if not isinstance(cfg.map_topic, str) or not cfg.map_topic:
+    for p in PARAMETERS.values():
+        problem = _value_problem(p, getattr(cfg, p.name))
+        if problem:
+            yield problem
+    # Rules between fields, or beyond one field's type and range.
+    if isinstance(cfg.map_topic, str) and not cfg.map_topic:
         yield f"map_topic must be a non-empty topic name, got {cfg.map_topic!r}"
-    if cfg.connectivity not in (4, 8) or isinstance(cfg.connectivity, bool):
-        yield f"connectivity must be 4 or 8, got {cfg.connectivity!r}"
-    for name in NUMERIC_LIMITS:
-        if name != "connectivity":
-            yield from in_limits(name)
-    yield from choice("waypoint_source", WAYPOINT_SOURCES)
-    yield from choice("fallback_source", FALLBACK_SOURCES)
-    yield from choice("selection", SELECTION_STRATEGIES)
     if cfg.waypoint_source == "llm" and not cfg.llm_base_url:
         yield "waypoint_source is 'llm' but llm_base_url is empty"
     if cfg.llm_base_url and not str(cfg.llm_base_url).startswith(("http://", "https://")):
         yield f"llm_base_url must start with http:// or https://, got {redact_url(str(cfg.llm_base_url))!r}"
-    if not isinstance(cfg.llm_api_key_env, str):
-        yield "llm_api_key_env must be an environment variable name"
-    yield from choice("llm_response_format", LLM_RESPONSE_FORMATS)
 
 
 def validate_config(cfg: PlannerConfig) -> PlannerConfig:
@@ -203,7 +276,6 @@ def validate_config(cfg: PlannerConfig) -> PlannerConfig:
     return cfg
 
 
-_FIELD_NAMES = frozenset(f.name for f in fields(PlannerConfig))
 _DEFAULTS = PlannerConfig()
 
 
@@ -214,13 +286,12 @@ def config_from_mapping(values: Mapping[str, Any], base: PlannerConfig | None = 
     ignored). Integers are accepted where floats are expected.
     """
     base = base or _DEFAULTS
-    unknown = sorted(set(values) - _FIELD_NAMES)
+    unknown = sorted(set(values) - set(PARAMETERS))
     if unknown:
         raise ConfigError(f"unknown configuration key(s): {', '.join(unknown)}")
     coerced = {}
     for key, value in values.items():
-        default = getattr(_DEFAULTS, key)
-        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        if PARAMETERS[key].type is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         coerced[key] = value
     return validate_config(dataclasses.replace(base, **coerced))
@@ -236,3 +307,37 @@ def config_from_env(base: PlannerConfig | None = None, environ: Mapping[str, str
     if env.get("ILLM_LLM_MODEL") and not base.llm_model:
         changes["llm_model"] = env["ILLM_LLM_MODEL"]
     return config_from_mapping(changes, base) if changes else validate_config(base)
+
+
+def add_config_arguments(parser, names: Optional[Iterable[str]] = None,
+                         defaults: Optional[Mapping[str, Any]] = None) -> None:
+    """Add the CLI flag of every parameter in ``names`` (default: every one that has flags).
+
+    A flag left out stays None (:func:`config_changes_from_args` skips it), so
+    the config's default or the environment's applies, unless ``defaults``
+    gives the flag its own. Booleans get ``--flag`` / ``--no-flag``; the range
+    and choices are checked by :func:`validate_config`, with its reasons.
+    """
+    defaults = defaults or {}
+    chosen = [PARAMETERS[n] for n in names] if names is not None else \
+        [p for p in PARAMETERS.values() if p.flags]
+    for p in chosen:
+        default = defaults.get(p.name)
+        shown = p.default if default is None else default
+        unit = f"; {p.span}" if p.limits else ""
+        text = f"{p.description} (default {shown!r}{unit})".replace("%", "%%")
+        kw: Dict[str, Any] = dict(dest=p.name, default=default, help=text)
+        if p.type is bool:
+            kw["action"] = argparse.BooleanOptionalAction
+        else:
+            kw["type"] = p.type
+            if p.choices:
+                kw["choices"] = p.choices
+            kw["metavar"] = p.name.upper()
+        parser.add_argument(*p.flags, **kw)
+
+
+def config_changes_from_args(args, names: Optional[Iterable[str]] = None) -> Dict[str, Any]:
+    """name -> value of every parameter flag given on the command line (see :func:`add_config_arguments`)."""
+    names = [p.name for p in PARAMETERS.values() if p.flags] if names is None else names
+    return {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}

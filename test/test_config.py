@@ -15,7 +15,7 @@ def test_defaults_are_valid_and_frozen():
 
 
 @pytest.mark.parametrize("changes, reason", [
-    ({"connectivity": 6}, "connectivity must be 4 or 8"),
+    ({"connectivity": 6}, "connectivity must be an integer in 4..8 in steps of 4"),
     ({"top_k": 0}, "top_k must be an integer"),
     ({"occupied_threshold": 101}, "occupied_threshold"),
     ({"robot_radius": -0.1}, "robot_radius"),

@@ -226,15 +226,15 @@ def _llm_source(cfg: EvalConfig):
         from ..guidance.llm_client import LLMClient, LLMConfig
         from ..guidance.llm_source import LLMSource
         from .llm_cache import CachedClient
-        client = LLMClient(LLMConfig(cfg.llm_url, cfg.llm_model, read_timeout=cfg.llm_timeout,
+        client = LLMClient(LLMConfig(cfg.llm_base_url, cfg.llm_model, read_timeout=cfg.llm_timeout,
                                      total_timeout=cfg.llm_timeout, max_tokens=cfg.llm_max_tokens,
                                      response_format=cfg.llm_response_format))
         if cfg.llm_cache:
             client = CachedClient(client, cfg.llm_cache, cfg.run_id)
         examples = []
-        if cfg.store:
+        if cfg.store_path:
             from ..guidance.store import FewShotStore
-            examples = FewShotStore(cfg.store).load()
+            examples = FewShotStore(cfg.store_path).load()
         source = LLMSource(client, context_tokens=cfg.llm_context_tokens, max_tokens=cfg.llm_max_tokens)
         got = _LLM_LOCAL.source = (source, examples, cfg)
     return got[0], got[1]
@@ -271,7 +271,7 @@ def prefetch_llm(cfg: EvalConfig, tasks: Sequence[Task]) -> dict:
         if not any(m in GUIDED for m in t.methods):
             continue
         jobs.append((t, True))
-        if "wo_incl" in t.methods and cfg.store:
+        if "wo_incl" in t.methods and cfg.store_path:
             jobs.append((t, False))
     prog = Progress(len(jobs), cfg.progress)
     stats = {"asked": 0, "answered": 0, "cached": 0, "sent": 0}

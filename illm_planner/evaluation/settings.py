@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Tuple
 
-from ..config import LLM_RESPONSE_FORMATS, NUMERIC_LIMITS
+from ..config import PlannerConfig, add_config_arguments, config_changes_from_args, config_from_mapping
 from ..core.errors import ConfigError
 from .catalog import (
     ABLATION_METHODS,
@@ -24,6 +24,9 @@ from .catalog import (
 from .methods import SimulatedParams
 
 SQRT2 = math.sqrt(2.0)
+#: The LLM settings of the llm source: the node's parameters of the same names.
+_LLM_SETTINGS = ("llm_base_url", "llm_model", "llm_timeout", "llm_context_tokens", "llm_response_format",
+                 "llm_max_tokens", "store_path")
 
 @dataclass(frozen=True)
 class EvalConfig:
@@ -46,7 +49,7 @@ class EvalConfig:
     top_k: int = 100
     scen: Optional[str] = None
     simulated: SimulatedParams = SimulatedParams()
-    llm_url: str = ""
+    llm_base_url: str = ""
     llm_model: str = ""
     llm_timeout: float = 60.0
     llm_concurrency: int = 1
@@ -55,7 +58,7 @@ class EvalConfig:
     llm_response_format: str = "auto"
     llm_max_tokens: int = 1024
     run_id: str = ""
-    store: str = ""
+    store_path: str = ""
     figures: bool = True
     progress: bool = True
 
@@ -82,7 +85,7 @@ class EvalConfig:
         if self.source == "coarse":
             return ("coarse waypoints (no LLM): corners of a taut path on a max-pooled copy "
                     "of the map (illm_planner.guidance.coarse.coarse_waypoints)")
-        return f"llm: model {self.llm_model!r} (few-shot store: {self.store or 'none'})"
+        return f"llm: model {self.llm_model!r} (few-shot store: {self.store_path or 'none'})"
 
 
 def _parse_sizes(text: str) -> Tuple[int, ...]:
@@ -181,23 +184,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     s.add_argument("--sim-redundant", type=float, default=SimulatedParams.p_redundant,
                    help="probability of one redundant waypoint (default %(default)s)")
     llm = parser.add_argument_group("llm source")
-    llm.add_argument("--llm-url", default=os.environ.get("ILLM_LLM_BASE_URL", ""),
-                   help="OpenAI-compatible base URL (default $ILLM_LLM_BASE_URL)")
-    llm.add_argument("--model", default=os.environ.get("ILLM_LLM_MODEL", ""),
-                   help="model name (default $ILLM_LLM_MODEL)")
-    llm.add_argument("--llm-timeout", type=float, default=60.0, help="seconds per LLM request")
+    # The node's parameters, names and checks (illm_planner.config); a longer timeout by default.
+    add_config_arguments(llm, _LLM_SETTINGS, defaults={
+        **{name: getattr(PlannerConfig(), name) for name in _LLM_SETTINGS},
+        "llm_base_url": os.environ.get("ILLM_LLM_BASE_URL", ""), "llm_model": os.environ.get("ILLM_LLM_MODEL", ""),
+        "llm_timeout": 60.0})
     llm.add_argument("--llm-concurrency", type=int, default=1,
-                   help="LLM requests in flight at once (default 1; a server with parallel slots takes more)")
+                     help="LLM requests in flight at once (default 1; a server with parallel slots takes more)")
     llm.add_argument("--llm-cache", default="",
-                   help="answer cache directory (default OUT/llm_cache): a rerun, an interrupted run "
-                        "resumed with the same flags, or another --out reusing it asks nothing twice")
-    llm.add_argument("--llm-context-tokens", type=int, default=8192,
-                   help="the server's context size in tokens (default 8192)")
-    llm.add_argument("--llm-response-format", default="auto",
-                   choices=LLM_RESPONSE_FORMATS,
-                   help="how the answer schema is sent (default auto)")
-    llm.add_argument("--llm-max-tokens", type=int, default=1024, help="most tokens of an answer (default 1024)")
-    llm.add_argument("--store", default="", help="few-shot store (JSON) for the learned prompt")
+                     help="answer cache directory (default OUT/llm_cache): a rerun, an interrupted run "
+                          "resumed with the same flags, or another --out reusing it asks nothing twice")
     o = parser.add_argument_group("output")
     o.add_argument("--tabulate", nargs="+", metavar="DIR", default=None,
                    help="run nothing: rebuild the tables and figures from the runs.csv of earlier "
@@ -248,17 +244,17 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         v = getattr(args, flag)
         if not (math.isfinite(v) and v >= 0) or (flag != "sim_noise" and v > 1):
             problems.append(f"--{flag.replace('_', '-')} out of range: {v}")
-    if args.source == "llm" and not (args.llm_url and args.model):
+    if args.source == "llm" and not (args.llm_base_url and args.llm_model):
         problems.append("--source llm needs --llm-url and --model (or ILLM_LLM_BASE_URL / ILLM_LLM_MODEL)")
     if args.scen is not None and not Path(args.scen).is_file():
         problems.append(f"--scen: no such file {args.scen!r}")
     if args.llm_concurrency < 1:
         problems.append(f"--llm-concurrency must be >= 1, got {args.llm_concurrency}")
-    for flag, name in (("--llm-context-tokens", "llm_context_tokens"), ("--llm-max-tokens", "llm_max_tokens")):
-        lim, v = NUMERIC_LIMITS[name], getattr(args, name)
-        if not lim.low <= v <= lim.high:
-            problems.append(f"{flag} must be in {lim.low}..{lim.high}, got {v}")
-    if args.store and args.source != "llm":
+    try:
+        config_from_mapping(config_changes_from_args(args, _LLM_SETTINGS))
+    except ConfigError as exc:
+        problems.append(str(exc))
+    if args.store_path and args.source != "llm":
         problems.append("--store only applies to --source llm")
     try:
         sizes = _parse_sizes(args.sizes)
@@ -285,10 +281,10 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         top_k=args.top_k, scen=args.scen,
         simulated=SimulatedParams(noise=args.sim_noise, p_outlier=args.sim_outlier,
                                   p_redundant=args.sim_redundant),
-        llm_url=args.llm_url, llm_model=args.model, llm_timeout=args.llm_timeout,
+        llm_base_url=args.llm_base_url, llm_model=args.llm_model, llm_timeout=args.llm_timeout,
         llm_concurrency=args.llm_concurrency,
         llm_cache=args.llm_cache or str(Path(args.out) / "llm_cache"),
         llm_context_tokens=args.llm_context_tokens, llm_response_format=args.llm_response_format,
         llm_max_tokens=args.llm_max_tokens, run_id=f"{os.getpid()}-{time.time_ns()}",
-        store=args.store, figures=not args.no_figures, progress=not args.quiet)
+        store_path=args.store_path, figures=not args.no_figures, progress=not args.quiet)
 

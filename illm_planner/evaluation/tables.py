@@ -404,7 +404,7 @@ def write_outputs(cfg: EvalConfig, rows: List[dict], examples: List[dict], out: 
     conf["simulated"] = dataclasses.asdict(cfg.simulated)
     conf["source_label"] = src
     conf["wall_s"] = wall_s
-    conf["llm_url"] = "(set)" if cfg.llm_url else ""
+    conf["llm_base_url"] = "(set)" if cfg.llm_base_url else ""
     (out / "config.json").write_text(json.dumps(conf, indent=2) + "\n")
     (out / "examples.json").write_text(json.dumps(examples) + "\n")
     summary["agg"] = agg

@@ -375,7 +375,7 @@ def test_learning_writes_the_store_while_calls_go_on(ros, tmp_path):
 
     from illm_planner.guidance.store import FewShotStore
     from illm_planner.planner import IllmPlanner
-    from illm_planner.ros.node import LEARN_QUEUE_SIZE
+    from illm_planner.ros.learning_worker import LEARN_QUEUE_SIZE
 
     store = tmp_path / "fewshot.json"
     planners = []
@@ -419,7 +419,9 @@ def test_invalid_parameter_set_is_rejected_with_a_reason(ros):
     before = node.config
     cases = {
         "waypoint_source": ("bogus", "waypoint_source must be one of"),
-        "llm_base_url": ("ftp://example", "llm_base_url must start with http"),
+        # Read-only: a changed URL would receive the API key (issue 18, item 7).
+        "llm_base_url": ("http://127.0.0.1:9/v1", "read-only"),
+        "llm_api_key_env": ("HOME", "read-only"),
         "connectivity": (5, "connectivity"),
         "robot_radius": (-0.5, "robot_radius"),
         "select_count": (0, "select_count"),

@@ -26,6 +26,7 @@ from illm_planner.config import NUMERIC_LIMITS, PlannerConfig
 from illm_planner.core.errors import NoPathError, SearchCancelledError
 from illm_planner.core.grid import Frame, Grid
 from illm_planner.core.search import plan_path
+from illm_planner.map_policy import inflation_cells
 from illm_planner.ros import node as node_module
 from msg_adapters import occupancy_grid_from_grid
 
@@ -237,8 +238,8 @@ def test_huge_robot_radius_is_refused_and_the_process_lives(ros, node_process):
 
 def test_a_map_too_fine_for_the_robot_radius_is_rejected():
     with pytest.raises(node_module.InputError, match="1000 cells"):
-        node_module.inflation_cells(1.0, 1e-300)
-    assert node_module.inflation_cells(0.1, 0.05) == 2
+        inflation_cells(1.0, 1e-300)
+    assert inflation_cells(0.1, 0.05) == 2
 
 
 # --------------------------------------------------------------------------- 3: bursts

@@ -1,0 +1,103 @@
+"""Maps from the topic: refused by size before conversion, converted under the map policy, counted.
+
+No lock is held while a map converts: the node makes the new map current
+only if the policy it was converted under is still the one in use.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+from nav_msgs.msg import OccupancyGrid
+from std_msgs.msg import Header
+
+from msg_adapters import grid_from_occupancy_grid
+
+from ..core.errors import ConfigError, InputError, MapError
+from ..core.grid import Grid
+from ..map_policy import MapPolicy
+
+__all__ = ["MapState", "convert_map", "reapply_policy", "MapCounts"]
+
+
+@dataclass(frozen=True)
+class MapState:
+    """The current map: swapped as one reference, never mutated.
+
+    Attributes
+    ----------
+    grid : Grid
+        Built with the config's map policy.
+    header : std_msgs.msg.Header
+        Header of the message it came from.
+    generation : int
+        1 for the first accepted map, +1 for every later one.
+    """
+
+    grid: Grid
+    header: Header
+    generation: int
+
+
+def convert_map(msg: OccupancyGrid, policy: MapPolicy, max_cells: int) -> Grid:
+    """The grid of ``msg`` under ``policy`` (metres: one cell is the map's resolution).
+
+    Raises
+    ------
+    MapError
+        At once, before any conversion, for more than ``max_cells`` cells (or
+        values); else whatever the message or the policy cannot do.
+    """
+    width, height, values = int(msg.info.width), int(msg.info.height), len(msg.data)
+    if max(width * height, values) > max_cells:
+        raise MapError(f"{width} x {height} cells ({values} values) is more than max_map_cells = {max_cells}; "
+                       "raise max_map_cells to accept it")
+    grid = grid_from_occupancy_grid(msg, **policy.grid_kwargs(float(msg.info.resolution)))
+    return policy.finish(grid, grid.frame.resolution)
+
+
+def reapply_policy(grid: Grid, old: MapPolicy, new: MapPolicy) -> Grid:
+    """``grid`` (made under ``old``) under ``new``; the same grid when only the search's cost weight changed.
+
+    Raises
+    ------
+    ConfigError
+        The map cannot take the new policy (e.g. its inflation is too many cells).
+    """
+    if old.same_grid(new):
+        if new.cost_weight > 0:
+            grid.costs  # noqa: B018 - computed now, not in the next plan
+        return grid
+    try:
+        return new.apply(grid, grid.frame.resolution)
+    except InputError as exc:
+        raise ConfigError(f"current map cannot use it: {exc}") from exc
+
+
+class MapCounts:
+    """Map messages handled and refused, and a wait for a number of them (tests, demo)."""
+
+    def __init__(self):
+        self._cond = threading.Condition()
+        self.seen = 0
+        self.rejected = 0
+
+    def handled(self, rejected: bool) -> None:
+        """One more message handled."""
+        with self._cond:
+            self.seen += 1
+            self.rejected += bool(rejected)
+            self._cond.notify_all()
+
+    def wait(self, count: int, timeout: float) -> bool:
+        """Wait until ``count`` messages were handled."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self.seen < count:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+            return True
