@@ -100,7 +100,8 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
     unreachable). Keys: source, fallback, waypoints_raw, waypoints_valid,
     waypoints_selected, dropped, llm_ms, search_ms, expansions, length_cells,
     length_m (when ``resolution`` is given), path_cells, memory_bytes; when
-    the result has them cost, min_clearance and mean_clearance (cells); and
+    the result has them cost, min_clearance and mean_clearance (metres when
+    ``resolution`` is given, else cells); and
     when an LLM was asked (also after a fallback): llm_examples_used,
     llm_prompt_tokens, llm_completion_tokens, llm_finish_reason,
     llm_response_format, llm_waypoints (the LLM's points, count), llm_dropped,
@@ -132,7 +133,9 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
     for key in ("cost", "min_clearance", "mean_clearance"):
         v = getattr(result, key, None)
         if v is not None:
-            values.append((key, f"{float(v):.3f}"))
+            # Clearance is a distance: metres when the resolution is known (the node speaks metres).
+            scale = float(resolution) if resolution is not None and key != "cost" else 1.0
+            values.append((key, f"{float(v) * scale:.3f}"))
     llm = getattr(result, "llm", None)
     if llm:
         def opt(v):

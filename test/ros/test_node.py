@@ -104,7 +104,8 @@ def test_plan_on_published_map_rotated_offset_origin(ros):
     assert len(path.poses) > int(kv["path_cells"]) * 0.5
     assert float(kv["length_m"]) == pytest.approx(float(kv["length_cells"]) * 0.05, rel=1e-3)
     assert float(kv["cost"]) == pytest.approx(float(kv["length_cells"]), rel=1e-3)  # cost_weight 0
-    assert float(kv["min_clearance"]) >= 1.0 and float(kv["mean_clearance"]) >= float(kv["min_clearance"])
+    # Metres: at least one 0.05 m cell from every wall.
+    assert float(kv["min_clearance"]) >= 0.05 and float(kv["mean_clearance"]) >= float(kv["min_clearance"])
     m = markers.wait_for(lambda a: len(a.markers) == 4).markers
     assert [x.ns for x in m[1:]] == ["raw", "valid", "selected"]
     assert all(x.header.frame_id == "map" for x in m)
