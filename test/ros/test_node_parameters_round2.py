@@ -139,3 +139,33 @@ def test_clearance_in_the_diagnostics_is_in_metres(ros, node_process):
     assert float(values["min_clearance"]) == pytest.approx(1.0, abs=0.11), values
     assert float(values["mean_clearance"]) <= 1.5, values
     assert "Traceback" not in node.output
+
+
+# --------------------------------------------------------------------------- 11: careless operators
+def test_two_nodes_of_the_same_name_are_warned_about(ros, node_process):
+    first = started(ros, node_process, "learning:=false")
+    second = node_process("learning:=false")
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline:
+        if any("2 nodes are named '/illm_planner'" in n.output for n in (first, second)):
+            break
+        time.sleep(0.2)
+    assert any("2 nodes are named '/illm_planner'" in n.output for n in (first, second)), \
+        first.output + second.output
+
+
+def test_a_shutdown_during_a_coarse_sketch_does_not_blame_an_llm_call(ros, node_process):
+    """A sealed goal on an open 4000² map: the coarse sketch runs for seconds, no LLM anywhere."""
+    node = started(ros, node_process, "learning:=false", "waypoint_source:=coarse")
+    n = 4000
+    v = np.zeros((n, n), np.int8)
+    gx = gy = n - 50
+    v[gy - 3:gy + 4, [gx - 3, gx + 3]] = 100
+    v[[gy - 3, gy + 3], gx - 3:gx + 4] = 100
+    ros.publish_map(grid_msg(v))
+    assert node.wait_for_line("map 1 accepted", TIMEOUT * 2), node.output[-2000:]
+    ros.client.call_async(ros.request((0.275, 0.275), (gx * 0.05 + 0.025, gy * 0.05 + 0.025)))
+    time.sleep(1.5)   # the plan is in its coarse sketch
+    rc, seconds = node.stop(timeout=20.0)
+    assert rc == 0, (rc, seconds, node.output[-2000:])
+    assert "LLM call in flight" not in node.output, node.output[-2000:]
