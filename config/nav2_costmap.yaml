@@ -5,7 +5,8 @@
 # 99 inscribed (within the robot's inscribed radius of an obstacle), 1..98 the inflation layer's cost,
 # 0 free, -1 unknown. That grid is used as it is: the inscribed and lethal cells are obstacles, the rest
 # are traversal costs; no second inflation. Parameters not listed keep their defaults
-# (config/illm_planner.yaml).
+# (config/illm_planner.yaml). Give it at start-up: `ros2 param load` into a running node is refused
+# whole (map_topic is read-only, and a parameter set is applied all or nothing).
 illm_planner:
   ros__parameters:
     map_topic: "global_costmap/costmap"  # the costmap, not the static map

@@ -221,7 +221,7 @@ class IllmPlannerNode(Node):
     def _warn_if_duplicate(self) -> None:
         """Once, after discovery: two nodes of one name both serve and both take parameter changes."""
         try:
-            self.destroy_timer(self._duplicate_timer)
+            self._duplicate_timer.cancel()
             me = (self.get_name(), self.get_namespace())
             count = sum(1 for entry in self.get_node_names_and_namespaces() if tuple(entry) == me)
             if count > 1:
