@@ -31,7 +31,7 @@ illm_planner:
     snap_radius: 3  # cells an occupied waypoint may be moved to a free cell (0..1000)
     coarse_extent: 2048  # longest side of the coarse planner's pooled grid (8..4096)
     # -- LLM (OpenAI-compatible chat completions)
-    llm_base_url: ""  # OpenAI-compatible base URL (http:// or https://), empty = no LLM (read-only after start-up: the API key goes to no other server)
+    llm_base_url: ""  # OpenAI-compatible base URL (http:// or https://), empty = no LLM (read-only after start-up)
     llm_model: ""  # LLM model name
     llm_timeout: 30.0  # LLM request timeout in seconds (> 0..600)
     llm_api_key_env: "ILLM_LLM_API_KEY"  # name of the environment variable holding the LLM API key (read-only after start-up)

@@ -83,6 +83,11 @@ class Parameter:
     flags: Tuple[str, ...] = ()
 
     @property
+    def node_description(self) -> str:
+        """The description the node and its YAML file give: with "read-only after start-up" when it is."""
+        return self.description + (" (read-only after start-up)" if self.read_only else "")
+
+    @property
     def span(self) -> str:
         """The range as text, e.g. ``1..100``, ``> 0..600``, ``4..8 step 4`` (empty without limits)."""
         lim = self.limits
@@ -114,7 +119,7 @@ class PlannerConfig:
     """
 
     # -- map and motion model
-    map_topic: str = _param("map", "OccupancyGrid topic to plan on (read-only after start-up)",
+    map_topic: str = _param("map", "OccupancyGrid topic to plan on",
                             read_only=True, flags=_NO_FLAG)
     max_map_cells: int = _param(
         64_000_000, "largest map taken from the topic, in cells (width x height); a larger one is refused "
@@ -158,13 +163,13 @@ class PlannerConfig:
     coarse_extent: int = _param(2048, "longest side of the coarse planner's pooled grid", limits=Limits(8, 4096))
     # -- LLM (OpenAI-compatible chat completions)
     llm_base_url: str = _param(
-        "", "OpenAI-compatible base URL (http:// or https://), empty = no LLM (read-only after start-up: "
-        "the API key goes to no other server)", read_only=True, flags=("--llm-url", "--llm-base-url"))
+        # Read-only: anyone on the ROS graph could otherwise have the API key sent to their server.
+        "", "OpenAI-compatible base URL (http:// or https://), empty = no LLM", read_only=True,
+        flags=("--llm-url", "--llm-base-url"))
     llm_model: str = _param("", "LLM model name", flags=("--model", "--llm-model"))
     llm_timeout: float = _param(30.0, "LLM request timeout in seconds", limits=Limits(0.0, 600.0, low_open=True))
     llm_api_key_env: str = _param(
-        "ILLM_LLM_API_KEY", "name of the environment variable holding the LLM API key (read-only after "
-        "start-up)", read_only=True)
+        "ILLM_LLM_API_KEY", "name of the environment variable holding the LLM API key", read_only=True)
     llm_max_tokens: int = _param(1024, "max tokens of an LLM answer", limits=Limits(16, 131_072))
     llm_temperature: float = _param(0.0, "LLM sampling temperature", limits=Limits(0.0, 2.0))
     # The rules template alone is ~600 tokens.

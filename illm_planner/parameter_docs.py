@@ -51,7 +51,7 @@ def render_yaml() -> str:
         if p.name in _SECTIONS:
             lines.append(f"    # -- {_SECTIONS[p.name]}")
         span = p.span
-        lines.append(f"    {p.name}: {_value(p)}  # {p.description}{f' ({span})' if span else ''}")
+        lines.append(f"    {p.name}: {_value(p)}  # {p.node_description}{f' ({span})' if span else ''}")
     return "\n".join(lines) + "\n"
 
 

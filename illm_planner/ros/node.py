@@ -171,8 +171,6 @@ class IllmPlannerNode(Node):
         self._planner_factory = planner_factory
         self._destroyed = False
         self._work_stopped = False
-        # Serialises parameter changes (each may re-apply the policy to the map).
-        self._param_lock = threading.Lock()
         self._maps = MapCounts()
         # Set once shutdown begins: queued requests are refused, searches stop.
         self._cancel = threading.Event()
@@ -309,23 +307,25 @@ class IllmPlannerNode(Node):
         return self._plans.pending
 
     # -- parameters (validated by .parameters, applied here) ---------------------
-    def _apply_config(self, old: PlannerConfig, new: PlannerConfig, changed: frozenset) -> None:
-        """Make ``new`` current with a planner built from it, its map policy re-applied to the current map."""
-        with self._param_lock:
-            planner = self._build_planner(new)
-            try:
-                old_policy, policy = MapPolicy.from_config(old), MapPolicy.from_config(new)
-                while True:  # until no map arrived while this one was re-applied
-                    current = self._lease.current.map
-                    regridded = current
-                    if current is not None and policy != old_policy:
-                        regridded = MapState(reapply_policy(current.grid, old_policy, policy),
-                                             current.header, current.generation)
-                    if self._lease.swap(new, planner, regridded, expected_map=current):
-                        return
-            except BaseException:
-                self._close_planner(planner)
-                raise
+    def _apply_config(self, old: PlannerConfig, new: PlannerConfig) -> None:
+        """Make ``new`` current with a planner built from it, its map policy re-applied to the current map.
+
+        Called by the ParameterHandler, one change at a time.
+        """
+        planner = self._build_planner(new)
+        try:
+            old_policy, policy = MapPolicy.from_config(old), MapPolicy.from_config(new)
+            while True:  # until no map arrived while this one was re-applied
+                current = self._lease.current.map
+                regridded = current
+                if current is not None and policy != old_policy:
+                    regridded = MapState(reapply_policy(current.grid, old_policy, policy),
+                                         current.header, current.generation)
+                if self._lease.swap(new, planner, regridded, expected_map=current):
+                    return
+        except BaseException:
+            self._close_planner(planner)
+            raise
 
     # -- map ------------------------------------------------------------------
     def _on_map(self, msg: OccupancyGrid) -> None:

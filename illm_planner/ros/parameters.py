@@ -14,6 +14,7 @@ nothing instead of half of the node's configuration.
 
 from __future__ import annotations
 
+import threading
 from typing import Callable, Dict, Optional
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
@@ -37,7 +38,7 @@ def descriptor(p: Parameter) -> ParameterDescriptor:
     """The descriptor ``ros2 param describe`` shows for ``p``: description, range, default, read-only."""
     lim = p.limits
     span = f"range {p.span}, " if lim is not None else ""
-    d = ParameterDescriptor(description=f"{p.description} ({span}default {p.default!r})", read_only=p.read_only)
+    d = ParameterDescriptor(description=f"{p.node_description} ({span}default {p.default!r})", read_only=p.read_only)
     if lim is not None and p.type is int:
         d.integer_range = [IntegerRange(from_value=int(lim.low), to_value=int(lim.high), step=lim.step)]
     elif lim is not None:
@@ -96,7 +97,7 @@ class ParameterHandler:
     current : callable
         ``() -> PlannerConfig``: the config in use.
     apply : callable
-        ``(old, new, changed_names) -> None``: make ``new`` the config in use;
+        ``(old, new) -> None``: make ``new`` the config in use;
         raises :class:`~illm_planner.core.errors.PlanningError` (e.g. the
         current map cannot take it) to refuse the change with its reason.
     log : callable
@@ -104,11 +105,13 @@ class ParameterHandler:
     """
 
     def __init__(self, node, *, current: Callable[[], PlannerConfig],
-                 apply: Callable[[PlannerConfig, PlannerConfig, frozenset], None],
+                 apply: Callable[[PlannerConfig, PlannerConfig], None],
                  log: Callable[[str, str], None]):
         self._current = current
         self._apply = apply
         self._log = log
+        # One change at a time: each is validated against the config the previous one left.
+        self._lock = threading.Lock()
         node.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -123,11 +126,12 @@ class ParameterHandler:
         """None when ``changes`` were applied, else why nothing was."""
         if not changes:
             return None
-        old = self._current()
         try:
-            new = config_from_mapping(changes, base=old)
-            if new != old:
-                self._apply(old, new, frozenset(k for k in changes if getattr(new, k) != getattr(old, k)))
+            with self._lock:
+                old = self._current()
+                new = config_from_mapping(changes, base=old)
+                if new != old:
+                    self._apply(old, new)
         except PlanningError as exc:
             self._log("warning", f"parameter change refused: {exc}")
             return str(exc)
