@@ -69,6 +69,7 @@ from msg_adapters import (
     diagnostics_from_result,
     markers_from_waypoints,
     path_from_cells,
+    reply_frame_id,
 )
 
 from ..config import PlannerConfig
@@ -76,6 +77,7 @@ from ..core.errors import ConfigError, InputError, PlanningError, short_repr
 from ..core.grid import Grid
 from ..map_policy import MapPolicy
 from .deferred_service import DeferredService
+from .latched import LatchedOnDemandPublisher
 from .learning_worker import LearningWorker
 from .lease import Active, PlannerLease
 from .map_intake import MapCounts, MapState, convert_map, reapply_policy
@@ -183,7 +185,7 @@ class IllmPlannerNode(Node):
                          log=self._log)
 
         self._map_group = MutuallyExclusiveCallbackGroup()
-        self._plan_pub = self.create_publisher(Path, "plan", LATCHED_QOS)
+        self._plan_pub = LatchedOnDemandPublisher(self, Path, "plan", LATCHED_QOS, self._log)
         self._markers_pub = self.create_publisher(MarkerArray, "~/waypoints", LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._map_sub = self.create_subscription(OccupancyGrid, config.map_topic, self._on_map, MAP_QOS,
@@ -373,8 +375,9 @@ class IllmPlannerNode(Node):
         finally:
             self._lease.give_back(active)
 
-    def _frame_of(self, current: Optional[MapState], request) -> str:
-        return current.grid.frame.frame_id if current is not None else (request.goal.header.frame_id or "map")
+    @staticmethod
+    def _frame_of(current: Optional[MapState], request) -> str:
+        return reply_frame_id(request.goal, current and current.grid)
 
     def _refuse(self, request, response, reason: str, error: bool = False) -> None:
         """Make ``response`` the empty-path failure for ``reason``."""
@@ -467,7 +470,7 @@ class IllmPlannerNode(Node):
         if busy:
             # What they wait on is not known here (an LLM answer, a coarse sketch ...): say only that they are left.
             self._log("warning", f"shutting down with {busy} plan(s) still running after {SHUTDOWN_GRACE:g} s: "
-                                 "abandoned, their answers go nowhere")
+                                 "answered \"shutting down\", their threads abandoned")
         if self._learning is not None:
             self._learning.stop(SHUTDOWN_GRACE)
 
