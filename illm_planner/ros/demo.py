@@ -315,7 +315,7 @@ def _print_summary(kv: dict, path, round_trip_ms: float, ready_s: float, start, 
     print(f"times: llm {get('llm_ms')} ms, search {get('search_ms')} ms, "
           f"service round trip {round_trip_ms:.1f} ms; node ready after {ready_s:.2f} s")
     print(f"expansions: {get('expansions')}")
-    print(f"cost: {get('cost')}; clearance (cells to the nearest blocked cell): min {get('min_clearance')}, "
+    print(f"cost: {get('cost')}; clearance (m to the nearest blocked cell): min {get('min_clearance')}, "
           f"mean {get('mean_clearance')}")
 
 
@@ -385,8 +385,8 @@ def _draw(grid: Grid, path, markers, out: Path, kv: dict) -> Path:
     if kv.get("length_m"):
         title += f", {kv['length_m']} m, {kv.get('expansions', '?')} expansions"
     if kv.get("mean_clearance"):
-        title += (f"\nclearance min {float(kv['min_clearance']) * f.resolution:.2f} m, "
-                  f"mean {float(kv['mean_clearance']) * f.resolution:.2f} m; orange: traversal cost, "
+        title += (f"\nclearance min {float(kv['min_clearance']):.2f} m, "
+                  f"mean {float(kv['mean_clearance']):.2f} m; orange: traversal cost, "
                   "grey: robot radius")
     ax.set_title(title)
     ax.set_xlabel("x [m]" if f.origin_yaw == 0 else "map x [m]")
