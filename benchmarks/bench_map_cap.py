@@ -1,6 +1,6 @@
 """Figures for issue 18 item 6: a huge map on the topic, and a parameter change during a conversion.
 
-Run: ``.venv/bin/python benchmarks/bench_map_cap.py [--size 12000] [--repo DIR]``. Starts
+Run: ``.venv/bin/python benchmarks/bench_map_cap.py [--size 12000] [--repo DIR] [--param NAME:=VALUE]``. Starts
 ``python -m illm_planner.ros.node`` from ``--repo`` (default this checkout; give an older checkout to
 compare) in its own process, publishes one ``size`` x ``size`` free map (robot_radius 0.2 m) and prints
 
@@ -50,11 +50,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=12000)
     ap.add_argument("--repo", default=str(REPO))
+    ap.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
+                    help="another node parameter, e.g. max_map_cells:=200000000 to convert the map")
     args = ap.parse_args(argv)
     env = dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
-    proc = subprocess.Popen([sys.executable, "-m", "illm_planner.ros.node", "--ros-args", "-p", "learning:=false",
-                             "-p", "robot_radius:=0.2"], cwd=args.repo, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    params = [a for p in ("learning:=false", "robot_radius:=0.2", *args.param) for a in ("-p", p)]
+    proc = subprocess.Popen([sys.executable, "-m", "illm_planner.ros.node", "--ros-args", *params], cwd=args.repo,
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines, ready, done = [], threading.Event(), threading.Event()
 
     def read():
@@ -76,8 +78,8 @@ def main(argv=None) -> int:
     threading.Thread(target=executor.spin, daemon=True).start()
     try:
         assert ready.wait(60.0), "".join(lines)
-        params = AsyncParameterClient(node, "illm_planner")
-        assert params.wait_for_services(timeout_sec=30.0)
+        client = AsyncParameterClient(node, "illm_planner")
+        assert client.wait_for_services(timeout_sec=30.0)
         before = peak_rss_mb(proc.pid)
         n = args.size
         msg = OccupancyGrid()
@@ -94,7 +96,7 @@ def main(argv=None) -> int:
         while not done.wait(0.0) and time.monotonic() - t0 < 300:
             value = 5 - value
             t1 = time.monotonic()
-            fut = params.set_parameters([Parameter("select_count", value=value)])
+            fut = client.set_parameters([Parameter("select_count", value=value)])
             while not fut.done() and time.monotonic() - t1 < 120:
                 time.sleep(0.005)
             slowest = max(slowest, time.monotonic() - t1)
