@@ -57,12 +57,13 @@ def render_yaml() -> str:
 
 def render_table() -> str:
     """The Markdown table of every parameter (between :data:`TABLE_BEGIN` and :data:`TABLE_END`)."""
-    rows = [TABLE_BEGIN, "| Parameter | Type | Default | Range | Re-applied to the map | Read-only | Description |",
-            "|---|---|---|---|---|---|---|"]
+    rows = [TABLE_BEGIN, "| Parameter | Type | Default | Range | Re-applied to the map | Read-only | CLI flag | Description |",
+            "|---|---|---|---|---|---|---|---|"]
     for p in PARAMETERS.values():
         span = p.span or " \\| ".join(p.choices)
         rows.append(f"| `{p.name}` | {p.type.__name__} | `{_value(p)}` | {span} | {'yes' if p.map_policy else ''} | "
-                    f"{'yes' if p.read_only else ''} | {p.description.replace('|', '/')} |")
+                    f"{'yes' if p.read_only else ''} | {' '.join(f'`{f}`' for f in p.flags)} | "
+                    f"{p.description.replace('|', '/')} |")
     rows.append(TABLE_END)
     return "\n".join(rows)
 
