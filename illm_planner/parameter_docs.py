@@ -57,7 +57,8 @@ def render_yaml() -> str:
 
 def render_table() -> str:
     """The Markdown table of every parameter (between :data:`TABLE_BEGIN` and :data:`TABLE_END`)."""
-    rows = [TABLE_BEGIN, "| Parameter | Type | Default | Range | Re-applied to the map | Read-only | CLI flag | Description |",
+    rows = [TABLE_BEGIN,
+            "| Parameter | Type | Default | Range | Re-applied to the map | Read-only | CLI flag | Description |",
             "|---|---|---|---|---|---|---|---|"]
     for p in PARAMETERS.values():
         span = p.span or " \\| ".join(p.choices)
