@@ -14,7 +14,11 @@ import hashlib
 from pathlib import Path
 
 from numba import njit
-from numba.core.caching import FunctionCache, IndexDataCacheFile
+
+try:  # numba internals: without them, numba's own per-file cache stamp
+    from numba.core.caching import FunctionCache, IndexDataCacheFile
+except ImportError:  # pragma: no cover - a numba that moved them
+    FunctionCache = IndexDataCacheFile = None
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -30,14 +34,12 @@ def _package_stamp() -> str:
 PACKAGE_STAMP = _package_stamp()
 
 
-class _PackageCache(FunctionCache):
+def _package_cache(py_func):
     """numba's per-function cache, its freshness stamp the package's hash rather than one file's."""
-
-    def __init__(self, py_func):
-        super().__init__(py_func)
-        self._cache_file = IndexDataCacheFile(cache_path=self._cache_path,
-                                              filename_base=self._impl.filename_base,
-                                              source_stamp=PACKAGE_STAMP)
+    cache = FunctionCache(py_func)
+    cache._cache_file = IndexDataCacheFile(cache_path=cache.cache_path, filename_base=cache._impl.filename_base,
+                                           source_stamp=PACKAGE_STAMP)
+    return cache
 
 
 def kernel(fn=None, **options):
@@ -45,7 +47,8 @@ def kernel(fn=None, **options):
     if fn is None:
         return lambda f: kernel(f, **options)
     dispatcher = njit(**options)(fn)
-    dispatcher._cache = _PackageCache(dispatcher.py_func)
+    if options.get("cache") and FunctionCache is not None:
+        dispatcher._cache = _package_cache(dispatcher.py_func)
     return dispatcher
 
 
