@@ -19,7 +19,15 @@ $(VENV)/.installed: $(PY) setup.py setup.cfg package.xml ruff.toml
 	$(PY) -m pip install --quiet -e ".[test,plot,bench]"
 	touch $@
 
-venv: $(VENV)/.installed
+# nav2_msgs, tf2_msgs and bond (the Nav2 server's interfaces, which PyPI lacks) generated
+# and compiled once into the venv's own prefix (interfaces/build.py says why there).
+INTERFACE_SOURCES := $(wildcard interfaces/*.py interfaces/cmake/*.cmake interfaces/*/CMakeLists.txt \
+	interfaces/*/package.xml interfaces/*/msg/* interfaces/*/srv/* interfaces/*/action/*)
+$(VENV)/.interfaces: $(VENV)/.installed $(INTERFACE_SOURCES)
+	$(PY) interfaces/build.py
+	touch $@
+
+venv: $(VENV)/.installed $(VENV)/.interfaces
 
 run: venv
 	$(VENV)/bin/illm-planner demo

@@ -16,6 +16,15 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <!-- The Nav2 planner-server interfaces (illm_planner/ros/nav2): from the distribution here;
+       without ROS, `make venv` builds their subset into .venv (interfaces/build.py). -->
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>action_msgs</exec_depend>
+  <exec_depend>nav2_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>tf2_ros_py</exec_depend>
+  <exec_depend>bond</exec_depend>
+  <exec_depend>bondpy</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-requests</exec_depend>
   <exec_depend>python3-numba</exec_depend>
