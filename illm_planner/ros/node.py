@@ -68,7 +68,7 @@ from nav_msgs.srv import GetPlan
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
@@ -87,6 +87,7 @@ from ..core.errors import ConfigError, InputError, PlanningError, SearchCancelle
 from ..core.grid import Grid
 from ..guidance.llm_client import redact_url
 from .deferred_service import DeferredService
+from .lifecycle import PlannerLifecycle  # issue 16: lifecycle, bond, Nav2 actions
 from .run import run_node
 
 __all__ = ["IllmPlannerNode", "NoMapError", "MapState", "MAP_QOS", "LATCHED_QOS", "NODE_NAME",
@@ -253,7 +254,7 @@ def _descriptor(name: str, default) -> ParameterDescriptor:
 _STOP = object()
 
 
-class IllmPlannerNode(Node):
+class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
     """The iLLM-A* planner node (name ``illm_planner``).
 
     Parameters
@@ -293,6 +294,7 @@ class IllmPlannerNode(Node):
             f"ready in {self.startup_seconds:.2f} s: map topic {self._active.config.map_topic!r}, "
             f"service {self.resolve_service_name('~/plan_path')!r}, "
             f"waypoint source {self._active.config.resolved_source!r}")
+        self._lifecycle_start()  # issue 16: autostart true configures and activates now
 
     # -- set-up -----------------------------------------------------------------
     def _setup(self, planner_factory):
@@ -359,12 +361,13 @@ class IllmPlannerNode(Node):
                                                  callback_group=self._map_group)
         # The callback only queues; planning threads answer (see deferred_service). Publishing
         # `plan` (~10 ms for 1000 poses) happens after the response is sent.
-        self._plans = DeferredService(self._serve_leased, self._refuse, workers=PLAN_WORKERS,
+        self._plans = DeferredService(self._serve_if_active, self._refuse, workers=PLAN_WORKERS,
                                       queue_size=PLAN_QUEUE_SIZE, log=self._log, name="illm_planner_plan")
         self._service = self.create_service(GetPlan, "~/plan_path", self._plans.on_request, qos_profile=SERVICE_QOS,
                                             callback_group=self._service_group)
         self._plans.attach(self._service)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._lifecycle_setup(MapState)  # issue 16 (lifecycle.py, nav2_server.py)
 
         self._learn_thread = threading.Thread(target=self._learn_worker, name="illm_planner_learning",
                                               daemon=True)
@@ -547,6 +550,7 @@ class IllmPlannerNode(Node):
     # -- map ------------------------------------------------------------------
     def _on_map(self, msg: OccupancyGrid) -> None:
         t0 = time.perf_counter()
+        self._last_map_msg = (self._on_map, msg)  # re-applied by clear_entirely_global_costmap
         try:
             with self._swap_lock:
                 config = self._active.config
@@ -742,6 +746,7 @@ class IllmPlannerNode(Node):
     def begin_shutdown(self) -> None:
         """Stop taking work: cancel searches in flight, refuse queued and new requests. Quick, idempotent."""
         self._cancel.set()
+        getattr(getattr(self, "_nav2", None), "cancel_all", lambda: None)()  # issue 16: Nav2 goals
         with self._learn_cond:
             self._learn_stopping = True
         plans = getattr(self, "_plans", None)

@@ -1,0 +1,111 @@
+"""The node's side of the bond nav2_lifecycle_manager keeps with every node it manages.
+
+After activating a node the lifecycle manager waits (``bond_timeout`` / 2, 4 s by
+default) for ``bond/msg/Status`` heartbeats on topic ``bond`` whose ``id`` is
+the node's name and whose ``instance_id`` is not its own; without them it
+aborts the bringup. bondpy does this when the ROS install has it; otherwise
+:class:`HeartbeatBond` speaks the protocol itself: heartbeats with
+``active=true`` every ``heartbeat_period``, a few with ``active=false`` when
+the bond is broken (deactivate), and it notes the manager's own heartbeats
+(:attr:`HeartbeatBond.sister_alive`).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from typing import Optional
+
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+__all__ = ["HeartbeatBond", "make_bond", "BOND_TOPIC", "HEARTBEAT_PERIOD", "HEARTBEAT_TIMEOUT"]
+
+BOND_TOPIC = "bond"
+#: nav2_util's LifecycleNode::createBond uses these.
+HEARTBEAT_PERIOD = 0.1
+HEARTBEAT_TIMEOUT = 4.0
+#: ``active=false`` messages sent when the bond is broken (bondcpp repeats them every 50 ms).
+_DEAD_MESSAGES = 3
+
+
+class HeartbeatBond:
+    """A bond ``id`` = the node's name on topic ``bond``, without bondpy.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        Publishes and subscribes ``bond`` in its namespace.
+    bond_id : str
+        The lifecycle manager's bond id for this node: its name.
+    """
+
+    def __init__(self, node, bond_id: str):
+        from bond.msg import Status
+
+        self._status_type = Status
+        self._node = node
+        self.bond_id = bond_id
+        self.instance_id = str(uuid.uuid4())
+        self._lock = threading.Lock()
+        self._sister_seen: Optional[float] = None
+        self._broken = False
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self._pub = node.create_publisher(Status, BOND_TOPIC, qos)
+        self._sub = node.create_subscription(Status, BOND_TOPIC, self._on_status, QoSProfile(depth=100))
+        self._timer = node.create_timer(HEARTBEAT_PERIOD, lambda: self._publish(True))
+        self._publish(True)
+
+    def _publish(self, active: bool) -> None:
+        msg = self._status_type()
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.id = self.bond_id
+        msg.instance_id = self.instance_id
+        msg.active = active
+        msg.heartbeat_timeout = HEARTBEAT_TIMEOUT
+        msg.heartbeat_period = HEARTBEAT_PERIOD
+        try:
+            self._pub.publish(msg)
+        except Exception:  # noqa: BLE001 - the context may be shutting down
+            pass
+
+    def _on_status(self, msg) -> None:
+        if msg.id != self.bond_id or msg.instance_id == self.instance_id:
+            return
+        with self._lock:
+            self._sister_seen = time.monotonic() if msg.active else None
+
+    @property
+    def sister_alive(self) -> bool:
+        """Whether the other side's heartbeat arrived within the heartbeat timeout."""
+        with self._lock:
+            seen = self._sister_seen
+        return seen is not None and time.monotonic() - seen < HEARTBEAT_TIMEOUT
+
+    def shutdown(self) -> None:
+        """Break the bond: stop the heartbeats, tell the other side, release the entities. Idempotent."""
+        if self._broken:
+            return
+        self._broken = True
+        self._node.destroy_timer(self._timer)
+        for _ in range(_DEAD_MESSAGES):
+            self._publish(False)
+        self._node.destroy_subscription(self._sub)
+        self._node.destroy_publisher(self._pub)
+
+
+def make_bond(node, bond_id: str):
+    """bondpy's Bond (started) when the ROS install has bondpy, else a :class:`HeartbeatBond`.
+
+    Both have ``shutdown()``. Raises ImportError when neither bondpy nor the
+    ``bond`` messages are available.
+    """
+    try:
+        from bondpy.bondpy import Bond
+    except ImportError:
+        return HeartbeatBond(node, bond_id)
+    bond = Bond(node, BOND_TOPIC, bond_id)
+    bond.set_heartbeat_period(HEARTBEAT_PERIOD)
+    bond.set_heartbeat_timeout(HEARTBEAT_TIMEOUT)
+    bond.start()
+    return bond
