@@ -7,6 +7,9 @@ Run: ``.venv/bin/python benchmarks/bench_node.py [--calls 20] [--size 1000]``. P
   random-line map with the ``coarse`` waypoint source (target <= 50 ms);
 * ``conversion``: median milliseconds of ``grid_from_occupancy_grid`` on a
   4000 x 4000 ``OccupancyGrid`` over 10 runs (target <= 150 ms);
+* ``ComputePathToPose round trip``: the same query as the Nav2 action (send goal,
+  accepted, result) to the same node process, next to GetPlan's (when the
+  Nav2 interfaces are importable);
 * ``start-up``: seconds from launching ``python -m illm_planner.ros.node`` to its
   "ready" log line (target <= 3 s).
 
@@ -102,6 +105,15 @@ class _Client:
         self.node = rclpy.create_node("bench_client", context=self.ctx)
         self.pub = self.node.create_publisher(OccupancyGrid, "map", MAP_QOS)
         self.client = self.node.create_client(GetPlan, "/illm_planner/plan_path")
+        self.action = None
+        try:
+            from nav2_msgs.action import ComputePathToPose
+            from rclpy.action import ActionClient
+        except ImportError:
+            pass  # no Nav2 interfaces: GetPlan figures only
+        else:
+            self.goal_type = ComputePathToPose.Goal
+            self.action = ActionClient(self.node, ComputePathToPose, "compute_path_to_pose")
         self.executor.add_node(self.node)
         threading.Thread(target=self.executor.spin, daemon=True).start()
 
@@ -114,6 +126,22 @@ class _Client:
             poses = len(resp.plan.poses)
         if not poses:
             raise RuntimeError("the benchmark request found no path")
+        return times, poses
+
+    def timed_goals(self, req, calls: int):
+        """ComputePathToPose round trips (send goal, accepted, result) for the same start and goal."""
+        goal = self.goal_type(goal=req.goal, start=req.start, planner_id="GridBased", use_start=True)
+        if not self.action.wait_for_server(timeout_sec=TIMEOUT):
+            raise TimeoutError("compute_path_to_pose did not appear")
+        times, poses = [], 0
+        for _ in range(calls):
+            t = time.perf_counter()
+            handle = _wait(self.action.send_goal_async(goal))
+            res = _wait(handle.get_result_async()).result
+            times.append((time.perf_counter() - t) * 1e3)
+            poses = len(res.path.poses)
+        if not poses:
+            raise RuntimeError(f"the benchmark goal found no path: {res.error_code} {res.error_msg}")
         return times, poses
 
     def first_path(self, req, timeout=TIMEOUT):
@@ -157,7 +185,8 @@ def bench_round_trip(n: int, calls: int):
         req.start, req.goal = _pose(grid, start), _pose(grid, goal)
         client.first_path(req)  # also builds the per-map caches (pooled grid, tables)
         times, poses = client.timed_calls(req, calls)
-        return times, poses, launch_to_ready
+        action = client.timed_goals(req, calls) if client.action is not None else None
+        return times, poses, launch_to_ready, action
     finally:
         if client is not None:
             client.close()
@@ -261,10 +290,15 @@ def main(argv=None) -> int:
     conv = bench_conversion()
     print(f"conversion 4000x4000: median {statistics.median(conv):.1f} ms "
           f"(min {min(conv):.1f}, max {max(conv):.1f}; target <= 150 ms)")
-    times, poses, launch = bench_round_trip(args.size, args.calls)
+    times, poses, launch, action = bench_round_trip(args.size, args.calls)
     print(f"round trip {args.size}x{args.size} coarse, node in its own process, {args.calls} calls: "
           f"median {statistics.median(times):.1f} ms (min {min(times):.1f}, max {max(times):.1f}; "
           f"{poses} poses; target <= 50 ms)")
+    if action is not None:
+        a_times, a_poses = action
+        print(f"ComputePathToPose round trip, same node and query, {args.calls} goals: median "
+              f"{statistics.median(a_times):.1f} ms (min {min(a_times):.1f}, max {max(a_times):.1f}; {a_poses} "
+              f"poses); {statistics.median(a_times) / statistics.median(times):.2f}x GetPlan's median")
     print(f"start-up: process launch to ready {launch:.2f} s (target <= 3 s)")
     times, ready = bench_in_process(args.size, args.calls)
     print(f"round trip, node and client in one process (one GIL): median {statistics.median(times):.1f} ms; "

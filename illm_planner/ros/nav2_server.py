@@ -38,6 +38,7 @@ from nav2_msgs.action import ComputePathThroughPoses, ComputePathToPose
 from nav2_msgs.msg import Costmap
 from nav2_msgs.srv import ClearEntireCostmap, IsPathValid
 from nav_msgs.msg import Path
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.duration import Duration
@@ -122,7 +123,7 @@ class Nav2Server:
         self._log = node._log
         for name, (default, text) in NAV2_PARAMETERS.items():
             if not node.has_parameter(name):
-                node.declare_parameter(name, default)
+                node.declare_parameter(name, default, ParameterDescriptor(description=text))
         self._lock = threading.Lock()
         self._running: Dict[str, _Goal] = {}
         self._active = False

@@ -168,7 +168,8 @@ class Nav2Side:
 
 @pytest.fixture(scope="module")
 def nav2():
-    proc = NodeProcess("autostart:=false", "costmap_topic:=/global_costmap/costmap_raw", "waypoint_source:=none", "time_limit:=0.0",
+    proc = NodeProcess("autostart:=false", "costmap_topic:=/global_costmap/costmap_raw", "waypoint_source:=none",
+                       "time_limit:=0.0",
                        prelude="import sys; sys.argv += ['-r', '__node:=planner_server']")
     side = Nav2Side()
     try:
@@ -386,3 +387,21 @@ def test_deactivate_rejects_goals_and_breaks_the_bond_activate_restores(nav2):
     assert side.transition(Transition.TRANSITION_DEACTIVATE) is True
     assert side.transition(Transition.TRANSITION_CLEANUP) is True
     assert side.state() == "unconfigured"
+
+
+def test_without_the_nav2_interfaces_the_node_serves_get_plan_and_says_why():
+    proc = NodeProcess(prelude="import sys; sys.modules['nav2_msgs'] = None")
+    side = Nav2Side()
+    try:
+        assert proc.wait_for_line("Nav2 interfaces unavailable", TIMEOUT)
+        assert "serving GetPlan only" in proc.output
+        side.map_pub.publish(world_map())
+        client = side.node.create_client(GetPlan, "/illm_planner/plan_path")
+        assert client.wait_for_service(timeout_sec=TIMEOUT)
+        assert proc.wait_for_line("map 1 accepted", TIMEOUT)
+        req = GetPlan.Request(start=make_pose(1.0, 1.0), goal=make_pose(1.0, 5.5))
+        plan = wait_future(client.call_async(req)).plan
+        assert len(plan.poses) >= 2   # autostart (the default): active at once, as before issue 16
+    finally:
+        side.close()
+        proc.kill()
