@@ -9,7 +9,8 @@ Run: ``.venv/bin/python benchmarks/bench_node.py [--calls 20] [--size 1000]``. P
   4000 x 4000 ``OccupancyGrid`` over 10 runs (target <= 150 ms);
 * ``ComputePathToPose round trip``: the same query as the Nav2 action (send goal,
   accepted, result) to the same node process, next to GetPlan's (when the
-  Nav2 interfaces are importable);
+  Nav2 interfaces are importable), and the time from a cancel request to the
+  CANCELED result of a long search (target <= 200 ms);
 * ``start-up``: seconds from launching ``python -m illm_planner.ros.node`` to its
   "ready" log line (target <= 3 s).
 
@@ -144,6 +145,36 @@ class _Client:
             raise RuntimeError(f"the benchmark goal found no path: {res.error_code} {res.error_msg}")
         return times, poses
 
+    def cancel_latencies(self, n: int, runs: int):
+        """Seconds from a cancel request to the CANCELED result of a search that would take long.
+
+        An open ``n`` x ``n`` map whose goal is walled in: the search expands
+        the whole map before it could answer NO_VALID_PATH.
+        """
+        from action_msgs.msg import GoalStatus
+
+        values = np.zeros((n, n), dtype=np.int8)
+        values[n - 20:n - 2, n - 20] = values[n - 20:n - 2, n - 3] = 100
+        values[n - 20, n - 20:n - 2] = values[n - 3, n - 20:n - 2] = 100
+        grid = Grid(values, frame=Frame(0.05, 0.0, 0.0, 0.0, "map"))
+        self.pub.publish(occupancy_grid_from_grid(grid))
+        goal = self.goal_type(goal=_pose(grid, (n - 10, n - 10)), start=_pose(grid, (1, 1)), use_start=True)
+        time.sleep(3.0)  # the map arrives and is converted
+        out, full = [], None
+        t = time.perf_counter()
+        res = _wait(_wait(self.action.send_goal_async(goal)).get_result_async())
+        full = time.perf_counter() - t
+        for _ in range(runs):
+            handle = _wait(self.action.send_goal_async(goal))
+            time.sleep(min(0.5, full / 3))
+            t = time.perf_counter()
+            _wait(handle.cancel_goal_async())
+            res = _wait(handle.get_result_async())
+            if res.status != GoalStatus.STATUS_CANCELED:
+                raise RuntimeError(f"the goal ended {res.status} before the cancel (search too quick)")
+            out.append(time.perf_counter() - t)
+        return out, full
+
     def first_path(self, req, timeout=TIMEOUT):
         """Call until the node has the map and answers with a path (the map may still be in flight)."""
         deadline = time.monotonic() + timeout
@@ -185,7 +216,9 @@ def bench_round_trip(n: int, calls: int):
         req.start, req.goal = _pose(grid, start), _pose(grid, goal)
         client.first_path(req)  # also builds the per-map caches (pooled grid, tables)
         times, poses = client.timed_calls(req, calls)
-        action = client.timed_goals(req, calls) if client.action is not None else None
+        action = None
+        if client.action is not None:
+            action = client.timed_goals(req, calls) + client.cancel_latencies(2000, 5)
         return times, poses, launch_to_ready, action
     finally:
         if client is not None:
@@ -295,10 +328,13 @@ def main(argv=None) -> int:
           f"median {statistics.median(times):.1f} ms (min {min(times):.1f}, max {max(times):.1f}; "
           f"{poses} poses; target <= 50 ms)")
     if action is not None:
-        a_times, a_poses = action
+        a_times, a_poses, cancels, full = action
         print(f"ComputePathToPose round trip, same node and query, {args.calls} goals: median "
               f"{statistics.median(a_times):.1f} ms (min {min(a_times):.1f}, max {max(a_times):.1f}; {a_poses} "
               f"poses); {statistics.median(a_times) / statistics.median(times):.2f}x GetPlan's median")
+        print(f"cancel: request to CANCELED result, {len(cancels)} goals on 2000x2000 (the whole search "
+              f"{full:.2f} s): median {statistics.median(cancels) * 1e3:.0f} ms, max {max(cancels) * 1e3:.0f} ms "
+              "(target <= 200 ms)")
     print(f"start-up: process launch to ready {launch:.2f} s (target <= 3 s)")
     times, ready = bench_in_process(args.size, args.calls)
     print(f"round trip, node and client in one process (one GIL): median {statistics.median(times):.1f} ms; "

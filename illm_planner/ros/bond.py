@@ -8,6 +8,11 @@ aborts the bringup. bondpy does this when the ROS install has it; otherwise
 ``active=true`` every ``heartbeat_period``, a few with ``active=false`` when
 the bond is broken (deactivate), and it notes the manager's own heartbeats
 (:attr:`HeartbeatBond.sister_alive`).
+
+Breaking a bond keeps sending ``active=false`` for a quarter of a second
+(``DEAD_PUBLISH_PERIOD`` x 5) before its publisher goes: bondcpp matches a
+status by bond id and "not its own instance", so a longer tail could break
+the next bond a quick re-activation forms.
 """
 
 from __future__ import annotations
@@ -25,8 +30,11 @@ BOND_TOPIC = "bond"
 #: nav2_util's LifecycleNode::createBond uses these.
 HEARTBEAT_PERIOD = 0.1
 HEARTBEAT_TIMEOUT = 4.0
-#: ``active=false`` messages sent when the bond is broken (bondcpp repeats them every 50 ms).
-_DEAD_MESSAGES = 3
+#: When the bond is broken, ``active=false`` goes out this often (bondcpp's
+#: DEAD_PUBLISH_PERIOD) this many times before the entities are released: a
+#: writer destroyed right after publishing may never deliver.
+DEAD_PUBLISH_PERIOD = 0.05
+_DEAD_MESSAGES = 5
 
 
 class HeartbeatBond:
@@ -88,10 +96,21 @@ class HeartbeatBond:
             return
         self._broken = True
         self._node.destroy_timer(self._timer)
-        for _ in range(_DEAD_MESSAGES):
-            self._publish(False)
-        self._node.destroy_subscription(self._sub)
-        self._node.destroy_publisher(self._pub)
+        self._dead_left = _DEAD_MESSAGES
+        self._timer = self._node.create_timer(DEAD_PUBLISH_PERIOD, self._publish_dead)
+        self._publish_dead()
+
+    def _publish_dead(self) -> None:
+        self._publish(False)
+        with self._lock:  # the timer and shutdown() may both be here
+            self._dead_left -= 1
+            timer = self._timer if self._dead_left <= 0 else None
+            if timer is not None:
+                self._timer = None
+        if timer is not None:
+            self._node.destroy_timer(timer)
+            self._node.destroy_subscription(self._sub)
+            self._node.destroy_publisher(self._pub)
 
 
 def make_bond(node, bond_id: str):

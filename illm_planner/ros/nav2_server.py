@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from typing import Dict, List, Optional
+from typing import Dict, List
 
 from geometry_msgs.msg import PoseStamped
 from nav2_msgs.action import ComputePathThroughPoses, ComputePathToPose
@@ -125,7 +125,8 @@ class Nav2Server:
             if not node.has_parameter(name):
                 node.declare_parameter(name, default, ParameterDescriptor(description=text))
         self._lock = threading.Lock()
-        self._running: Dict[str, _Goal] = {}
+        self._goals: Dict[int, _Goal] = {}     # id(goal handle) -> every goal accepted, not finished
+        self._running: Dict[str, _Goal] = {}   # action -> its newest goal (the others are preempted)
         self._active = False
         self._entities: list = []
         self._tf = None
@@ -133,7 +134,14 @@ class Nav2Server:
 
     # -- lifecycle ------------------------------------------------------------
     def configure(self) -> None:
-        """Make the action servers, services, TF listener and costmap subscription."""
+        """Make the action servers, services, TF listener and costmap subscription (all or none)."""
+        try:
+            self._configure()
+        except BaseException:
+            self.cleanup()
+            raise
+
+    def _configure(self) -> None:
         node = self._node
         p = {name: node.get_parameter(name).value for name in NAV2_PARAMETERS}
         self.planner_ids = list(p["planner_ids"])
@@ -185,7 +193,7 @@ class Nav2Server:
     def cancel_all(self) -> None:
         """Stop every running search (deactivate, shutdown)."""
         with self._lock:
-            for goal in self._running.values():
+            for goal in self._goals.values():
                 goal.cancel.set()
 
     # -- actions --------------------------------------------------------------
@@ -204,22 +212,15 @@ class Nav2Server:
             if previous is not None:
                 previous.preempted = True
                 previous.cancel.set()
-            self._running[name] = goal
+            self._running[name] = self._goals[id(handle)] = goal
         handle.execute()
 
     def _on_cancel(self, handle) -> CancelResponse:
         with self._lock:
-            for goal in self._running.values():
-                if goal.handle is handle:
-                    goal.cancel.set()
+            goal = self._goals.get(id(handle))
+        if goal is not None:
+            goal.cancel.set()
         return CancelResponse.ACCEPT
-
-    def _current(self, handle) -> Optional[_Goal]:
-        with self._lock:
-            for goal in self._running.values():
-                if goal.handle is handle:
-                    return goal
-        return None
 
     def _execute(self, handle):
         t0 = time.perf_counter()
@@ -227,7 +228,8 @@ class Nav2Server:
         through = isinstance(request, ComputePathThroughPoses.Goal)
         result_type = ComputePathThroughPoses.Result if through else ComputePathToPose.Result
         result = result_type()
-        goal = self._current(handle) or _Goal(handle)
+        with self._lock:
+            goal = self._goals.get(id(handle)) or _Goal(handle)
         try:
             goals = list(request.goals) if through else [request.goal]
             result.path = self._plan(request, goals, goal.cancel)
@@ -251,8 +253,9 @@ class Nav2Server:
                                      f"failed: {code}: {text}")
         finally:
             with self._lock:
+                self._goals.pop(id(handle), None)
                 for name, running in list(self._running.items()):
-                    if running.handle is handle:
+                    if running is goal:
                         del self._running[name]
         result.planning_time = _duration_msg(time.perf_counter() - t0)
         return result
@@ -270,6 +273,9 @@ class Nav2Server:
                 raise PlanFailure("UNKNOWN", "no map received yet")
             grid = current.grid
             frame = grid.frame.frame_id
+            if frame.lstrip("/") != self.global_frame.lstrip("/"):
+                raise PlanFailure("UNKNOWN", f"the map is in frame {frame!r}, not global_frame "
+                                             f"{self.global_frame!r}: set global_frame to the map's frame")
             stamp = node.get_clock().now().to_msg()
             start_ps = self._in_frame(request.start, frame) if request.use_start else self.robot_pose(frame)
             start = self._cell(start_ps, grid, "start", "START_OUTSIDE_MAP")
@@ -325,7 +331,7 @@ class Nav2Server:
     def robot_pose(self, frame: str) -> PoseStamped:
         """The robot's pose in ``frame`` from TF; PlanFailure TF_ERROR without one."""
         try:
-            t, q = self._tf.lookup(frame or self.global_frame, self.robot_base_frame, self.transform_tolerance)
+            t, q = self._tf.lookup(frame, self.robot_base_frame, self.transform_tolerance)
         except TransformError as exc:
             raise PlanFailure("TF_ERROR", f"no robot pose: {exc}") from exc
         return _pose_stamped(frame, self._node.get_clock().now().to_msg(), t, q)

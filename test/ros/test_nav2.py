@@ -237,6 +237,7 @@ def test_no_map_and_no_tf_are_unknown_and_tf_error(nav2):
 def test_bt_navigator_goal_plans_from_the_robot_pose_in_tf(nav2):
     side, _ = nav2
     side.start_tf()
+    time.sleep(1.0)  # a robot's TF is flowing before bt_navigator plans
     status, res = side.plan(side.to_pose, to_pose_goal(1.0, 5.5))
     assert status == GoalStatus.STATUS_SUCCEEDED, res
     assert res.error_code == R.NONE and res.error_msg == ""
@@ -387,6 +388,18 @@ def test_deactivate_rejects_goals_and_breaks_the_bond_activate_restores(nav2):
     assert side.transition(Transition.TRANSITION_DEACTIVATE) is True
     assert side.transition(Transition.TRANSITION_CLEANUP) is True
     assert side.state() == "unconfigured"
+    # Cleanup released the actions: configure makes them again.
+    assert side.transition(Transition.TRANSITION_CONFIGURE) is True
+    assert side.transition(Transition.TRANSITION_ACTIVATE) is True
+    status, _ = side.plan(side.to_pose, to_pose_goal(3.0, 3.0, start=(1, 1)))
+    assert status == GoalStatus.STATUS_SUCCEEDED
+    assert side.transition(Transition.TRANSITION_ACTIVE_SHUTDOWN) is True
+    assert side.state() == "finalized"
+    # Shutdown released the action servers too.
+    deadline = time.monotonic() + TIMEOUT
+    while side.to_pose.server_is_ready() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not side.to_pose.server_is_ready()
 
 
 def test_without_the_nav2_interfaces_the_node_serves_get_plan_and_says_why():
