@@ -37,6 +37,7 @@ import numpy as np
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # run from a checkout without installing
+sys.path.insert(0, str(REPO / "test"))  # ros_harness: SerialActionClient
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(101 + os.getpid() % 100))
@@ -109,12 +110,12 @@ class _Client:
         self.action = None
         try:
             from nav2_msgs.action import ComputePathToPose
-            from rclpy.action import ActionClient
+            from ros_harness import SerialActionClient
         except ImportError:
             pass  # no Nav2 interfaces: GetPlan figures only
         else:
             self.goal_type = ComputePathToPose.Goal
-            self.action = ActionClient(self.node, ComputePathToPose, "compute_path_to_pose")
+            self.action = SerialActionClient(self.node, ComputePathToPose, "compute_path_to_pose")
         self.executor.add_node(self.node)
         threading.Thread(target=self.executor.spin, daemon=True).start()
 
@@ -138,14 +139,22 @@ class _Client:
         for _ in range(calls):
             t = time.perf_counter()
             handle = _wait(self.action.send_goal_async(goal))
-            res = _wait(handle.get_result_async()).result
+            res = _wait(self.action.result_async(handle)).result
             times.append((time.perf_counter() - t) * 1e3)
             poses = len(res.path.poses)
         if not poses:
             raise RuntimeError(f"the benchmark goal found no path: {res.error_code} {res.error_msg}")
         return times, poses
 
-    def cancel_latencies(self, n: int, runs: int):
+    def set_parameter(self, name: str, value):
+        from rclpy.parameter_client import AsyncParameterClient
+
+        params = AsyncParameterClient(self.node, "illm_planner")
+        if not params.wait_for_services(timeout_sec=TIMEOUT):
+            raise TimeoutError("parameter services did not appear")
+        _wait(params.set_parameters([Parameter(name, value=value)]))
+
+    def cancel_latencies(self, n: int, runs: int, publish: bool = True):
         """Seconds from a cancel request to the CANCELED result of a search that would take long.
 
         An open ``n`` x ``n`` map whose goal is walled in: the search expands
@@ -157,19 +166,20 @@ class _Client:
         values[n - 20:n - 2, n - 20] = values[n - 20:n - 2, n - 3] = 100
         values[n - 20, n - 20:n - 2] = values[n - 3, n - 20:n - 2] = 100
         grid = Grid(values, frame=Frame(0.05, 0.0, 0.0, 0.0, "map"))
-        self.pub.publish(occupancy_grid_from_grid(grid))
+        if publish:
+            self.pub.publish(occupancy_grid_from_grid(grid))
+            time.sleep(3.0)  # the map arrives and is converted
         goal = self.goal_type(goal=_pose(grid, (n - 10, n - 10)), start=_pose(grid, (1, 1)), use_start=True)
-        time.sleep(3.0)  # the map arrives and is converted
         out, full = [], None
         t = time.perf_counter()
-        res = _wait(_wait(self.action.send_goal_async(goal)).get_result_async())
+        res = _wait(self.action.result_async(_wait(self.action.send_goal_async(goal))))
         full = time.perf_counter() - t
         for _ in range(runs):
             handle = _wait(self.action.send_goal_async(goal))
             time.sleep(min(0.5, full / 3))
             t = time.perf_counter()
-            _wait(handle.cancel_goal_async())
-            res = _wait(handle.get_result_async())
+            _wait(self.action.cancel_async(handle))
+            res = _wait(self.action.result_async(handle))
             if res.status != GoalStatus.STATUS_CANCELED:
                 raise RuntimeError(f"the goal ended {res.status} before the cancel (search too quick)")
             out.append(time.perf_counter() - t)
@@ -219,6 +229,10 @@ def bench_round_trip(n: int, calls: int):
         action = None
         if client.action is not None:
             action = client.timed_goals(req, calls) + client.cancel_latencies(2000, 5)
+            # The coarse source's sketch on the full map runs before the search and takes no cancel:
+            # the same with no waypoint source shows the search's own cancel latency.
+            client.set_parameter("waypoint_source", "none")
+            action += client.cancel_latencies(2000, 5, publish=False)
         return times, poses, launch_to_ready, action
     finally:
         if client is not None:
@@ -328,13 +342,14 @@ def main(argv=None) -> int:
           f"median {statistics.median(times):.1f} ms (min {min(times):.1f}, max {max(times):.1f}; "
           f"{poses} poses; target <= 50 ms)")
     if action is not None:
-        a_times, a_poses, cancels, full = action
+        a_times, a_poses, cancels, full, cancels_none, full_none = action
         print(f"ComputePathToPose round trip, same node and query, {args.calls} goals: median "
               f"{statistics.median(a_times):.1f} ms (min {min(a_times):.1f}, max {max(a_times):.1f}; {a_poses} "
               f"poses); {statistics.median(a_times) / statistics.median(times):.2f}x GetPlan's median")
-        print(f"cancel: request to CANCELED result, {len(cancels)} goals on 2000x2000 (the whole search "
-              f"{full:.2f} s): median {statistics.median(cancels) * 1e3:.0f} ms, max {max(cancels) * 1e3:.0f} ms "
-              "(target <= 200 ms)")
+        for source, c, f in (("coarse", cancels, full), ("none", cancels_none, full_none)):
+            print(f"cancel, waypoint source {source}: request to CANCELED result, {len(c)} goals on 2000x2000 "
+                  f"(the whole plan {f:.2f} s): median {statistics.median(c) * 1e3:.0f} ms, "
+                  f"max {max(c) * 1e3:.0f} ms (target <= 200 ms)")
     print(f"start-up: process launch to ready {launch:.2f} s (target <= 3 s)")
     times, ready = bench_in_process(args.size, args.calls)
     print(f"round trip, node and client in one process (one GIL): median {statistics.median(times):.1f} ms; "

@@ -7,6 +7,7 @@ when a test failed half-way. Used by test_node.py (and the node benchmark).
 from __future__ import annotations
 
 import math
+import queue
 import threading
 import time
 from typing import Callable, List, Optional
@@ -15,6 +16,8 @@ import rclpy
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid, Path
 from nav_msgs.srv import GetPlan
+from rclpy.action import ActionClient
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.context import Context
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import MultiThreadedExecutor
@@ -63,6 +66,57 @@ class Collector:
                 left = deadline - time.monotonic()
                 assert left > 0, f"no matching message within {timeout} s ({len(self.messages)} received)"
                 self._cond.wait(left)
+
+
+class SerialActionClient:
+    """An rclpy ActionClient whose requests go out from its own mutually exclusive callback group.
+
+    rclpy 7.1's ActionClient stores a request's future only after sending the
+    request; when another executor thread takes the answer in between, the
+    answer is dropped ("Ignoring unexpected goal response") and the caller
+    waits forever (seen here about once in a few hundred goals under load).
+    Sending from a callback of the client's own mutually exclusive group
+    keeps the executor from taking the answer before the future is stored.
+    """
+
+    def __init__(self, node, action_type, name: str):
+        self.group = MutuallyExclusiveCallbackGroup()
+        self.client = ActionClient(node, action_type, name, callback_group=self.group)
+        self._calls: "queue.Queue" = queue.Queue()
+        self._guard = node.create_guard_condition(self._run, callback_group=self.group)
+
+    def _run(self):
+        while True:
+            try:
+                fn, box, done = self._calls.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                box.append(fn())
+            finally:
+                done.set()
+
+    def _in_group(self, fn):
+        box, done = [], threading.Event()
+        self._calls.put((fn, box, done))
+        self._guard.trigger()
+        assert done.wait(TIMEOUT), f"the client's callback group did not run within {TIMEOUT} s"
+        return box[0]
+
+    def wait_for_server(self, timeout_sec: float) -> bool:
+        return self.client.wait_for_server(timeout_sec=timeout_sec)
+
+    def server_is_ready(self) -> bool:
+        return self.client.server_is_ready()
+
+    def send_goal_async(self, goal):
+        return self._in_group(lambda: self.client.send_goal_async(goal))
+
+    def cancel_async(self, handle):
+        return self._in_group(handle.cancel_goal_async)
+
+    def result_async(self, handle):
+        return self._in_group(handle.get_result_async)
 
 
 def make_pose(x: float, y: float, frame: str = "map", yaw: float = 0.0) -> PoseStamped:

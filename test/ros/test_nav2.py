@@ -30,13 +30,12 @@ from nav2_msgs.msg import Costmap  # noqa: E402
 from nav2_msgs.srv import ClearEntireCostmap, IsPathValid  # noqa: E402
 from nav_msgs.msg import OccupancyGrid, Path  # noqa: E402
 from nav_msgs.srv import GetPlan  # noqa: E402
-from rclpy.action import ActionClient  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from ros_harness import TIMEOUT, Collector, make_pose, wait_future  # noqa: E402
+from ros_harness import TIMEOUT, Collector, SerialActionClient, make_pose, wait_future  # noqa: E402
 from test_node_hardening import NodeProcess  # noqa: E402
 from tf2_msgs.msg import TFMessage  # noqa: E402
 
@@ -90,8 +89,8 @@ class Nav2Side:
         n = self.node
         self.change = n.create_client(ChangeState, f"/{NODE}/change_state")
         self.get = n.create_client(GetState, f"/{NODE}/get_state")
-        self.to_pose = ActionClient(n, ComputePathToPose, "/compute_path_to_pose")
-        self.through = ActionClient(n, ComputePathThroughPoses, "/compute_path_through_poses")
+        self.to_pose = SerialActionClient(n, ComputePathToPose, "/compute_path_to_pose")
+        self.through = SerialActionClient(n, ComputePathThroughPoses, "/compute_path_through_poses")
         self.valid = n.create_client(IsPathValid, "/is_path_valid")
         self.clear = n.create_client(ClearEntireCostmap, "/global_costmap/clear_entirely_global_costmap")
         self.get_plan = n.create_client(GetPlan, f"/{NODE}/plan_path")
@@ -141,7 +140,7 @@ class Nav2Side:
         assert self.get.wait_for_service(timeout_sec=TIMEOUT)
         return wait_future(self.get.call_async(GetState.Request())).current_state.label
 
-    def send(self, client, goal, feedback_ok=False):
+    def send(self, client, goal):
         """Send a goal; returns the goal handle (None when rejected)."""
         assert client.wait_for_server(timeout_sec=TIMEOUT)
         handle = wait_future(client.send_goal_async(goal))
@@ -150,7 +149,7 @@ class Nav2Side:
     def plan(self, client, goal):
         handle = self.send(client, goal)
         assert handle is not None, "goal rejected"
-        res = wait_future(handle.get_result_async(), TIMEOUT * 2)
+        res = wait_future(client.result_async(handle), TIMEOUT * 2)
         return res.status, res.result
 
     def set_parameters(self, **params):
@@ -357,8 +356,8 @@ def test_cancel_stops_the_search_and_a_new_goal_preempts(nav2):
     handle = side.send(side.to_pose, into_box)
     time.sleep(0.3)
     t0 = time.monotonic()
-    wait_future(handle.cancel_goal_async())
-    res = wait_future(handle.get_result_async())
+    wait_future(side.to_pose.cancel_async(handle))
+    res = wait_future(side.to_pose.result_async(handle))
     cancelled_after = time.monotonic() - t0
     assert res.status == GoalStatus.STATUS_CANCELED
     # The full search (the same goal, uncancelled) for comparison.
@@ -371,7 +370,7 @@ def test_cancel_stops_the_search_and_a_new_goal_preempts(nav2):
     time.sleep(0.3)
     status, new = side.plan(side.to_pose, to_pose_goal(3.0, 3.0, start=(1, 1)))
     assert status == GoalStatus.STATUS_SUCCEEDED
-    old_res = wait_future(old.get_result_async())
+    old_res = wait_future(side.to_pose.result_async(old))
     assert old_res.status == GoalStatus.STATUS_ABORTED and "preempted" in old_res.result.error_msg
 
 
