@@ -7,6 +7,10 @@ bt_navigator (ComputePathToPose with ``use_start`` false and planner_id
 GridBased, the robot pose from a TF broadcaster: a rotated map -> odom on
 /tf_static and odom -> base_link on /tf). Tests run in file order on one
 node process.
+
+Both sides live in namespace :data:`NS` (as a namespaced Nav2 bringup), so no
+other planner node on the domain (an autostarted one serves
+``/compute_path_to_pose`` too) can answer in this one's place.
 """
 
 import math
@@ -44,6 +48,7 @@ from illm_planner.ros.node import MAP_QOS  # noqa: E402
 from msg_adapters import occupancy_grid_from_grid, quaternion_from_yaw  # noqa: E402
 
 NODE = "planner_server"
+NS = "/nav2_harness"
 R = ComputePathToPose.Result
 RT = ComputePathThroughPoses.Result
 #: map -> odom (static, rotated) and odom -> base_link (dynamic): the robot stands at
@@ -82,19 +87,20 @@ def transform(parent, child, x, y, yaw, stamp) -> TransformStamped:
 class Nav2Side:
     """The lifecycle manager's and bt_navigator's side, in a private context."""
 
-    def __init__(self):
+    def __init__(self, namespace: str = NS, node: str = NODE):
         self.context = Context()
         rclpy.init(context=self.context)
-        self.node = rclpy.create_node("nav2_side", context=self.context)
+        # Relative names below resolve in ``namespace``, as the node's own do.
+        self.node = rclpy.create_node("nav2_side", namespace=namespace, context=self.context)
         n = self.node
-        self.change = n.create_client(ChangeState, f"/{NODE}/change_state")
-        self.get = n.create_client(GetState, f"/{NODE}/get_state")
-        self.to_pose = SerialActionClient(n, ComputePathToPose, "/compute_path_to_pose")
-        self.through = SerialActionClient(n, ComputePathThroughPoses, "/compute_path_through_poses")
-        self.valid = n.create_client(IsPathValid, "/is_path_valid")
-        self.clear = n.create_client(ClearEntireCostmap, "/global_costmap/clear_entirely_global_costmap")
-        self.get_plan = n.create_client(GetPlan, f"/{NODE}/plan_path")
-        self.map_pub = n.create_publisher(OccupancyGrid, "/map", MAP_QOS)
+        self.change = n.create_client(ChangeState, f"{node}/change_state")
+        self.get = n.create_client(GetState, f"{node}/get_state")
+        self.to_pose = SerialActionClient(n, ComputePathToPose, "compute_path_to_pose")
+        self.through = SerialActionClient(n, ComputePathThroughPoses, "compute_path_through_poses")
+        self.valid = n.create_client(IsPathValid, "is_path_valid")
+        self.clear = n.create_client(ClearEntireCostmap, "global_costmap/clear_entirely_global_costmap")
+        self.get_plan = n.create_client(GetPlan, f"{node}/plan_path")
+        self.map_pub = n.create_publisher(OccupancyGrid, "map", MAP_QOS)
         self.costmap_pub = n.create_publisher(Costmap, "/global_costmap/costmap_raw", MAP_QOS)
         self.bond_pub = n.create_publisher(Status, "bond", 10)
         self.bond_in = Collector()
@@ -153,7 +159,7 @@ class Nav2Side:
         return res.status, res.result
 
     def set_parameters(self, **params):
-        client = AsyncParameterClient(self.node, NODE)
+        client = AsyncParameterClient(self.node, f"{NS}/{NODE}")
         assert client.wait_for_services(timeout_sec=TIMEOUT)
         results = wait_future(client.set_parameters([Parameter(k, value=v) for k, v in params.items()]))
         assert all(r.successful for r in results.results), results
@@ -169,7 +175,7 @@ class Nav2Side:
 def nav2():
     proc = NodeProcess("autostart:=false", "costmap_topic:=/global_costmap/costmap_raw", "waypoint_source:=none",
                        "time_limit:=0.0",
-                       prelude="import sys; sys.argv += ['-r', '__node:=planner_server']")
+                       prelude=f"import sys; sys.argv += ['-r', '__node:={NODE}', '-r', '__ns:={NS}']")
     side = Nav2Side()
     try:
         yield side, proc
@@ -402,17 +408,16 @@ def test_deactivate_rejects_goals_and_breaks_the_bond_activate_restores(nav2):
 
 
 def test_without_the_nav2_interfaces_the_node_serves_get_plan_and_says_why():
-    proc = NodeProcess(prelude="import sys; sys.modules['nav2_msgs'] = None")
-    side = Nav2Side()
+    proc = NodeProcess(prelude="import sys; sys.modules['nav2_msgs'] = None; sys.argv += ['-r', '__ns:=/nav2_plain']")
+    side = Nav2Side(namespace="/nav2_plain", node="illm_planner")
     try:
         assert proc.wait_for_line("Nav2 interfaces unavailable", TIMEOUT)
         assert "serving GetPlan only" in proc.output
         side.map_pub.publish(world_map())
-        client = side.node.create_client(GetPlan, "/illm_planner/plan_path")
-        assert client.wait_for_service(timeout_sec=TIMEOUT)
+        assert side.get_plan.wait_for_service(timeout_sec=TIMEOUT)
         assert proc.wait_for_line("map 1 accepted", TIMEOUT)
         req = GetPlan.Request(start=make_pose(1.0, 1.0), goal=make_pose(1.0, 5.5))
-        plan = wait_future(client.call_async(req)).plan
+        plan = wait_future(side.get_plan.call_async(req)).plan
         assert len(plan.poses) >= 2   # autostart (the default): active at once, as before issue 16
     finally:
         side.close()
