@@ -80,6 +80,7 @@ from msg_adapters import (
     grid_from_occupancy_grid,
     markers_from_waypoints,
     path_from_cells,
+    reply_frame_id,
 )
 
 from ..config import NUMERIC_LIMITS, PlannerConfig, config_from_mapping
@@ -87,6 +88,7 @@ from ..core.errors import ConfigError, InputError, PlanningError, SearchCancelle
 from ..core.grid import Grid
 from ..guidance.llm_client import redact_url
 from .deferred_service import DeferredService
+from .latched import LatchedOnDemandPublisher
 from .lifecycle import PlannerLifecycle  # issue 16: lifecycle, bond, Nav2 actions
 from .run import run_node
 
@@ -354,7 +356,7 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
 
         self._map_group = MutuallyExclusiveCallbackGroup()
         self._service_group = ReentrantCallbackGroup()
-        self._plan_pub = self.create_publisher(Path, "plan", LATCHED_QOS)
+        self._plan_pub = LatchedOnDemandPublisher(self, Path, "plan", LATCHED_QOS, self._log)
         self._markers_pub = self.create_publisher(MarkerArray, "~/waypoints", LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._map_sub = self.create_subscription(OccupancyGrid, config.map_topic, self._on_map, MAP_QOS,
@@ -607,8 +609,7 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
             current = self._map
             response.plan = Path()
             response.plan.header.stamp = stamp
-            response.plan.header.frame_id = (current.grid.frame.frame_id if current is not None
-                                             else (request.goal.header.frame_id or "map"))
+            response.plan.header.frame_id = reply_frame_id(request.goal, current and current.grid)
             self._fail(reason, stamp, error=error)
         except Exception:  # noqa: BLE001 - the empty response still goes out
             pass
@@ -624,8 +625,7 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
         t0 = time.perf_counter()
         stamp = self.get_clock().now().to_msg()
         response.plan.header.stamp = stamp
-        response.plan.header.frame_id = (current.grid.frame.frame_id if current is not None
-                                         else (request.goal.header.frame_id or "map"))
+        response.plan.header.frame_id = reply_frame_id(request.goal, current and current.grid)
         try:
             if current is None:
                 raise NoMapError(f"no map received yet on {self._map_sub.topic_name!r}")
@@ -769,7 +769,8 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
         busy = self._plans.stop(SHUTDOWN_GRACE) if hasattr(self, "_plans") else 0
         if busy:
             # Waiting on an LLM answer: daemon threads, abandoned; their replies go nowhere.
-            self._log("warning", f"shutting down with {busy} plan(s) still waiting (LLM call in flight)")
+            self._log("warning", f"shutting down with {busy} plan(s) still waiting (LLM call in flight), "
+                                 "answered \"shutting down\"")
         self._stop_learning_worker()
 
     def destroy_node(self) -> None:
