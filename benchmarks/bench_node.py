@@ -229,7 +229,7 @@ raise SystemExit(main())
 """
 
 
-def bench_round_trip(n: int, calls: int):
+def bench_round_trip(n: int, calls: int, nav2: bool = True):
     """Node in its own process (as a navigation stack would call it); client here.
 
     Returns the client's round trips (ms), the poses per answer, the seconds
@@ -270,7 +270,7 @@ def bench_round_trip(n: int, calls: int):
         while len(shares) < warm + calls and time.monotonic() < deadline:
             time.sleep(0.05)
         action = None
-        if client.action is not None:
+        if nav2 and client.action is not None:
             action = client.timed_goals(req, calls) + client.cancel_latencies(2000, 5)
             # The coarse source's sketch on the full map runs before the search and takes no cancel:
             # the same with no waypoint source shows the search's own cancel latency.
@@ -404,7 +404,7 @@ def main(argv=None) -> int:
                   f"max {max(c) * 1e3:.0f} ms (target <= 200 ms)")
     print(f"start-up: process launch to ready {launch:.2f} s (target <= 3 s)")
     if args.large:
-        times, poses, _launch, shares, _action = bench_round_trip(args.large, args.calls)
+        times, poses, _launch, shares, _action = bench_round_trip(args.large, args.calls, nav2=False)
         print(f"round trip {args.large}x{args.large} coarse: median {statistics.median(times):.1f} ms, {poses} poses; "
               f"node's share {_median_text(shares)} (target <= 60 ms)")
     times, ready = bench_in_process(args.size, args.calls)
