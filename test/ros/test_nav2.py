@@ -173,6 +173,10 @@ class Nav2Side:
 
 @pytest.fixture(scope="module")
 def nav2():
+    # Compile (or load) the search kernels here first: on a fresh clone their on-disk cache is
+    # empty and the node process would spend its start-up wait compiling them.
+    from illm_planner.core.search import warmup
+    warmup()
     proc = NodeProcess("autostart:=false", "costmap_topic:=/global_costmap/costmap_raw", "waypoint_source:=none",
                        "time_limit:=0.0",
                        prelude=f"import sys; sys.argv += ['-r', '__node:={NODE}', '-r', '__ns:={NS}']")
