@@ -18,8 +18,6 @@ __all__ = [
     "SearchLimitError",
     "SearchCancelledError",
     "ConfigError",
-    "LLMError",
-    "StoreError",
     "short_repr",
 ]
 
@@ -49,7 +47,18 @@ class GoalOccupiedError(PlanningError):
 
 
 class NoPathError(PlanningError):
-    """Start and goal are not connected."""
+    """Start and goal are not connected.
+
+    Attributes
+    ----------
+    expansions : int or None
+        Expansions the search spent finding out (every cell it could
+        reach), when a search raised it; a plan's budget counts them.
+    """
+
+    def __init__(self, *args, expansions=None):
+        super().__init__(*args)
+        self.expansions = expansions
 
 
 class SearchLimitError(PlanningError):
@@ -62,25 +71,6 @@ class SearchCancelledError(SearchLimitError):
 
 class ConfigError(InputError):
     """A configuration value is out of range or inconsistent."""
-
-
-class LLMError(PlanningError):
-    """The LLM could not be reached or its answer was unusable.
-
-    Attributes
-    ----------
-    latency_s : float or None
-        Seconds the LLM took to answer, when it did answer (an unusable
-        answer still cost that long); None when no answer came.
-    """
-
-    def __init__(self, *args, latency_s=None):
-        super().__init__(*args)
-        self.latency_s = latency_s
-
-
-class StoreError(PlanningError):
-    """The few-shot store could not be read or written."""
 
 
 def short_repr(value, limit: int = 64) -> str:

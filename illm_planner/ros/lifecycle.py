@@ -71,7 +71,7 @@ class PlannerLifecycle:
     says why at start-up.
     """
 
-    def _lifecycle_setup(self, map_state_type) -> None:
+    def _lifecycle_setup(self) -> None:
         from rcl_interfaces.msg import ParameterDescriptor
 
         self.declare_parameter("autostart", True, ParameterDescriptor(
@@ -89,7 +89,7 @@ class PlannerLifecycle:
             self._log("warning", f"Nav2 interfaces unavailable ({exc}): serving GetPlan only "
                                  "(`make venv` builds nav2_msgs, tf2_msgs and bond into .venv)")
             return
-        self._nav2 = Nav2Server(self, map_state_type)
+        self._nav2 = Nav2Server(self)
 
     def _lifecycle_start(self) -> None:
         if not self.get_parameter("autostart").value:

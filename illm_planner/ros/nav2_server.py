@@ -57,6 +57,7 @@ from ..core.errors import (
     SearchLimitError,
     StartOccupiedError,
 )
+from .map_intake import MapState
 from .tf_listener import TransformError, compose, make_tf
 
 __all__ = ["Nav2Server", "NAV2_PARAMETERS", "PlanFailure"]
@@ -113,13 +114,10 @@ class Nav2Server:
     node : IllmPlannerNode
         Declares the :data:`NAV2_PARAMETERS` on it; the entities are made by
         :meth:`configure` and released by :meth:`cleanup`.
-    map_state_type : type
-        The node's ``MapState``: a costmap becomes the node's map as one.
     """
 
-    def __init__(self, node, map_state_type):
+    def __init__(self, node):
         self._node = node
-        self._map_state_type = map_state_type
         self._log = node._log
         for name, (default, text) in NAV2_PARAMETERS.items():
             if not node.has_parameter(name):
@@ -267,7 +265,8 @@ class Nav2Server:
             raise PlanFailure("INVALID_PLANNER", f"planner {request.planner_id!r} is not one of "
                                                  f"{self.planner_ids} (parameter planner_ids)")
         node = self._node
-        active, current = node._lease_active()
+        active = node._lease.take()  # a parameter change cannot close this planner under the goal
+        current = active.map
         try:
             if current is None:
                 raise PlanFailure("UNKNOWN", "no map received yet")
@@ -297,7 +296,7 @@ class Nav2Server:
             node._publish_plan(path, last, grid, stamp)
             return path
         finally:
-            node._return_active(active)
+            node._lease.give_back(active)
 
     @staticmethod
     def _plan_leg(planner, grid, start, goal, tolerance, cancel):
@@ -404,15 +403,17 @@ class Nav2Server:
         node = self._node
         node._last_map_msg = (self._on_costmap, msg)
         try:
-            with node._swap_lock:
+            while True:  # converted under the config in use when it is made current
                 config = node.config
                 grid = grid_from_costmap(msg, occupied_threshold=config.occupied_threshold,
                                          allow_unknown=config.allow_unknown)
                 if config.cost_weight > 0:
                     grid.costs  # noqa: B018 - computed here, not in the first plan
-                previous = node._map
+                previous = node.map_state
                 generation = 1 if previous is None else previous.generation + 1
-                node._map = self._map_state_type(grid, msg.header, generation)
+                if node._lease.set_map(MapState(grid, msg.header, generation),
+                                       unless=lambda cur, c=config: cur.config is not c):
+                    break
             self._log("info", f"costmap {generation} accepted: {grid.width} x {grid.height} cells at "
                               f"{grid.frame.resolution:g} m, frame {grid.frame.frame_id!r}")
         except InputError as exc:

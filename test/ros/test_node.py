@@ -104,7 +104,8 @@ def test_plan_on_published_map_rotated_offset_origin(ros):
     assert len(path.poses) > int(kv["path_cells"]) * 0.5
     assert float(kv["length_m"]) == pytest.approx(float(kv["length_cells"]) * 0.05, rel=1e-3)
     assert float(kv["cost"]) == pytest.approx(float(kv["length_cells"]), rel=1e-3)  # cost_weight 0
-    assert float(kv["min_clearance"]) >= 1.0 and float(kv["mean_clearance"]) >= float(kv["min_clearance"])
+    # Metres: at least one 0.05 m cell from every wall.
+    assert float(kv["min_clearance"]) >= 0.05 and float(kv["mean_clearance"]) >= float(kv["min_clearance"])
     m = markers.wait_for(lambda a: len(a.markers) == 4).markers
     assert [x.ns for x in m[1:]] == ["raw", "valid", "selected"]
     assert all(x.header.frame_id == "map" for x in m)
@@ -314,7 +315,9 @@ def test_eight_concurrent_calls_are_all_answered(ros):
 
 
 # --------------------------------------------------------------------------- LLM and learning
-LLM_ANSWER = "Generated Path: [[4, 4], [20, 31], [33, 4], [200, 200], [42, 30]]"
+# Through both wall gaps, close enough to their ends that the route guard takes them (its route
+# is shorter than the coarse sketch's).
+LLM_ANSWER = "Generated Path: [[4, 4], [20, 29], [32, 6], [200, 200], [42, 30]]"
 
 
 def diag_values(diags, seen):
@@ -375,7 +378,7 @@ def test_learning_writes_the_store_while_calls_go_on(ros, tmp_path):
 
     from illm_planner.guidance.store import FewShotStore
     from illm_planner.planner import IllmPlanner
-    from illm_planner.ros.node import LEARN_QUEUE_SIZE
+    from illm_planner.ros.learning_worker import LEARN_QUEUE_SIZE
 
     store = tmp_path / "fewshot.json"
     planners = []
@@ -419,7 +422,9 @@ def test_invalid_parameter_set_is_rejected_with_a_reason(ros):
     before = node.config
     cases = {
         "waypoint_source": ("bogus", "waypoint_source must be one of"),
-        "llm_base_url": ("ftp://example", "llm_base_url must start with http"),
+        # Read-only: a changed URL would receive the API key (issue 18, item 7).
+        "llm_base_url": ("http://127.0.0.1:9/v1", "read-only"),
+        "llm_api_key_env": ("HOME", "read-only"),
         "connectivity": (5, "connectivity"),
         "robot_radius": (-0.5, "robot_radius"),
         "select_count": (0, "select_count"),
