@@ -272,8 +272,7 @@ def bench_round_trip(n: int, calls: int, nav2: bool = True):
         action = None
         if nav2 and client.action is not None:
             action = client.timed_goals(req, calls) + client.cancel_latencies(2000, 5)
-            # The coarse source's sketch on the full map runs before the search and takes no cancel:
-            # the same with no waypoint source shows the search's own cancel latency.
+            # With the coarse source the cancel may land in its sketch; with none, in the search itself.
             client.set_parameter("waypoint_source", "none")
             action += client.cancel_latencies(2000, 5, publish=False)
         return times, poses, launch_to_ready, shares[warm:], action
