@@ -11,6 +11,10 @@ Run: ``.venv/bin/python benchmarks/bench_node.py [--calls 20] [--size 1000]``. P
   callback receiving the request to ``send_response`` returning, i.e.
   planning, building and serialising the Path (target at 4000 x 4000:
   <= 60 ms; ``--large``);
+* ``ComputePathToPose round trip``: the same query as the Nav2 action (send goal,
+  accepted, result) to the same node process, next to GetPlan's (when the
+  Nav2 interfaces are importable), and the time from a cancel request to the
+  CANCELED result of a long search (target <= 200 ms);
 * ``start-up``: seconds from launching ``python -m illm_planner.ros.node`` to its
   "ready" log line (target <= 3 s).
 
@@ -37,6 +41,7 @@ import numpy as np
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # run from a checkout without installing
+sys.path.insert(0, str(REPO / "test"))  # ros_harness: SerialActionClient
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(101 + os.getpid() % 100))
@@ -106,6 +111,15 @@ class _Client:
         self.node = rclpy.create_node("bench_client", context=self.ctx)
         self.pub = self.node.create_publisher(OccupancyGrid, "map", MAP_QOS)
         self.client = self.node.create_client(GetPlan, "/illm_planner/plan_path")
+        self.action = None
+        try:
+            from nav2_msgs.action import ComputePathToPose
+            from ros_harness import SerialActionClient
+        except ImportError:
+            pass  # no Nav2 interfaces: GetPlan figures only
+        else:
+            self.goal_type = ComputePathToPose.Goal
+            self.action = SerialActionClient(self.node, ComputePathToPose, "compute_path_to_pose")
         self.executor.add_node(self.node)
         threading.Thread(target=self.executor.spin, daemon=True).start()
 
@@ -119,6 +133,61 @@ class _Client:
         if not poses:
             raise RuntimeError("the benchmark request found no path")
         return times, poses
+
+    def timed_goals(self, req, calls: int):
+        """ComputePathToPose round trips (send goal, accepted, result) for the same start and goal."""
+        goal = self.goal_type(goal=req.goal, start=req.start, planner_id="GridBased", use_start=True)
+        if not self.action.wait_for_server(timeout_sec=TIMEOUT):
+            raise TimeoutError("compute_path_to_pose did not appear")
+        times, poses = [], 0
+        for _ in range(calls):
+            t = time.perf_counter()
+            handle = _wait(self.action.send_goal_async(goal))
+            res = _wait(self.action.result_async(handle)).result
+            times.append((time.perf_counter() - t) * 1e3)
+            poses = len(res.path.poses)
+        if not poses:
+            raise RuntimeError(f"the benchmark goal found no path: {res.error_code} {res.error_msg}")
+        return times, poses
+
+    def set_parameter(self, name: str, value):
+        from rclpy.parameter_client import AsyncParameterClient
+
+        params = AsyncParameterClient(self.node, "illm_planner")
+        if not params.wait_for_services(timeout_sec=TIMEOUT):
+            raise TimeoutError("parameter services did not appear")
+        _wait(params.set_parameters([Parameter(name, value=value)]))
+
+    def cancel_latencies(self, n: int, runs: int, publish: bool = True):
+        """Seconds from a cancel request to the CANCELED result of a search that would take long.
+
+        An open ``n`` x ``n`` map whose goal is walled in: the search expands
+        the whole map before it could answer NO_VALID_PATH.
+        """
+        from action_msgs.msg import GoalStatus
+
+        values = np.zeros((n, n), dtype=np.int8)
+        values[n - 20:n - 2, n - 20] = values[n - 20:n - 2, n - 3] = 100
+        values[n - 20, n - 20:n - 2] = values[n - 3, n - 20:n - 2] = 100
+        grid = Grid(values, frame=Frame(0.05, 0.0, 0.0, 0.0, "map"))
+        if publish:
+            self.pub.publish(occupancy_grid_from_grid(grid))
+            time.sleep(3.0)  # the map arrives and is converted
+        goal = self.goal_type(goal=_pose(grid, (n - 10, n - 10)), start=_pose(grid, (1, 1)), use_start=True)
+        out, full = [], None
+        t = time.perf_counter()
+        res = _wait(self.action.result_async(_wait(self.action.send_goal_async(goal))))
+        full = time.perf_counter() - t
+        for _ in range(runs):
+            handle = _wait(self.action.send_goal_async(goal))
+            time.sleep(min(0.5, full / 3))
+            t = time.perf_counter()
+            _wait(self.action.cancel_async(handle))
+            res = _wait(self.action.result_async(handle))
+            if res.status != GoalStatus.STATUS_CANCELED:
+                raise RuntimeError(f"the goal ended {res.status} before the cancel (search too quick)")
+            out.append(time.perf_counter() - t)
+        return out, full
 
     def first_path(self, req, timeout=TIMEOUT):
         """Call until the node has the map and answers with a path (the map may still be in flight)."""
@@ -160,7 +229,7 @@ raise SystemExit(main())
 """
 
 
-def bench_round_trip(n: int, calls: int):
+def bench_round_trip(n: int, calls: int, nav2: bool = True):
     """Node in its own process (as a navigation stack would call it); client here.
 
     Returns the client's round trips (ms), the poses per answer, the seconds
@@ -200,7 +269,13 @@ def bench_round_trip(n: int, calls: int):
         deadline = time.monotonic() + 5.0
         while len(shares) < warm + calls and time.monotonic() < deadline:
             time.sleep(0.05)
-        return times, poses, launch_to_ready, shares[warm:]
+        action = None
+        if nav2 and client.action is not None:
+            action = client.timed_goals(req, calls) + client.cancel_latencies(2000, 5)
+            # With the coarse source the cancel may land in its sketch; with none, in the search itself.
+            client.set_parameter("waypoint_source", "none")
+            action += client.cancel_latencies(2000, 5, publish=False)
+        return times, poses, launch_to_ready, shares[warm:], action
     finally:
         if client is not None:
             client.close()
@@ -312,14 +387,23 @@ def main(argv=None) -> int:
     conv = bench_conversion()
     print(f"conversion 4000x4000: median {statistics.median(conv):.1f} ms "
           f"(min {min(conv):.1f}, max {max(conv):.1f}; target <= 150 ms)")
-    times, poses, launch, shares = bench_round_trip(args.size, args.calls)
+    times, poses, launch, shares, action = bench_round_trip(args.size, args.calls)
     print(f"round trip {args.size}x{args.size} coarse, node in its own process, {args.calls} calls: "
           f"median {statistics.median(times):.1f} ms (min {min(times):.1f}, max {max(times):.1f}; "
           f"{poses} poses; target <= 40 ms)")
     print(f"  node's share (request received to response sent): {_median_text(shares)}")
+    if action is not None:
+        a_times, a_poses, cancels, full, cancels_none, full_none = action
+        print(f"ComputePathToPose round trip, same node and query, {args.calls} goals: median "
+              f"{statistics.median(a_times):.1f} ms (min {min(a_times):.1f}, max {max(a_times):.1f}; {a_poses} "
+              f"poses); {statistics.median(a_times) / statistics.median(times):.2f}x GetPlan's median")
+        for source, c, f in (("coarse", cancels, full), ("none", cancels_none, full_none)):
+            print(f"cancel, waypoint source {source}: request to CANCELED result, {len(c)} goals on 2000x2000 "
+                  f"(the whole plan {f:.2f} s): median {statistics.median(c) * 1e3:.0f} ms, "
+                  f"max {max(c) * 1e3:.0f} ms (target <= 200 ms)")
     print(f"start-up: process launch to ready {launch:.2f} s (target <= 3 s)")
     if args.large:
-        times, poses, _launch, shares = bench_round_trip(args.large, args.calls)
+        times, poses, _launch, shares, _action = bench_round_trip(args.large, args.calls, nav2=False)
         print(f"round trip {args.large}x{args.large} coarse: median {statistics.median(times):.1f} ms, {poses} poses; "
               f"node's share {_median_text(shares)} (target <= 60 ms)")
     times, ready = bench_in_process(args.size, args.calls)
