@@ -59,7 +59,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid, Path
 from nav_msgs.srv import GetPlan
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import MarkerArray
 
@@ -80,6 +80,7 @@ from .deferred_service import DeferredService
 from .latched import LatchedOnDemandPublisher
 from .learning_worker import LearningWorker
 from .lease import Active, PlannerLease
+from .lifecycle import PlannerLifecycle  # issue 16: lifecycle, bond, Nav2 actions
 from .map_intake import MapCounts, MapState, convert_map, reapply_policy
 from .parameters import AllOrNothingParameterService, ParameterHandler, declare_parameters
 from .run import run_node
@@ -125,7 +126,7 @@ def _default_planner_factory(config: PlannerConfig):
     return IllmPlanner(config)
 
 
-class IllmPlannerNode(Node):
+class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
     """The iLLM-A* planner node (name ``illm_planner``).
 
     Parameters
@@ -167,6 +168,7 @@ class IllmPlannerNode(Node):
         self._log("info", f"ready in {self.startup_seconds:.2f} s: map topic {config.map_topic!r}, "
                           f"service {self.resolve_service_name('~/plan_path')!r}, "
                           f"waypoint source {config.resolved_source!r}")
+        self._lifecycle_start()  # issue 16: autostart true configures and activates now
 
     # -- set-up -----------------------------------------------------------------
     def _setup(self, planner_factory):
@@ -192,7 +194,7 @@ class IllmPlannerNode(Node):
                                                  callback_group=self._map_group)
         # The callback only queues; planning threads answer (see deferred_service). Publishing
         # `plan` (~10 ms for 1000 poses) happens after the response is sent.
-        self._plans = DeferredService(self._serve_leased, self._refuse, workers=PLAN_WORKERS,
+        self._plans = DeferredService(self._serve_if_active, self._refuse, workers=PLAN_WORKERS,
                                       queue_size=PLAN_QUEUE_SIZE, log=self._log, name="illm_planner_plan")
         self._service = self.create_service(GetPlan, "~/plan_path", self._plans.on_request, qos_profile=SERVICE_QOS,
                                             callback_group=ReentrantCallbackGroup())
@@ -200,6 +202,7 @@ class IllmPlannerNode(Node):
         self._learning = LearningWorker(cancel=self._cancel, log=self._log)
         self._duplicate_timer = self.create_timer(DUPLICATE_CHECK_DELAY, self._warn_if_duplicate,
                                                   callback_group=self._map_group)
+        self._lifecycle_setup()  # issue 16 (lifecycle.py, nav2_server.py)
 
     def _log(self, severity: str, text: str) -> None:
         """Log one line; never raises.
@@ -332,6 +335,7 @@ class IllmPlannerNode(Node):
     # -- map ------------------------------------------------------------------
     def _on_map(self, msg: OccupancyGrid) -> None:
         t0 = time.perf_counter()
+        self._last_map_msg = (self._on_map, msg)  # re-applied by clear_entirely_global_costmap
         rejected = True
         try:
             while True:  # converted under the policy in use when it is made current
@@ -447,6 +451,7 @@ class IllmPlannerNode(Node):
     def begin_shutdown(self) -> None:
         """Stop taking work: cancel searches in flight, refuse queued and new requests. Quick, idempotent."""
         self._cancel.set()
+        getattr(getattr(self, "_nav2", None), "cancel_all", lambda: None)()  # issue 16: Nav2 goals
         if self._learning is not None:
             self._learning.begin_stop()
         plans = getattr(self, "_plans", None)
