@@ -32,7 +32,7 @@ from typing import Iterable, Optional, Tuple
 
 import numpy as np
 
-from . import _kernels as K
+from . import kernels as K
 from .checks import is_finite_real
 from .errors import (
     GoalOccupiedError,
@@ -114,7 +114,7 @@ class _Search:
     map cell: they explore a large share of the map. :func:`K.astar_run`
     (every guided search) stores them in 16 x 16 tiles taken from a pool
     that starts small and doubles, so its memory follows the area it
-    explores (see ``_kernels._slot``).
+    explores (see :mod:`.kernels.tiles`).
     """
 
     def __init__(self, grid: Grid, jps: bool = False, radix: bool = False, costed: bool = False):
@@ -135,7 +135,7 @@ class _Search:
         # A* stores a move code; a jump spans many cells, so JPS stores the parent cell.
         self.parent = np.empty(slots, dtype=np.int32 if jps else np.int8)
         self.radix = radix
-        cap = 1024 if self.tiled else max(1024, min(cells + 16, 1 << 16))
+        cap = 4096 if self.tiled else max(1024, min(cells + 16, 1 << 16))
         # OPEN is either the 4-ary heap (f, packed key) or the radix heap's
         # entry pool (key, cell, next) with its bucket heads.
         self.queue = self._alloc(cap)
@@ -191,7 +191,7 @@ class _Search:
         else:
             hf, hp = self.queue
             hf[0] = h
-            hp[0] = K._pack(cell, 0, h)
+            hp[0] = K._pack.py_func(cell, 0, h)
         self.st[K.ST_HEAP] = 1
         self.st[K.ST_PEAK] = 1
 
@@ -200,8 +200,9 @@ class _Search:
                 + sum(a.nbytes for a in self.queue) + self.heads.nbytes)
 
 
-# A tiled search's pool starts at 8 (+4) tiles of 16 x 16 cells (31 KB) and doubles.
-_POOL_START_TILES = 8
+# A tiled search's pool starts at 64 (+4) tiles of 16 x 16 cells (170 KB, untouched pages cost
+# nothing) and doubles: a guided search at N = 450 then never stops to grow it.
+_POOL_START_TILES = 64
 _NO_TILES = np.zeros(0, dtype=np.int32)
 # Radix keys are floor(f * 2**32) in an int64, so f must stay below 2**30.
 _RADIX_LIMIT = 2 ** 30
@@ -412,11 +413,23 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         # A jump only stops on the target current when it runs, so later
         # targets in already scanned space would be missed.
         raise InputError("jump point search plans without waypoints; use algorithm='astar'")
-    warmup()
+    _warm_for(_kernel_kind(grid, wps, algorithm, cost_weight), cost_weight > 0, tolerance > 0)
     t0 = time.perf_counter()
     return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
                 time_limit, rescore_all, tolerance, (gx, gy), t0, algorithm, guidance,
                 int(reach), float(weight), float(cost_weight), cancel)
+
+
+def _kernel_kind(grid, wps, algorithm, cost_weight) -> str:
+    """Which search kernel a query runs: "jps", "radix" (plain A*) or "astar" (tiled, guided or not)."""
+    if algorithm == "jps":
+        return "jps"
+    # Plain A* has monotone f: the radix heap serves it (its keys need f < 2**30).
+    # With costs a move costs up to (1 + 0.99 * cost_weight) times its length.
+    if not wps and 3 * (1.0 + cost_weight) * (grid.width + grid.height) * max(grid.width, grid.height) \
+            < _RADIX_LIMIT:
+        return "radix"
+    return "astar"
 
 
 def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
@@ -424,48 +437,36 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
          weight=1.0, cost_weight=0.0, cancel=None):
     w = grid.width
     passable = grid.passable_flat
-    if algorithm == "auto":
-        algorithm = "astar"
-    jps = algorithm == "jps"
+    kind = _kernel_kind(grid, wps, algorithm, cost_weight)
+    jps = kind == "jps"
+    radix = kind == "radix"
     costed = cost_weight > 0
-    # Plain A* has monotone f: the radix heap serves it (its keys need f < 2**30).
-    # With costs a move costs up to (1 + 0.99 * cost_weight) times its length.
-    radix = not jps and not wps and \
-        3 * (1.0 + cost_weight) * (grid.width + grid.height) * max(grid.width, grid.height) < _RADIX_LIMIT
     s = _Search(grid, jps, radix, costed)
     costs = grid.costs_flat if costed else None
-    cw = cost_weight / 100.0
+    cw = K.per_unit(cost_weight)
     start_i = start[1] * w + start[0]
     goal_i = goal_cell[1] * w + goal_cell[0]
     wp_arr = np.asarray(wps, dtype=np.int64) if wps else np.zeros(1, dtype=np.int64)
     guided = len(wps) > 0
     conn8 = connectivity == 8
     tail = _chain_tail(wps, goal_i, w, conn8) if guided and guidance == "chain" else _NO_TAIL
-    h_wp = K._h(start[0], start[1], wps[0] % w, wps[0] // w, conn8) if guided else 0.0
+    h_wp = _octile(start[0], start[1], wps[0] % w, wps[0] // w, conn8) if guided else 0.0
     if guided and guidance == "chain":
-        h0 = weight * (float(K._val(tail[0, 0], tail[0, 1])) + h_wp)
+        h0 = weight * (float(K._val.py_func(tail[0, 0], tail[0, 1])) + h_wp)
     else:
-        h0 = K._h(start[0], start[1], goal_cell[0], goal_cell[1], conn8) + h_wp
+        h0 = _octile(start[0], start[1], goal_cell[0], goal_cell[1], conn8) + h_wp
     s.push_start(start_i, h0)
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
-        if radix and costed:
-            status = K.astar_radix_cost_run(passable, costs, cw, w, grid.height, goal_i, conn8, s.gcost,
-                                            s.parent, s.state, *s.queue, s.heads, s.st, _BUDGET,
-                                            max_expansions)
-        elif radix:
-            status = K.astar_radix_run(passable, w, grid.height, goal_i, conn8, s.gcost, s.parent,
-                                       s.state, *s.queue, s.heads, s.st, _BUDGET, max_expansions)
-        elif costed:
-            status = K.astar_cost_run(passable, costs, cw, w, grid.height, goal_i, wp_arr, len(wps), conn8,
-                                      guided, s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st, _BUDGET,
-                                      max_expansions, top_k, rescore_all, tail, reach, weight)
+        if radix:
+            status = K.astar_radix_run(passable, costs, cw, w, grid.height, goal_i, conn8, s.gcost,
+                                       s.parent, s.state, *s.queue, s.heads, s.st, _BUDGET, max_expansions)
         elif jps:
             status = K.jps_run(passable, w, grid.height, start_i, goal_i, s.gcost, s.parent, s.state,
                                *s.queue, s.st, _BUDGET, max_expansions)
         else:
-            status = K.astar_run(passable, w, grid.height, goal_i, wp_arr, len(wps), conn8, guided,
-                                 s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st, _BUDGET,
+            status = K.astar_run(passable, costs, cw, w, grid.height, goal_i, wp_arr, len(wps), conn8,
+                                 guided, s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st, _BUDGET,
                                  max_expansions, top_k, rescore_all, tail, reach, weight)
         if status == K.FOUND:
             break
@@ -531,89 +532,81 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
 _NO_TAIL = np.array([[-1, 0]], dtype=np.int64)
 
 
+def _octile(x, y, gx, gy, conn8):
+    """The kernels' heuristic, evaluated in Python (their compiled helpers are for the kernels)."""
+    return K._val.py_func(*K._h2.py_func(x, y, gx, gy, conn8))
+
+
 def _chain_tail(wps, goal_i, width, conn8):
     """``tail[k]``: exact octile cost from waypoint k through the later ones to the goal."""
     pts = list(wps) + [goal_i]
     tail = np.zeros((len(wps) + 1, 2), dtype=np.int64)
     for k in range(len(wps) - 1, -1, -1):
         a, b = pts[k], pts[k + 1]
-        da, db = K._h2(a % width, a // width, b % width, b // width, conn8)
+        da, db = K._h2.py_func(a % width, a // width, b % width, b // width, conn8)
         tail[k, 0] = tail[k + 1, 0] + da
         tail[k, 1] = tail[k + 1, 1] + db
     return tail
 
 
-_WARM = False
+_WARMED = set()
 _WARM_LOCK = threading.Lock()
 
 
 def warmup() -> None:
     """Compile (or load from the on-disk cache) every kernel once, on a tiny map.
 
-    Thread-safe: a second caller waits for the first instead of timing a
-    compile as part of its own search.
+    :func:`plan_path` itself compiles only the kernel a query needs, the
+    first time it needs it; this compiles everything up front (benchmarks,
+    the build's cache, see ``setup.py``). Thread-safe: a second caller waits
+    for the first instead of timing a compile as part of its own search.
     """
-    global _WARM
-    if _WARM:
+    for kind in ("radix", "astar", "jps"):
+        for costed in (False, True):
+            if kind != "jps" or not costed:
+                _warm_for(kind, costed, True)
+    for costed in (False, True):
+        _warm_for("smooth", costed, False)
+
+
+def _warm_for(kind: str, costed: bool, tolerance: bool) -> None:
+    """Compile what a query of this ``kind`` of kernel (and costs, tolerance) runs, once per process."""
+    wanted = [(kind, costed)] + ([("tolerance", False)] if tolerance else [])
+    if all(w in _WARMED for w in wanted):
         return
     with _WARM_LOCK:
-        if not _WARM:
-            _warm_kernels()
-            _WARM = True
+        for w in wanted:
+            if w not in _WARMED:
+                _warm_kernels(*w)
+                _WARMED.add(w)
 
 
-def _warm_kernels() -> None:
-    g = Grid(np.zeros((4, 4), dtype=np.int8))
-    passable = g.passable_flat
-    wp = np.array([5], dtype=np.int64)
-    tail = _chain_tail([5], 15, 4, True)
-    s = _Search(g, radix=True)
-    s.push_start(0, 0.0)
-    K.astar_radix_run(passable, 4, 4, 15, True, s.gcost, s.parent, s.state, *s.queue, s.heads, s.st,
-                      1 << 20, 0)
-    K.trace_path(s.parent, 4, 0, 15, s.tiles)
-    s = _Search(g, jps=True)
-    s.push_start(0, 0.0)
-    K.jps_run(passable, 4, 4, 0, 15, s.gcost, s.parent, s.state, *s.queue, s.st, 1 << 20, 0)
-    for conn in (8, 4):
-        for guided in (False, True):
-            for rescore in (False, True):
-                s = _Search(g)
-                s.push_start(0, 0.0)
-                K.astar_run(passable, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided,
-                            s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st,
-                            1 << 20, 0, 1, rescore, tail if guided else _NO_TAIL, 0, 1.0)
-    K.trace_path(s.parent, 4, 0, 15, s.tiles)
-    s.grow_tiles()
+def _warm_kernels(kind: str, costed: bool) -> None:
+    cw = 1.0 if costed else 0.0
+    # Free except the first column, so that costs (the soft inflation layer) are not all 0.
     walled = Grid(np.array([[100, 0, 0, 0]] * 4, dtype=np.int8), cost_radius=2.0, cost_scaling=1.0)
-    walled.costs  # noqa: B018 - the soft inflation layer (distance transform)
-    walled.clearance  # noqa: B018 - the planner's clearance figures
-    costs = g.costs_flat
-    s = _Search(g, radix=True, costed=True)
-    s.push_start(0, 0.0)
-    K.astar_radix_cost_run(passable, costs, 0.01, 4, 4, 15, True, s.gcost, s.parent, s.state, *s.queue,
-                           s.heads, s.st, 1 << 20, 0)
-    for conn in (8, 4):
-        for guided in (False, True):
-            for rescore in (False, True):
-                s = _Search(g, costed=True)
-                s.push_start(0, 0.0)
-                K.astar_cost_run(passable, costs, 0.01, 4, 4, 15, wp, 1 if guided else 0, conn == 8, guided,
-                                 s.tiles, s.gcost, s.parent, s.state, *s.queue, s.st,
-                                 1 << 20, 0, 1, rescore, tail if guided else _NO_TAIL, 0, 1.0)
-    s.grow_tiles()
-    path = np.zeros((2, 2), dtype=np.int32)
-    K.step_cost_sum(path, costs, 4, 0.01)
-    K.string_pull_cost(g.blocked_flat, costs, 4, path.astype(np.int64), 0.01)
-    K.trace_jump_path(np.zeros(16, dtype=np.int32), 4, 0, 0)
-    K.string_pull(g.blocked_flat, 4, np.zeros((2, 2), dtype=np.int64))  # read-only, as in use
-    K.path_cost(np.zeros((2, 2), dtype=np.int64))
-    # _run calls these two from Python for the start's f; without this their
-    # first dispatch (a cache load) lands inside the first query's search time.
-    K._h(0, 0, 1, 1, True)
-    K._val(np.int64(0), np.int64(0))
-    K.supercover_free(g.blocked_flat, 4, 0, 0, 3, 3)
-    # The tolerance scan, over the map and over a dense and a tiled search's CLOSED.
-    _nearest(g, (0, 0), 1.0)
-    _nearest(g, (0, 0), 1.0, _Search(g, radix=True))
-    _nearest(g, (0, 0), 1.0, _Search(g))
+    if kind == "radix":
+        K.path_cost(_warm_search(walled, [], 8, cw).path.astype(np.int64))
+    elif kind == "astar":
+        for guidance in ("paper", "chain"):
+            _warm_search(walled, [5], 8, cw, guidance=guidance)
+    elif kind == "jps":
+        _warm_search(walled, [], 8, 0.0, algorithm="jps")
+    elif kind == "smooth":
+        path = _warm_search(walled, [], 8, cw).path.astype(np.int64)
+        K.string_pull(walled.blocked_flat, walled.costs_flat if costed else None, 4, path, K.per_unit(cw))
+        K.supercover_free(walled.blocked_flat, 4, 1, 0, 3, 3)
+        walled.clearance  # noqa: B018 - the planner's clearance figures (distance transform)
+        if costed:
+            K.polyline_cost(walled.costs_flat, 4, path, 0.01)
+    elif kind == "tolerance":
+        # The scan over the map and over a dense and a tiled search's CLOSED.
+        _nearest(walled, (0, 0), 1.0)
+        _nearest(walled, (0, 0), 1.0, _Search(walled, radix=True))
+        _nearest(walled, (0, 0), 1.0, _Search(walled))
+
+
+def _warm_search(grid, wps, connectivity, cost_weight, **options):
+    """One tiny search through :func:`_run`, so each kernel is called with the types of real use."""
+    return _run(grid, (1, 0), (3, 3), list(wps), connectivity, 1, 0, None, False, 0.0, (3, 3),
+                time.perf_counter(), options.pop("algorithm", "auto"), cost_weight=cost_weight, **options)

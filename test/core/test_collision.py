@@ -4,7 +4,7 @@ against an exact reference written in plain Python."""
 import numpy as np
 import pytest
 
-from illm_planner.core import _kernels as K
+from illm_planner.core import kernels as K
 from illm_planner.core.grid import Grid
 
 
