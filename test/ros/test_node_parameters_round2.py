@@ -1,6 +1,7 @@
 """Issue 18 (items 6, 7, 11, 12): map size cap, parameter changes vs map conversion, secrets, all-or-nothing
 parameter sets, clearance in metres, duplicate names, shutdown wording. The installed node in its own process."""
 
+import re
 import threading
 import time
 from pathlib import Path as FsPath
@@ -145,13 +146,16 @@ def test_clearance_in_the_diagnostics_is_in_metres(ros, node_process):
 def test_two_nodes_of_the_same_name_are_warned_about(ros, node_process):
     first = started(ros, node_process, "learning:=false")
     second = node_process("learning:=false")
+    # At least 2: an earlier test's node, killed at its teardown, can stay on the graph
+    # until its DDS lease runs out, and is a third node of that name.
+    warned = re.compile(r"([0-9]+) nodes are named '/illm_planner'")
+
+    def count():
+        return max((int(m.group(1)) for n in (first, second) for m in warned.finditer(n.output)), default=0)
     deadline = time.monotonic() + 20.0
-    while time.monotonic() < deadline:
-        if any("2 nodes are named '/illm_planner'" in n.output for n in (first, second)):
-            break
+    while time.monotonic() < deadline and count() < 2:
         time.sleep(0.2)
-    assert any("2 nodes are named '/illm_planner'" in n.output for n in (first, second)), \
-        first.output + second.output
+    assert count() >= 2, first.output + second.output
 
 
 def test_a_shutdown_during_a_coarse_sketch_does_not_blame_an_llm_call(ros, node_process):
