@@ -37,6 +37,10 @@ It speaks like llama-cpp-python's server where a test needs it:
   otherwise tokenize paths answer 404. Tokenize calls never use the script
   and are recorded in :attr:`LLMServer.tokenize_requests`, not ``requests``;
   ``tokenizer_delay`` seconds pass before each tokenize answer;
+  ``tokenizer_drip`` sends each tokenize answer (status line and headers
+  included) one byte that many seconds apart, and ``tokenizer_close``
+  answers with ``Connection: close`` (an HTTP/1.0-style server);
+  ``tokenizer_body`` (bytes) is sent as every tokenize answer's 200 body;
 * ``Reply(drip=s)`` sends the body one byte every ``s`` seconds;
 * ``serial=True`` serves one chat request at a time, like a single-slot
   model server: an unstreamed reply a client abandoned still holds the slot
@@ -241,7 +245,9 @@ class LLMServer:
     """
 
     def __init__(self, replies=(), *, refuse_formats: Iterable[str] = (), n_ctx: Optional[int] = None,
-                 tokenizer: bool = False, serial: bool = False, tokenizer_delay: float = 0.0):
+                 tokenizer: bool = False, serial: bool = False, tokenizer_delay: float = 0.0,
+                 tokenizer_drip: float = 0.0, tokenizer_close: bool = False,
+                 tokenizer_body: Optional[bytes] = None):
         # Reentrant: a wait_until predicate reads the properties, which lock too.
         self._lock = threading.RLock()
         self._changed = threading.Condition(self._lock)
@@ -251,6 +257,9 @@ class LLMServer:
         self.n_ctx = n_ctx
         self.tokenizer = tokenizer
         self.tokenizer_delay = tokenizer_delay
+        self.tokenizer_drip = tokenizer_drip
+        self.tokenizer_close = tokenizer_close
+        self.tokenizer_body = tokenizer_body
         self._slot = threading.Lock() if serial else None
         self._script: List[Reply] = []
         self._requests: List[Recorded] = []
@@ -349,6 +358,8 @@ class LLMServer:
             self._changed.notify_all()
         if self.tokenizer_delay:
             self._stop.wait(self.tokenizer_delay)
+        if self.tokenizer_body is not None:
+            return 200, self.tokenizer_body
         body = rec.json if isinstance(rec.json, dict) else {}
         if self.tokenizer and rec.path == "/extras/tokenize/count" and isinstance(body.get("input"), str):
             return 200, {"count": len(body["input"].split())}
@@ -402,10 +413,19 @@ class LLMServer:
                     owner._connection(-1)
 
             def _send_json(self, status, obj):
-                data = json.dumps(obj).encode()
+                data = obj if isinstance(obj, bytes) else json.dumps(obj).encode()
+                if owner.tokenizer_drip > 0:
+                    phrase = http.HTTPStatus(status).phrase
+                    head = (f"HTTP/1.1 {status} {phrase}\r\nContent-Type: application/json\r\n"
+                            f"Content-Length: {len(data)}\r\nConnection: close\r\n\r\n")
+                    self.close_connection = True
+                    self._write(head.encode() + data, owner.tokenizer_drip)
+                    return
                 self.send_response(status)
                 self.send_header("Content-Type", "application/json")
                 self.send_header("Content-Length", str(len(data)))
+                if owner.tokenizer_close:
+                    self.send_header("Connection", "close")
                 self.end_headers()
                 self.wfile.write(data)
 

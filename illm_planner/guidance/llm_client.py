@@ -36,7 +36,6 @@ No ROS here: the node and the CLI wrap this client.
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import math
 import os
@@ -71,6 +70,11 @@ RAW_CAP = 4000
 #: ``LLMConfig.response_format`` values; ``auto`` tries the forms in this order.
 RESPONSE_FORMATS = ("auto", "json_schema", "json_object_schema", "none")
 _FORMS = ("json_schema", "json_object_schema", "none")
+
+
+# What a tokenize request can end in besides a JSON answer.
+_UNKNOWN_ENDPOINT = object()
+_FAILED = object()
 
 
 def _sleep(seconds: float) -> None:
@@ -536,21 +540,24 @@ class LLMClient:
                 wait = min(wait, end - time.monotonic())
                 if wait <= 0:
                     return None  # out of time, not a verdict on the server: asked again next time
-            try:
-                resp = self._session.post(root + path, json=body(text, cfg.model), headers=headers,
-                                          timeout=(min(cfg.connect_timeout, wait), wait), stream=True)
-            except requests.exceptions.RequestException:
-                return None
-            with resp:
-                if resp.status_code in (400, 404, 405, 422, 501):
-                    continue  # no such endpoint, or not this request shape
-                if not 200 <= resp.status_code < 300:
-                    return None
+            # Per-read timeouts cannot bound a server dripping its headers:
+            # the watchdog shuts the socket when this request's time is up.
+            with _http.watchdog(time.monotonic() + wait) as watch:
                 try:
-                    data = json.loads(self._read(resp, time.monotonic() + wait,
-                                                 limit=cfg.max_response_bytes, what="tokenize reply"))
-                except (LLMError, ValueError):
-                    continue
+                    data = self._tokenize_once(root + path, body(text, cfg.model), headers, wait)
+                except _http.NestedTooDeeply:
+                    data = None
+                except (LLMError, ValueError, requests.exceptions.RequestException) as exc:
+                    data = exc
+            if watch is not None and watch.fired:
+                log.debug("tokenize request to %s cut at its deadline", redact_url(root + path))
+                return None  # out of time, not a verdict on the server: asked again next time
+            if isinstance(data, requests.exceptions.RequestException):
+                return None
+            if data is _UNKNOWN_ENDPOINT or isinstance(data, (LLMError, ValueError)):
+                continue  # no such endpoint, not this request shape, or an unreadable answer
+            if data is _FAILED:
+                return None
             n = count(data)
             if n is None or (n == 0 and text.strip()):
                 continue  # answered, but not with a count of this text
@@ -564,6 +571,18 @@ class LLMClient:
             self._tokenizer[self._server] = _http._NO_TOKENIZER
         log.info("LLM server %s has no tokenize endpoint; token counts are estimated", redact_url(root))
         return None
+
+    def _tokenize_once(self, url: str, body: dict, headers: dict, wait: float):
+        """One tokenize request: its JSON answer, :data:`_UNKNOWN_ENDPOINT` or :data:`_FAILED`."""
+        resp = self._session.post(url, json=body, headers=headers,
+                                  timeout=(min(self.config.connect_timeout, wait), wait), stream=True)
+        with resp:
+            if resp.status_code in (400, 404, 405, 422, 501):
+                return _UNKNOWN_ENDPOINT
+            if not 200 <= resp.status_code < 300:
+                return _FAILED
+            return _http.loads(self._read(resp, time.monotonic() + wait,
+                                          limit=self.config.max_response_bytes, what="tokenize reply"))
 
     # -- helpers -----------------------------------------------------------------
     def _first_form(self, schema) -> str:
@@ -590,28 +609,18 @@ class LLMClient:
 
     # -- one HTTP exchange -----------------------------------------------------
     def _attempt(self, payload: dict, key: str, deadline: float, attempt: int) -> _http._Answer:
-        remaining = deadline - time.monotonic()
-        if not math.isfinite(remaining):
-            return self._exchange(payload, key, deadline, attempt)
-        watch = _http._Watch()
-        timer = threading.Timer(max(remaining, 0.0), watch.fire)
-        timer.daemon = True
-        _http._Watch.current.watch = watch
-        timer.start()
-        try:
-            answer = self._exchange(payload, key, deadline, attempt)
-        except (LLMError, _Retryable, _Refused, _EmptyStream):
-            if watch.fired:
-                raise LLMError(f"LLM request to {redact_url(self.config.url)} did not finish by the "
-                               f"deadline (attempt {attempt})") from None
-            raise
-        finally:
-            timer.cancel()
-            _http._Watch.current.watch = None
-        if watch.fired:
+        late = (f"LLM request to {redact_url(self.config.url)} did not finish by the "
+                f"deadline (attempt {attempt})")
+        with _http.watchdog(deadline) as watch:
+            try:
+                answer = self._exchange(payload, key, deadline, attempt)
+            except (LLMError, _Retryable, _Refused, _EmptyStream):
+                if watch is not None and watch.fired:
+                    raise LLMError(late) from None
+                raise
+        if watch is not None and watch.fired:
             # The stream was cut by the watchdog: what arrived is not the whole answer.
-            raise LLMError(f"LLM request to {redact_url(self.config.url)} did not finish by the "
-                           f"deadline (attempt {attempt})")
+            raise LLMError(late)
         return answer
 
     def _exchange(self, payload: dict, key: str, deadline: float, attempt: int) -> _http._Answer:
@@ -700,7 +709,9 @@ class LLMClient:
                     return
                 raise LLMError(f"LLM {what} from {where} was still arriving when the deadline passed")
             try:
-                if sock is not None:
+                # A response read to its end under "Connection: close" has
+                # closed its socket already (fileno -1): then read1 just says b"".
+                if sock is not None and sock.fileno() >= 0:
                     sock.settimeout(max(min(read_timeout, left), 1e-3))
                 chunk = read1(_CHUNK, decode_content=True) if read1 is not None else next(pieces, b"")
             except (requests.exceptions.RequestException, urllib3.exceptions.HTTPError, OSError) as exc:
@@ -766,7 +777,10 @@ class LLMClient:
     def _parse(self, body: bytes, key: str = "") -> _http._Answer:
         where = redact_url(self.config.url)
         try:
-            data = json.loads(body)
+            data = _http.loads(body)
+        except _http.NestedTooDeeply:
+            raise LLMError(f"LLM reply from {where} is JSON nested too deeply to read "
+                           f"({len(body)} bytes)") from None
         except ValueError:
             raise LLMError(f"LLM reply from {where} is not JSON: {_http._snippet(body, key)!r}") from None
         if not isinstance(data, dict):

@@ -7,6 +7,7 @@ the mechanics of one exchange with an OpenAI-compatible server.
 
 from __future__ import annotations
 
+import contextlib
 import email.utils
 import json
 import math
@@ -187,6 +188,46 @@ class _Watch:
                 pass
 
 
+@contextlib.contextmanager
+def watchdog(deadline: float):
+    """Shut down every connection the calls in this block open once ``deadline`` passes.
+
+    Yields the :class:`_Watch` (``fired`` tells whether it cut the calls
+    short), or None for an infinite ``deadline``. Only sessions mounting
+    :class:`_WatchedAdapter` register their connections.
+    """
+    remaining = deadline - time.monotonic()
+    if not math.isfinite(remaining):
+        yield None
+        return
+    watch = _Watch()
+    timer = threading.Timer(max(remaining, 0.0), watch.fire)
+    timer.daemon = True
+    _Watch.current.watch = watch
+    timer.start()
+    try:
+        yield watch
+    finally:
+        timer.cancel()
+        _Watch.current.watch = None
+
+
+class NestedTooDeeply(ValueError):
+    """A JSON document nested deeper than the parser can follow."""
+
+
+def loads(data):
+    """``json.loads``, with a document nested too deeply raised as :class:`NestedTooDeeply`.
+
+    The C parser recurses once per level and ends in RecursionError around
+    1,000 levels; from a server that is a bad reply like any other.
+    """
+    try:
+        return json.loads(data)
+    except RecursionError:
+        raise NestedTooDeeply("JSON nested too deeply") from None
+
+
 def _watched(base):
     class Watched(base):
         def request(self, *args, **kwargs):
@@ -300,7 +341,10 @@ class _EventStream:
             self.done = True
             return
         try:
-            obj = json.loads(data)
+            obj = loads(data)
+        except NestedTooDeeply:
+            raise LLMError(f"LLM at {self.where} sent an event nested too deeply to read "
+                           f"({len(data)} bytes)") from None
         except ValueError:
             raise LLMError(f"LLM at {self.where} sent an event that is not JSON: "
                            f"{_snippet(data, self.key)!r}") from None
