@@ -48,9 +48,6 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import requests
 import requests.adapters
-import urllib3
-import urllib3.connection
-import urllib3.connectionpool
 
 from ..core.errors import ConfigError, InputError, LLMError
 from . import llm_http as _http
@@ -63,7 +60,6 @@ log = logging.getLogger(__name__)
 #: Bytes of an error reply read (more than the snippet, so that a secret
 #: echoed across the cut is redacted whole before the snippet is cut).
 _ERROR_READ = 16 * 1024
-_CHUNK = 64 * 1024
 #: Characters of the assistant's content kept in :attr:`LLMReply.raw`.
 RAW_CAP = 4000
 
@@ -288,8 +284,7 @@ class _Refused(Exception):
         self.reason = reason
 
 
-class _EmptyStream(Exception):
-    """The server answered 200 with an event stream that held no event."""
+_EmptyStream = _http.EmptyStream
 
 
 def _check_messages(messages) -> List[dict]:
@@ -687,118 +682,13 @@ class LLMClient:
                                                         self.config.retry_after_cap))
         raise LLMError(f"LLM at {where} answered {status_line}")
 
-    def _chunks(self, resp, deadline: float, what: str, quiet: bool = False):
-        """The body as it arrives; no read waits past the deadline.
-
-        read1 returns whatever has arrived (at most _CHUNK bytes); before
-        each read the socket's timeout is set to the time left (at most the
-        read timeout), so a server dripping a byte just under the read
-        timeout still cannot keep the call past its deadline.
-        """
-        where = redact_url(self.config.url)
-        raw = resp.raw
-        read1 = getattr(raw, "read1", None)
-        sock = _http._socket_of(resp)
-        if read1 is None:
-            pieces = resp.iter_content(chunk_size=_CHUNK)
-        read_timeout = self.config.read_timeout
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                if quiet:
-                    return
-                raise LLMError(f"LLM {what} from {where} was still arriving when the deadline passed")
-            try:
-                # A response read to its end under "Connection: close" has
-                # closed its socket already (fileno -1): then read1 just says b"".
-                if sock is not None and sock.fileno() >= 0:
-                    sock.settimeout(max(min(read_timeout, left), 1e-3))
-                chunk = read1(_CHUNK, decode_content=True) if read1 is not None else next(pieces, b"")
-            except (requests.exceptions.RequestException, urllib3.exceptions.HTTPError, OSError) as exc:
-                if quiet:
-                    return
-                if isinstance(exc, (urllib3.exceptions.ReadTimeoutError, TimeoutError,
-                                    requests.exceptions.Timeout)) or "timed out" in str(exc):
-                    if time.monotonic() >= deadline - 1e-3:
-                        raise LLMError(f"LLM {what} from {where} was still arriving when the deadline "
-                                       f"passed") from None
-                    raise LLMError(f"LLM {what} from {where} stalled for longer than the read timeout") from None
-                raise LLMError(f"reading the LLM {what} from {where} failed: {_http._root_reason(exc)}") from None
-            if not chunk:
-                return
-            yield chunk
-
     def _read(self, resp, deadline: float, *, limit: int, what: str, quiet: bool = False) -> bytes:
-        """Up to ``limit`` bytes of the body; LLMError when larger (unless ``quiet``)."""
-        where = redact_url(self.config.url)
-        declared = resp.headers.get("Content-Length")
-        if not quiet and declared is not None and declared.isdigit() and int(declared) > limit:
-            raise LLMError(f"LLM {what} from {where} is {int(declared)} bytes, more than "
-                           f"max_response_bytes={limit}")
-        chunks, size = [], 0
-        for chunk in self._chunks(resp, deadline, what, quiet):
-            chunks.append(chunk)
-            size += len(chunk)
-            if size > limit:
-                if quiet:
-                    break
-                raise LLMError(f"LLM {what} from {where} exceeds max_response_bytes={limit}")
-        return b"".join(chunks)
+        return _http.read_body(resp, deadline, where=redact_url(self.config.url),
+                               read_timeout=self.config.read_timeout, limit=limit, what=what, quiet=quiet)
 
     def _read_events(self, resp, deadline: float, key: str) -> _http._Answer:
-        """Assemble a streamed answer from its server-sent events."""
-        where = redact_url(self.config.url)
-        limit = self.config.max_response_bytes
-        stream = _http._EventStream(where, key)
-        size, buf = 0, b""
-        for chunk in self._chunks(resp, deadline, "reply"):
-            size += len(chunk)
-            if size > limit:
-                raise LLMError(f"LLM reply from {where} exceeds max_response_bytes={limit}")
-            buf += chunk
-            while not stream.done:
-                nl = buf.find(b"\n")
-                if nl < 0:
-                    break
-                line, buf = buf[:nl].rstrip(b"\r"), buf[nl + 1:]
-                stream.feed(line)
-            if stream.done:
-                break
-        if not stream.done and buf.strip():
-            stream.feed(buf.strip())
-        if stream.events == 0:
-            raise _EmptyStream()
-        answer = stream.answer()
-        # What follows [DONE] is the end of the chunked body; reading it lets
-        # the connection be reused instead of closed.
-        self._read(resp, min(deadline, time.monotonic() + 0.05), limit=_CHUNK, what="reply", quiet=True)
-        return answer
+        return _http.read_events(resp, deadline, key, where=redact_url(self.config.url),
+                                 read_timeout=self.config.read_timeout, limit=self.config.max_response_bytes)
 
     def _parse(self, body: bytes, key: str = "") -> _http._Answer:
-        where = redact_url(self.config.url)
-        try:
-            data = _http.loads(body)
-        except _http.NestedTooDeeply:
-            raise LLMError(f"LLM reply from {where} is JSON nested too deeply to read "
-                           f"({len(body)} bytes)") from None
-        except ValueError:
-            raise LLMError(f"LLM reply from {where} is not JSON: {_http._snippet(body, key)!r}") from None
-        if not isinstance(data, dict):
-            raise LLMError(f"LLM reply from {where} is JSON but not an object: {_http._snippet(body, key)!r}")
-        choices = data.get("choices")
-        if not isinstance(choices, list) or not choices:
-            detail = f" (error: {_http._snippet(str(data['error']), key)})" if data.get("error") else ""
-            raise LLMError(f"LLM reply from {where} has no choices{detail}")
-        first = choices[0] if isinstance(choices[0], dict) else {}
-        message = first.get("message") if isinstance(first.get("message"), dict) else {}
-        text = _http._content_text(message.get("content"))
-        if text is None and isinstance(first.get("text"), str):
-            text = first["text"]  # completion-style servers
-        reasoning = next((message[f] for f in ("reasoning_content", "reasoning")
-                          if isinstance(message.get(f), str) and message[f]), None)
-        finish = first.get("finish_reason") if isinstance(first.get("finish_reason"), str) else None
-        usage = data.get("usage") if isinstance(data.get("usage"), dict) else {}
-        model = data.get("model") if isinstance(data.get("model"), str) and data.get("model") else None
-        return _http._Answer(text, reasoning, _http._int_or_none(usage.get("prompt_tokens")),
-                       _http._int_or_none(usage.get("completion_tokens")), model, finish)
-
+        return _http.parse_body(body, key, where=redact_url(self.config.url))

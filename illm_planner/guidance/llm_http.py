@@ -266,6 +266,8 @@ class _Answer:
     completion_tokens: Optional[int]
     model: Optional[str]
     finish_reason: Optional[str]
+    #: time.monotonic() when the first event (streamed) or the headers (not) arrived.
+    first_event_at: Optional[float] = None
 
 
 # Tokenize endpoints, relative to the server root (base_url without /v1):
@@ -397,3 +399,147 @@ class _EventStream:
         self._state.content = "".join(self._content)
         self._state.reasoning = "".join(self._reasoning) or None
         return self._state
+
+
+# -- reading a body ------------------------------------------------------------
+
+#: Bytes asked of the socket per read.
+CHUNK = 64 * 1024
+
+
+class DeadlineError(LLMError):
+    """The exchange ran out of time after the request was sent.
+
+    The server may still be working on it (reading the prompt cannot be
+    interrupted by a disconnect): the client's caller must not queue
+    another long prompt behind it.
+    """
+
+
+def _chunks(resp, deadline: float, *, where: str, read_timeout: float, what: str, quiet: bool = False):
+    """The body as it arrives; no read waits past the deadline.
+
+    read1 returns whatever has arrived (at most :data:`CHUNK` bytes); before
+    each read the socket's timeout is set to the time left (at most the
+    read timeout), so a server dripping a byte just under the read timeout
+    still cannot keep the call past its deadline.
+    """
+    raw = resp.raw
+    read1 = getattr(raw, "read1", None)
+    sock = _socket_of(resp)
+    if read1 is None:
+        pieces = resp.iter_content(chunk_size=CHUNK)
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            if quiet:
+                return
+            raise DeadlineError(f"LLM {what} from {where} was still arriving when the deadline passed")
+        try:
+            # A response read to its end under "Connection: close" has
+            # closed its socket already (fileno -1): then read1 just says b"".
+            if sock is not None and sock.fileno() >= 0:
+                sock.settimeout(max(min(read_timeout, left), 1e-3))
+            chunk = read1(CHUNK, decode_content=True) if read1 is not None else next(pieces, b"")
+        except (requests.exceptions.RequestException, urllib3.exceptions.HTTPError, OSError) as exc:
+            if quiet:
+                return
+            if isinstance(exc, (urllib3.exceptions.ReadTimeoutError, TimeoutError,
+                                requests.exceptions.Timeout)) or "timed out" in str(exc):
+                if time.monotonic() >= deadline - 1e-3:
+                    raise DeadlineError(f"LLM {what} from {where} was still arriving when the deadline "
+                                        f"passed") from None
+                raise DeadlineError(f"LLM {what} from {where} stalled for longer than the read "
+                                    f"timeout") from None
+            raise LLMError(f"reading the LLM {what} from {where} failed: {_root_reason(exc)}") from None
+        if not chunk:
+            return
+        yield chunk
+
+
+def read_body(resp, deadline: float, *, where: str, read_timeout: float, limit: int, what: str,
+              quiet: bool = False) -> bytes:
+    """Up to ``limit`` bytes of the body; LLMError when larger (unless ``quiet``)."""
+    declared = resp.headers.get("Content-Length")
+    if not quiet and declared is not None and declared.isdigit() and int(declared) > limit:
+        raise LLMError(f"LLM {what} from {where} is {int(declared)} bytes, more than "
+                       f"max_response_bytes={limit}")
+    chunks, size = [], 0
+    for chunk in _chunks(resp, deadline, where=where, read_timeout=read_timeout, what=what, quiet=quiet):
+        chunks.append(chunk)
+        size += len(chunk)
+        if size > limit:
+            if quiet:
+                break
+            raise LLMError(f"LLM {what} from {where} exceeds max_response_bytes={limit}")
+    return b"".join(chunks)
+
+
+def read_events(resp, deadline: float, key: str, *, where: str, read_timeout: float, limit: int) -> _Answer:
+    """Assemble a streamed answer from its server-sent events.
+
+    The answer's ``first_event_at`` is when its first event arrived (the
+    server has read the prompt by then): what the throughput estimate uses.
+    """
+    stream = _EventStream(where, key)
+    size, buf = 0, b""
+    first = None
+    for chunk in _chunks(resp, deadline, where=where, read_timeout=read_timeout, what="reply"):
+        size += len(chunk)
+        if size > limit:
+            raise LLMError(f"LLM reply from {where} exceeds max_response_bytes={limit}")
+        buf += chunk
+        while not stream.done:
+            nl = buf.find(b"\n")
+            if nl < 0:
+                break
+            line, buf = buf[:nl].rstrip(b"\r"), buf[nl + 1:]
+            stream.feed(line)
+            if first is None and stream.events:
+                first = time.monotonic()
+        if stream.done:
+            break
+    if not stream.done and buf.strip():
+        stream.feed(buf.strip())
+    if stream.events == 0:
+        raise EmptyStream()
+    answer = stream.answer()
+    answer.first_event_at = first
+    # What follows [DONE] is the end of the chunked body; reading it lets
+    # the connection be reused instead of closed.
+    read_body(resp, min(deadline, time.monotonic() + 0.05), where=where, read_timeout=read_timeout,
+              limit=CHUNK, what="reply", quiet=True)
+    return answer
+
+
+class EmptyStream(Exception):
+    """The server answered 200 with an event stream that held no event."""
+
+
+def parse_body(body: bytes, key: str, *, where: str) -> _Answer:
+    """The answer in an unstreamed chat-completion body."""
+    try:
+        data = loads(body)
+    except NestedTooDeeply:
+        raise LLMError(f"LLM reply from {where} is JSON nested too deeply to read "
+                       f"({len(body)} bytes)") from None
+    except ValueError:
+        raise LLMError(f"LLM reply from {where} is not JSON: {_snippet(body, key)!r}") from None
+    if not isinstance(data, dict):
+        raise LLMError(f"LLM reply from {where} is JSON but not an object: {_snippet(body, key)!r}")
+    choices = data.get("choices")
+    if not isinstance(choices, list) or not choices:
+        detail = f" (error: {_snippet(str(data['error']), key)})" if data.get("error") else ""
+        raise LLMError(f"LLM reply from {where} has no choices{detail}")
+    first = choices[0] if isinstance(choices[0], dict) else {}
+    message = first.get("message") if isinstance(first.get("message"), dict) else {}
+    text = _content_text(message.get("content"))
+    if text is None and isinstance(first.get("text"), str):
+        text = first["text"]  # completion-style servers
+    reasoning = next((message[f] for f in ("reasoning_content", "reasoning")
+                      if isinstance(message.get(f), str) and message[f]), None)
+    finish = first.get("finish_reason") if isinstance(first.get("finish_reason"), str) else None
+    usage = data.get("usage") if isinstance(data.get("usage"), dict) else {}
+    model = data.get("model") if isinstance(data.get("model"), str) and data.get("model") else None
+    return _Answer(text, reasoning, _int_or_none(usage.get("prompt_tokens")),
+                   _int_or_none(usage.get("completion_tokens")), model, finish)
