@@ -31,12 +31,13 @@ illm_planner:
     # -- LLM (OpenAI-compatible chat completions)
     llm_base_url: ""  # OpenAI-compatible base URL (http:// or https://), empty = no LLM
     llm_model: ""  # LLM model name
-    llm_timeout: 30.0  # LLM request timeout in seconds (> 0)
+    llm_timeout: 30.0  # deadline in seconds of the whole LLM step (token counts, retries, reading) (> 0)
     llm_api_key_env: "ILLM_LLM_API_KEY"  # name of the environment variable holding the LLM API key
     llm_max_tokens: 1024  # max tokens of an LLM answer (>= 16)
     llm_temperature: 0.0  # LLM sampling temperature (>= 0)
     llm_context_tokens: 8192  # the LLM server's context size in tokens: prompt plus answer fit in it (1536..10000000)
     llm_response_format: "auto"  # how the answer schema is sent: auto | json_schema | json_object_schema | none
+    llm_prompt_throughput: 500.0  # prompt tokens/s assumed of the LLM server until its answers measure it (> 0)
     prompt_max_extent: 500  # longest map side shown to the LLM; larger maps are pooled
     prompt_max_segments: 300  # most barrier segments in a prompt
     # -- few-shot store and incremental learning

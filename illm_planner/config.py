@@ -15,7 +15,7 @@ from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
 from .core.errors import ConfigError
-from .guidance.llm_client import RESPONSE_FORMATS, redact_url
+from .guidance.llm_client import DEFAULT_PROMPT_THROUGHPUT, RESPONSE_FORMATS, redact_url
 
 __all__ = ["PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_SOURCES",
            "SELECTION_STRATEGIES", "config_from_env", "Limits", "NUMERIC_LIMITS"]
@@ -59,10 +59,11 @@ NUMERIC_LIMITS = {
     "selection_seed": Limits(0, 2 ** 31 - 1),
     "snap_radius": Limits(0, 1000),
     "coarse_extent": Limits(8, 4096),
-    "llm_timeout": Limits(0.0, 600.0, low_open=True),  # s
+    "llm_timeout": Limits(0.0, 3600.0, low_open=True),  # s; a 32k prompt on a CPU takes minutes
     "llm_max_tokens": Limits(16, 131_072),
     "llm_temperature": Limits(0.0, 2.0),
     "llm_context_tokens": Limits(1536, 10_000_000),  # the rules template alone is ~600 tokens
+    "llm_prompt_throughput": Limits(0.0, 1e7, low_open=True),  # prompt tokens/s
     "prompt_max_extent": Limits(16, 4096),
     "prompt_max_segments": Limits(1, 10_000),
     "store_capacity": Limits(1, 1000),
@@ -114,6 +115,7 @@ class PlannerConfig:
     llm_temperature: float = 0.0
     llm_context_tokens: int = 8192
     llm_response_format: str = "auto"
+    llm_prompt_throughput: float = DEFAULT_PROMPT_THROUGHPUT
     prompt_max_extent: int = 500
     prompt_max_segments: int = 300
     # few-shot store and incremental learning

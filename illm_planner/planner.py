@@ -242,7 +242,8 @@ class IllmPlanner:
                 base_url=config.llm_base_url, model=config.llm_model or "default",
                 temperature=config.llm_temperature, max_tokens=config.llm_max_tokens,
                 read_timeout=config.llm_timeout, api_key_env=config.llm_api_key_env,
-                total_timeout=config.llm_timeout, response_format=config.llm_response_format)
+                total_timeout=config.llm_timeout, response_format=config.llm_response_format,
+                prompt_throughput=config.llm_prompt_throughput)
 
     # -- LLM plumbing -----------------------------------------------------------
     @property

@@ -12,6 +12,9 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
 # No LLM from the developer's shell may leak into a test.
 for _var in ("ILLM_LLM_BASE_URL", "ILLM_LLM_MODEL", "ILLM_LLM_API_KEY"):
     os.environ.pop(_var, None)
+# Nor what a developer's runs learnt about LLM servers (loopback test servers
+# reuse ports): tests that check the memory file name their own.
+os.environ["ILLM_LLM_MEMORY"] = "off"
 
 import pytest  # noqa: E402
 

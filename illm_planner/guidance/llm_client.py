@@ -51,6 +51,7 @@ import requests.adapters
 
 from ..core.errors import ConfigError, InputError, LLMError
 from . import llm_http as _http
+from . import llm_memory
 from .llm_http import ContextLengthError
 
 __all__ = ["LLMConfig", "LLMReply", "LLMClient", "ContextLengthError", "RESPONSE_FORMATS", "redact_url"]
@@ -65,6 +66,12 @@ RAW_CAP = 4000
 
 #: ``LLMConfig.response_format`` values; ``auto`` tries the forms in this order.
 RESPONSE_FORMATS = ("auto", "json_schema", "json_object_schema", "none")
+#: Prompt tokens per second assumed of a server before one has answered
+#: (``LLMConfig.prompt_throughput``): the top of what a small model reads on a
+#: few CPU cores (20-500 tokens/s), far below a GPU (thousands). Set it lower
+#: for a CPU server. A server's answers replace it (and one not answered in
+#: time bounds it), and the measured value is kept across processes (llm_memory).
+DEFAULT_PROMPT_THROUGHPUT = 500.0
 _FORMS = ("json_schema", "json_object_schema", "none")
 
 
@@ -144,6 +151,10 @@ class LLMConfig:
         ``json_object_schema`` (llama-cpp-python's ``{"type": "json_object",
         "schema": ...}``), ``none`` (not sent), or ``auto``: try them in that
         order when a server refuses one, and remember per server what worked.
+    prompt_throughput : float, default :data:`DEFAULT_PROMPT_THROUGHPUT`
+        Prompt tokens per second assumed of the server until it has
+        answered a call (then measured: tokens / seconds to the first
+        answer token); the time budget fits prompts to it.
 
     Raises
     ------
@@ -164,6 +175,7 @@ class LLMConfig:
     retry_after_cap: float = 10.0
     total_timeout: Optional[float] = 120.0
     response_format: str = "auto"
+    prompt_throughput: float = DEFAULT_PROMPT_THROUGHPUT
 
     def __post_init__(self):
         if not isinstance(self.base_url, str):
@@ -197,6 +209,7 @@ class LLMConfig:
         number("backoff", 0.0)
         integer("max_response_bytes", 1)
         number("retry_after_cap", 0.0)
+        number("prompt_throughput", 0.0, lo_open=True)
         if self.total_timeout is not None:
             number("total_timeout", 0.0, lo_open=True)
         if not isinstance(self.api_key_env, str) or not self.api_key_env:
@@ -217,7 +230,8 @@ class LLMConfig:
                 f"connect_timeout={self.connect_timeout}, read_timeout={self.read_timeout}, "
                 f"retries={self.retries}, backoff={self.backoff}, api_key_env={self.api_key_env!r}, "
                 f"max_response_bytes={self.max_response_bytes}, retry_after_cap={self.retry_after_cap}, "
-                f"total_timeout={self.total_timeout}, response_format={self.response_format!r})")
+                f"total_timeout={self.total_timeout}, response_format={self.response_format!r}, "
+                f"prompt_throughput={self.prompt_throughput})")
 
 
 @dataclass(frozen=True)
@@ -264,12 +278,17 @@ class LLMReply:
 
 
 class _Retryable(Exception):
-    """An attempt failed in a way another attempt may fix."""
+    """An attempt failed in a way another attempt may fix.
 
-    def __init__(self, reason: str, retry_after: Optional[float] = None):
+    ``reached``: the server took the request and may have worked on it (a
+    5xx other than 503), unlike a connection failure, 429 or 503.
+    """
+
+    def __init__(self, reason: str, retry_after: Optional[float] = None, reached: bool = False):
         super().__init__(reason)
         self.reason = reason
         self.retry_after = retry_after
+        self.reached = reached
 
 
 class _Refused(Exception):
@@ -325,6 +344,9 @@ class LLMClient:
     _no_stream_options: Dict[str, bool] = {}
     _tokenizer: Dict[str, int] = {}
     _token_counts: "OrderedDict[Tuple[str, str, str], int]" = OrderedDict()
+    _throughput: Dict[str, float] = {}                  # measured prompt tokens/s
+    _busy: Dict[str, Tuple[float, int, float]] = {}     # abandoned prompt: until, tokens, expected s
+    _recalled: set = set()                              # servers looked up in the memory file
 
     def __init__(self, config: LLMConfig, session: Optional[requests.Session] = None):
         if not isinstance(config, LLMConfig):
@@ -339,6 +361,10 @@ class LLMClient:
                 session.mount(prefix, _http._WatchedAdapter())
         self._session = session
         self._server = config.base_url.rstrip("/")
+        self._memory_key = llm_memory.server_key(self._server, config.model)
+        self._sent_at: Optional[float] = None    # the last request of complete(), and ...
+        self._first_at: Optional[float] = None   # ... when its first answer token came
+        self._recall()
 
     def __repr__(self) -> str:
         return f"LLMClient(url={redact_url(self.config.url)!r}, model={self.config.model!r})"
@@ -362,15 +388,112 @@ class LLMClient:
             cls._no_stream_options.clear()
             cls._tokenizer.clear()
             cls._token_counts.clear()
+            cls._throughput.clear()
+            cls._busy.clear()
+            cls._recalled.clear()
 
     def learned_format(self) -> Optional[str]:
         """The response_format form that last worked with this server, if any."""
         with self._memory_lock:
             return self._forms.get(self._server)
 
+    # -- what the server is like: remembered across processes ------------------
+    def _recall(self) -> None:
+        with self._memory_lock:
+            if self._server in self._recalled:
+                return
+            self._recalled.add(self._server)
+        known = llm_memory.recall(self._memory_key)
+        with self._memory_lock:
+            if "response_format" in known:
+                self._forms.setdefault(self._server, known["response_format"])
+            if "prompt_tokens_per_s" in known:
+                self._throughput.setdefault(self._server, known["prompt_tokens_per_s"])
+
+    def _remember(self, **values) -> None:
+        llm_memory.remember(self._memory_key, redact_url(self._server), **values)
+
+    def prompt_throughput(self) -> Tuple[float, bool]:
+        """``(tokens_per_s, measured)``: the server's prompt throughput, and whether it was measured.
+
+        Measured from the calls it answered (prompt tokens over the seconds
+        to the first answer token) or bounded by one it did not answer in
+        time; until then ``config.prompt_throughput``.
+        """
+        with self._memory_lock:
+            rate = self._throughput.get(self._server)
+        return (rate, True) if rate else (float(self.config.prompt_throughput), False)
+
+    def busy_reason(self) -> Optional[str]:
+        """Why no long prompt should go to this server now, or None.
+
+        A prompt abandoned at its deadline keeps a server busy until it has
+        read it (a disconnect does not stop prompt processing): for its
+        expected processing time, another request would only queue behind it.
+        """
+        with self._memory_lock:
+            busy = self._busy.get(self._server)
+        if busy is None:
+            return None
+        until, tokens, expected = busy
+        left = until - time.monotonic()
+        if left <= 0:
+            return None
+        return (f"the LLM server may still be reading an abandoned {tokens}-token prompt for about "
+                f"{left:.0f} s more (expected {expected:.0f} s at {tokens / expected:.0f} tokens/s); "
+                f"not sending it another one")
+
+    def _learn_throughput(self, tokens: Optional[int]) -> None:
+        """Update the throughput from an answered call of ``tokens`` prompt tokens."""
+        if not tokens or self._sent_at is None or self._first_at is None:
+            return
+        seconds = self._first_at - self._sent_at
+        if seconds <= 0:
+            return
+        sample = tokens / seconds
+        with self._memory_lock:
+            old = self._throughput.get(self._server)
+            rate = sample if old is None else 0.5 * (old + sample)
+            self._throughput[self._server] = rate
+            self._busy.pop(self._server, None)  # it answered: nothing of ours is left on it
+        if old is None or abs(rate - old) > 0.1 * old:
+            self._remember(prompt_tokens_per_s=round(rate, 2))
+
+    def _abandoned(self, tokens: Optional[int]) -> None:
+        """A call of ``tokens`` prompt tokens ran out of time: note how long the server stays busy."""
+        if not tokens or self._sent_at is None or self._first_at is not None:
+            return  # not sent, or the answer had begun (a disconnect stops generating)
+        elapsed = time.monotonic() - self._sent_at
+        rate, _ = self.prompt_throughput()
+        slower = elapsed >= 0.9 * tokens / rate
+        if slower:
+            # No first token in more than the expected time: the estimate was too high.
+            rate = min(rate, 0.5 * tokens / max(elapsed, 1e-3))
+        expected = tokens / rate
+        with self._memory_lock:
+            if slower:
+                self._throughput[self._server] = rate
+            self._busy[self._server] = (self._sent_at + expected, int(tokens), expected)
+        if slower:
+            self._remember(prompt_tokens_per_s=round(rate, 2))
+        log.info("LLM prompt of %d tokens abandoned after %.1f s; the server may be busy with it for "
+                 "%.0f s more (%.0f tokens/s)", tokens, elapsed, self._sent_at + expected - time.monotonic(), rate)
+
+    def _no_time_for(self, tokens: Optional[int], deadline: float) -> Optional[str]:
+        """Why a request of ``tokens`` prompt tokens cannot be processed before ``deadline``, or None."""
+        if not tokens:
+            return None
+        rate, _ = self.prompt_throughput()
+        need, left = tokens / rate, deadline - time.monotonic()
+        if left >= need:
+            return None
+        return (f"not asked again: the {max(left, 0.0):.1f} s left cannot fit the prompt's expected "
+                f"{need:.1f} s of processing ({tokens} tokens at {rate:.0f} tokens/s)")
+
     # -- public ----------------------------------------------------------------
     def complete(self, messages: Sequence[dict], *, timeout: Optional[float] = None,
-                 max_tokens: Optional[int] = None, schema: Optional[dict] = None) -> LLMReply:
+                 max_tokens: Optional[int] = None, schema: Optional[dict] = None,
+                 prompt_tokens: Optional[int] = None) -> LLMReply:
         """Send chat messages and return the assistant's answer.
 
         Parameters
@@ -388,6 +511,14 @@ class LLMClient:
         schema : dict, optional
             A JSON schema the answer must follow, sent as
             ``config.response_format`` says; None sends none.
+        prompt_tokens : int, optional
+            The caller's count of the prompt. With it the client measures
+            the server's prompt throughput from the answer, remembers how
+            long an abandoned prompt keeps the server busy (and refuses to
+            send another meanwhile, see :meth:`busy_reason`), and sends no
+            second attempt of a request the server already took (a refused
+            ``response_format``, a 5xx other than 503) when the time left
+            cannot fit the prompt's expected processing.
 
         Returns
         -------
@@ -401,12 +532,20 @@ class LLMClient:
             Connection failed or timed out, HTTP error status (after the
             retries for 429 / 5xx), response_format refused (by every form
             ``auto`` tries), reply too large, not JSON, without choices or
-            without text, or the deadline passed.
+            without text, the deadline passed, or the server is still busy
+            with an abandoned prompt (``prompt_tokens`` given).
         InputError
             When ``messages``, ``timeout``, ``max_tokens`` or ``schema`` is malformed.
         """
         cfg = self.config
         msgs = _check_messages(messages)
+        if prompt_tokens is not None and (isinstance(prompt_tokens, bool) or not isinstance(prompt_tokens, int)
+                                          or prompt_tokens < 0):
+            raise InputError(f"LLM prompt_tokens must be an integer >= 0, got {prompt_tokens!r}")
+        if prompt_tokens:
+            busy = self.busy_reason()
+            if busy:
+                raise LLMError(busy)
         if max_tokens is None:
             max_tokens = cfg.max_tokens
         elif isinstance(max_tokens, bool) or not isinstance(max_tokens, int) or max_tokens < 1:
@@ -429,6 +568,7 @@ class LLMClient:
         with self._memory_lock:
             stream_options = not self._no_stream_options.get(self._server, False)
         attempt = failures = 0
+        self._sent_at = self._first_at = None
         try:
             while True:
                 attempt += 1
@@ -456,6 +596,9 @@ class LLMClient:
                         attempt += 1
                         answer = self._attempt(payload, key, deadline, attempt)
                 except _Refused as exc:
+                    late = self._no_time_for(prompt_tokens, deadline)
+                    if late:
+                        raise LLMError(f"LLM at {where} refused {exc.field} ({exc.reason}); {late}") from None
                     if exc.field == "stream_options":
                         with self._memory_lock:
                             self._no_stream_options[self._server] = True
@@ -473,6 +616,9 @@ class LLMClient:
                     if failures > cfg.retries:
                         raise LLMError(f"LLM request to {where} failed after {attempt} attempt(s): "
                                        f"{reason}") from None
+                    late = self._no_time_for(prompt_tokens, deadline) if exc.reached else None
+                    if late:
+                        raise LLMError(f"LLM request to {where} failed ({reason}); {late}") from None
                     delay = exc.retry_after if exc.retry_after is not None else cfg.backoff * 2 ** (failures - 1)
                     if time.monotonic() + delay >= deadline:
                         raise LLMError(f"LLM request to {where} failed after {attempt} attempt(s): "
@@ -484,20 +630,32 @@ class LLMClient:
                     continue
                 break
             reply = self._reply(answer, t0, attempt, form, where)
-        except LLMError as exc:
-            if key and key in str(exc):
-                # A server may echo request data in an error body.
-                exc.args = (str(exc).replace(key, "***"),) + exc.args[1:]
-            log.debug("LLM call to %s failed after %.0f ms: %s", where, 1000 * (time.monotonic() - t0), exc)
+        except _http.DeadlineError as exc:
+            self._abandoned(prompt_tokens)
+            self._log_failure(exc, key, where, t0)
             raise
+        except LLMError as exc:
+            self._log_failure(exc, key, where, t0)
+            raise
+        self._learn_throughput(prompt_tokens)
         if schema is not None and cfg.response_format == "auto":
             with self._memory_lock:
+                new = self._forms.get(self._server) != form
                 self._forms[self._server] = form
+            if new:
+                self._remember(response_format=form)
         # DEBUG: the LLM source logs the step (examples, counted tokens) at INFO.
         log.debug("LLM call: model=%s format=%s prompt_tokens=%s completion_tokens=%s finish_reason=%s "
                  "%.0f ms, %d request(s), %s", reply.model, reply.response_format, reply.prompt_tokens,
                  reply.completion_tokens, reply.finish_reason, 1000 * reply.latency_s, reply.attempts, where)
         return reply
+
+    @staticmethod
+    def _log_failure(exc: LLMError, key: str, where: str, t0: float) -> None:
+        if key and key in str(exc):
+            # A server may echo request data in an error body.
+            exc.args = (str(exc).replace(key, "***"),) + exc.args[1:]
+        log.debug("LLM call to %s failed after %.0f ms: %s", where, 1000 * (time.monotonic() - t0), exc)
 
     def count_tokens(self, text: str, *, timeout: Optional[float] = None) -> Optional[int]:
         """Tokens in ``text`` by the server's own tokenizer, or None when it has none.
@@ -611,11 +769,11 @@ class LLMClient:
                 answer = self._exchange(payload, key, deadline, attempt)
             except (LLMError, _Retryable, _Refused, _EmptyStream):
                 if watch is not None and watch.fired:
-                    raise LLMError(late) from None
+                    raise _http.DeadlineError(late) from None
                 raise
         if watch is not None and watch.fired:
             # The stream was cut by the watchdog: what arrived is not the whole answer.
-            raise LLMError(late)
+            raise _http.DeadlineError(late)
         return answer
 
     def _exchange(self, payload: dict, key: str, deadline: float, attempt: int) -> _http._Answer:
@@ -633,6 +791,7 @@ class LLMClient:
         timeouts = (min(cfg.connect_timeout, remaining), min(cfg.read_timeout, remaining))
         log.debug("LLM attempt %d: POST %s (timeouts %.2f / %.2f s, stream=%s, response_format=%s)", attempt,
                   where, *timeouts, streamed, (payload.get("response_format") or {}).get("type", "none"))
+        self._sent_at, self._first_at = time.monotonic(), None
         try:
             resp = self._session.post(cfg.url, json=payload, headers=headers, timeout=timeouts, stream=True)
         except requests.exceptions.ConnectTimeout:
@@ -641,10 +800,10 @@ class LLMClient:
             # Not retried: the server is most likely still working on it, and a
             # second request would only queue behind the first.
             if time.monotonic() >= deadline - 1e-3:
-                raise LLMError(f"LLM at {where} sent no reply before the deadline "
-                               f"({timeouts[1]:.3g} s were left)") from None
-            raise LLMError(f"LLM at {where} sent no reply within the read timeout of "
-                           f"{timeouts[1]:.3g} s") from None
+                raise _http.DeadlineError(f"LLM at {where} sent no reply before the deadline "
+                                          f"({timeouts[1]:.3g} s were left)") from None
+            raise _http.DeadlineError(f"LLM at {where} sent no reply within the read timeout of "
+                                      f"{timeouts[1]:.3g} s") from None
         except requests.exceptions.ConnectionError as exc:
             raise _Retryable(f"connection failed ({_http._root_reason(exc)})") from None
         except requests.exceptions.RequestException as exc:
@@ -659,7 +818,9 @@ class LLMClient:
             ctype = (resp.headers.get("Content-Type") or "").lower()
             if streamed and "text/event-stream" in ctype:
                 return self._read_events(resp, deadline, key)
-            # A server that ignores "stream" answers one JSON body.
+            # A server that ignores "stream" answers one JSON body, after it has
+            # read the prompt and written the answer: its headers are the first sign.
+            self._first_at = time.monotonic()
             return self._parse(self._read(resp, deadline, limit=cfg.max_response_bytes, what="reply"), key)
 
     def _refuse(self, status: int, resp, text: str, payload: dict) -> None:
@@ -679,7 +840,8 @@ class LLMClient:
                 raise _Refused("response_format", status_line)
         if status == 429 or status >= 500:
             raise _Retryable(status_line, _http._retry_after(resp.headers.get("Retry-After"),
-                                                        self.config.retry_after_cap))
+                                                        self.config.retry_after_cap),
+                             reached=status not in (429, 503))
         raise LLMError(f"LLM at {where} answered {status_line}")
 
     def _read(self, resp, deadline: float, *, limit: int, what: str, quiet: bool = False) -> bytes:
@@ -687,8 +849,12 @@ class LLMClient:
                                read_timeout=self.config.read_timeout, limit=limit, what=what, quiet=quiet)
 
     def _read_events(self, resp, deadline: float, key: str) -> _http._Answer:
+        def first_event():
+            self._first_at = time.monotonic()
+
         return _http.read_events(resp, deadline, key, where=redact_url(self.config.url),
-                                 read_timeout=self.config.read_timeout, limit=self.config.max_response_bytes)
+                                 read_timeout=self.config.read_timeout, limit=self.config.max_response_bytes,
+                                 on_first_event=first_event)
 
     def _parse(self, body: bytes, key: str = "") -> _http._Answer:
         return _http.parse_body(body, key, where=redact_url(self.config.url))

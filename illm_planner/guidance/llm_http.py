@@ -266,8 +266,6 @@ class _Answer:
     completion_tokens: Optional[int]
     model: Optional[str]
     finish_reason: Optional[str]
-    #: time.monotonic() when the first event (streamed) or the headers (not) arrived.
-    first_event_at: Optional[float] = None
 
 
 # Tokenize endpoints, relative to the server root (base_url without /v1):
@@ -475,11 +473,12 @@ def read_body(resp, deadline: float, *, where: str, read_timeout: float, limit: 
     return b"".join(chunks)
 
 
-def read_events(resp, deadline: float, key: str, *, where: str, read_timeout: float, limit: int) -> _Answer:
+def read_events(resp, deadline: float, key: str, *, where: str, read_timeout: float, limit: int,
+                on_first_event=None) -> _Answer:
     """Assemble a streamed answer from its server-sent events.
 
-    The answer's ``first_event_at`` is when its first event arrived (the
-    server has read the prompt by then): what the throughput estimate uses.
+    ``on_first_event()`` is called when the first event arrives (the server
+    has read the prompt by then), even if the stream fails later.
     """
     stream = _EventStream(where, key)
     size, buf = 0, b""
@@ -497,6 +496,8 @@ def read_events(resp, deadline: float, key: str, *, where: str, read_timeout: fl
             stream.feed(line)
             if first is None and stream.events:
                 first = time.monotonic()
+                if on_first_event is not None:
+                    on_first_event()
         if stream.done:
             break
     if not stream.done and buf.strip():
@@ -504,7 +505,6 @@ def read_events(resp, deadline: float, key: str, *, where: str, read_timeout: fl
     if stream.events == 0:
         raise EmptyStream()
     answer = stream.answer()
-    answer.first_event_at = first
     # What follows [DONE] is the end of the chunked body; reading it lets
     # the connection be reused instead of closed.
     read_body(resp, min(deadline, time.monotonic() + 0.05), where=where, read_timeout=read_timeout,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from typing import List, Optional, Sequence, Tuple
@@ -17,7 +18,17 @@ from ..core.errors import InputError, LLMError, OutOfBoundsError
 from ..core.grid import Grid
 from .barriers import prompt_view
 from .llm_client import ContextLengthError, LLMClient
-from .prompt import answer_schema, build_messages, build_prompt, estimate_tokens, render_example, rescale_example
+from .prompt import (
+    EXAMPLES_HEADER,
+    SYSTEM_TEMPLATE,
+    TASK_INSTRUCTIONS,
+    answer_schema,
+    build_messages,
+    build_prompt,
+    estimate_tokens,
+    render_example,
+    rescale_example,
+)
 from .waypoints import WaypointReport, clean_waypoints, parse_reply
 
 __all__ = ["LLMSource", "LLMWaypoints", "LLMCall", "REPLY_CAP"]
@@ -37,6 +48,16 @@ MIN_ANSWER_TOKENS = 384
 TEMPLATE_TOKENS = 32
 #: Fewest segments a query keeps before its map is pooled further instead.
 MIN_QUERY_SEGMENTS = 16
+#: Counts scaled from the estimate by a tokenizer's ratio are raised by this
+#: much: the ratio of one text is not exactly that of another.
+COUNT_MARGIN = 1.03
+#: Share of ``llm_timeout`` the server may spend reading the prompt: the rest
+#: is for the answer (a few hundred tokens, slow on a CPU) and for slack in
+#: the throughput estimate.
+PROCESSING_SHARE = 0.5
+#: Longest side of the coarsest query map the time budget pools to (the
+#: context budget may pool to 16 cells).
+TIME_MIN_EXTENT = 64
 
 
 @dataclass(frozen=True)
@@ -73,6 +94,16 @@ class LLMCall:
     dropped : dict of str to int
         The LLM's points dropped by reason (and ``snapped``), when cleaned.
     latency_s : float or None
+    prompt_throughput : float or None
+        Prompt tokens per second the time budget assumed of the server.
+    throughput_measured : bool
+        Whether that was measured on this server (else the starting guess,
+        ``llm_prompt_throughput``).
+    time_budget_tokens : int or None
+        Prompt tokens the server reads in its share of ``llm_timeout``
+        (:data:`PROCESSING_SHARE`); the prompt was fitted to it.
+    expected_prompt_s : float or None
+        Seconds the prompt was expected to take to read at that throughput.
     """
 
     reply: Optional[str] = None
@@ -93,6 +124,10 @@ class LLMCall:
     points: list = field(default_factory=list)
     dropped: dict = field(default_factory=dict)
     latency_s: Optional[float] = None
+    prompt_throughput: Optional[float] = None
+    throughput_measured: bool = False
+    time_budget_tokens: Optional[int] = None
+    expected_prompt_s: Optional[float] = None
 
     def as_dict(self) -> dict:
         """Plain JSON-able values, for the CLI and the evaluation."""
@@ -137,6 +172,7 @@ class _Prompt:
     tokens: int          # counted prompt tokens, template allowance included
     context: int
     max_tokens: int
+    time_tokens: Optional[int] = None   # the time budget it was fitted to
 
 
 def _points_of(rows, n: int) -> List[Tuple[int, int]]:
@@ -190,44 +226,84 @@ class LLMSource:
         self.max_tokens = int(max_tokens)
         self._counter = "estimate"
         self._deadline: Optional[float] = None  # of the LLM step in progress (time.monotonic)
+        self._example_ratio = 1.0               # server count / estimate of the store's text
+        self._rate: Optional[float] = None      # the server's prompt throughput, tokens/s ...
+        self._measured = False                  # ... and whether it was measured
 
     # -- token budget -----------------------------------------------------------
-    def _count(self, text: str) -> int:
+    def _server_count(self, text: str) -> Optional[int]:
+        """The server tokenizer's count of ``text`` (the client caches it), or None."""
         counter = getattr(self.client, "count_tokens", None)
-        n = None
-        if counter is not None:
-            left = None if self._deadline is None else self._deadline - time.monotonic()
-            try:
-                n = counter(text, timeout=left)
-            except LLMError:
-                n = None
-        if isinstance(n, int) and not isinstance(n, bool) and n >= 0:
-            self._counter = "server"
-            return n
-        self._counter = "estimate"
-        return estimate_tokens(text)
+        if counter is None:
+            return None
+        left = None if self._deadline is None else self._deadline - time.monotonic()
+        try:
+            n = counter(text, timeout=left)
+        except LLMError:
+            return None
+        return n if isinstance(n, int) and not isinstance(n, bool) and n >= 0 else None
 
-    def _fit_query(self, grid: Grid, start: Cell, goal: Cell, budget: int):
-        """The largest query view whose prompt fits ``budget`` tokens (alone)."""
+    def _calibrate(self, examples: Sequence[dict]) -> None:
+        """Count the static template and every stored example, in one request per store version.
+
+        What the tokenizer says of them, against :func:`estimate_tokens`, is
+        the ratio every example piece is counted with afterwards (rescaled,
+        cut to its longest walls): no further request. The client caches the
+        count by text, so the next plan with the same store sends none.
+        """
+        pieces = [SYSTEM_TEMPLATE, TASK_INSTRUCTIONS, EXAMPLES_HEADER]
+        for ex in examples:
+            try:
+                pieces.append(render_example(ex))
+            except InputError:
+                continue
+        text = "\n\n".join(pieces)
+        n = self._server_count(text)
+        self._example_ratio = 1.0 if n is None else max(0.05, n / max(1, estimate_tokens(text)))
+
+    def _count(self, text: str, ratio: float) -> int:
+        """Tokens of ``text`` by the estimate scaled to the server's tokenizer, with a margin."""
+        n = estimate_tokens(text)
+        return n if ratio == 1.0 else int(math.ceil(n * ratio * COUNT_MARGIN))
+
+    def _fit_query(self, grid: Grid, start: Cell, goal: Cell, budget: int, floor: Optional[int] = None,
+                   min_extent: int = 16):
+        """The largest query view whose prompt fits ``budget`` tokens (alone).
+
+        Only the first, full-detail prompt is counted by the server; the
+        smaller ones are estimated with the ratio it gave. The map is pooled
+        down to ``min_extent`` cells at most; when nothing fits ``budget``
+        but the smallest query fits ``floor``, that one is returned.
+        """
         extent, segments = self.max_extent, self.max_segments
+        ratio = None
         while True:
             view = prompt_view(grid, extent, segments)
             query = view.query(start, goal)
-            n = self._count(build_prompt(query, [], view.dropped))
+            text = build_prompt(query, [], view.dropped)
+            if ratio is None:
+                exact = self._server_count(text)
+                self._counter = "estimate" if exact is None else "server"
+                ratio = 1.0 if exact is None else max(0.05, exact / max(1, estimate_tokens(text)))
+                n = estimate_tokens(text) if exact is None else exact
+            else:
+                n = self._count(text, ratio)
             if n <= budget:
                 return view, query, n
             listed = len(view.barriers)
             if listed > MIN_QUERY_SEGMENTS:
                 bare = self._count(build_prompt(dict(query, horizontal=[], vertical=[]), [],
-                                                view.dropped + listed))
+                                                view.dropped + listed), ratio)
                 per = max(1.0, (n - bare) / listed)
                 keep = int((budget - bare) / per * 0.95)
                 segments = max(MIN_QUERY_SEGMENTS, min(listed - 1, keep))
                 continue
-            if extent > 16:
+            if extent > min_extent and max(view.prompt_width, view.prompt_height) > min_extent:
                 # Pooling merges neighbouring walls into fewer, longer segments.
-                extent, segments = max(16, extent // 2), self.max_segments
+                extent, segments = max(min_extent, extent // 2), self.max_segments
                 continue
+            if floor is not None and n <= floor:
+                return view, query, n
             raise LLMError(f"the query does not fit a context of {self.context_tokens} tokens: "
                            f"{n} prompt tokens with {listed} segments on a {extent}-cell prompt map, "
                            f"budget {budget}")
@@ -239,11 +315,12 @@ class LLMSource:
         except InputError as exc:
             log.debug("few-shot example skipped: %s", exc)
             return None, 0
-        n = self._count(render_example(ex)) + 8  # "Example k" and separators
+        ratio = self._example_ratio
+        n = self._count(render_example(ex), ratio) + 8  # "Example k" and separators
         if n <= room:
             return ex, n
         segs = [("h", r) for r in ex["horizontal"]] + [("v", r) for r in ex["vertical"]]
-        bare = self._count(render_example(dict(ex, horizontal=[], vertical=[]))) + 8
+        bare = self._count(render_example(dict(ex, horizontal=[], vertical=[])), ratio) + 8
         if not segs or bare >= room:
             return None, 0
         per = max(1.0, (n - bare) / len(segs))
@@ -253,39 +330,57 @@ class LLMSource:
         segs.sort(key=lambda s: -(s[1][2] - s[1][1]))
         kept = segs[:keep]
         ex = dict(ex, horizontal=[r for k, r in kept if k == "h"], vertical=[r for k, r in kept if k == "v"])
-        n = self._count(render_example(ex)) + 8
+        n = self._count(render_example(ex), ratio) + 8
         return (ex, n) if n <= room else (None, 0)
 
     def fit(self, grid: Grid, start: Cell, goal: Cell, examples: Sequence[dict] = (),
-            context: Optional[int] = None, max_examples: Optional[int] = None) -> _Prompt:
+            context: Optional[int] = None, max_examples: Optional[int] = None,
+            time_tokens: Optional[int] = None) -> _Prompt:
         """Build the prompt that fits ``context`` tokens with room for the answer.
+
+        ``time_tokens`` (the time budget: prompt tokens the server reads in
+        its share of the deadline) caps the prompt too: examples go first,
+        then the query's map is pooled; the smallest query is kept even
+        when it is over the time budget (the caller decides whether to send it).
+        Tokens are counted with at most two tokenizer requests: the store
+        (template and examples, once per store version) and the query.
 
         Raises
         ------
         LLMError
-            When even the smallest query does not fit.
+            When even the smallest query does not fit the context.
         """
         context = self.context_tokens if context is None else int(context)
         reserve = min(self.max_tokens, max(MIN_ANSWER_TOKENS, context // 8))
-        budget = context - reserve - TEMPLATE_TOKENS
-        view, query, n = self._fit_query(grid, start, goal, budget)
-        chosen = []  # (store index, example), newest first
-        room = budget - n - self._count("Here are solved examples of the same task.\n\n") - 8
+        room_of_context = context - reserve - TEMPLATE_TOKENS
+        budget = room_of_context if time_tokens is None else min(room_of_context, time_tokens - TEMPLATE_TOKENS)
+        self._calibrate(examples)
+        try:
+            # The time budget pools the map less far than the context does: a
+            # slow server gets a coarser map, not a meaningless one.
+            view, query, n = self._fit_query(
+                grid, start, goal, budget, floor=None if budget == room_of_context else room_of_context,
+                min_extent=16 if budget == room_of_context else TIME_MIN_EXTENT)
+        except LLMError:
+            if budget == room_of_context:
+                raise
+            budget = room_of_context
+            view, query, n = self._fit_query(grid, start, goal, budget)
+        chosen = []  # (store index, example, tokens), newest first
+        room = budget - n - self._count(EXAMPLES_HEADER + "\n\n", self._example_ratio) - 8
         limit = len(examples) if max_examples is None else max(0, int(max_examples))
         for i in range(len(examples) - 1, -1, -1):
             if len(chosen) >= limit or room <= 0:
                 break
             ex, cost = self._fit_example(examples[i], query["size"], room)
             if ex is not None:
-                chosen.append((i, ex))
+                chosen.append((i, ex, cost))
                 room -= cost
-        while True:
-            shown = [ex for _, ex in sorted(chosen, key=lambda c: c[0])]
-            messages = build_messages(query, shown, view.dropped)
-            tokens = self._count(messages[-1]["content"]) + TEMPLATE_TOKENS
-            if tokens <= budget or not chosen:
-                break
-            chosen.pop()  # pieces counted apart came out short: drop the oldest chosen
+        shown = [ex for _, ex, _ in sorted(chosen, key=lambda c: c[0])]
+        messages = build_messages(query, shown, view.dropped)
+        tokens = n + TEMPLATE_TOKENS
+        if chosen:
+            tokens += sum(cost for _, _, cost in chosen) + self._count(EXAMPLES_HEADER, self._example_ratio)
         return _Prompt(view=view, query=query, shown=shown, messages=messages, tokens=tokens,
                        context=context, max_tokens=max(1, min(self.max_tokens, context - tokens)))
 
@@ -311,12 +406,27 @@ class LLMSource:
         # Counting tokens asks the server too: it spends the step's time, not time of its own.
         self._deadline = None if timeout is None else t0 + timeout
         context, limit, retries = self.context_tokens, None, 0
+        busy = getattr(self.client, "busy_reason", None)
+        busy = busy() if busy is not None else None
+        if busy:
+            # Even a tokenizer request would queue behind the abandoned prompt.
+            exc = LLMError(busy)
+            exc.call = LLMCall(examples_available=len(examples), context_tokens=context)
+            raise exc
+        throughput = getattr(self.client, "prompt_throughput", None)
+        self._rate, self._measured = throughput() if throughput is not None else (None, False)
         while True:
+            time_tokens = None
+            if timeout is not None and self._rate:
+                time_tokens = int(self._rate * PROCESSING_SHARE * timeout)
             try:
-                prompt = self.fit(grid, start, goal, examples, context, limit)
+                prompt = self.fit(grid, start, goal, examples, context, limit, time_tokens)
+                prompt = dataclasses.replace(prompt, time_tokens=time_tokens)
+                self._check_time(prompt, timeout)
             except LLMError as exc:
                 exc.call = LLMCall(examples_available=len(examples), context_tokens=context,
-                                   context_retries=retries)
+                                   context_retries=retries, prompt_throughput=self._rate,
+                                   throughput_measured=self._measured, time_budget_tokens=time_tokens)
                 raise
             left = None if timeout is None else timeout - (time.monotonic() - t0)
             if left is not None and left <= 0:
@@ -325,7 +435,8 @@ class LLMSource:
                 raise exc
             try:
                 reply = self.client.complete(prompt.messages, timeout=left, max_tokens=prompt.max_tokens,
-                                             schema=answer_schema(prompt.query["size"]))
+                                             schema=answer_schema(prompt.query["size"]),
+                                             prompt_tokens=prompt.tokens)
                 break
             except ContextLengthError as exc:
                 log.info("LLM context exceeded with %d example(s), %d counted prompt tokens "
@@ -350,6 +461,22 @@ class LLMSource:
             exc.latency_s = reply.latency_s
             raise
 
+    def _check_time(self, prompt: _Prompt, timeout: Optional[float]) -> None:
+        """LLMError when the server, at its measured throughput, cannot read ``prompt`` in time.
+
+        The fitted prompt is over the time budget only when it is the
+        smallest query; it is still sent while the throughput is a guess
+        (its answer measures the server) or when it is expected to be read
+        within most of ``timeout``.
+        """
+        if prompt.time_tokens is None or prompt.tokens <= prompt.time_tokens or not self._measured:
+            return
+        expected = prompt.tokens / self._rate
+        if expected > 0.9 * timeout:
+            raise LLMError(f"the LLM server reads about {self._rate:.0f} prompt tokens/s: even the "
+                           f"smallest prompt ({prompt.tokens} tokens) would take {expected:.0f} s, "
+                           f"more than llm_timeout {timeout:g} s allows")
+
     def _call(self, prompt: _Prompt, reply, examples, retries, points=(), dropped=None) -> LLMCall:
         usage = getattr(reply, "prompt_tokens", None) if reply is not None else None
         text = getattr(reply, "text", None) if reply is not None else None
@@ -365,7 +492,10 @@ class LLMSource:
             scale=prompt.view.scale, context_retries=retries,
             response_format=getattr(reply, "response_format", None),
             points=list(points), dropped=dict(dropped or {}),
-            latency_s=getattr(reply, "latency_s", None))
+            latency_s=getattr(reply, "latency_s", None),
+            prompt_throughput=self._rate, throughput_measured=self._measured,
+            time_budget_tokens=prompt.time_tokens,
+            expected_prompt_s=None if not self._rate else round(prompt.tokens / self._rate, 3))
 
     @staticmethod
     def _copied(points, prompt: _Prompt) -> Optional[str]:

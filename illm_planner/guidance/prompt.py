@@ -97,6 +97,9 @@ Now plan the path for the input below, using nothing but the data it gives. If t
 ambiguous or the rules cannot all be met, say which part is the problem. An answer whose path \
 keeps every rule counts as a success."""
 
+#: The line before the few-shot examples.
+EXAMPLES_HEADER = "Here are solved examples of the same task."
+
 _DROPPED_NOTE = (
     "Note: to keep this prompt short, {which} of this map {are} not listed, so some cells that "
     "look free may be blocked. Leave some clearance around the listed barriers.")
@@ -211,7 +214,7 @@ def _user_message(query: dict, examples: Sequence[dict], dropped_segments: int) 
     parts = []
     if examples:
         shown = [f"Example {i + 1}\n{render_example(ex, f'example {i + 1}')}" for i, ex in enumerate(examples)]
-        parts.append("Here are solved examples of the same task.\n\n" + "\n\n".join(shown))
+        parts.append(EXAMPLES_HEADER + "\n\n" + "\n\n".join(shown))
     parts.append(TASK_INSTRUCTIONS)
     if dropped_segments:
         one = dropped_segments == 1

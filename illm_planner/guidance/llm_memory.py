@@ -1,0 +1,124 @@
+"""What worked for an LLM server, kept on disk so the next process need not find it again.
+
+The client learns two things per server: the ``response_format`` form it
+accepts (llama-cpp-python refuses the OpenAI form with HTTP 500 and a
+traceback in its log, so probing every process is noisy and costs an
+attempt) and its prompt throughput (tokens per second to the first answer
+token, which the time budget fits the prompt to). Both are written to one
+small JSON file:
+
+* ``$ILLM_LLM_MEMORY`` when set (``off`` or empty: nothing is read or written);
+* else ``$XDG_CACHE_HOME/illm_planner/llm_servers.json``
+  (``~/.cache/illm_planner/llm_servers.json``).
+
+Servers are keyed by a hash of base URL and model, so credentials in a URL
+never reach the file; the entry keeps the redacted URL for people reading
+it. The file is read like every other file a user may have touched: a
+regular file of bounded size, well-formed JSON, the expected types; anything
+else is ignored with a warning and rewritten at the next write.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import threading
+from pathlib import Path
+from typing import Dict, Optional
+
+from ..core.files import read_regular, write_atomic
+
+__all__ = ["memory_path", "recall", "remember", "server_key"]
+
+log = logging.getLogger(__name__)
+
+SCHEMA = 1
+#: Largest memory file read (a few hundred servers).
+MAX_BYTES = 256 * 1024
+_MAX_SERVERS = 256
+_FORMS = ("json_schema", "json_object_schema", "none")
+_lock = threading.Lock()
+
+
+def memory_path() -> Optional[Path]:
+    """The memory file, or None when ``$ILLM_LLM_MEMORY`` turns it off."""
+    env = os.environ.get("ILLM_LLM_MEMORY")
+    if env is not None:
+        return None if env.strip() in ("", "off") else Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "illm_planner" / "llm_servers.json"
+
+
+def server_key(base_url: str, model: str) -> str:
+    """The file's key of a server: a hash, so no credential in the URL is stored."""
+    return hashlib.sha256(f"{base_url.rstrip('/')}\n{model}".encode("utf-8", "surrogatepass")).hexdigest()[:32]
+
+
+def _clean(entry) -> Optional[dict]:
+    if not isinstance(entry, dict):
+        return None
+    out = {}
+    if isinstance(entry.get("url"), str):
+        out["url"] = entry["url"][:300]
+    if entry.get("response_format") in _FORMS:
+        out["response_format"] = entry["response_format"]
+    rate = entry.get("prompt_tokens_per_s")
+    if isinstance(rate, (int, float)) and not isinstance(rate, bool) and math.isfinite(rate) and rate > 0:
+        out["prompt_tokens_per_s"] = float(rate)
+    return out
+
+
+def _load(path: Path) -> Dict[str, dict]:
+    try:
+        data = read_regular(path, MAX_BYTES)
+    except FileNotFoundError:
+        return {}
+    except OSError as exc:
+        log.warning("LLM server memory %s not read (%s); starting afresh", path, exc)
+        return {}
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        log.warning("LLM server memory %s is not valid JSON (%s); starting afresh", path, type(exc).__name__)
+        return {}
+    servers = doc.get("servers") if isinstance(doc, dict) and doc.get("schema") == SCHEMA else None
+    if not isinstance(servers, dict):
+        log.warning("LLM server memory %s is not a schema %d memory file; starting afresh", path, SCHEMA)
+        return {}
+    out = {}
+    for key, entry in list(servers.items())[:_MAX_SERVERS]:
+        clean = _clean(entry)
+        if isinstance(key, str) and clean:
+            out[key] = clean
+    return out
+
+
+def recall(key: str) -> dict:
+    """What the memory file holds for ``key``: ``response_format``, ``prompt_tokens_per_s`` (each optional)."""
+    path = memory_path()
+    if path is None:
+        return {}
+    with _lock:
+        return dict(_load(path).get(key, {}))
+
+
+def remember(key: str, url: str, **values) -> None:
+    """Merge ``values`` into the file's entry for ``key``; a failure to write is logged, never raised."""
+    path = memory_path()
+    if path is None:
+        return
+    with _lock:
+        servers = _load(path)
+        entry = servers.pop(key, {})
+        entry.update({k: v for k, v in values.items() if v is not None}, url=url)
+        servers[key] = _clean(entry) or {}
+        while len(servers) > _MAX_SERVERS:
+            servers.pop(next(iter(servers)))
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(path, json.dumps({"schema": SCHEMA, "servers": servers}, indent=1).encode("utf-8"))
+        except OSError as exc:
+            log.warning("LLM server memory %s not written: %s", path, exc)
