@@ -1,0 +1,265 @@
+"""The LLM step's time budget, work left on the server, tokenizer calls and the server memory (issue 19).
+
+All against the loopback server of test/llm_server.py; "slow" servers are
+scripted delays, so the throughputs here are small numbers by design.
+"""
+
+import json
+import os
+import time
+
+import numpy as np
+import pytest
+from llm_server import LLMServer, Reply, chat_reply
+from test_llm_source import answer_between, lines_problem, store_examples
+
+from illm_planner.config import PlannerConfig
+from illm_planner.core.errors import LLMError
+from illm_planner.core.grid import Grid
+from illm_planner.evaluation.llm_cache import CachedClient
+from illm_planner.guidance import llm_memory
+from illm_planner.guidance.llm_client import LLMClient, LLMConfig
+from illm_planner.guidance.llm_source import LLMSource
+from illm_planner.planner import IllmPlanner
+
+MESSAGES = [{"role": "user", "content": "start: [0, 0]\nGenerated Path:"}]
+ANSWER = '{"waypoints": [[10, 2], [20, 27], [25, 20], [26, 25], [12, 8]]}'
+
+
+@pytest.fixture(autouse=True)
+def _fresh_memory():
+    LLMClient.forget_servers()
+    yield
+    LLMClient.forget_servers()
+
+
+def config(url, **kw):
+    kw.setdefault("connect_timeout", 1.0)
+    kw.setdefault("read_timeout", 5.0)
+    kw.setdefault("backoff", 0.01)
+    kw.setdefault("total_timeout", 5.0)
+    return LLMConfig(url, "test-model", **kw)
+
+
+def walled():
+    blocked = np.zeros((30, 30), dtype=bool)
+    blocked[5:25, 15] = True
+    return Grid.from_blocked(blocked)
+
+
+# -- item 2: never pile work on the server ------------------------------------------------
+
+def test_a_prompt_abandoned_while_read_keeps_the_next_one_away():
+    # The server takes 3 s before its first token; the call gives up at 0.5 s. At the
+    # guessed 500 tokens/s a 5000-token prompt takes 10 s: for that long nothing more is sent.
+    with LLMServer([Reply(body=chat_reply(ANSWER), delay=3.0), Reply(body=chat_reply(ANSWER))]) as srv:
+        client = LLMClient(config(srv.url))
+        with pytest.raises(LLMError, match="deadline"):
+            client.complete(MESSAGES, timeout=0.5, prompt_tokens=5000)
+        assert client.busy_reason() is not None and "abandoned 5000-token prompt" in client.busy_reason()
+        t0 = time.monotonic()
+        with pytest.raises(LLMError, match="abandoned"):
+            client.complete(MESSAGES, timeout=5.0, prompt_tokens=5000)
+        assert time.monotonic() - t0 < 0.2
+        assert len(srv.requests) == 1
+
+
+def test_an_abandoned_prompt_longer_than_expected_lowers_the_estimate():
+    # 100 tokens at the guessed 500 tokens/s would take 0.2 s; no token after 1 s says
+    # the server reads at most 100 tokens/s; the estimate halves that.
+    with LLMServer([Reply(body=chat_reply(ANSWER), delay=3.0)]) as srv:
+        client = LLMClient(config(srv.url))
+        with pytest.raises(LLMError):
+            client.complete(MESSAGES, timeout=1.0, prompt_tokens=100)
+        rate, measured = client.prompt_throughput()
+    assert measured and rate == pytest.approx(50, rel=0.15)
+
+
+def test_an_answer_that_had_begun_leaves_nothing_behind():
+    # Generation stops on disconnect: a call cut mid-answer does not keep the server busy.
+    reply = Reply(body=chat_reply(ANSWER), chunks=20, chunk_delay=0.2)
+    with LLMServer([reply]) as srv:
+        client = LLMClient(config(srv.url))
+        with pytest.raises(LLMError):
+            client.complete(MESSAGES, timeout=1.0, prompt_tokens=5000)
+        assert client.busy_reason() is None
+
+
+def test_no_second_attempt_when_the_time_left_cannot_fit_the_prompt():
+    # llama-cpp-python refuses the OpenAI form at once; the next form would need 20 s
+    # to read 10,000 tokens at 500 tokens/s and only 5 s are left: it is not sent.
+    with LLMServer([Reply(body=chat_reply(ANSWER))], refuse_formats=["json_schema"]) as srv:
+        client = LLMClient(config(srv.url))
+        with pytest.raises(LLMError, match="not asked again"):
+            client.complete(MESSAGES, schema={"type": "object"}, prompt_tokens=10_000)
+        assert len(srv.requests) == 1
+        # A prompt the time left can hold is asked again in the next form.
+        out = client.complete(MESSAGES, schema={"type": "object"}, prompt_tokens=100)
+    assert out.response_format == "json_object_schema"
+
+
+@pytest.mark.parametrize("status, retried", [(503, True), (429, True), (500, False)])
+def test_retries_stay_for_busy_answers_not_for_a_request_the_server_worked_on(status, retried):
+    with LLMServer([Reply(status), Reply(body=chat_reply(ANSWER))]) as srv:
+        client = LLMClient(config(srv.url))
+        if retried:
+            assert client.complete(MESSAGES, prompt_tokens=10_000).attempts == 2
+        else:
+            with pytest.raises(LLMError, match="not asked again"):
+                client.complete(MESSAGES, prompt_tokens=10_000)
+        assert len(srv.requests) == (2 if retried else 1)
+
+
+def test_plan_after_an_abandoned_prompt_falls_back_at_once_and_says_why():
+    with LLMServer([Reply(body=chat_reply(ANSWER), delay=4.0)] * 2) as srv:
+        cfg = PlannerConfig(waypoint_source="llm", llm_base_url=srv.url, llm_model="m", llm_timeout=1.0,
+                            llm_prompt_throughput=100.0, learning=False)
+        with IllmPlanner(cfg) as planner:
+            first = planner.plan(walled(), (2, 2), (27, 27))
+            t0 = time.monotonic()
+            second = planner.plan(walled(), (2, 3), (27, 26))
+            elapsed = time.monotonic() - t0
+        assert len(srv.requests) == 1
+    assert first.source == "coarse" and "deadline" in first.fallback, first.fallback
+    assert second.source == "coarse" and "abandoned" in second.fallback, second.fallback
+    assert elapsed < 1.0
+
+
+# -- item 1: the time budget -----------------------------------------------------------------
+
+def test_throughput_is_measured_from_the_first_answer_token():
+    with LLMServer([Reply(body=chat_reply(ANSWER), delay=0.5)]) as srv:
+        client = LLMClient(config(srv.url))
+        assert client.prompt_throughput() == (500.0, False)
+        client.complete(MESSAGES, prompt_tokens=1000)
+        rate, measured = client.prompt_throughput()
+    assert measured and 1000 / 0.8 < rate < 1000 / 0.5
+
+
+def test_the_time_budget_drops_examples_then_pools_the_query():
+    grid, start, goal = lines_problem(450)
+    examples = store_examples(3)
+    with LLMServer([Reply(body=chat_reply(answer_between(start, goal, scale=1)))] * 3) as srv:
+        def call(rate, timeout):
+            LLMClient.forget_servers()  # the guess, not what the last call measured
+            client = LLMClient(config(srv.url, response_format="none", prompt_throughput=rate))
+            try:
+                return LLMSource(client, context_tokens=32768).waypoints(grid, start, goal, examples,
+                                                                          timeout=timeout).call
+            except LLMError as exc:
+                return exc.call
+        fast = call(1e6, 30.0)
+        some = call(1200.0, 10.0)      # 6000 tokens: the query and one example
+        slow = call(100.0, 10.0)       # 500 tokens: the query on a coarser map, no example
+    assert fast.examples_used == 3 and fast.scale == 1
+    assert 0 < some.examples_used < 3 and some.scale == 1 and some.time_budget_tokens == 6000
+    assert some.prompt_tokens_counted <= 6000
+    assert slow.examples_used == 0 and slow.scale > 1
+    assert slow.prompt_throughput == 100.0 and slow.throughput_measured is False
+
+
+def test_a_server_measured_too_slow_for_even_the_smallest_prompt_is_not_asked():
+    with LLMServer([]) as srv:
+        client = LLMClient(config(srv.url))
+        LLMClient._throughput[client._server] = 5.0  # as measured: 5 tokens/s
+        with pytest.raises(LLMError, match="tokens/s: even the smallest prompt") as info:
+            LLMSource(client).waypoints(walled(), (2, 2), (27, 27), timeout=10.0)
+        assert srv.requests == []
+    assert info.value.call.throughput_measured and info.value.call.prompt_throughput == 5.0
+
+
+def test_the_estimate_and_the_fitted_size_are_reported_with_the_plan():
+    with LLMServer([Reply(body=chat_reply(ANSWER))]) as srv:
+        cfg = PlannerConfig(waypoint_source="llm", llm_base_url=srv.url, llm_model="m", llm_timeout=4.0,
+                            learning=False)
+        with IllmPlanner(cfg) as planner:
+            res = planner.plan(walled(), (2, 2), (27, 27))
+    assert res.source == "llm"
+    assert res.llm["prompt_throughput"] == 500.0 and res.llm["time_budget_tokens"] == 1000
+    assert res.llm["expected_prompt_s"] == pytest.approx(res.llm["prompt_tokens_counted"] / 500.0, abs=1e-3)
+
+
+# -- item 4: tokenizer calls per plan ---------------------------------------------------
+
+def test_at_most_two_tokenizer_calls_per_plan_and_one_once_the_store_is_counted():
+    examples = store_examples(5, n=100)
+    counts = []
+    with LLMServer([], tokenizer=True) as srv:
+        for seed in range(3):
+            grid, start, goal = lines_problem(100, seed)
+            srv.push(Reply(body=chat_reply(answer_between(start, goal))))
+            before = len(srv.tokenize_requests)
+            client = LLMClient(config(srv.url, response_format="none"))
+            call = LLMSource(client).waypoints(grid, start, goal, examples, timeout=30.0).call
+            counts.append(len(srv.tokenize_requests) - before)
+            assert call.examples_used == 5 and call.token_counter == "server"
+        # A new store version is counted once more.
+        grid, start, goal = lines_problem(100, 7)
+        srv.push(Reply(body=chat_reply(answer_between(start, goal))))
+        before = len(srv.tokenize_requests)
+        LLMSource(LLMClient(config(srv.url, response_format="none"))).waypoints(
+            grid, start, goal, examples[:4], timeout=30.0)
+        counts.append(len(srv.tokenize_requests) - before)
+    assert counts == [2, 1, 1, 2]
+
+
+def test_no_tokenizer_call_when_the_evaluation_cache_answers(tmp_path):
+    grid, start, goal = lines_problem(100, 3)
+    examples = store_examples(2, n=100)
+
+    def run(srv):
+        client = CachedClient(LLMClient(config(srv.url, response_format="none")), tmp_path / "cache")
+        return LLMSource(client).waypoints(grid, start, goal, examples), client
+
+    with LLMServer([Reply(body=chat_reply(answer_between(start, goal)))], tokenizer=True) as srv:
+        first, _ = run(srv)
+        assert len(srv.tokenize_requests) == 2
+    LLMClient.forget_servers()  # a new process: nothing learnt in memory
+    with LLMServer([], tokenizer=True) as srv:
+        again, cached = run(srv)
+        assert srv.tokenize_requests == [] and srv.requests == []
+    assert cached.hits == 1 and again.report.valid == first.report.valid
+
+
+# -- item 6: what worked is remembered across processes -----------------------------------
+
+def test_response_format_and_throughput_are_remembered_in_the_memory_file(tmp_path, monkeypatch):
+    path = tmp_path / "memory.json"
+    monkeypatch.setenv("ILLM_LLM_MEMORY", str(path))
+    with LLMServer([Reply(body=chat_reply(ANSWER), delay=0.2)] * 2, refuse_formats=["json_schema"]) as srv:
+        LLMClient(config(srv.url)).complete(MESSAGES, schema={"type": "object"}, prompt_tokens=400)
+        assert len(srv.requests) == 2
+        LLMClient.forget_servers()  # the next process
+        client = LLMClient(config(srv.url))
+        assert client.learned_format() == "json_object_schema"
+        assert client.prompt_throughput()[1] is True
+        client.complete(MESSAGES, schema={"type": "object"}, prompt_tokens=400)
+        assert len(srv.requests) == 3  # no refused json_schema attempt this time
+    doc = json.loads(path.read_text())
+    (entry,) = doc["servers"].values()
+    assert entry["response_format"] == "json_object_schema" and entry["prompt_tokens_per_s"] > 0
+
+
+@pytest.mark.parametrize("content", ["fifo", b"[" * 100_000 + b"]" * 100_000, b'{"schema": 1, "servers": []}',
+                                     b'{"schema": 1, "servers": {"k": {"response_format": 3}}}', b"\xff"])
+def test_a_bad_memory_file_is_ignored_with_a_warning(tmp_path, monkeypatch, caplog, content):
+    path = tmp_path / "memory.json"
+    if content == "fifo":
+        os.mkfifo(path)
+    else:
+        path.write_bytes(content)
+    monkeypatch.setenv("ILLM_LLM_MEMORY", str(path))
+    t0 = time.monotonic()
+    assert llm_memory.recall("k") == {}
+    assert time.monotonic() - t0 < 1.0
+    if content != b'{"schema": 1, "servers": {"k": {"response_format": 3}}}':
+        assert "LLM server memory" in caplog.text
+
+
+def test_memory_file_keeps_no_credentials(tmp_path, monkeypatch):
+    path = tmp_path / "memory.json"
+    monkeypatch.setenv("ILLM_LLM_MEMORY", str(path))
+    with LLMServer([Reply(body=chat_reply(ANSWER))]) as srv:
+        url = srv.url.replace("127.0.0.1", "user:s3cret@127.0.0.1")
+        LLMClient(config(url)).complete(MESSAGES, schema={"type": "object"})
+    assert "s3cret" not in path.read_text() and "***@127.0.0.1" in path.read_text()
