@@ -922,9 +922,11 @@ def test_store_capacity_and_order(tmp_path):
     path = tmp_path / "store.json"
     grid = Grid.from_blocked(WALL)
     starts = [(2, 6), (2, 7), (2, 5)]
-    # Each answer starts at its own query's start: the same list again would be
-    # a copy of the stored example's path, which the planner refuses.
-    answers = [chat_reply(ON_PATH.replace("[[2, 6]", f"[[{x}, {y}]")) for x, y in starts]
+    # Each answer starts at its own query's start and bends its own way: the
+    # stored example's path again (even behind the query's start) would be a
+    # copy, which the planner refuses.
+    answers = [chat_reply(f"Generated Path: [[{x}, {y}], [6, {9 + i}], [10, 12], [14, {9 + i}], [18, 6]]")
+               for i, (x, y) in enumerate(starts)]
     with LLMServer(answers) as server:
         # Capacity, not the thresholds, is under test: admit any of these.
         p = IllmPlanner(PlannerConfig(llm_base_url=server.url, store_path=str(path), store_capacity=2,
@@ -942,7 +944,9 @@ def test_store_capacity_and_order(tmp_path):
 
 def test_stored_examples_appear_in_the_next_prompt(tmp_path):
     grid = Grid.from_blocked(WALL)
-    with LLMServer([chat_reply(ON_PATH), chat_reply(GOOD)]) as server:
+    # The second answer is the model's own: not through the example's start [2, 6].
+    own = "Generated Path: [[0, 0], [4, 10], [10, 12], [15, 10], [18, 6]]"
+    with LLMServer([chat_reply(ON_PATH), chat_reply(own)]) as server:
         p = IllmPlanner(PlannerConfig(llm_base_url=server.url, store_path=str(tmp_path / "s.json"),
                                       **RELAXED))
         first = p.plan(grid, WALL_START, WALL_GOAL)

@@ -12,7 +12,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import List, Optional, Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 from ..core.errors import InputError, LLMError, OutOfBoundsError
 from ..core.grid import Grid
@@ -29,7 +29,7 @@ from .prompt import (
     render_example,
     rescale_example,
 )
-from .waypoints import WaypointReport, clean_waypoints, parse_reply
+from .waypoints import WaypointReport, clean_waypoints, parse_reply, untrusted_reason
 
 __all__ = ["LLMSource", "LLMWaypoints", "LLMCall", "REPLY_CAP"]
 
@@ -173,15 +173,6 @@ class _Prompt:
     context: int
     max_tokens: int
     time_tokens: Optional[int] = None   # the time budget it was fitted to
-
-
-def _points_of(rows, n: int) -> List[Tuple[int, int]]:
-    out = []
-    for r in rows:
-        r = list(r)
-        if len(r) >= n:
-            out.append((int(round(float(r[0]))), int(round(float(r[1])))))
-    return out
 
 
 class LLMSource:
@@ -497,28 +488,6 @@ class LLMSource:
             time_budget_tokens=prompt.time_tokens,
             expected_prompt_s=None if not self._rate else round(prompt.tokens / self._rate, 3))
 
-    @staticmethod
-    def _copied(points, prompt: _Prompt) -> Optional[str]:
-        """Why ``points`` are a copy of something in the prompt, or None."""
-        answer = [(int(round(x)), int(round(y))) for x, y in points]
-        if len(answer) < 2:
-            return None
-        q = prompt.query
-        for k, ex in enumerate(prompt.shown, 1):
-            path = _points_of(ex["path"], 2)
-            if answer == path and (path[0], path[-1]) != (tuple(q["start"]), tuple(q["goal"])):
-                return f"it repeats the path of few-shot example {k}"
-            if (answer[0], answer[-1]) == (path[0], path[-1]) and path[0] != tuple(q["start"]) \
-                    and path[-1] != tuple(q["goal"]):
-                return f"it runs from the start to the goal of few-shot example {k}, not the query's"
-        for case, what in [(q, "the query")] + [(ex, f"few-shot example {k}")
-                                                 for k, ex in enumerate(prompt.shown, 1)]:
-            for key in ("horizontal", "vertical"):
-                rows = _points_of(case[key], 3)
-                if len(answer) >= 2 and len(rows) >= 2 and answer == rows[:len(answer)]:
-                    return f"it lists the {key} barriers of {what}"
-        return None
-
     def _read_reply(self, reply, prompt: _Prompt, examples, retries, grid, start, goal) -> "LLMWaypoints":
         view, query = prompt.view, prompt.query
 
@@ -552,9 +521,10 @@ class LLMSource:
         if reply.finish_reason == "length":
             raise fail(f"the reply was cut off at max_tokens={prompt.max_tokens} (finish_reason length): "
                        f"its {len(parsed.points)} point(s) are not a whole answer", parsed.points)
-        copied = self._copied(parsed.points, prompt)
-        if copied:
-            raise fail(f"the answer is copied from the prompt: {copied}", parsed.points)
+        untrusted = untrusted_reason(parsed.points, prompt.query, prompt.shown)
+        if untrusted:
+            what = "is not a route" if untrusted.startswith("it is not a route") else "is copied from the prompt"
+            raise fail(f"the answer {what}: {untrusted}", parsed.points)
         report = clean_waypoints(parsed.points, grid, start, goal,
                                  to_cell=to_cell, snap_radius=self.snap_radius,
                                  costs=grid.costs if self.cost_aware else None)

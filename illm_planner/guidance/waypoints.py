@@ -5,6 +5,8 @@ Three steps, each usable on its own:
 1. :func:`parse_waypoints` / :func:`parse_reply` find the ``[[x, y], ...]``
    list in free text (the paper's ``Generated Path:`` answer) without
    ``eval``; malformed items are skipped and counted, never fatal.
+   :func:`untrusted_reason` tells an answer of the model's own from one
+   copied out of the prompt or a trivial counting sequence.
 2. :func:`clean_waypoints` maps prompt coordinates to map cells and drops
    or repairs what the search cannot use (off the map, inside obstacles,
    echoes of start and goal, duplicates), reporting every decision.
@@ -38,6 +40,7 @@ __all__ = [
     "clean_waypoints",
     "nearest_open_cell",
     "select_waypoints",
+    "untrusted_reason",
 ]
 
 _log = logging.getLogger(__name__)
@@ -547,6 +550,99 @@ def _nearest_indices(valid: Sequence, ref, count: int) -> List[int]:
     d2 = ((pts - np.asarray(ref, dtype=float)) ** 2).sum(axis=1)
     order = np.argsort(d2, kind="stable")[:count]
     return sorted(int(i) for i in order)
+
+
+# -- trust ----------------------------------------------------------------------
+
+def _pairs(rows, n: int) -> List[Tuple[int, int]]:
+    out = []
+    for r in rows:
+        r = list(r)
+        if len(r) >= n:
+            out.append((int(round(float(r[0]))), int(round(float(r[1])))))
+    return out
+
+
+def _same_shape(core: Sequence[Tuple[int, int]], cand: Sequence[Tuple[int, int]]) -> bool:
+    """``core`` is ``cand``, or (three points or more) ``cand`` moved by one offset."""
+    if len(core) != len(cand) or not core:
+        return False
+    if len(core) < 3:
+        return list(core) == list(cand)
+    dx, dy = core[0][0] - cand[0][0], core[0][1] - cand[0][1]
+    return all((a[0] - b[0], a[1] - b[1]) == (dx, dy) for a, b in zip(core, cand))
+
+
+def _copy_variants(path: List[Tuple[int, int]]):
+    """(what, points) of the ways an answer can hide a copy of ``path`` behind the query's ends."""
+    for name, p in (("", path), ("reversed ", path[::-1])):
+        yield f"the {name}path", p
+        if len(p) >= 3:
+            yield f"the {name}path without its first point", p[1:]
+            yield f"the {name}path without its last point", p[:-1]
+        if len(p) >= 3:
+            yield f"the interior of the {name}path", p[1:-1]
+
+
+def _trivial(core: Sequence[Tuple[int, int]], start, goal) -> Optional[str]:
+    """Why ``core`` is a counting sequence rather than a route, or None."""
+    if len(core) < 3:
+        return None
+    flat = [v for p in core for v in p]
+    step = flat[1] - flat[0]
+    if all(b - a == step for a, b in zip(flat, flat[1:])):
+        return f"its numbers count up in steps of {step} ({list(map(list, core[:3]))}, ...)"
+    for axis, name in ((0, "column"), (1, "row")):
+        other = 1 - axis
+        if len({p[axis] for p in core}) == 1 and all(abs(b[other] - a[other]) == 1 for a, b in zip(core, core[1:])):
+            line = core[0][axis]
+            lo, hi = sorted((start[other], goal[other]))
+            if start[axis] == goal[axis] == line and all(lo <= p[other] <= hi for p in core):
+                return None  # the straight route itself, drawn cell by cell
+            return f"it is one {name} of unit steps ({name} {line})"
+    return None
+
+
+def untrusted_reason(points: Sequence, query: dict, examples: Sequence[dict] = ()) -> Optional[str]:
+    """Why ``points`` (prompt coordinates) are not an answer of the model's own, or None.
+
+    Not an answer: a copy of a few-shot example's path (whole, moved by one
+    offset, reversed, with its ends swapped for the query's, or only its
+    interior), a point on an example's start or goal, a list of barrier
+    rows of the query or an example, and a counting sequence (``[[1, 2],
+    [3, 4], ...]``, one row or column of unit steps that is not the
+    straight route between the query's start and goal). An example of the
+    very task asked (same start and goal) may be copied: its path is a
+    solution. The query's own start and goal around the list are ignored.
+    """
+    answer = [(int(round(x)), int(round(y))) for x, y in points]
+    if not answer:
+        return None
+    qs, qg = tuple(query["start"]), tuple(query["goal"])
+    core = list(answer)
+    if core and core[0] == qs:
+        core = core[1:]
+    if core and core[-1] == qg:
+        core = core[:-1]
+    for k, ex in enumerate(examples, 1):
+        path = _pairs(ex["path"], 2)
+        if not path or (path[0], path[-1]) == (qs, qg):
+            continue
+        for what, cand in _copy_variants(path):
+            if _same_shape(core, cand):
+                moved = len(core) >= 3 and core[0] != cand[0]
+                return f"it repeats {what} of few-shot example {k}" + (", moved" if moved else "")
+        ends = {path[0]: "start", path[-1]: "goal"}
+        for p in core:
+            if p in ends and p not in (qs, qg):
+                return f"it has the {ends[p]} of few-shot example {k}, {list(p)}, as a waypoint"
+    for case, what in [(query, "the query")] + [(ex, f"few-shot example {k}") for k, ex in enumerate(examples, 1)]:
+        for key in ("horizontal", "vertical"):
+            rows = _pairs(case.get(key, ()), 3)
+            if len(answer) >= 2 and len(rows) >= 2 and answer == rows[:len(answer)]:
+                return f"it lists the {key} barriers of {what}"
+    trivial = _trivial(core, qs, qg)
+    return f"it is not a route: {trivial}" if trivial else None
 
 
 def select_waypoints(valid: Sequence, start, goal, strategy: str = "start", count: int = 2,
