@@ -47,20 +47,44 @@ _DELEGATED = {
 }
 
 
-def _add_llm_args(p: argparse.ArgumentParser) -> None:
-    from .config import LLM_RESPONSE_FORMATS, SELECTION_STRATEGIES, WAYPOINT_SOURCES
-    g = p.add_argument_group("waypoint source and LLM")
-    g.add_argument("--waypoints", choices=WAYPOINT_SOURCES, default="auto",
-                   help="waypoint source (auto: llm when an LLM URL is set, else coarse)")
+def _add_llm_server_args(g) -> None:
+    """The flags that say where the LLM is and how to ask it (plan and train)."""
+    from .config import LLM_RESPONSE_FORMATS
     g.add_argument("--llm-url", default=None, help="OpenAI-compatible base URL, e.g. http://localhost:8000/v1 "
                    "(default: $ILLM_LLM_BASE_URL)")
     g.add_argument("--model", default=None, help="model name (default: $ILLM_LLM_MODEL)")
-    g.add_argument("--llm-timeout", type=float, default=None, help="seconds per LLM request")
+    g.add_argument("--llm-timeout", type=float, default=None,
+                   help="deadline in seconds of the whole LLM step: token counts, retries and reading the "
+                        "answer (default 30; a CPU server reading a long prompt needs minutes)")
     g.add_argument("--llm-context-tokens", type=int, default=None,
                    help="the LLM server's context size in tokens (default 8192): prompt plus answer fit in it")
     g.add_argument("--llm-response-format", choices=LLM_RESPONSE_FORMATS,
                    default=None, help="how the answer's JSON schema is sent (default auto: the form the server takes)")
-    g.add_argument("--llm-max-tokens", type=int, default=None, help="most tokens of an LLM answer (default 1024)")
+    g.add_argument("--llm-max-tokens", type=int, default=None,
+                   help="most tokens of an LLM answer (default 1024; the schema's 32 points take ~300)")
+    g.add_argument("--llm-prompt-throughput", type=float, default=None,
+                   help="prompt tokens/s to assume of the server until its answers measure it (default 500; "
+                        "~50 for a small model on a few CPU cores)")
+
+
+def _llm_changes(args) -> dict:
+    """PlannerConfig changes from the flags of :func:`_add_llm_server_args`."""
+    changes = {}
+    for flag, field in (("llm_url", "llm_base_url"), ("model", "llm_model"), ("llm_response_format", None)):
+        if getattr(args, flag, None):
+            changes[field or flag] = getattr(args, flag)
+    for flag in ("llm_timeout", "llm_context_tokens", "llm_max_tokens", "llm_prompt_throughput"):
+        if getattr(args, flag, None) is not None:
+            changes[flag] = getattr(args, flag)
+    return changes
+
+
+def _add_llm_args(p: argparse.ArgumentParser) -> None:
+    from .config import SELECTION_STRATEGIES, WAYPOINT_SOURCES
+    g = p.add_argument_group("waypoint source and LLM")
+    g.add_argument("--waypoints", choices=WAYPOINT_SOURCES, default="auto",
+                   help="waypoint source (auto: llm when an LLM URL is set, else coarse)")
+    _add_llm_server_args(g)
     g.add_argument("--selection", choices=SELECTION_STRATEGIES, default=None)
     g.add_argument("--select-count", type=int, default=None)
     g.add_argument("--store", default=None, help="few-shot store JSON file")
@@ -68,21 +92,9 @@ def _add_llm_args(p: argparse.ArgumentParser) -> None:
 
 def _config_from_args(args):
     from .config import PlannerConfig, config_from_env, config_from_mapping
-    changes = {}
+    changes = _llm_changes(args)
     if getattr(args, "waypoints", None):
         changes["waypoint_source"] = args.waypoints
-    if getattr(args, "llm_url", None):
-        changes["llm_base_url"] = args.llm_url
-    if getattr(args, "model", None):
-        changes["llm_model"] = args.model
-    if getattr(args, "llm_timeout", None) is not None:
-        changes["llm_timeout"] = args.llm_timeout
-    if getattr(args, "llm_context_tokens", None) is not None:
-        changes["llm_context_tokens"] = args.llm_context_tokens
-    if getattr(args, "llm_response_format", None):
-        changes["llm_response_format"] = args.llm_response_format
-    if getattr(args, "llm_max_tokens", None) is not None:
-        changes["llm_max_tokens"] = args.llm_max_tokens
     if getattr(args, "selection", None):
         changes["selection"] = args.selection
     if getattr(args, "select_count", None) is not None:
@@ -251,9 +263,7 @@ def _add_train(sub):
     for name in ("length", "time", "memory"):
         p.add_argument(f"--theta-{name}", type=float, default=None,
                        help=f"admission threshold on the {name} ratio (default 0.1, the paper's)")
-    p.add_argument("--llm-url", default=None)
-    p.add_argument("--model", default=None)
-    p.add_argument("--llm-timeout", type=float, default=None)
+    _add_llm_server_args(p.add_argument_group("LLM (with --teacher llm)"))
     p.set_defaults(func=_run_train)
 
 
@@ -265,18 +275,12 @@ def _run_train(args) -> int:
     from .train import coarse_episode
     if args.maps < 1 or args.size < 20:
         raise InputError("--maps must be >= 1 and --size >= 20")
-    changes = {"store_path": args.store}
+    changes = dict(_llm_changes(args), store_path=args.store)
     if args.capacity is not None:
         changes["store_capacity"] = args.capacity
     for name in ("length", "time", "memory"):
         if getattr(args, f"theta_{name}") is not None:
             changes[f"theta_{name}"] = getattr(args, f"theta_{name}")
-    if args.llm_url:
-        changes["llm_base_url"] = args.llm_url
-    if args.model:
-        changes["llm_model"] = args.model
-    if args.llm_timeout is not None:
-        changes["llm_timeout"] = args.llm_timeout
     cfg = config_from_mapping(changes, config_from_env(PlannerConfig()))
     if args.teacher == "llm" and not cfg.llm_base_url:
         raise InputError("--teacher llm needs --llm-url or ILLM_LLM_BASE_URL (or use --teacher coarse)")

@@ -570,3 +570,36 @@ def test_plan_smooth_costs_and_clearance_in_json(capsys, map_file):
     assert costed["cost"] > costed["length"] >= grid_o["length"] - 1e-9
     rc, _, err = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0, "--cost-weight", "-1")
     assert rc == 2 and "cost_weight" in err
+
+
+def test_train_takes_the_llm_flags_plan_takes(capsys, tmp_path):
+    # train once lacked --llm-context-tokens, --llm-max-tokens and --llm-response-format.
+    store = tmp_path / "store.json"
+    with LLMServer([chat_reply("I would rather not.")]) as server:
+        rc, out, err = run(capsys, "train", "--maps", 1, "--size", 60, "--store", store, "--llm-url", server.url,
+                           "--llm-context-tokens", 4096, "--llm-max-tokens", 400, "--llm-response-format", "none",
+                           "--llm-prompt-throughput", 1e6, "--llm-timeout", 20)
+        body = server.requests[0].json
+    assert rc == 0, err
+    assert body["max_tokens"] == 400 and "response_format" not in body
+
+
+def test_verbose_plan_says_completion_tokens_were_not_reported(capsys, tmp_path, caplog):
+    grid = tmp_path / "m.npy"
+    np.save(grid, np.zeros((30, 30), dtype=bool))
+    answer = chat_reply('{"waypoints": [[5, 5], [10, 12], [20, 20], [24, 26], [28, 28]]}', completion_tokens=None,
+                        prompt_tokens=None)
+    with LLMServer([Reply(body=answer)]) as server:
+        with caplog.at_level("INFO"):
+            rc, out, err = run(capsys, "-v", "plan", "--map", grid, "--start", 1, 1, "--goal", 28, 28,
+                               "--waypoints", "llm", "--llm-url", server.url, "--json")
+    assert rc == 0, err
+    text = caplog.text + err
+    assert "completion tokens not reported" in text and "None completion tokens" not in text
+
+
+def test_plan_help_calls_llm_timeout_the_whole_steps_deadline(capsys):
+    with pytest.raises(SystemExit):
+        main(["plan", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "seconds per LLM request" not in out and "deadline in seconds of the whole LLM step" in out

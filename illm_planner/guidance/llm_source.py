@@ -543,11 +543,16 @@ class LLMSource:
             prompt_path.append(list(query["goal"]))
         raw_cells = cells(parsed.points)
         call = self._call(prompt, reply, examples, retries, raw_cells, dropped)
-        log.info("LLM call: %d example(s) of %d, %s prompt tokens (%s counted by %s), %s completion "
-                 "tokens, finish %s, format %s, %d point(s), %d usable, %.2f s",
+        completion = ("completion tokens not reported" if call.completion_tokens is None
+                      else f"{call.completion_tokens} completion tokens")
+        log.info("LLM call: %d example(s) of %d, %s prompt tokens (%s counted by %s), %s, finish %s, "
+                 "format %s, %d point(s), %d usable, %.2f s; server read ~%.0f prompt tokens/s (%s), "
+                 "time budget %s tokens",
                  call.examples_used, call.examples_available, call.prompt_tokens,
-                 call.prompt_tokens_counted, call.token_counter, call.completion_tokens,
+                 call.prompt_tokens_counted, call.token_counter, completion,
                  call.finish_reason, call.response_format, len(parsed.points), len(report.valid),
-                 reply.latency_s)
+                 reply.latency_s, call.prompt_throughput or 0.0,
+                 "measured" if call.throughput_measured else "starting guess",
+                 "none" if call.time_budget_tokens is None else call.time_budget_tokens)
         return LLMWaypoints(report=report, query=query, prompt_path=prompt_path, raw_cells=raw_cells,
                             latency_s=reply.latency_s, call=call)
