@@ -5,7 +5,12 @@ paths from the coarse source, as the learning step would store them), then
 plans ``--maps`` problems per size with ``waypoint_source llm`` and prints,
 per plan: source, fallback, examples used, prompt tokens (server usage or
 the planner's count), the answer budget, finish reason, the structured-output
-form, and the LLM's round trip. Then, with ``--cache-check``, the same plan
+form, the LLM's round trip, the time budget (the server's prompt throughput
+estimate, measured or the starting guess, the tokens it allows, the
+expected reading time), the plan's wall time and the tokenizer requests it
+sent. ``--timeouts 10,30,120`` repeats the whole run per ``llm_timeout``
+(the throughput learnt carries over, as it would in one process); ``--fresh``
+forgets it between timeouts. Then, with ``--cache-check``, the same plan
 twice in a row (the second one after the server's prefix cache saw the
 static template and examples): first and second latency and their ratio.
 
@@ -27,7 +32,21 @@ from illm_planner.config import PlannerConfig
 from illm_planner.evaluation.generate import make_problem
 from illm_planner.guidance.barriers import prompt_view
 from illm_planner.guidance.coarse import coarse_waypoints
+from illm_planner.guidance.llm_client import LLMClient
 from illm_planner.planner import IllmPlanner
+
+_TOKENIZE_REQUESTS = [0]
+
+
+def _count_tokenize_requests():
+    """Count every tokenize request the client sends (the figure issue 19 item 4 asks for)."""
+    original = LLMClient._tokenize_once
+
+    def counted(self, *args, **kwargs):
+        _TOKENIZE_REQUESTS[0] += 1
+        return original(self, *args, **kwargs)
+
+    LLMClient._tokenize_once = counted
 
 
 def full_store(count: int, n: int, extent: int = 500, segments: int = 300) -> list:
@@ -69,51 +88,35 @@ def main(argv=None) -> int:
     ap.add_argument("--store-size", type=int, default=10)
     ap.add_argument("--store-n", type=int, default=450)
     ap.add_argument("--timeout", type=float, default=300.0)
+    ap.add_argument("--timeouts", default=None, help="comma-separated llm_timeout values, one run each")
+    ap.add_argument("--prompt-throughput", type=float, default=None, help="llm_prompt_throughput (starting guess)")
+    ap.add_argument("--fresh", action="store_true", help="forget the measured throughput between timeouts")
     ap.add_argument("--response-format", default="auto")
     ap.add_argument("--cache-check", action="store_true")
     ap.add_argument("--json", action="store_true", help="one JSON line per plan")
     args = ap.parse_args(argv)
     store = _Store(full_store(args.store_size, args.store_n))
-    cfg = PlannerConfig(waypoint_source="llm", llm_base_url=args.url, llm_model=args.model,
-                        llm_context_tokens=args.context, llm_max_tokens=args.max_tokens,
-                        llm_timeout=args.timeout, llm_response_format=args.response_format)
-    planner = IllmPlanner(cfg, store=store)
-    print(f"store: {args.store_size} episodes of N={args.store_n}; context {args.context}, "
-          f"max_tokens {args.max_tokens}, model {args.model}", flush=True)
+    _count_tokenize_requests()
+    timeouts = [float(t) for t in args.timeouts.split(",")] if args.timeouts else [args.timeout]
     rows = []
-    for n in [int(s) for s in args.sizes.split(",")]:
-        for seed in range(args.maps):
-            p = make_problem("lines", n, seed)
-            grid = p.to_grid()
-            res = planner.plan(grid, tuple(p.start), tuple(p.goal))
-            llm = res.llm or {}
-            row = {"n": n, "seed": seed, "source": res.source, "fallback": res.fallback,
-                   "examples_used": res.examples_used, "prompt_tokens": res.prompt_tokens,
-                   "prompt_tokens_counted": llm.get("prompt_tokens_counted"),
-                   "counter": llm.get("token_counter"), "max_tokens": llm.get("max_tokens"),
-                   "completion_tokens": res.completion_tokens, "finish_reason": res.finish_reason,
-                   "format": llm.get("response_format"), "segments": llm.get("query_segments"),
-                   "dropped_segments": llm.get("dropped_segments"), "scale": llm.get("scale"),
-                   "retries": llm.get("context_retries"), "llm_s": None if res.llm_ms is None
-                   else round(res.llm_ms / 1e3, 2), "waypoints_valid": len(res.waypoints_valid),
-                   "reply": (res.llm_reply or "")[:160]}
-            rows.append(row)
-            if args.json:
-                print(json.dumps(row), flush=True)
-            else:
-                print(f"N={n} seed {seed}: source {row['source']}, examples {row['examples_used']}/"
-                      f"{args.store_size}, prompt {row['prompt_tokens']} tokens (counted "
-                      f"{row['prompt_tokens_counted']} by {row['counter']}), max_tokens {row['max_tokens']}, "
-                      f"completion {row['completion_tokens']}, finish {row['finish_reason']}, format "
-                      f"{row['format']}, segments {row['segments']} (+{row['dropped_segments']} dropped, "
-                      f"scale {row['scale']}), retries {row['retries']}, llm {row['llm_s']} s, "
-                      f"{row['waypoints_valid']} usable waypoint(s)"
-                      + (f", fallback: {row['fallback']}" if row["fallback"] else ""), flush=True)
+    for timeout in timeouts:
+        if args.fresh:
+            LLMClient.forget_servers()
+        extra = {} if args.prompt_throughput is None else {"llm_prompt_throughput": args.prompt_throughput}
+        cfg = PlannerConfig(waypoint_source="llm", llm_base_url=args.url, llm_model=args.model,
+                            llm_context_tokens=args.context, llm_max_tokens=args.max_tokens,
+                            llm_timeout=timeout, llm_response_format=args.response_format, **extra)
+        planner = IllmPlanner(cfg, store=store)
+        print(f"store: {args.store_size} episodes of N={args.store_n}; context {args.context}, "
+              f"max_tokens {args.max_tokens}, model {args.model}, llm_timeout {timeout:g} s", flush=True)
+        rows += _plans(args, planner, timeout)
+        planner.close()
     used = sum(r["source"] == "llm" for r in rows)
     print(f"source llm in {used}/{len(rows)} plans", flush=True)
     if args.cache_check:
         # A different query on the same map size: the prompt shares the static template and the
         # examples (same order), only the query at the end differs.
+        planner = IllmPlanner(cfg, store=store)
         n = int(args.sizes.split(",")[0])
         lat = []
         for seed in (50, 51, 52):
@@ -125,8 +128,51 @@ def main(argv=None) -> int:
               + ", ".join(f"{t:.2f} s" for t in lat)
               + f"; second / first = {lat[1] / lat[0]:.2f}, third / first = {lat[2] / lat[0]:.2f}",
               flush=True)
-    planner.close()
+        planner.close()
     return 0
+
+
+def _plans(args, planner, timeout) -> list:
+    rows = []
+    for n in [int(s) for s in args.sizes.split(",")]:
+        for seed in range(args.maps):
+            p = make_problem("lines", n, seed)
+            grid = p.to_grid()
+            before = _TOKENIZE_REQUESTS[0]
+            t0 = time.monotonic()
+            res = planner.plan(grid, tuple(p.start), tuple(p.goal))
+            wall = time.monotonic() - t0
+            llm = res.llm or {}
+            row = {"timeout": timeout, "n": n, "seed": seed, "source": res.source, "fallback": res.fallback,
+                   "examples_used": res.examples_used, "prompt_tokens": res.prompt_tokens,
+                   "prompt_tokens_counted": llm.get("prompt_tokens_counted"),
+                   "counter": llm.get("token_counter"), "max_tokens": llm.get("max_tokens"),
+                   "completion_tokens": res.completion_tokens, "finish_reason": res.finish_reason,
+                   "format": llm.get("response_format"), "segments": llm.get("query_segments"),
+                   "dropped_segments": llm.get("dropped_segments"), "scale": llm.get("scale"),
+                   "retries": llm.get("context_retries"), "llm_s": None if res.llm_ms is None
+                   else round(res.llm_ms / 1e3, 2), "waypoints_valid": len(res.waypoints_valid),
+                   "throughput": llm.get("prompt_throughput"), "measured": llm.get("throughput_measured"),
+                   "time_budget_tokens": llm.get("time_budget_tokens"),
+                   "expected_prompt_s": llm.get("expected_prompt_s"), "plan_s": round(wall, 2),
+                   "tokenize_requests": _TOKENIZE_REQUESTS[0] - before,
+                   "reply": (res.llm_reply or "")[:160]}
+            rows.append(row)
+            if args.json:
+                print(json.dumps(row), flush=True)
+            else:
+                rate = row["throughput"]
+                print(f"timeout {timeout:g} s, N={n} seed {seed}: source {row['source']}, plan {row['plan_s']} s, "
+                      f"examples {row['examples_used']}/{args.store_size}, prompt {row['prompt_tokens']} tokens "
+                      f"(counted {row['prompt_tokens_counted']} by {row['counter']}, "
+                      f"{row['tokenize_requests']} tokenize request(s)), scale {row['scale']}, throughput "
+                      f"{'-' if rate is None else f'{rate:.0f}'} tokens/s "
+                      f"({'measured' if row['measured'] else 'guess'}), time budget "
+                      f"{row['time_budget_tokens']} tokens, expected {row['expected_prompt_s']} s, "
+                      f"max_tokens {row['max_tokens']}, finish {row['finish_reason']}, llm {row['llm_s']} s, "
+                      f"{row['waypoints_valid']} usable waypoint(s)"
+                      + (f", fallback: {row['fallback']}" if row["fallback"] else ""), flush=True)
+    return rows
 
 
 if __name__ == "__main__":

@@ -103,8 +103,10 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
     the result has them cost, min_clearance and mean_clearance (cells); and
     when an LLM was asked (also after a fallback): llm_examples_used,
     llm_prompt_tokens, llm_completion_tokens, llm_finish_reason,
-    llm_response_format, llm_waypoints (the LLM's points, count), llm_dropped,
-    llm_reply (capped at :data:`LLM_REPLY_CHARS`).
+    llm_response_format, llm_prompt_throughput (tokens/s, "(guess)" until
+    measured), llm_time_budget_tokens, llm_expected_prompt_s, llm_waypoints
+    (the LLM's points, count), llm_dropped, llm_reply (capped at
+    :data:`LLM_REPLY_CHARS`).
     """
     t = to_time_msg(stamp)
     fallback = getattr(result, "fallback", None)
@@ -146,6 +148,12 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
             ("llm_max_tokens", opt(llm.get("max_tokens"))),
             ("llm_finish_reason", opt(getattr(result, "finish_reason", None))),
             ("llm_response_format", opt(llm.get("response_format"))),
+            # The time budget: the server's prompt throughput (measured or the
+            # starting guess), the prompt tokens it allows, the expected reading time.
+            ("llm_prompt_throughput", "n/a" if llm.get("prompt_throughput") is None else
+             f"{float(llm['prompt_throughput']):.1f}" + ("" if llm.get("throughput_measured") else " (guess)")),
+            ("llm_time_budget_tokens", opt(llm.get("time_budget_tokens"))),
+            ("llm_expected_prompt_s", opt(llm.get("expected_prompt_s"))),
             ("llm_waypoints", str(len(getattr(result, "llm_waypoints", ()) or ()))),
             ("llm_dropped", ", ".join(f"{k}={v}" for k, v in sorted(llm_dropped.items()))),
             ("llm_reply", reply[:LLM_REPLY_CHARS] + ("..." if len(reply) > LLM_REPLY_CHARS else "")),

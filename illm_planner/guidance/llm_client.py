@@ -52,7 +52,7 @@ import requests.adapters
 from ..core.errors import ConfigError, InputError, LLMError
 from . import llm_http as _http
 from . import llm_memory
-from .llm_http import ContextLengthError
+from .llm_http import ContextLengthError, redact_url
 
 __all__ = ["LLMConfig", "LLMReply", "LLMClient", "ContextLengthError", "RESPONSE_FORMATS", "redact_url"]
 
@@ -83,29 +83,6 @@ _FAILED = object()
 def _sleep(seconds: float) -> None:
     """Wait between attempts (a seam tests replace to record the delays)."""
     time.sleep(seconds)
-
-
-def redact_url(url) -> str:
-    """``url`` without any ``user:password@`` part (``***@`` instead).
-
-    Anything that is not a URL with credentials comes back as ``str(url)``.
-    """
-    url = str(url)
-    try:
-        parts = urllib.parse.urlsplit(url)
-        if parts.username is None and parts.password is None:
-            return url
-        host = parts.hostname or ""
-        if parts.port is not None:
-            host = f"{host}:{parts.port}"
-    except ValueError:
-        # A malformed netloc (bad port, bad IPv6): hide everything before the last "@".
-        head, sep, tail = url.rpartition("@")
-        if not sep:
-            return url
-        scheme = head.split("://", 1)[0] + "://" if "://" in head else ""
-        return scheme + "***@" + tail
-    return urllib.parse.urlunsplit((parts.scheme, "***@" + host, parts.path, parts.query, parts.fragment))
 
 
 _redact_url = redact_url
@@ -344,8 +321,6 @@ class LLMClient:
     _no_stream_options: Dict[str, bool] = {}
     _tokenizer: Dict[str, int] = {}
     _token_counts: "OrderedDict[Tuple[str, str, str], int]" = OrderedDict()
-    _throughput: Dict[str, float] = {}                  # measured prompt tokens/s
-    _busy: Dict[str, Tuple[float, int, float]] = {}     # abandoned prompt: until, tokens, expected s
     _recalled: set = set()                              # servers looked up in the memory file
 
     def __init__(self, config: LLMConfig, session: Optional[requests.Session] = None):
@@ -388,9 +363,8 @@ class LLMClient:
             cls._no_stream_options.clear()
             cls._tokenizer.clear()
             cls._token_counts.clear()
-            cls._throughput.clear()
-            cls._busy.clear()
             cls._recalled.clear()
+        llm_memory.PACE.clear()
 
     def learned_format(self) -> Optional[str]:
         """The response_format form that last worked with this server, if any."""
@@ -407,8 +381,8 @@ class LLMClient:
         with self._memory_lock:
             if "response_format" in known:
                 self._forms.setdefault(self._server, known["response_format"])
-            if "prompt_tokens_per_s" in known:
-                self._throughput.setdefault(self._server, known["prompt_tokens_per_s"])
+        if "prompt_tokens_per_s" in known:
+            llm_memory.PACE.recall(self._server, known["prompt_tokens_per_s"])
 
     def _remember(self, **values) -> None:
         llm_memory.remember(self._memory_key, redact_url(self._server), **values)
@@ -420,75 +394,28 @@ class LLMClient:
         to the first answer token) or bounded by one it did not answer in
         time; until then ``config.prompt_throughput``.
         """
-        with self._memory_lock:
-            rate = self._throughput.get(self._server)
-        return (rate, True) if rate else (float(self.config.prompt_throughput), False)
+        return llm_memory.PACE.rate(self._server, float(self.config.prompt_throughput))
 
     def busy_reason(self) -> Optional[str]:
-        """Why no long prompt should go to this server now, or None.
-
-        A prompt abandoned at its deadline keeps a server busy until it has
-        read it (a disconnect does not stop prompt processing): for its
-        expected processing time, another request would only queue behind it.
-        """
-        with self._memory_lock:
-            busy = self._busy.get(self._server)
-        if busy is None:
-            return None
-        until, tokens, expected = busy
-        left = until - time.monotonic()
-        if left <= 0:
-            return None
-        return (f"the LLM server may still be reading an abandoned {tokens}-token prompt for about "
-                f"{left:.0f} s more (expected {expected:.0f} s at {tokens / expected:.0f} tokens/s); "
-                f"not sending it another one")
+        """Why no long prompt should go to this server now, or None (see :class:`llm_memory.Pace`)."""
+        return llm_memory.PACE.busy_reason(self._server)
 
     def _learn_throughput(self, tokens: Optional[int]) -> None:
-        """Update the throughput from an answered call of ``tokens`` prompt tokens."""
-        if not tokens or self._sent_at is None or self._first_at is None:
-            return
-        seconds = self._first_at - self._sent_at
-        if seconds <= 0:
-            return
-        sample = tokens / seconds
-        with self._memory_lock:
-            old = self._throughput.get(self._server)
-            rate = sample if old is None else 0.5 * (old + sample)
-            self._throughput[self._server] = rate
-            self._busy.pop(self._server, None)  # it answered: nothing of ours is left on it
-        if old is None or abs(rate - old) > 0.1 * old:
-            self._remember(prompt_tokens_per_s=round(rate, 2))
+        if tokens and self._sent_at is not None and self._first_at is not None:
+            new = llm_memory.PACE.answered(self._server, tokens, self._first_at - self._sent_at)
+            if new is not None:
+                self._remember(prompt_tokens_per_s=round(new, 2))
 
     def _abandoned(self, tokens: Optional[int]) -> None:
-        """A call of ``tokens`` prompt tokens ran out of time: note how long the server stays busy."""
-        if not tokens or self._sent_at is None or self._first_at is not None:
-            return  # not sent, or the answer had begun (a disconnect stops generating)
-        elapsed = time.monotonic() - self._sent_at
-        rate, _ = self.prompt_throughput()
-        slower = elapsed >= 0.9 * tokens / rate
-        if slower:
-            # No first token in more than the expected time: the estimate was too high.
-            rate = min(rate, 0.5 * tokens / max(elapsed, 1e-3))
-        expected = tokens / rate
-        with self._memory_lock:
-            if slower:
-                self._throughput[self._server] = rate
-            self._busy[self._server] = (self._sent_at + expected, int(tokens), expected)
-        if slower:
-            self._remember(prompt_tokens_per_s=round(rate, 2))
-        log.info("LLM prompt of %d tokens abandoned after %.1f s; the server may be busy with it for "
-                 "%.0f s more (%.0f tokens/s)", tokens, elapsed, self._sent_at + expected - time.monotonic(), rate)
+        if tokens and self._sent_at is not None and self._first_at is None:
+            # Not when the answer had begun: a disconnect stops generating.
+            new = llm_memory.PACE.abandoned(self._server, tokens, self._sent_at,
+                                            float(self.config.prompt_throughput))
+            if new is not None:
+                self._remember(prompt_tokens_per_s=round(new, 2))
 
     def _no_time_for(self, tokens: Optional[int], deadline: float) -> Optional[str]:
-        """Why a request of ``tokens`` prompt tokens cannot be processed before ``deadline``, or None."""
-        if not tokens:
-            return None
-        rate, _ = self.prompt_throughput()
-        need, left = tokens / rate, deadline - time.monotonic()
-        if left >= need:
-            return None
-        return (f"not asked again: the {max(left, 0.0):.1f} s left cannot fit the prompt's expected "
-                f"{need:.1f} s of processing ({tokens} tokens at {rate:.0f} tokens/s)")
+        return llm_memory.PACE.no_time_for(self._server, tokens, deadline, float(self.config.prompt_throughput))
 
     # -- public ----------------------------------------------------------------
     def complete(self, messages: Sequence[dict], *, timeout: Optional[float] = None,

@@ -15,6 +15,7 @@ import re
 import socket
 import threading
 import time
+import urllib.parse
 from dataclasses import dataclass
 from typing import List, Optional, Tuple
 
@@ -24,6 +25,30 @@ import urllib3.connection
 import urllib3.connectionpool
 
 from ..core.errors import LLMError
+
+
+def redact_url(url) -> str:
+    """``url`` without any ``user:password@`` part (``***@`` instead).
+
+    Anything that is not a URL with credentials comes back as ``str(url)``.
+    """
+    url = str(url)
+    try:
+        parts = urllib.parse.urlsplit(url)
+        if parts.username is None and parts.password is None:
+            return url
+        host = parts.hostname or ""
+        if parts.port is not None:
+            host = f"{host}:{parts.port}"
+    except ValueError:
+        # A malformed netloc (bad port, bad IPv6): hide everything before the last "@".
+        head, sep, tail = url.rpartition("@")
+        if not sep:
+            return url
+        scheme = head.split("://", 1)[0] + "://" if "://" in head else ""
+        return scheme + "***@" + tail
+    return urllib.parse.urlunsplit((parts.scheme, "***@" + host, parts.path, parts.query, parts.fragment))
+
 
 #: Characters of an error reply quoted in the exception message.
 SNIPPET = 300

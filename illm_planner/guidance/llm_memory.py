@@ -26,12 +26,13 @@ import logging
 import math
 import os
 import threading
+import time
 from pathlib import Path
-from typing import Dict, Optional
+from typing import Dict, Optional, Tuple
 
 from ..core.files import read_regular, write_atomic
 
-__all__ = ["memory_path", "recall", "remember", "server_key"]
+__all__ = ["memory_path", "recall", "remember", "server_key", "Pace", "PACE"]
 
 log = logging.getLogger(__name__)
 
@@ -122,3 +123,102 @@ def remember(key: str, url: str, **values) -> None:
             write_atomic(path, json.dumps({"schema": SCHEMA, "servers": servers}, indent=1).encode("utf-8"))
         except OSError as exc:
             log.warning("LLM server memory %s not written: %s", path, exc)
+
+
+class Pace:
+    """What calls have shown of each server's speed, in this process.
+
+    The prompt throughput (tokens per second to the first answer token) and
+    the prompt a call abandoned before its first answer token: reading a
+    prompt cannot be interrupted by a disconnect, so the server stays busy
+    with it for its expected reading time, and another request would only
+    queue behind it. Thread-safe; servers are keyed by base URL.
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.throughput: Dict[str, float] = {}                 # measured tokens/s
+        self.busy: Dict[str, Tuple[float, int, float]] = {}    # until (monotonic), tokens, expected s
+
+    def clear(self) -> None:
+        with self._lock:
+            self.throughput.clear()
+            self.busy.clear()
+
+    def recall(self, server: str, rate: float) -> None:
+        """Start from a throughput measured by an earlier process (unless this one has measured)."""
+        with self._lock:
+            self.throughput.setdefault(server, float(rate))
+
+    def rate(self, server: str, guess: float) -> Tuple[float, bool]:
+        """``(tokens_per_s, measured)``: the measured throughput, else ``guess``."""
+        with self._lock:
+            rate = self.throughput.get(server)
+        return (rate, True) if rate else (guess, False)
+
+    def busy_reason(self, server: str) -> Optional[str]:
+        """Why no prompt should go to ``server`` now, or None."""
+        with self._lock:
+            busy = self.busy.get(server)
+        if busy is None:
+            return None
+        until, tokens, expected = busy
+        left = until - time.monotonic()
+        if left <= 0:
+            return None
+        return (f"the LLM server may still be reading an abandoned {tokens}-token prompt for about "
+                f"{left:.0f} s more (expected {expected:.0f} s at {tokens / expected:.0f} tokens/s); "
+                f"not sending it another one")
+
+    def answered(self, server: str, tokens: int, seconds: float) -> Optional[float]:
+        """A call of ``tokens`` got its first answer token after ``seconds``.
+
+        Returns the new throughput when it moved by more than 10 % (worth
+        writing to the memory file), else None.
+        """
+        if tokens < 1 or seconds <= 0:
+            return None
+        sample = tokens / seconds
+        with self._lock:
+            old = self.throughput.get(server)
+            rate = sample if old is None else 0.5 * (old + sample)
+            self.throughput[server] = rate
+            self.busy.pop(server, None)  # it answered: nothing of ours is left on it
+        return rate if old is None or abs(rate - old) > 0.1 * old else None
+
+    def abandoned(self, server: str, tokens: int, sent_at: float, guess: float) -> Optional[float]:
+        """A call of ``tokens``, sent at ``sent_at``, ended without a first answer token.
+
+        The server is taken to be busy with it until its expected reading
+        time has passed. When the call already waited longer than expected,
+        the throughput was too high: it becomes half of what the wait proves.
+        Returns the lowered throughput, or None when it stands.
+        """
+        elapsed = time.monotonic() - sent_at
+        rate, _ = self.rate(server, guess)
+        slower = elapsed >= 0.9 * tokens / rate
+        if slower:
+            rate = min(rate, 0.5 * tokens / max(elapsed, 1e-3))
+        expected = tokens / rate
+        with self._lock:
+            if slower:
+                self.throughput[server] = rate
+            self.busy[server] = (sent_at + expected, int(tokens), expected)
+        log.info("LLM prompt of %d tokens abandoned after %.1f s; the server may be busy with it for "
+                 "%.0f s more (%.0f tokens/s)", tokens, elapsed, sent_at + expected - time.monotonic(), rate)
+        return rate if slower else None
+
+    def no_time_for(self, server: str, tokens: Optional[int], deadline: float, guess: float) -> Optional[str]:
+        """Why a request of ``tokens`` prompt tokens cannot be read before ``deadline``, or None."""
+        if not tokens:
+            return None
+        rate, _ = self.rate(server, guess)
+        need, left = tokens / rate, deadline - time.monotonic()
+        if left >= need:
+            return None
+        return (f"not asked again: the {max(left, 0.0):.1f} s left cannot fit the prompt's expected "
+                f"{need:.1f} s of processing ({tokens} tokens at {rate:.0f} tokens/s)")
+
+
+#: The process's one :class:`Pace`, shared by every client.
+PACE = Pace()

@@ -11,6 +11,7 @@ import time
 import numpy as np
 import pytest
 from llm_server import LLMServer, Reply, chat_reply
+from test_llm_hostile import config as hostile_config
 from test_llm_source import answer_between, lines_problem, store_examples
 
 from illm_planner.config import PlannerConfig
@@ -18,7 +19,7 @@ from illm_planner.core.errors import LLMError
 from illm_planner.core.grid import Grid
 from illm_planner.evaluation.llm_cache import CachedClient
 from illm_planner.guidance import llm_memory
-from illm_planner.guidance.llm_client import LLMClient, LLMConfig
+from illm_planner.guidance.llm_client import LLMClient
 from illm_planner.guidance.llm_source import LLMSource
 from illm_planner.planner import IllmPlanner
 
@@ -26,19 +27,8 @@ MESSAGES = [{"role": "user", "content": "start: [0, 0]\nGenerated Path:"}]
 ANSWER = '{"waypoints": [[10, 2], [20, 27], [25, 20], [26, 25], [12, 8]]}'
 
 
-@pytest.fixture(autouse=True)
-def _fresh_memory():
-    LLMClient.forget_servers()
-    yield
-    LLMClient.forget_servers()
-
-
 def config(url, **kw):
-    kw.setdefault("connect_timeout", 1.0)
-    kw.setdefault("read_timeout", 5.0)
-    kw.setdefault("backoff", 0.01)
-    kw.setdefault("total_timeout", 5.0)
-    return LLMConfig(url, "test-model", **kw)
+    return hostile_config(url, **dict({"read_timeout": 5.0}, **kw))
 
 
 def walled():
@@ -161,7 +151,7 @@ def test_the_time_budget_drops_examples_then_pools_the_query():
 def test_a_server_measured_too_slow_for_even_the_smallest_prompt_is_not_asked():
     with LLMServer([]) as srv:
         client = LLMClient(config(srv.url))
-        LLMClient._throughput[client._server] = 5.0  # as measured: 5 tokens/s
+        llm_memory.PACE.recall(client._server, 5.0)  # as measured: 5 tokens/s
         with pytest.raises(LLMError, match="tokens/s: even the smallest prompt") as info:
             LLMSource(client).waypoints(walled(), (2, 2), (27, 27), timeout=10.0)
         assert srv.requests == []

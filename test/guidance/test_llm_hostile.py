@@ -23,13 +23,6 @@ ANSWER = '{"waypoints": [[10, 2], [20, 27], [25, 20], [26, 25], [12, 8]]}'
 DEEP = 100_000
 
 
-@pytest.fixture(autouse=True)
-def _fresh_memory():
-    LLMClient.forget_servers()
-    yield
-    LLMClient.forget_servers()
-
-
 def config(url, **kw):
     kw.setdefault("connect_timeout", 1.0)
     kw.setdefault("read_timeout", 2.0)

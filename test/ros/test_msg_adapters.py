@@ -333,7 +333,9 @@ def test_diagnostics_with_fallback_warns():
 
 
 def test_diagnostics_carry_the_llm_step_also_after_a_fallback():
-    llm = {"examples_used": 3, "examples_available": 10, "max_tokens": 900, "response_format": "json_object_schema"}
+    llm = {"examples_used": 3, "examples_available": 10, "max_tokens": 900, "response_format": "json_object_schema",
+           "prompt_throughput": 61.25, "throughput_measured": True, "time_budget_tokens": 918,
+           "expected_prompt_s": 14.2}
     res = FakeResult(source="coarse", fallback="LLM failed: cut off", llm_ms=900.0)
     res.llm, res.llm_reply, res.prompt_tokens, res.completion_tokens = llm, "x" * 2000, 4000, 900
     res.finish_reason, res.llm_waypoints, res.llm_dropped = "length", [(1, 2), (3, 4)], {"off_map": 1}
@@ -342,6 +344,8 @@ def test_diagnostics_carry_the_llm_step_also_after_a_fallback():
     assert kv["llm_completion_tokens"] == "900" and kv["llm_finish_reason"] == "length"
     assert kv["llm_response_format"] == "json_object_schema" and kv["llm_max_tokens"] == "900"
     assert kv["llm_waypoints"] == "2" and kv["llm_dropped"] == "off_map=1"
+    assert (kv["llm_prompt_throughput"], kv["llm_time_budget_tokens"], kv["llm_expected_prompt_s"]) == \
+        ("61.2", "918", "14.2")
     assert kv["llm_reply"].startswith("xxx") and len(kv["llm_reply"]) < 600
     # No LLM asked: no llm_ keys.
     assert not any(k.startswith("llm_") and k != "llm_ms" for k in
