@@ -381,8 +381,7 @@ class LLMClient:
         with self._memory_lock:
             if "response_format" in known:
                 self._forms.setdefault(self._server, known["response_format"])
-        if "prompt_tokens_per_s" in known:
-            llm_memory.PACE.recall(self._server, known["prompt_tokens_per_s"])
+        llm_memory.PACE.recall(self._server, known.get("prompt_tokens_per_s"), known)
 
     def _remember(self, **values) -> None:
         llm_memory.remember(self._memory_key, redact_url(self._server), **values)
@@ -404,15 +403,15 @@ class LLMClient:
         if tokens and self._sent_at is not None and self._first_at is not None:
             new = llm_memory.PACE.answered(self._server, tokens, self._first_at - self._sent_at)
             if new is not None:
-                self._remember(prompt_tokens_per_s=round(new, 2))
+                self._remember(prompt_tokens_per_s=round(new, 2), busy_until=0)  # 0: not busy
 
     def _abandoned(self, tokens: Optional[int]) -> None:
         if tokens and self._sent_at is not None and self._first_at is None:
             # Not when the answer had begun: a disconnect stops generating.
             new = llm_memory.PACE.abandoned(self._server, tokens, self._sent_at,
                                             float(self.config.prompt_throughput))
-            if new is not None:
-                self._remember(prompt_tokens_per_s=round(new, 2))
+            # The next process (a CLI run) must not queue behind it either.
+            self._remember(prompt_tokens_per_s=None if new is None else round(new, 2), **llm_memory.PACE.last_busy)
 
     def _no_time_for(self, tokens: Optional[int], deadline: float) -> Optional[str]:
         return llm_memory.PACE.no_time_for(self._server, tokens, deadline, float(self.config.prompt_throughput))

@@ -66,9 +66,10 @@ def _clean(entry) -> Optional[dict]:
         out["url"] = entry["url"][:300]
     if entry.get("response_format") in _FORMS:
         out["response_format"] = entry["response_format"]
-    rate = entry.get("prompt_tokens_per_s")
-    if isinstance(rate, (int, float)) and not isinstance(rate, bool) and math.isfinite(rate) and rate > 0:
-        out["prompt_tokens_per_s"] = float(rate)
+    for key in ("prompt_tokens_per_s", "busy_until", "busy_tokens", "busy_expected_s"):
+        v = entry.get(key)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0:
+            out[key] = float(v)
     return out
 
 
@@ -139,16 +140,26 @@ class Pace:
         self._lock = threading.Lock()
         self.throughput: Dict[str, float] = {}                 # measured tokens/s
         self.busy: Dict[str, Tuple[float, int, float]] = {}    # until (monotonic), tokens, expected s
+        self.last_busy: dict = {}                              # the last abandoned(), for the memory file
 
     def clear(self) -> None:
         with self._lock:
             self.throughput.clear()
             self.busy.clear()
 
-    def recall(self, server: str, rate: float) -> None:
-        """Start from a throughput measured by an earlier process (unless this one has measured)."""
+    def recall(self, server: str, rate: Optional[float] = None, busy: Optional[dict] = None) -> None:
+        """Start from what an earlier process measured (unless this one has measured).
+
+        ``busy``: the memory file's ``busy_until`` (wall clock), ``busy_tokens``
+        and ``busy_expected_s`` of a prompt an earlier process abandoned.
+        """
         with self._lock:
-            self.throughput.setdefault(server, float(rate))
+            if rate:
+                self.throughput.setdefault(server, float(rate))
+            left = (busy or {}).get("busy_until", 0.0) - time.time()
+            if left > 0 and server not in self.busy:
+                tokens, expected = int(busy.get("busy_tokens", 0)), float(busy.get("busy_expected_s", left))
+                self.busy[server] = (time.monotonic() + left, tokens, max(expected, 1e-3))
 
     def rate(self, server: str, guess: float) -> Tuple[float, bool]:
         """``(tokens_per_s, measured)``: the measured throughput, else ``guess``."""
@@ -173,8 +184,8 @@ class Pace:
     def answered(self, server: str, tokens: int, seconds: float) -> Optional[float]:
         """A call of ``tokens`` got its first answer token after ``seconds``.
 
-        Returns the new throughput when it moved by more than 10 % (worth
-        writing to the memory file), else None.
+        Returns the new throughput when it moved by more than 10 % or the
+        server was taken to be busy (worth writing to the memory file), else None.
         """
         if tokens < 1 or seconds <= 0:
             return None
@@ -183,8 +194,8 @@ class Pace:
             old = self.throughput.get(server)
             rate = sample if old is None else 0.5 * (old + sample)
             self.throughput[server] = rate
-            self.busy.pop(server, None)  # it answered: nothing of ours is left on it
-        return rate if old is None or abs(rate - old) > 0.1 * old else None
+            was_busy = self.busy.pop(server, None) is not None  # it answered: nothing of ours is left on it
+        return rate if old is None or abs(rate - old) > 0.1 * old or was_busy else None
 
     def abandoned(self, server: str, tokens: int, sent_at: float, guess: float) -> Optional[float]:
         """A call of ``tokens``, sent at ``sent_at``, ended without a first answer token.
@@ -204,8 +215,10 @@ class Pace:
             if slower:
                 self.throughput[server] = rate
             self.busy[server] = (sent_at + expected, int(tokens), expected)
+        left = sent_at + expected - time.monotonic()
         log.info("LLM prompt of %d tokens abandoned after %.1f s; the server may be busy with it for "
-                 "%.0f s more (%.0f tokens/s)", tokens, elapsed, sent_at + expected - time.monotonic(), rate)
+                 "%.0f s more (%.0f tokens/s)", tokens, elapsed, left, rate)
+        self.last_busy = {"busy_until": time.time() + left, "busy_tokens": int(tokens), "busy_expected_s": expected}
         return rate if slower else None
 
     def no_time_for(self, server: str, tokens: Optional[int], deadline: float, guess: float) -> Optional[str]:

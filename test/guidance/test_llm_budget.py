@@ -253,3 +253,17 @@ def test_memory_file_keeps_no_credentials(tmp_path, monkeypatch):
         url = srv.url.replace("127.0.0.1", "user:s3cret@127.0.0.1")
         LLMClient(config(url)).complete(MESSAGES, schema={"type": "object"})
     assert "s3cret" not in path.read_text() and "***@127.0.0.1" in path.read_text()
+
+
+def test_an_abandoned_prompt_keeps_the_next_process_away_too(tmp_path, monkeypatch):
+    # Each CLI run is a process of its own: the busy server is remembered in the memory file.
+    monkeypatch.setenv("ILLM_LLM_MEMORY", str(tmp_path / "memory.json"))
+    with LLMServer([Reply(body=chat_reply(ANSWER), delay=3.0), Reply(body=chat_reply(ANSWER))]) as srv:
+        with pytest.raises(LLMError, match="deadline"):
+            LLMClient(config(srv.url)).complete(MESSAGES, timeout=0.5, prompt_tokens=5000)
+        LLMClient.forget_servers()  # the next process
+        client = LLMClient(config(srv.url))
+        assert "abandoned 5000-token prompt" in (client.busy_reason() or "")
+        with pytest.raises(LLMError, match="abandoned"):
+            client.complete(MESSAGES, prompt_tokens=5000)
+        assert len(srv.requests) == 1

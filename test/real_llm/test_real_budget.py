@@ -21,8 +21,9 @@ from illm_planner.planner import IllmPlanner
 
 pytestmark = pytest.mark.real_llm
 
-TOKENIZE = re.compile(rb"POST /extras/tokenize/count")
-CHAT = re.compile(rb"POST /v1/chat/completions")
+# uvicorn's access log, one line per request (a refused one's traceback names the path too).
+TOKENIZE = re.compile(rb'"POST /extras/tokenize/count HTTP/1.1"')
+CHAT = re.compile(rb'"POST /v1/chat/completions HTTP/1.1" 200')
 
 
 @pytest.fixture(autouse=True)
@@ -64,7 +65,7 @@ def test_a_timeout_while_the_prompt_is_read_then_the_next_plan_starts_at_once():
     assert first_s < 4.0 + 1.5, f"the plan took {first_s:.1f} s with llm_timeout 4 s"
     assert second.source == "coarse" and "abandoned" in second.fallback, second.fallback
     assert second_s < 1.0, f"the next plan took {second_s:.1f} s"
-    assert chats <= 1, "a second prompt was sent while the first was still being read"
+    assert chats == 1, "a second prompt was sent while the first was still being read"
     # The unanswered call bounded the throughput: the next prompt is fitted to it.
     assert first.llm["prompt_throughput"] == 100_000.0
     print(f"first plan {first_s:.2f} s ({first.llm['prompt_tokens_counted']} tokens), next plan "
