@@ -91,6 +91,9 @@ def main(argv=None) -> int:
     ap.add_argument("--timeouts", default=None, help="comma-separated llm_timeout values, one run each")
     ap.add_argument("--prompt-throughput", type=float, default=None, help="llm_prompt_throughput (starting guess)")
     ap.add_argument("--fresh", action="store_true", help="forget the measured throughput between timeouts")
+    ap.add_argument("--no-wait", action="store_true",
+                    help="plan at once even while the server may still read an abandoned prompt (the planner "
+                         "then falls back); by default each plan waits for that to pass")
     ap.add_argument("--response-format", default="auto")
     ap.add_argument("--cache-check", action="store_true")
     ap.add_argument("--json", action="store_true", help="one JSON line per plan")
@@ -132,12 +135,23 @@ def main(argv=None) -> int:
     return 0
 
 
+def _wait_while_busy(args, limit: float = 900.0) -> float:
+    """Sleep while the client takes the server to be busy with an abandoned prompt; seconds waited."""
+    from illm_planner.guidance.llm_client import LLMConfig
+    client = LLMClient(LLMConfig(args.url, args.model))
+    t0 = time.monotonic()
+    while client.busy_reason() and time.monotonic() - t0 < limit:
+        time.sleep(1.0)
+    return time.monotonic() - t0
+
+
 def _plans(args, planner, timeout) -> list:
     rows = []
     for n in [int(s) for s in args.sizes.split(",")]:
         for seed in range(args.maps):
             p = make_problem("lines", n, seed)
             grid = p.to_grid()
+            waited = 0.0 if args.no_wait else _wait_while_busy(args)
             before = _TOKENIZE_REQUESTS[0]
             t0 = time.monotonic()
             res = planner.plan(grid, tuple(p.start), tuple(p.goal))
@@ -155,14 +169,16 @@ def _plans(args, planner, timeout) -> list:
                    "throughput": llm.get("prompt_throughput"), "measured": llm.get("throughput_measured"),
                    "time_budget_tokens": llm.get("time_budget_tokens"),
                    "expected_prompt_s": llm.get("expected_prompt_s"), "plan_s": round(wall, 2),
-                   "tokenize_requests": _TOKENIZE_REQUESTS[0] - before,
+                   "tokenize_requests": _TOKENIZE_REQUESTS[0] - before, "waited_busy_s": round(waited, 1),
                    "reply": (res.llm_reply or "")[:160]}
             rows.append(row)
             if args.json:
                 print(json.dumps(row), flush=True)
             else:
                 rate = row["throughput"]
-                print(f"timeout {timeout:g} s, N={n} seed {seed}: source {row['source']}, plan {row['plan_s']} s, "
+                print(f"timeout {timeout:g} s, N={n} seed {seed}: "
+                      + (f"(waited {waited:.0f} s for the server to finish an abandoned prompt) " if waited else "")
+                      + f"source {row['source']}, plan {row['plan_s']} s, "
                       f"examples {row['examples_used']}/{args.store_size}, prompt {row['prompt_tokens']} tokens "
                       f"(counted {row['prompt_tokens_counted']} by {row['counter']}, "
                       f"{row['tokenize_requests']} tokenize request(s)), scale {row['scale']}, throughput "

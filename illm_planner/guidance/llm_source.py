@@ -397,15 +397,16 @@ class LLMSource:
         # Counting tokens asks the server too: it spends the step's time, not time of its own.
         self._deadline = None if timeout is None else t0 + timeout
         context, limit, retries = self.context_tokens, None, 0
+        throughput = getattr(self.client, "prompt_throughput", None)
+        self._rate, self._measured = throughput() if throughput is not None else (None, False)
         busy = getattr(self.client, "busy_reason", None)
         busy = busy() if busy is not None else None
         if busy:
             # Even a tokenizer request would queue behind the abandoned prompt.
             exc = LLMError(busy)
-            exc.call = LLMCall(examples_available=len(examples), context_tokens=context)
+            exc.call = LLMCall(examples_available=len(examples), context_tokens=context,
+                               prompt_throughput=self._rate, throughput_measured=self._measured)
             raise exc
-        throughput = getattr(self.client, "prompt_throughput", None)
-        self._rate, self._measured = throughput() if throughput is not None else (None, False)
         while True:
             time_tokens = None
             if timeout is not None and self._rate:

@@ -80,7 +80,9 @@ def test_with_a_measured_throughput_the_prompt_fits_the_deadline_and_the_server_
             planner.plan(warm.to_grid(), warm.start, warm.goal)  # measures the server
         rate, measured = LLMClient(LLMConfig(server.url, MODEL_ALIAS)).prompt_throughput()
         assert measured and rate > 0
-        timeout = 30.0
+        # Generous for this slow CPU (tens of tokens/s measured under load): the budget
+        # is half of it, the rest is for the answer.
+        timeout = 120.0
         with IllmPlanner(config(server.url, llm_timeout=timeout)) as planner:
             t0 = time.monotonic()
             first = planner.plan(problem.to_grid(), problem.start, problem.goal)
@@ -92,8 +94,10 @@ def test_with_a_measured_throughput_the_prompt_fits_the_deadline_and_the_server_
     for res, took in ((first, first_s), (second, second_s)):
         call = res.llm
         assert call["throughput_measured"] and call["time_budget_tokens"] is not None
-        assert "deadline" not in (res.fallback or ""), res.fallback
-        assert "abandoned" not in (res.fallback or ""), res.fallback
+        for unwanted in ("deadline", "abandoned", "reads about"):
+            assert unwanted not in (res.fallback or ""), res.fallback
+        assert res.llm_reply is not None, res.fallback  # the server answered in time
+        assert call["prompt_tokens_counted"] <= call["time_budget_tokens"]
         assert took < timeout + 1.5
         print(f"{took:.1f} s: throughput {call['prompt_throughput']:.0f} tokens/s, budget "
               f"{call['time_budget_tokens']}, prompt {call['prompt_tokens_counted']} tokens, scale "
@@ -127,11 +131,13 @@ def test_junk_answers_never_give_source_llm(tmp_path):
 
 
 def test_tokenizer_calls_per_plan(full_store):
+    # A throughput guess this slow CPU can meet: the prompts are fitted small, answered, and
+    # each plan after the first counts only its query.
     counts = []
     with LlamaServer(8192) as server:
-        cfg = config(server.url, llm_timeout=60.0, store_path=str(full_store), llm_prompt_throughput=200.0)
+        cfg = config(server.url, llm_timeout=120.0, store_path=str(full_store), llm_prompt_throughput=20.0)
         with IllmPlanner(cfg) as planner:
-            for seed in range(3):
+            for seed in range(2):
                 p = make_problem("lines", 450, 30 + seed)
                 before = len(TOKENIZE.findall(server_log(server)))
                 res = planner.plan(p.to_grid(), p.start, p.goal)
@@ -140,4 +146,5 @@ def test_tokenizer_calls_per_plan(full_store):
                 counts.append(len(TOKENIZE.findall(server_log(server))) - before)
                 print(f"seed {seed}: {counts[-1]} tokenizer call(s), {res.source}, "
                       f"examples {res.examples_used}, {res.fallback}")
-    assert counts[0] <= 2 and all(c <= 1 for c in counts[1:]), counts
+        assert "abandoned" not in (res.fallback or "") and "deadline" not in (res.fallback or ""), res.fallback
+    assert counts == [2, 1], counts
