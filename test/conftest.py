@@ -27,3 +27,14 @@ def movingai_dir():
     if not MOVINGAI.is_dir():
         pytest.skip(f"MovingAI benchmarks not found at {MOVINGAI} (../shared is absent)")
     return MOVINGAI
+
+
+@pytest.fixture(autouse=True)
+def _fresh_llm_memory():
+    """The LLM client remembers servers per process (formats, tokenizers, throughput, abandoned
+    prompts): every test starts from nothing, so none depends on another's server, whose port
+    the next loopback server may reuse."""
+    from illm_planner.guidance.llm_client import LLMClient
+    LLMClient.forget_servers()
+    yield
+    LLMClient.forget_servers()

@@ -37,6 +37,7 @@ from typing import Optional, Sequence, Tuple
 from ..core.errors import LLMError
 from ..core.files import read_regular, write_atomic
 from ..guidance.llm_client import ContextLengthError, LLMClient, LLMReply
+from ..guidance.llm_http import ServerBusyError
 
 __all__ = ["CachedClient", "request_key", "MAX_ENTRY_BYTES"]
 
@@ -203,6 +204,8 @@ class CachedClient:
         try:
             reply = self.client.complete(messages, timeout=timeout, max_tokens=max_tokens, schema=schema,
                                          prompt_tokens=prompt_tokens)
+        except ServerBusyError:
+            raise  # about the server's state now, not this request: not kept
         except LLMError as exc:
             self._store(key, {"error": str(exc), "run_id": self.run_id,
                               "context_length": isinstance(exc, ContextLengthError),

@@ -471,7 +471,7 @@ class LLMClient:
         if prompt_tokens:
             busy = self.busy_reason()
             if busy:
-                raise LLMError(busy)
+                raise _http.ServerBusyError(busy)
         if max_tokens is None:
             max_tokens = cfg.max_tokens
         elif isinstance(max_tokens, bool) or not isinstance(max_tokens, int) or max_tokens < 1:

@@ -439,6 +439,10 @@ class DeadlineError(LLMError):
     """
 
 
+class ServerBusyError(LLMError):
+    """Not sent: the server may still be reading a prompt abandoned earlier (a verdict on now, not on the request)."""
+
+
 def _chunks(resp, deadline: float, *, where: str, read_timeout: float, what: str, quiet: bool = False):
     """The body as it arrives; no read waits past the deadline.
 

@@ -18,6 +18,7 @@ from ..core.errors import InputError, LLMError, OutOfBoundsError
 from ..core.grid import Grid
 from .barriers import prompt_view
 from .llm_client import ContextLengthError, LLMClient
+from .llm_http import ServerBusyError
 from .prompt import (
     EXAMPLES_HEADER,
     SYSTEM_TEMPLATE,
@@ -403,7 +404,7 @@ class LLMSource:
         busy = busy() if busy is not None else None
         if busy:
             # Even a tokenizer request would queue behind the abandoned prompt.
-            exc = LLMError(busy)
+            exc = ServerBusyError(busy)
             exc.call = LLMCall(examples_available=len(examples), context_tokens=context,
                                prompt_throughput=self._rate, throughput_measured=self._measured)
             raise exc

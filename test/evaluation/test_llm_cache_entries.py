@@ -82,3 +82,15 @@ def test_an_oversized_entry_is_a_miss(tmp_path, caplog, monkeypatch):
         entry_path(tmp_path, cache).write_text(json.dumps(dict(good_reply(), pad="x" * 200)))
         assert cache.complete(MESSAGES).text == ANSWER
     assert "more than the 100 read" in caplog.text
+
+
+def test_a_busy_server_refusal_is_not_kept_as_the_requests_failure(tmp_path):
+    from illm_planner.core.errors import LLMError
+    with LLMServer([Reply(body=chat_reply(ANSWER), delay=3.0), Reply(body=chat_reply(ANSWER))]) as srv:
+        client = LLMClient(LLMConfig(srv.url, "m", total_timeout=5.0))
+        with pytest.raises(LLMError, match="deadline"):
+            client.complete([{"role": "user", "content": "other"}], timeout=0.5, prompt_tokens=5000)
+        cache = CachedClient(client, tmp_path)
+        with pytest.raises(LLMError, match="abandoned"):
+            cache.complete(MESSAGES, prompt_tokens=5000)
+        assert not entry_path(tmp_path, cache).exists()
