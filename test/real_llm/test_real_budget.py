@@ -26,13 +26,6 @@ TOKENIZE = re.compile(rb'"POST /extras/tokenize/count HTTP/1.1"')
 CHAT = re.compile(rb'"POST /v1/chat/completions HTTP/1.1" 200')
 
 
-@pytest.fixture(autouse=True)
-def _fresh_memory():
-    LLMClient.forget_servers()
-    yield
-    LLMClient.forget_servers()
-
-
 def config(url, **kw):
     base = dict(waypoint_source="llm", fallback_source="coarse", llm_base_url=url, llm_model=MODEL_ALIAS,
                 llm_context_tokens=8192, llm_max_tokens=96, learning=False)
