@@ -630,6 +630,9 @@ class LLMClient:
                     data = exc
             if watch is not None and watch.fired:
                 log.debug("tokenize request to %s cut at its deadline", redact_url(root + path))
+                new = llm_memory.PACE.still_busy(self._server, float(cfg.prompt_throughput))
+                if new is not None:
+                    self._remember(prompt_tokens_per_s=round(new, 2), **llm_memory.PACE.last_busy)
                 return None  # out of time, not a verdict on the server: asked again next time
             if isinstance(data, requests.exceptions.RequestException):
                 return None

@@ -141,11 +141,13 @@ class Pace:
         self.throughput: Dict[str, float] = {}                 # measured tokens/s
         self.busy: Dict[str, Tuple[float, int, float]] = {}    # until (monotonic), tokens, expected s
         self.last_busy: dict = {}                              # the last abandoned(), for the memory file
+        self.abandon: Dict[str, Tuple[float, int]] = {}        # the last abandoned prompt: sent at, tokens
 
     def clear(self) -> None:
         with self._lock:
             self.throughput.clear()
             self.busy.clear()
+            self.abandon.clear()
 
     def recall(self, server: str, rate: Optional[float] = None, busy: Optional[dict] = None) -> None:
         """Start from what an earlier process measured (unless this one has measured).
@@ -195,6 +197,7 @@ class Pace:
             rate = sample if old is None else 0.5 * (old + sample)
             self.throughput[server] = rate
             was_busy = self.busy.pop(server, None) is not None  # it answered: nothing of ours is left on it
+            self.abandon.pop(server, None)
         return rate if old is None or abs(rate - old) > 0.1 * old or was_busy else None
 
     def abandoned(self, server: str, tokens: int, sent_at: float, guess: float) -> Optional[float]:
@@ -215,11 +218,29 @@ class Pace:
             if slower:
                 self.throughput[server] = rate
             self.busy[server] = (sent_at + expected, int(tokens), expected)
+            self.abandon[server] = (sent_at, int(tokens))
         left = sent_at + expected - time.monotonic()
         log.info("LLM prompt of %d tokens abandoned after %.1f s; the server may be busy with it for "
                  "%.0f s more (%.0f tokens/s)", tokens, elapsed, left, rate)
         self.last_busy = {"busy_until": time.time() + left, "busy_tokens": int(tokens), "busy_expected_s": expected}
         return rate if slower else None
+
+    def still_busy(self, server: str, guess: float) -> Optional[float]:
+        """The server did not answer a quick request (its tokenizer) in time after a prompt was abandoned.
+
+        llama-cpp-python serves its tokenizer only between requests: a
+        tokenizer that does not answer says the abandoned prompt is still
+        being read, longer than expected. The throughput is lowered as if
+        that prompt's call had waited until now, and the server is busy for
+        the new expected time. Returns the lowered throughput, or None when
+        no prompt was abandoned (then another client may be using the server).
+        """
+        with self._lock:
+            record = self.abandon.get(server)
+        if record is None:
+            return None
+        sent_at, tokens = record
+        return self.abandoned(server, tokens, sent_at, guess)
 
     def no_time_for(self, server: str, tokens: Optional[int], deadline: float, guess: float) -> Optional[str]:
         """Why a request of ``tokens`` prompt tokens cannot be read before ``deadline``, or None."""

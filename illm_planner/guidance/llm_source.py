@@ -56,6 +56,10 @@ COUNT_MARGIN = 1.03
 #: is for the answer (a few hundred tokens, slow on a CPU) and for slack in
 #: the throughput estimate.
 PROCESSING_SHARE = 0.5
+#: Share of ``llm_timeout`` one tokenizer request may wait (at least
+#: TOKENIZER_MIN_S): a tokenizer that takes longer means a busy server.
+TOKENIZER_SHARE = 0.25
+TOKENIZER_MIN_S = 2.0
 #: Longest side of the coarsest query map the time budget pools to (the
 #: context budget may pool to 16 cells).
 TIME_MIN_EXTENT = 64
@@ -219,6 +223,7 @@ class LLMSource:
         self._counter = "estimate"
         self._deadline: Optional[float] = None  # of the LLM step in progress (time.monotonic)
         self._example_ratio = 1.0               # server count / estimate of the store's text
+        self._timeout: Optional[float] = None   # of the LLM step in progress
         self._rate: Optional[float] = None      # the server's prompt throughput, tokens/s ...
         self._measured = False                  # ... and whether it was measured
 
@@ -229,6 +234,10 @@ class LLMSource:
         if counter is None:
             return None
         left = None if self._deadline is None else self._deadline - time.monotonic()
+        if left is not None and self._timeout:
+            # A tokenizer that does not answer quickly is a server still busy with
+            # something else: it gets a share of the step, not all of it.
+            left = min(left, max(TOKENIZER_MIN_S, TOKENIZER_SHARE * self._timeout))
         try:
             n = counter(text, timeout=left)
         except LLMError:
@@ -397,11 +406,12 @@ class LLMSource:
         t0 = time.monotonic()
         # Counting tokens asks the server too: it spends the step's time, not time of its own.
         self._deadline = None if timeout is None else t0 + timeout
+        self._timeout = timeout
         context, limit, retries = self.context_tokens, None, 0
         throughput = getattr(self.client, "prompt_throughput", None)
         self._rate, self._measured = throughput() if throughput is not None else (None, False)
-        busy = getattr(self.client, "busy_reason", None)
-        busy = busy() if busy is not None else None
+        busy_check = getattr(self.client, "busy_reason", None)
+        busy = busy_check() if busy_check is not None else None
         if busy:
             # Even a tokenizer request would queue behind the abandoned prompt.
             exc = ServerBusyError(busy)
@@ -424,6 +434,19 @@ class LLMSource:
             left = None if timeout is None else timeout - (time.monotonic() - t0)
             if left is not None and left <= 0:
                 exc = LLMError(f"the LLM step ran out of its {timeout:g} s before a retry")
+                exc.call = self._call(prompt, None, examples, retries)
+                raise exc
+            if left is not None and self._measured and prompt.tokens / self._rate > left:
+                # Counting took long (a slow tokenizer): what is left cannot hold the reading.
+                exc = LLMError(f"not sent: the {left:.1f} s left cannot fit the prompt's expected "
+                               f"{prompt.tokens / self._rate:.1f} s of reading ({prompt.tokens} tokens at "
+                               f"{self._rate:.0f} tokens/s)")
+                exc.call = self._call(prompt, None, examples, retries)
+                raise exc
+            busy = busy_check() if busy_check is not None else None
+            if busy:
+                # Found while counting: the tokenizer did not answer behind an abandoned prompt.
+                exc = ServerBusyError(busy)
                 exc.call = self._call(prompt, None, examples, retries)
                 raise exc
             try:

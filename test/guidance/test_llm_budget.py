@@ -267,3 +267,20 @@ def test_an_abandoned_prompt_keeps_the_next_process_away_too(tmp_path, monkeypat
         with pytest.raises(LLMError, match="abandoned"):
             client.complete(MESSAGES, prompt_tokens=5000)
         assert len(srv.requests) == 1
+
+
+def test_a_tokenizer_stuck_behind_an_abandoned_prompt_extends_the_busy_time():
+    # llama-cpp-python answers its tokenizer only between requests: a tokenizer that does
+    # not answer after the abandoned prompt's expected time says it is still being read.
+    with LLMServer([Reply(body=chat_reply(ANSWER), delay=3.0)], tokenizer=True, tokenizer_delay=5.0) as srv:
+        client = LLMClient(config(srv.url))
+        with pytest.raises(LLMError, match="deadline"):
+            client.complete(MESSAGES, timeout=0.5, prompt_tokens=200)   # expected 0.4 s at 500/s
+        rate_after_call, _ = client.prompt_throughput()
+        busy_until = llm_memory.PACE.busy[client._server][0]
+        time.sleep(max(0.0, busy_until - time.monotonic()) + 0.05)
+        assert client.busy_reason() is None
+        assert client.count_tokens("a b c", timeout=1.0) is None         # the tokenizer is stuck
+        assert client.busy_reason() is not None
+        rate, measured = client.prompt_throughput()
+    assert measured and rate < rate_after_call
