@@ -522,19 +522,22 @@ class LLMClient:
                         attempt += 1
                         answer = self._attempt(payload, key, deadline, attempt)
                 except _Refused as exc:
-                    late = self._no_time_for(prompt_tokens, deadline)
-                    if late:
-                        raise LLMError(f"LLM at {where} refused {exc.field} ({exc.reason}); {late}") from None
                     if exc.field == "stream_options":
                         with self._memory_lock:
                             self._no_stream_options[self._server] = True
                         stream_options = False
-                        continue
-                    nxt = _FORMS[_FORMS.index(form) + 1] if cfg.response_format == "auto" else None
-                    if nxt is None:
-                        raise LLMError(f"LLM at {where} refused response_format {form}: {exc.reason}") from None
-                    log.info("LLM at %s refused response_format %s; trying %s", where, form, nxt)
-                    form = nxt
+                    else:
+                        nxt = _FORMS[_FORMS.index(form) + 1] if cfg.response_format == "auto" else None
+                        if nxt is None:
+                            raise LLMError(f"LLM at {where} refused response_format {form}: {exc.reason}") from None
+                        log.info("LLM at %s refused response_format %s; trying %s", where, form, nxt)
+                        # A refusal is deterministic: the next call starts with the next form,
+                        # whether or not this one gets an answer.
+                        self._learn_form(form, nxt)
+                        form = nxt
+                    late = self._no_time_for(prompt_tokens, deadline)
+                    if late:
+                        raise LLMError(f"LLM at {where} refused {exc.field} ({exc.reason}); {late}") from None
                     continue
                 except _Retryable as exc:
                     failures += 1
@@ -565,16 +568,22 @@ class LLMClient:
             raise
         self._learn_throughput(prompt_tokens)
         if schema is not None and cfg.response_format == "auto":
-            with self._memory_lock:
-                new = self._forms.get(self._server) != form
-                self._forms[self._server] = form
-            if new:
-                self._remember(response_format=form)
+            self._learn_form(None, form)
         # DEBUG: the LLM source logs the step (examples, counted tokens) at INFO.
         log.debug("LLM call: model=%s format=%s prompt_tokens=%s completion_tokens=%s finish_reason=%s "
                  "%.0f ms, %d request(s), %s", reply.model, reply.response_format, reply.prompt_tokens,
                  reply.completion_tokens, reply.finish_reason, 1000 * reply.latency_s, reply.attempts, where)
         return reply
+
+    def _learn_form(self, refused: Optional[str], form: str) -> None:
+        """Remember ``form`` as the one to start with (unless another thread moved past it)."""
+        with self._memory_lock:
+            current = self._forms.get(self._server)
+            if refused is not None and current is not None and _FORMS.index(current) > _FORMS.index(form):
+                return
+            self._forms[self._server] = form
+        if current != form:
+            self._remember(response_format=form)
 
     @staticmethod
     def _log_failure(exc: LLMError, key: str, where: str, t0: float) -> None:

@@ -284,3 +284,15 @@ def test_a_tokenizer_stuck_behind_an_abandoned_prompt_extends_the_busy_time():
         assert client.busy_reason() is not None
         rate, measured = client.prompt_throughput()
     assert measured and rate < rate_after_call
+
+
+def test_a_refused_form_is_not_probed_again_even_when_the_call_then_times_out():
+    # Each plan of a CPU server that timed out once re-sent the refused json_schema form first.
+    with LLMServer([Reply(body=chat_reply(ANSWER), delay=2.0), Reply(body=chat_reply(ANSWER))],
+                   refuse_formats=["json_schema"]) as srv:
+        client = LLMClient(config(srv.url))
+        with pytest.raises(LLMError, match=r"deadline \(attempt 2\)"):
+            client.complete(MESSAGES, schema={"type": "object"}, timeout=0.8)
+        assert client.learned_format() == "json_object_schema"
+        reply = client.complete(MESSAGES, schema={"type": "object"})
+    assert reply.attempts == 1 and len(srv.requests) == 3
