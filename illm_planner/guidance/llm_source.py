@@ -30,7 +30,7 @@ from .prompt import (
     render_example,
     rescale_example,
 )
-from .waypoints import WaypointReport, clean_waypoints, parse_reply, untrusted_reason
+from .waypoints import NOT_A_ROUTE, WaypointReport, clean_waypoints, parse_reply, untrusted_reason
 
 __all__ = ["LLMSource", "LLMWaypoints", "LLMCall", "REPLY_CAP"]
 
@@ -548,8 +548,10 @@ class LLMSource:
                        f"its {len(parsed.points)} point(s) are not a whole answer", parsed.points)
         untrusted = untrusted_reason(parsed.points, prompt.query, prompt.shown)
         if untrusted:
-            what = "is not a route" if untrusted.startswith("it is not a route") else "is copied from the prompt"
-            raise fail(f"the answer {what}: {untrusted}", parsed.points)
+            trivial = untrusted.startswith(NOT_A_ROUTE)
+            what, why = ("is not a route", untrusted[len(NOT_A_ROUTE):]) if trivial else \
+                ("is copied from the prompt", untrusted)
+            raise fail(f"the answer {what}: {why}", parsed.points)
         report = clean_waypoints(parsed.points, grid, start, goal,
                                  to_cell=to_cell, snap_radius=self.snap_radius,
                                  costs=grid.costs if self.cost_aware else None)

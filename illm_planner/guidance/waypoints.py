@@ -554,6 +554,9 @@ def _nearest_indices(valid: Sequence, ref, count: int) -> List[int]:
 
 # -- trust ----------------------------------------------------------------------
 
+#: How :func:`untrusted_reason` begins when the list is a counting sequence, not a copy.
+NOT_A_ROUTE = "it is not a route: "
+
 def _pairs(rows, n: int) -> List[Tuple[int, int]]:
     out = []
     for r in rows:
@@ -642,7 +645,7 @@ def untrusted_reason(points: Sequence, query: dict, examples: Sequence[dict] = (
             if len(answer) >= 2 and len(rows) >= 2 and answer == rows[:len(answer)]:
                 return f"it lists the {key} barriers of {what}"
     trivial = _trivial(core, qs, qg)
-    return f"it is not a route: {trivial}" if trivial else None
+    return NOT_A_ROUTE + trivial if trivial else None
 
 
 def select_waypoints(valid: Sequence, start, goal, strategy: str = "start", count: int = 2,

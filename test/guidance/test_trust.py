@@ -89,3 +89,11 @@ def test_through_the_source_a_copy_falls_back_with_the_reason(name):
         with pytest.raises(LLMError, match="few-shot example 1|not a route") as info:
             source(server).waypoints(grid, start, goal, [ex])
     assert info.value.call.examples_used == 1
+
+
+def test_the_fallback_names_a_counting_list_once():
+    grid, start, goal = lines_problem(50)
+    with LLMServer([chat_reply(json.dumps({"waypoints": COPIES["counting pairs"]}))]) as server:
+        with pytest.raises(LLMError) as info:
+            source(server).waypoints(grid, start, goal)
+    assert str(info.value).startswith("the answer is not a route: its numbers count up in steps of 1")
