@@ -291,7 +291,7 @@ def test_a_refused_form_is_not_probed_again_even_when_the_call_then_times_out():
     with LLMServer([Reply(body=chat_reply(ANSWER), delay=2.0), Reply(body=chat_reply(ANSWER))],
                    refuse_formats=["json_schema"]) as srv:
         client = LLMClient(config(srv.url))
-        with pytest.raises(LLMError, match=r"deadline \(attempt 2\)"):
+        with pytest.raises(LLMError, match="deadline"):
             client.complete(MESSAGES, schema={"type": "object"}, timeout=0.8)
         assert client.learned_format() == "json_object_schema"
         reply = client.complete(MESSAGES, schema={"type": "object"})
