@@ -401,7 +401,8 @@ class LLMClient:
 
     def _learn_throughput(self, tokens: Optional[int]) -> None:
         if tokens and self._sent_at is not None and self._first_at is not None:
-            new = llm_memory.PACE.answered(self._server, tokens, self._first_at - self._sent_at)
+            new = llm_memory.PACE.answered(self._server, tokens, self._first_at - self._sent_at,
+                                           float(self.config.prompt_throughput))
             if new is not None:
                 self._remember(prompt_tokens_per_s=round(new, 2), busy_until=0)  # 0: not busy
 

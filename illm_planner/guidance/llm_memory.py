@@ -183,18 +183,22 @@ class Pace:
                 f"{left:.0f} s more (expected {expected:.0f} s at {tokens / expected:.0f} tokens/s); "
                 f"not sending it another one")
 
-    def answered(self, server: str, tokens: int, seconds: float) -> Optional[float]:
+    def answered(self, server: str, tokens: int, seconds: float, guess: float) -> Optional[float]:
         """A call of ``tokens`` got its first answer token after ``seconds``.
 
-        Returns the new throughput when it moved by more than 10 % or the
-        server was taken to be busy (worth writing to the memory file), else None.
+        The estimate moves half way to the sample, but at most doubles per
+        call: a server that had most of the prompt in its prefix cache
+        answers far sooner than it would read a new prompt. Returns the new
+        throughput when it moved by more than 10 % or the server was taken
+        to be busy (worth writing to the memory file), else None.
         """
         if tokens < 1 or seconds <= 0:
             return None
         sample = tokens / seconds
         with self._lock:
             old = self.throughput.get(server)
-            rate = sample if old is None else 0.5 * (old + sample)
+            base = guess if old is None else old
+            rate = min(0.5 * (base + sample), 2.0 * base)
             self.throughput[server] = rate
             was_busy = self.busy.pop(server, None) is not None  # it answered: nothing of ours is left on it
             self.abandon.pop(server, None)

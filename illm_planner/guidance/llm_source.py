@@ -482,8 +482,8 @@ class LLMSource:
 
         The fitted prompt is over the time budget only when it is the
         smallest query; it is still sent while the throughput is a guess
-        (its answer measures the server) or when it is expected to be read
-        within most of ``timeout``.
+        (its answer, or its timeout, measures the server) or when it is
+        expected to be read within most of ``timeout``.
         """
         if prompt.time_tokens is None or prompt.tokens <= prompt.time_tokens or not self._measured:
             return

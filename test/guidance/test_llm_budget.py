@@ -123,7 +123,9 @@ def test_throughput_is_measured_from_the_first_answer_token():
         assert client.prompt_throughput() == (500.0, False)
         client.complete(MESSAGES, prompt_tokens=1000)
         rate, measured = client.prompt_throughput()
-    assert measured and 1000 / 0.8 < rate < 1000 / 0.5
+    # 1000 tokens in 0.5-0.8 s is 1250-2000 tokens/s; the estimate goes half way from the
+    # guess (500) but at most doubles per call (a prefix cache answers sooner than it reads).
+    assert measured and rate == pytest.approx(1000.0)
 
 
 def test_the_time_budget_drops_examples_then_pools_the_query():
@@ -272,10 +274,11 @@ def test_an_abandoned_prompt_keeps_the_next_process_away_too(tmp_path, monkeypat
 def test_a_tokenizer_stuck_behind_an_abandoned_prompt_extends_the_busy_time():
     # llama-cpp-python answers its tokenizer only between requests: a tokenizer that does
     # not answer after the abandoned prompt's expected time says it is still being read.
-    with LLMServer([Reply(body=chat_reply(ANSWER), delay=3.0)], tokenizer=True, tokenizer_delay=5.0) as srv:
+    with LLMServer([Reply(body=chat_reply(ANSWER), delay=4.0)], tokenizer=True, tokenizer_delay=8.0) as srv:
         client = LLMClient(config(srv.url))
         with pytest.raises(LLMError, match="deadline"):
-            client.complete(MESSAGES, timeout=0.5, prompt_tokens=200)   # expected 0.4 s at 500/s
+            client.complete(MESSAGES, timeout=1.0, prompt_tokens=400)   # expected 0.8 s at 500/s
+        assert client._sent_at is not None, "the request was never sent"
         rate_after_call, _ = client.prompt_throughput()
         busy_until = llm_memory.PACE.busy[client._server][0]
         time.sleep(max(0.0, busy_until - time.monotonic()) + 0.05)
