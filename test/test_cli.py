@@ -313,6 +313,23 @@ def test_plan_json_reports_the_llm_step(capsys, map_file):
     assert llm["points"] == [[0, 7], [3, 7], [5, 1], [8, 2], [9, 0]]
 
 
+def test_plan_json_reports_the_route_guard(capsys, map_file):
+    # Up the left edge, then along the top: a third longer than the sketch; the guard refuses it.
+    reply = '{"waypoints": [[0, 1], [0, 0]]}'
+    outs = []
+    for flags in ([], ["--no-llm-route-guard"], ["--llm-route-margin", 5]):
+        with LLMServer([chat_reply(reply)]) as server:
+            rc, out, err = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0,
+                               "--llm-url", server.url, "--json", *flags)
+        assert rc == 0, err
+        outs.append(json_lines(out)[0])
+    guarded, off, wide = outs
+    assert guarded["source"] == "coarse" and "longer than the coarse sketch" in guarded["fallback"]
+    assert guarded["llm"]["route_check"]["reason"] in guarded["fallback"]
+    assert off["source"] == "llm" and off["llm"]["route_check"] is None
+    assert wide["source"] == "llm" and wide["llm"]["route_check"]["margin"] == 5
+
+
 def test_plan_text_names_the_llm_step(capsys, map_file):
     with LLMServer([chat_reply('{"waypoints": [[0, 7], [3, 7], [5, 1], [9, 0]]}')]) as server:
         rc, out, _ = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0,
@@ -603,3 +620,16 @@ def test_plan_help_calls_llm_timeout_the_whole_steps_deadline(capsys):
         main(["plan", "--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "seconds per LLM request" not in out and "deadline in seconds of the whole LLM step" in out
+
+
+def test_scen_for_another_map_of_the_same_size_exits_2(capsys, map_file, tmp_path):
+    """Issue 18 item 11: it was planned on --map and its optimum reported against the wrong map."""
+    scen = tmp_path / "other.scen"
+    scen.write_text("version 1\n0\tmaps/other.map\t10\t8\t0\t7\t9\t0\t12.0\n")
+    rc, out, err = run(capsys, "plan", "--map", map_file, "--scen", scen, "--waypoints", "none")
+    assert rc == 2 and out == ""
+    assert "problem 1 is for the map 'maps/other.map', not 'small.map'" in err
+    # The same map in a directory, or converted to another format, is the same map.
+    scen.write_text("version 1\n0\tdao/small.map\t10\t8\t0\t7\t9\t0\t12.0\n")
+    rc, out, err = run(capsys, "plan", "--map", map_file, "--scen", scen, "--waypoints", "none")
+    assert rc == 0, err

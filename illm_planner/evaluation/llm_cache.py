@@ -34,8 +34,8 @@ import threading
 from pathlib import Path
 from typing import Optional, Sequence, Tuple
 
-from ..core.errors import LLMError
 from ..core.files import read_regular, write_atomic
+from ..guidance.errors import LLMError
 from ..guidance.llm_client import ContextLengthError, LLMClient, LLMReply
 from ..guidance.llm_http import ServerBusyError
 

@@ -85,7 +85,7 @@ def test_an_oversized_entry_is_a_miss(tmp_path, caplog, monkeypatch):
 
 
 def test_a_busy_server_refusal_is_not_kept_as_the_requests_failure(tmp_path):
-    from illm_planner.core.errors import LLMError
+    from illm_planner.guidance.errors import LLMError
     with LLMServer([Reply(body=chat_reply(ANSWER), delay=3.0), Reply(body=chat_reply(ANSWER))]) as srv:
         client = LLMClient(LLMConfig(srv.url, "m", total_timeout=5.0))
         with pytest.raises(LLMError, match="deadline"):

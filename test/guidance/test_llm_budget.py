@@ -15,10 +15,10 @@ from test_llm_hostile import config as hostile_config
 from test_llm_source import answer_between, lines_problem, store_examples
 
 from illm_planner.config import PlannerConfig
-from illm_planner.core.errors import LLMError
 from illm_planner.core.grid import Grid
 from illm_planner.evaluation.llm_cache import CachedClient
 from illm_planner.guidance import llm_memory
+from illm_planner.guidance.errors import LLMError
 from illm_planner.guidance.llm_client import LLMClient
 from illm_planner.guidance.llm_source import LLMSource
 from illm_planner.planner import IllmPlanner
@@ -167,8 +167,9 @@ def test_the_estimate_and_the_fitted_size_are_reported_with_the_plan():
         with IllmPlanner(cfg) as planner:
             res = planner.plan(walled(), (2, 2), (27, 27))
     assert res.source == "llm"
-    assert res.llm["prompt_throughput"] == 500.0 and res.llm["time_budget_tokens"] == 1000
-    assert res.llm["expected_prompt_s"] == pytest.approx(res.llm["prompt_tokens_counted"] / 500.0, abs=1e-3)
+    llm = res.as_dict()["llm"]  # as the CLI's --json and /diagnostics give it
+    assert llm["prompt_throughput"] == 500.0 and llm["time_budget_tokens"] == 1000
+    assert llm["expected_prompt_s"] == pytest.approx(llm["prompt_tokens_counted"] / 500.0, abs=1e-3)
 
 
 # -- item 4: tokenizer calls per plan ---------------------------------------------------

@@ -13,8 +13,8 @@ import pytest
 from llm_server import LLMServer, Reply, chat_reply
 
 from illm_planner.config import PlannerConfig
-from illm_planner.core.errors import LLMError
 from illm_planner.core.grid import Grid
+from illm_planner.guidance.errors import LLMError
 from illm_planner.guidance.llm_client import LLMClient, LLMConfig
 from illm_planner.planner import IllmPlanner
 

@@ -11,8 +11,8 @@ import pytest
 from llm_server import LLMServer, chat_reply
 from test_llm_source import lines_problem, source, store_examples
 
-from illm_planner.core.errors import LLMError
 from illm_planner.guidance.barriers import prompt_view
+from illm_planner.guidance.errors import LLMError
 from illm_planner.guidance.waypoints import untrusted_reason
 
 QUERY = {"start": [3, 40], "goal": [45, 4], "size": [50, 50], "horizontal": [[20, 5, 30], [30, 10, 40]],

@@ -60,8 +60,8 @@ def test_a_timeout_while_the_prompt_is_read_then_the_next_plan_starts_at_once():
     assert second_s < 1.0, f"the next plan took {second_s:.1f} s"
     assert chats == 1, "a second prompt was sent while the first was still being read"
     # The unanswered call bounded the throughput: the next prompt is fitted to it.
-    assert first.llm["prompt_throughput"] == 100_000.0
-    print(f"first plan {first_s:.2f} s ({first.llm['prompt_tokens_counted']} tokens), next plan "
+    assert first.llm.prompt_throughput == 100_000.0
+    print(f"first plan {first_s:.2f} s ({first.llm.prompt_tokens_counted} tokens), next plan "
           f"{second_s:.3f} s: {second.fallback}")
 
 
@@ -85,11 +85,11 @@ def test_with_a_measured_throughput_the_prompt_fits_the_deadline_and_the_server_
             second = planner.plan(other.to_grid(), other.start, other.goal)
             second_s = time.monotonic() - t0
     for res, took in ((first, first_s), (second, second_s)):
-        call = res.llm
+        call = res.as_dict()["llm"]
         assert call["throughput_measured"] and call["time_budget_tokens"] is not None
         for unwanted in ("deadline", "abandoned", "reads about"):
             assert unwanted not in (res.fallback or ""), res.fallback
-        assert res.llm_reply is not None, res.fallback  # the server answered in time
+        assert call["reply"] is not None, res.fallback  # the server answered in time
         assert call["prompt_tokens_counted"] <= call["time_budget_tokens"]
         assert took < timeout + 1.5
         print(f"{took:.1f} s: throughput {call['prompt_throughput']:.0f} tokens/s, budget "
@@ -114,12 +114,12 @@ def test_junk_answers_never_give_source_llm(tmp_path):
                 res = planner.plan(p.to_grid(), p.start, p.goal)
                 if res.source == "llm":
                     q = prompt_view(p.to_grid(), 500, 300).query(p.start, p.goal)
-                    pts = [tuple(pt) for pt in (res.llm or {}).get("points", [])]
-                    assert untrusted_reason(pts, q, examples) is None, res.llm_reply
+                    pts = [tuple(pt) for pt in res.llm.points]
+                    assert untrusted_reason(pts, q, examples) is None, res.llm.reply
                 else:
                     assert res.fallback
                     refused += "copied" in res.fallback or "not a route" in res.fallback
-                print(f"seed {seed}: {res.source}, {res.fallback}, reply {(res.llm_reply or '')[:120]}")
+                print(f"seed {seed}: {res.source}, {res.fallback}, reply {((res.llm and res.llm.reply) or '')[:120]}")
     print(f"{refused} of 3 answers refused by the trust check")
 
 
@@ -138,6 +138,6 @@ def test_tokenizer_calls_per_plan(full_store):
                 time.sleep(0.5)
                 counts.append(len(TOKENIZE.findall(server_log(server))) - before)
                 print(f"seed {seed}: {counts[-1]} tokenizer call(s), {res.source}, "
-                      f"examples {res.examples_used}, {res.fallback}")
+                      f"examples {res.llm.examples_used if res.llm else None}, {res.fallback}")
         assert "abandoned" not in (res.fallback or "") and "deadline" not in (res.fallback or ""), res.fallback
     assert counts == [2, 1], counts

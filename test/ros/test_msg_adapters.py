@@ -2,7 +2,6 @@
 
 import array
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
@@ -13,6 +12,8 @@ from visualization_msgs.msg import Marker
 
 from illm_planner.core.errors import InputError, MapError, OutOfBoundsError
 from illm_planner.core.grid import Frame, Grid
+from illm_planner.guidance.llm_source import LLMCall
+from illm_planner.planner import PlanResult
 from msg_adapters import (
     DIAGNOSTIC_NAME,
     FrameMismatchError,
@@ -225,7 +226,7 @@ class TestPathFromCells:
         xy = [(p.pose.position.x, p.pose.position.y) for p in path.poses]
         assert xy == [(0.2, 0.3), (1.5, 1.5), (2.5, 1.5), (2.7, 2.6)]
         yaws = [yaw_of(p.pose.orientation) for p in path.poses]
-        assert yaws[0] == pytest.approx(math.atan2(1.2, 1.3))
+        assert yaws[0] == pytest.approx(math.pi / 4)  # along the path: cell (0, 0) -> (1, 1)
         assert yaws[1] == pytest.approx(0.0)
         assert yaws[2] == pytest.approx(math.atan2(1.1, 0.2))
         assert yaws[3] == pytest.approx(-1.0)  # the goal's own orientation
@@ -245,6 +246,25 @@ class TestPathFromCells:
         assert yaws[4] == pytest.approx(0.0)
         for p, c in zip(path.poses[1:-1], cells[1:-1]):
             assert (p.pose.position.x, p.pose.position.y) == pytest.approx(g.cell_to_world(*c))
+
+    def test_the_first_pose_faces_along_the_path_from_anywhere_in_the_start_cell(self):
+        """Issue 18 item 12: from the start cell's corner the first pose faced 45 degrees off (135 for 180)."""
+        g = Grid(np.zeros((10, 10), dtype=np.int8), frame=Frame(0.05, 0.0, 0.0, 0.0, "map"))
+        cells = [(4, 4), (3, 4), (2, 4), (1, 4)]          # straight towards -x
+        for start in [(0.2, 0.2), (0.2, 0.2499), (0.2499, 0.2), (0.225, 0.225)]:
+            path = path_from_cells(cells, g, pose(*start), pose(0.075, 0.225, yaw=math.pi))
+            assert (path.poses[0].pose.position.x, path.poses[0].pose.position.y) == start
+            assert angle_diff(yaw_of(path.poses[0].pose.orientation), math.pi) < 1e-9, start
+
+    @pytest.mark.parametrize("q, unit", [((1e308, 1e308, 0.0, 0.0), (0.5 ** 0.5, 0.5 ** 0.5, 0.0, 0.0)),
+                                         ((0.0, 0.0, -1e-200, 1e-200), (0.0, 0.0, -(0.5 ** 0.5), 0.5 ** 0.5)),
+                                         ((0.0, 0.0, 3e300, 4e300), (0.0, 0.0, 0.6, 0.8))])
+    def test_an_extreme_goal_quaternion_is_normalised_without_overflow(self, q, unit):
+        """Issue 18 item 11: (1e308, 1e308, 0, 0) came back as (0, 0, 0, 0)."""
+        goal = pose(2.5, 1.5, q=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
+        last = path_from_cells([(0, 0), (1, 1), (2, 1)], self.grid, pose(0.5, 0.5), goal).poses[-1]
+        o = last.pose.orientation
+        assert (o.x, o.y, o.z, o.w) == pytest.approx(unit)
 
     def test_goal_moved_by_tolerance_ends_at_the_reached_cell(self):
         cells = [(0, 0), (1, 0), (2, 0)]
@@ -296,24 +316,18 @@ def test_markers_without_waypoints():
 
 
 # --------------------------------------------------------------------------- diagnostics
-@dataclass
-class FakeResult:
-    path: np.ndarray = field(default_factory=lambda: np.array([[0, 0], [1, 1], [2, 1]], np.int32))
-    length: float = 2.414
-    source: str = "coarse"
-    fallback: object = None
-    waypoints_raw: list = field(default_factory=lambda: [(1, 1), (5, 5), (9, 9)])
-    waypoints_valid: list = field(default_factory=lambda: [(1, 1), (5, 5)])
-    waypoints_selected: list = field(default_factory=lambda: [(1, 1)])
-    dropped: dict = field(default_factory=lambda: {"off_map": 1})
-    llm_ms: object = None
-    search_ms: float = 1.25
-    expansions: int = 42
-    memory_bytes: int = 1000
+def plan_result(**changes) -> PlanResult:
+    """A PlanResult as the planner returns one, with ``changes``."""
+    path = np.array([[0, 0], [1, 1], [2, 1]], np.int32)
+    base = dict(path=path, length=2.414, goal=(2, 1), source="coarse", fallback=None,
+                waypoints_raw=[(1, 1), (5, 5), (9, 9)], waypoints_valid=[(1, 1), (5, 5)],
+                waypoints_selected=[(1, 1)], dropped={"off_map": 1}, llm_ms=None, search_ms=1.25,
+                expansions=42, memory_bytes=1000, node_memory_bytes=500, vertices=path)
+    return PlanResult(**dict(base, **changes))
 
 
 def test_diagnostics_from_result():
-    arr = diagnostics_from_result(FakeResult(), Time(sec=4), resolution=0.05)
+    arr = diagnostics_from_result(plan_result(), Time(sec=4), resolution=0.05)
     assert arr.header.stamp.sec == 4 and len(arr.status) == 1
     st = arr.status[0]
     assert st.name == DIAGNOSTIC_NAME and st.level == DiagnosticStatus.OK
@@ -326,19 +340,18 @@ def test_diagnostics_from_result():
 
 
 def test_diagnostics_with_fallback_warns():
-    st = diagnostics_from_result(FakeResult(source="coarse", fallback="llm timeout", llm_ms=30000.0)).status[0]
+    st = diagnostics_from_result(plan_result(source="coarse", fallback="llm timeout", llm_ms=30000.0)).status[0]
     assert st.level == DiagnosticStatus.WARN and "llm timeout" in st.message
     kv = {v.key: v.value for v in st.values}
     assert kv["fallback"] == "llm timeout" and float(kv["llm_ms"]) == 30000.0 and "length_m" not in kv
 
 
 def test_diagnostics_carry_the_llm_step_also_after_a_fallback():
-    llm = {"examples_used": 3, "examples_available": 10, "max_tokens": 900, "response_format": "json_object_schema",
-           "prompt_throughput": 61.25, "throughput_measured": True, "time_budget_tokens": 918,
-           "expected_prompt_s": 14.2}
-    res = FakeResult(source="coarse", fallback="LLM failed: cut off", llm_ms=900.0)
-    res.llm, res.llm_reply, res.prompt_tokens, res.completion_tokens = llm, "x" * 2000, 4000, 900
-    res.finish_reason, res.llm_waypoints, res.llm_dropped = "length", [(1, 2), (3, 4)], {"off_map": 1}
+    call = LLMCall(examples_used=3, examples_available=10, max_tokens=900, response_format="json_object_schema",
+                   reply="x" * 2000, prompt_tokens=4000, completion_tokens=900, finish_reason="length",
+                   points=[(1, 2), (3, 4)], dropped={"off_map": 1}, prompt_throughput=61.25,
+                   throughput_measured=True, time_budget_tokens=918, expected_prompt_s=14.2)
+    res = plan_result(source="coarse", fallback="LLM failed: cut off", llm_ms=900.0, llm=call)
     kv = {v.key: v.value for v in diagnostics_from_result(res).status[0].values}
     assert kv["llm_examples_used"] == "3/10" and kv["llm_prompt_tokens"] == "4000"
     assert kv["llm_completion_tokens"] == "900" and kv["llm_finish_reason"] == "length"
@@ -349,7 +362,7 @@ def test_diagnostics_carry_the_llm_step_also_after_a_fallback():
     assert kv["llm_reply"].startswith("xxx") and len(kv["llm_reply"]) < 600
     # No LLM asked: no llm_ keys.
     assert not any(k.startswith("llm_") and k != "llm_ms" for k in
-                   (v.key for v in diagnostics_from_result(FakeResult()).status[0].values))
+                   (v.key for v in diagnostics_from_result(plan_result()).status[0].values))
 
 
 def test_diagnostics_from_failure():
@@ -419,9 +432,9 @@ class TestHostileRequests:
 
     def test_a_huge_frame_id_is_not_echoed_whole(self):
         frame = "x" * 10_000
-        with pytest.raises(FrameMismatchError) as ei:
+        with pytest.raises(InputError) as ei:   # refused for its length before it is compared
             cell_from_pose(pose(2.5, 2.5, frame=frame), self.grid, "goal")
-        assert len(str(ei.value)) < 400 and "10000 characters" in str(ei.value)
+        assert len(str(ei.value)) < 400 and "10000 bytes" in str(ei.value)
 
     def test_a_huge_map_frame_id_is_not_echoed_whole(self):
         g = Grid(np.zeros((5, 5), dtype=np.int8), frame=Frame(1.0, 0.0, 0.0, 0.0, "m" * 10_000))
@@ -439,3 +452,28 @@ class TestHostileRequests:
         msg.info.origin.position.x = 1e308
         with pytest.raises(MapError, match="origin_x 1e\\+308 m is beyond"):
             grid_from_occupancy_grid(msg)
+
+
+def test_diagnostics_carry_the_route_guard_verdict():
+    from illm_planner.guidance.route_guard import RouteCheck
+    call = LLMCall(points=[(1, 2)])
+    refused = RouteCheck(llm_route=30.0, coarse_route=20.0, ratio=1.5, margin=0.05,
+                         reason="the LLM's route is 50.0 % longer", check_ms=2.0)
+    kv = {v.key: v.value for v in diagnostics_from_result(
+        plan_result(llm=call, route_check=refused, fallback="LLM answer not used: ...")).status[0].values}
+    assert kv["llm_route_check"] == "the LLM's route is 50.0 % longer"
+    used = RouteCheck(llm_route=20.5, coarse_route=20.0, ratio=1.025, margin=0.05, reason=None, check_ms=2.0)
+    kv = {v.key: v.value for v in diagnostics_from_result(plan_result(llm=call, route_check=used)).status[0].values}
+    assert kv["llm_route_check"] == "used: route 20.5 cells against the coarse 20.0 (margin 5 %)"
+
+
+def test_frame_ids_are_counted_in_utf8_bytes_and_capped():
+    from msg_adapters import MAX_FRAME_ID_BYTES
+    ok = "é" * (MAX_FRAME_ID_BYTES // 2)              # 2 bytes a character: exactly at the cap
+    assert grid_from_occupancy_grid(make_msg(np.zeros((3, 3)), frame=ok)).frame.frame_id == ok
+    with pytest.raises(MapError, match=r"header.frame_id is 258 bytes long, more than the 256"):
+        grid_from_occupancy_grid(make_msg(np.zeros((3, 3)), frame=ok + "é"))
+    grid = grid_from_occupancy_grid(make_msg(np.zeros((3, 3)), frame=ok))
+    with pytest.raises(InputError, match=r"goal header.frame_id is \d+ bytes long") as err:
+        cell_from_pose(pose(1.2, -1.8, frame="x" * (1 << 20)), grid, "goal")
+    assert len(str(err.value)) < 200
