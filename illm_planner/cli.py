@@ -197,7 +197,8 @@ def _add_train(sub):
     p.add_argument("--teacher", choices=("llm", "coarse"), default="llm",
                    help="who proposes waypoints: the LLM, or the coarse planner (no LLM needed)")
     add_config_arguments(p, ("store_path", "store_capacity", "theta_length", "theta_time", "theta_memory",
-                             "llm_base_url", "llm_model", "llm_timeout"))
+                             "llm_base_url", "llm_model", "llm_timeout", "llm_context_tokens", "llm_max_tokens",
+                             "llm_response_format", "llm_prompt_throughput"))
     p.set_defaults(func=_run_train)
 
 

@@ -22,7 +22,7 @@ from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
 
 from .core.checks import is_finite_real, is_int
 from .core.errors import ConfigError
-from .guidance.llm_client import RESPONSE_FORMATS, redact_url
+from .guidance.llm_client import DEFAULT_PROMPT_THROUGHPUT, RESPONSE_FORMATS, redact_url
 from .guidance.registry import FALLBACK_SOURCES, PLANNER_SOURCES
 from .guidance.source import resolve_source
 
@@ -169,10 +169,14 @@ class PlannerConfig:
         "", "OpenAI-compatible base URL (http:// or https://), empty = no LLM", read_only=True,
         flags=("--llm-url", "--llm-base-url"))
     llm_model: str = _param("", "LLM model name", flags=("--model", "--llm-model"))
-    llm_timeout: float = _param(30.0, "LLM request timeout in seconds", limits=Limits(0.0, 600.0, low_open=True))
+    # Up to an hour: a 32k-token prompt on a CPU takes well over 10 minutes.
+    llm_timeout: float = _param(
+        30.0, "deadline in seconds of the whole LLM step (token counts, retries, reading the answer)",
+        limits=Limits(0.0, 3600.0, low_open=True))
     llm_api_key_env: str = _param(
         "ILLM_LLM_API_KEY", "name of the environment variable holding the LLM API key", read_only=True)
-    llm_max_tokens: int = _param(1024, "max tokens of an LLM answer", limits=Limits(16, 131_072))
+    llm_max_tokens: int = _param(1024, "max tokens of an LLM answer (the schema's 32 points take ~300)",
+                                 limits=Limits(16, 131_072))
     llm_temperature: float = _param(0.0, "LLM sampling temperature", limits=Limits(0.0, 2.0))
     # The rules template alone is ~600 tokens.
     llm_context_tokens: int = _param(8192, "the LLM server's context size in tokens: prompt plus answer fit in it",
@@ -180,6 +184,9 @@ class PlannerConfig:
     llm_response_format: str = _param(
         "auto", "how the answer schema is sent: auto | json_schema | json_object_schema | none",
         choices=LLM_RESPONSE_FORMATS)
+    llm_prompt_throughput: float = _param(
+        DEFAULT_PROMPT_THROUGHPUT, "prompt tokens/s assumed of the LLM server until its answers measure it "
+        "(~50 for a small model on a few CPU cores)", limits=Limits(0.0, 1e7, low_open=True))
     llm_route_guard: bool = _param(
         True, "use no LLM waypoints whose route is longer than the coarse sketch's by over llm_route_margin")
     llm_route_margin: float = _param(

@@ -119,9 +119,11 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
     ``resolution`` is given, else cells); and
     when an LLM was asked (also after a fallback): llm_examples_used,
     llm_prompt_tokens, llm_completion_tokens, llm_max_tokens, llm_finish_reason,
-    llm_response_format, llm_waypoints (the LLM's points, count), llm_dropped,
-    llm_reply (capped at :data:`LLM_REPLY_CHARS`), and llm_route_check (the
-    route guard's verdict) when it ran.
+    llm_response_format, llm_prompt_throughput (tokens/s, "(guess)" until
+    measured), llm_time_budget_tokens, llm_expected_prompt_s, llm_waypoints
+    (the LLM's points, count), llm_dropped, llm_reply (capped at
+    :data:`LLM_REPLY_CHARS`), and llm_route_check (the route guard's verdict)
+    when it ran.
     """
     t = to_time_msg(stamp)
     d = result.as_dict()
@@ -161,6 +163,12 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
             ("llm_max_tokens", _opt(llm["max_tokens"])),
             ("llm_finish_reason", _opt(llm["finish_reason"])),
             ("llm_response_format", _opt(llm["response_format"])),
+            # The time budget: the server's prompt throughput (measured or the
+            # starting guess), the prompt tokens it allows, the expected reading time.
+            ("llm_prompt_throughput", "n/a" if llm.get("prompt_throughput") is None else
+             f"{float(llm['prompt_throughput']):.1f}" + ("" if llm.get("throughput_measured") else " (guess)")),
+            ("llm_time_budget_tokens", _opt(llm.get("time_budget_tokens"))),
+            ("llm_expected_prompt_s", _opt(llm.get("expected_prompt_s"))),
             ("llm_waypoints", str(len(llm["points"]))),
             ("llm_dropped", ", ".join(f"{k}={v}" for k, v in sorted(llm["dropped"].items()))),
             ("llm_reply", reply[:LLM_REPLY_CHARS] + ("..." if len(reply) > LLM_REPLY_CHARS else "")),

@@ -12,6 +12,9 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
 # No LLM from the developer's shell may leak into a test.
 for _var in ("ILLM_LLM_BASE_URL", "ILLM_LLM_MODEL", "ILLM_LLM_API_KEY"):
     os.environ.pop(_var, None)
+# Nor what a developer's runs learnt about LLM servers (loopback test servers
+# reuse ports): tests that check the memory file name their own.
+os.environ["ILLM_LLM_MEMORY"] = "off"
 
 import pytest  # noqa: E402
 
@@ -24,3 +27,14 @@ def movingai_dir():
     if not MOVINGAI.is_dir():
         pytest.skip(f"MovingAI benchmarks not found at {MOVINGAI} (../shared is absent)")
     return MOVINGAI
+
+
+@pytest.fixture(autouse=True)
+def _fresh_llm_memory():
+    """The LLM client remembers servers per process (formats, tokenizers, throughput, abandoned
+    prompts): every test starts from nothing, so none depends on another's server, whose port
+    the next loopback server may reuse."""
+    from illm_planner.guidance.llm_client import LLMClient
+    LLMClient.forget_servers()
+    yield
+    LLMClient.forget_servers()

@@ -36,7 +36,6 @@ No ROS here: the node and the CLI wrap this client.
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import math
 import os
@@ -49,15 +48,13 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import requests
 import requests.adapters
-import urllib3
-import urllib3.connection
-import urllib3.connectionpool
 
 from ..core.checks import is_finite_real, is_int
 from ..core.errors import ConfigError, InputError
 from . import llm_http as _http
+from . import llm_memory
 from .errors import LLMError
-from .llm_http import ContextLengthError
+from .llm_http import ContextLengthError, redact_url
 
 __all__ = ["LLMConfig", "LLMReply", "LLMClient", "ContextLengthError", "RESPONSE_FORMATS", "redact_url"]
 
@@ -66,41 +63,28 @@ log = logging.getLogger(__name__)
 #: Bytes of an error reply read (more than the snippet, so that a secret
 #: echoed across the cut is redacted whole before the snippet is cut).
 _ERROR_READ = 16 * 1024
-_CHUNK = 64 * 1024
 #: Characters of the assistant's content kept in :attr:`LLMReply.raw`.
 RAW_CAP = 4000
 
 #: ``LLMConfig.response_format`` values; ``auto`` tries the forms in this order.
 RESPONSE_FORMATS = ("auto", "json_schema", "json_object_schema", "none")
+#: Prompt tokens per second assumed of a server before one has answered
+#: (``LLMConfig.prompt_throughput``): the top of what a small model reads on a
+#: few CPU cores (20-500 tokens/s), far below a GPU (thousands). Set it lower
+#: for a CPU server. A server's answers replace it (and one not answered in
+#: time bounds it), and the measured value is kept across processes (llm_memory).
+DEFAULT_PROMPT_THROUGHPUT = 500.0
 _FORMS = ("json_schema", "json_object_schema", "none")
+
+
+# What a tokenize request can end in besides a JSON answer.
+_UNKNOWN_ENDPOINT = object()
+_FAILED = object()
 
 
 def _sleep(seconds: float) -> None:
     """Wait between attempts (a seam tests replace to record the delays)."""
     time.sleep(seconds)
-
-
-def redact_url(url) -> str:
-    """``url`` without any ``user:password@`` part (``***@`` instead).
-
-    Anything that is not a URL with credentials comes back as ``str(url)``.
-    """
-    url = str(url)
-    try:
-        parts = urllib.parse.urlsplit(url)
-        if parts.username is None and parts.password is None:
-            return url
-        host = parts.hostname or ""
-        if parts.port is not None:
-            host = f"{host}:{parts.port}"
-    except ValueError:
-        # A malformed netloc (bad port, bad IPv6): hide everything before the last "@".
-        head, sep, tail = url.rpartition("@")
-        if not sep:
-            return url
-        scheme = head.split("://", 1)[0] + "://" if "://" in head else ""
-        return scheme + "***@" + tail
-    return urllib.parse.urlunsplit((parts.scheme, "***@" + host, parts.path, parts.query, parts.fragment))
 
 
 _redact_url = redact_url
@@ -146,6 +130,10 @@ class LLMConfig:
         ``json_object_schema`` (llama-cpp-python's ``{"type": "json_object",
         "schema": ...}``), ``none`` (not sent), or ``auto``: try them in that
         order when a server refuses one, and remember per server what worked.
+    prompt_throughput : float, default :data:`DEFAULT_PROMPT_THROUGHPUT`
+        Prompt tokens per second assumed of the server until it has
+        answered a call (then measured: tokens / seconds to the first
+        answer token); the time budget fits prompts to it.
 
     Raises
     ------
@@ -166,6 +154,7 @@ class LLMConfig:
     retry_after_cap: float = 10.0
     total_timeout: Optional[float] = 120.0
     response_format: str = "auto"
+    prompt_throughput: float = DEFAULT_PROMPT_THROUGHPUT
 
     def __post_init__(self):
         if not isinstance(self.base_url, str):
@@ -198,6 +187,7 @@ class LLMConfig:
         number("backoff", 0.0)
         integer("max_response_bytes", 1)
         number("retry_after_cap", 0.0)
+        number("prompt_throughput", 0.0, lo_open=True)
         if self.total_timeout is not None:
             number("total_timeout", 0.0, lo_open=True)
         if not isinstance(self.api_key_env, str) or not self.api_key_env:
@@ -218,7 +208,8 @@ class LLMConfig:
                 f"connect_timeout={self.connect_timeout}, read_timeout={self.read_timeout}, "
                 f"retries={self.retries}, backoff={self.backoff}, api_key_env={self.api_key_env!r}, "
                 f"max_response_bytes={self.max_response_bytes}, retry_after_cap={self.retry_after_cap}, "
-                f"total_timeout={self.total_timeout}, response_format={self.response_format!r})")
+                f"total_timeout={self.total_timeout}, response_format={self.response_format!r}, "
+                f"prompt_throughput={self.prompt_throughput})")
 
 
 @dataclass(frozen=True)
@@ -265,12 +256,17 @@ class LLMReply:
 
 
 class _Retryable(Exception):
-    """An attempt failed in a way another attempt may fix."""
+    """An attempt failed in a way another attempt may fix.
 
-    def __init__(self, reason: str, retry_after: Optional[float] = None):
+    ``reached``: the server took the request and may have worked on it (a
+    5xx other than 503), unlike a connection failure, 429 or 503.
+    """
+
+    def __init__(self, reason: str, retry_after: Optional[float] = None, reached: bool = False):
         super().__init__(reason)
         self.reason = reason
         self.retry_after = retry_after
+        self.reached = reached
 
 
 class _Refused(Exception):
@@ -285,8 +281,7 @@ class _Refused(Exception):
         self.reason = reason
 
 
-class _EmptyStream(Exception):
-    """The server answered 200 with an event stream that held no event."""
+_EmptyStream = _http.EmptyStream
 
 
 def _check_messages(messages) -> List[dict]:
@@ -327,6 +322,7 @@ class LLMClient:
     _no_stream_options: Dict[str, bool] = {}
     _tokenizer: Dict[str, int] = {}
     _token_counts: "OrderedDict[Tuple[str, str, str], int]" = OrderedDict()
+    _recalled: set = set()                              # servers looked up in the memory file
 
     def __init__(self, config: LLMConfig, session: Optional[requests.Session] = None):
         if not isinstance(config, LLMConfig):
@@ -341,6 +337,10 @@ class LLMClient:
                 session.mount(prefix, _http._WatchedAdapter())
         self._session = session
         self._server = config.base_url.rstrip("/")
+        self._memory_key = llm_memory.server_key(self._server, config.model)
+        self._sent_at: Optional[float] = None    # the last request of complete(), and ...
+        self._first_at: Optional[float] = None   # ... when its first answer token came
+        self._recall()
 
     def __repr__(self) -> str:
         return f"LLMClient(url={redact_url(self.config.url)!r}, model={self.config.model!r})"
@@ -364,15 +364,64 @@ class LLMClient:
             cls._no_stream_options.clear()
             cls._tokenizer.clear()
             cls._token_counts.clear()
+            cls._recalled.clear()
+        llm_memory.PACE.clear()
 
     def learned_format(self) -> Optional[str]:
         """The response_format form that last worked with this server, if any."""
         with self._memory_lock:
             return self._forms.get(self._server)
 
+    # -- what the server is like: remembered across processes ------------------
+    def _recall(self) -> None:
+        with self._memory_lock:
+            if self._server in self._recalled:
+                return
+            self._recalled.add(self._server)
+        known = llm_memory.recall(self._memory_key)
+        with self._memory_lock:
+            if "response_format" in known:
+                self._forms.setdefault(self._server, known["response_format"])
+        llm_memory.PACE.recall(self._server, known.get("prompt_tokens_per_s"), known)
+
+    def _remember(self, **values) -> None:
+        llm_memory.remember(self._memory_key, redact_url(self._server), **values)
+
+    def prompt_throughput(self) -> Tuple[float, bool]:
+        """``(tokens_per_s, measured)``: the server's prompt throughput, and whether it was measured.
+
+        Measured from the calls it answered (prompt tokens over the seconds
+        to the first answer token) or bounded by one it did not answer in
+        time; until then ``config.prompt_throughput``.
+        """
+        return llm_memory.PACE.rate(self._server, float(self.config.prompt_throughput))
+
+    def busy_reason(self) -> Optional[str]:
+        """Why no long prompt should go to this server now, or None (see :class:`llm_memory.Pace`)."""
+        return llm_memory.PACE.busy_reason(self._server)
+
+    def _learn_throughput(self, tokens: Optional[int]) -> None:
+        if tokens and self._sent_at is not None and self._first_at is not None:
+            new = llm_memory.PACE.answered(self._server, tokens, self._first_at - self._sent_at,
+                                           float(self.config.prompt_throughput))
+            if new is not None:
+                self._remember(prompt_tokens_per_s=round(new, 2), busy_until=0)  # 0: not busy
+
+    def _abandoned(self, tokens: Optional[int]) -> None:
+        if tokens and self._sent_at is not None and self._first_at is None:
+            # Not when the answer had begun: a disconnect stops generating.
+            new = llm_memory.PACE.abandoned(self._server, tokens, self._sent_at,
+                                            float(self.config.prompt_throughput))
+            # The next process (a CLI run) must not queue behind it either.
+            self._remember(prompt_tokens_per_s=None if new is None else round(new, 2), **llm_memory.PACE.last_busy)
+
+    def _no_time_for(self, tokens: Optional[int], deadline: float) -> Optional[str]:
+        return llm_memory.PACE.no_time_for(self._server, tokens, deadline, float(self.config.prompt_throughput))
+
     # -- public ----------------------------------------------------------------
     def complete(self, messages: Sequence[dict], *, timeout: Optional[float] = None,
-                 max_tokens: Optional[int] = None, schema: Optional[dict] = None) -> LLMReply:
+                 max_tokens: Optional[int] = None, schema: Optional[dict] = None,
+                 prompt_tokens: Optional[int] = None) -> LLMReply:
         """Send chat messages and return the assistant's answer.
 
         Parameters
@@ -390,6 +439,14 @@ class LLMClient:
         schema : dict, optional
             A JSON schema the answer must follow, sent as
             ``config.response_format`` says; None sends none.
+        prompt_tokens : int, optional
+            The caller's count of the prompt. With it the client measures
+            the server's prompt throughput from the answer, remembers how
+            long an abandoned prompt keeps the server busy (and refuses to
+            send another meanwhile, see :meth:`busy_reason`), and sends no
+            second attempt of a request the server already took (a refused
+            ``response_format``, a 5xx other than 503) when the time left
+            cannot fit the prompt's expected processing.
 
         Returns
         -------
@@ -403,12 +460,19 @@ class LLMClient:
             Connection failed or timed out, HTTP error status (after the
             retries for 429 / 5xx), response_format refused (by every form
             ``auto`` tries), reply too large, not JSON, without choices or
-            without text, or the deadline passed.
+            without text, the deadline passed, or the server is still busy
+            with an abandoned prompt (``prompt_tokens`` given).
         InputError
             When ``messages``, ``timeout``, ``max_tokens`` or ``schema`` is malformed.
         """
         cfg = self.config
         msgs = _check_messages(messages)
+        if prompt_tokens is not None and (not is_int(prompt_tokens) or prompt_tokens < 0):
+            raise InputError(f"LLM prompt_tokens must be an integer >= 0, got {prompt_tokens!r}")
+        if prompt_tokens:
+            busy = self.busy_reason()
+            if busy:
+                raise _http.ServerBusyError(busy)
         if max_tokens is None:
             max_tokens = cfg.max_tokens
         elif not is_int(max_tokens) or max_tokens < 1:
@@ -430,6 +494,7 @@ class LLMClient:
         with self._memory_lock:
             stream_options = not self._no_stream_options.get(self._server, False)
         attempt = failures = 0
+        self._sent_at = self._first_at = None
         try:
             while True:
                 attempt += 1
@@ -461,12 +526,18 @@ class LLMClient:
                         with self._memory_lock:
                             self._no_stream_options[self._server] = True
                         stream_options = False
-                        continue
-                    nxt = _FORMS[_FORMS.index(form) + 1] if cfg.response_format == "auto" else None
-                    if nxt is None:
-                        raise LLMError(f"LLM at {where} refused response_format {form}: {exc.reason}") from None
-                    log.info("LLM at %s refused response_format %s; trying %s", where, form, nxt)
-                    form = nxt
+                    else:
+                        nxt = _FORMS[_FORMS.index(form) + 1] if cfg.response_format == "auto" else None
+                        if nxt is None:
+                            raise LLMError(f"LLM at {where} refused response_format {form}: {exc.reason}") from None
+                        log.info("LLM at %s refused response_format %s; trying %s", where, form, nxt)
+                        # A refusal is deterministic: the next call starts with the next form,
+                        # whether or not this one gets an answer.
+                        self._learn_form(form, nxt)
+                        form = nxt
+                    late = self._no_time_for(prompt_tokens, deadline)
+                    if late:
+                        raise LLMError(f"LLM at {where} refused {exc.field} ({exc.reason}); {late}") from None
                     continue
                 except _Retryable as exc:
                     failures += 1
@@ -474,6 +545,9 @@ class LLMClient:
                     if failures > cfg.retries:
                         raise LLMError(f"LLM request to {where} failed after {attempt} attempt(s): "
                                        f"{reason}") from None
+                    late = self._no_time_for(prompt_tokens, deadline) if exc.reached else None
+                    if late:
+                        raise LLMError(f"LLM request to {where} failed ({reason}); {late}") from None
                     delay = exc.retry_after if exc.retry_after is not None else cfg.backoff * 2 ** (failures - 1)
                     if time.monotonic() + delay >= deadline:
                         raise LLMError(f"LLM request to {where} failed after {attempt} attempt(s): "
@@ -485,20 +559,38 @@ class LLMClient:
                     continue
                 break
             reply = self._reply(answer, t0, attempt, form, where)
-        except LLMError as exc:
-            if key and key in str(exc):
-                # A server may echo request data in an error body.
-                exc.args = (str(exc).replace(key, "***"),) + exc.args[1:]
-            log.debug("LLM call to %s failed after %.0f ms: %s", where, 1000 * (time.monotonic() - t0), exc)
+        except _http.DeadlineError as exc:
+            self._abandoned(prompt_tokens)
+            self._log_failure(exc, key, where, t0)
             raise
+        except LLMError as exc:
+            self._log_failure(exc, key, where, t0)
+            raise
+        self._learn_throughput(prompt_tokens)
         if schema is not None and cfg.response_format == "auto":
-            with self._memory_lock:
-                self._forms[self._server] = form
+            self._learn_form(None, form)
         # DEBUG: the LLM source logs the step (examples, counted tokens) at INFO.
         log.debug("LLM call: model=%s format=%s prompt_tokens=%s completion_tokens=%s finish_reason=%s "
                  "%.0f ms, %d request(s), %s", reply.model, reply.response_format, reply.prompt_tokens,
                  reply.completion_tokens, reply.finish_reason, 1000 * reply.latency_s, reply.attempts, where)
         return reply
+
+    def _learn_form(self, refused: Optional[str], form: str) -> None:
+        """Remember ``form`` as the one to start with (unless another thread moved past it)."""
+        with self._memory_lock:
+            current = self._forms.get(self._server)
+            if refused is not None and current is not None and _FORMS.index(current) > _FORMS.index(form):
+                return
+            self._forms[self._server] = form
+        if current != form:
+            self._remember(response_format=form)
+
+    @staticmethod
+    def _log_failure(exc: LLMError, key: str, where: str, t0: float) -> None:
+        if key and key in str(exc):
+            # A server may echo request data in an error body.
+            exc.args = (str(exc).replace(key, "***"),) + exc.args[1:]
+        log.debug("LLM call to %s failed after %.0f ms: %s", where, 1000 * (time.monotonic() - t0), exc)
 
     def count_tokens(self, text: str, *, timeout: Optional[float] = None) -> Optional[int]:
         """Tokens in ``text`` by the server's own tokenizer, or None when it has none.
@@ -536,21 +628,27 @@ class LLMClient:
                 wait = min(wait, end - time.monotonic())
                 if wait <= 0:
                     return None  # out of time, not a verdict on the server: asked again next time
-            try:
-                resp = self._session.post(root + path, json=body(text, cfg.model), headers=headers,
-                                          timeout=(min(cfg.connect_timeout, wait), wait), stream=True)
-            except requests.exceptions.RequestException:
-                return None
-            with resp:
-                if resp.status_code in (400, 404, 405, 422, 501):
-                    continue  # no such endpoint, or not this request shape
-                if not 200 <= resp.status_code < 300:
-                    return None
+            # Per-read timeouts cannot bound a server dripping its headers:
+            # the watchdog shuts the socket when this request's time is up.
+            with _http.watchdog(time.monotonic() + wait) as watch:
                 try:
-                    data = json.loads(self._read(resp, time.monotonic() + wait,
-                                                 limit=cfg.max_response_bytes, what="tokenize reply"))
-                except (LLMError, ValueError):
-                    continue
+                    data = self._tokenize_once(root + path, body(text, cfg.model), headers, wait)
+                except _http.NestedTooDeeply:
+                    data = None
+                except (LLMError, ValueError, requests.exceptions.RequestException) as exc:
+                    data = exc
+            if watch is not None and watch.fired:
+                log.debug("tokenize request to %s cut at its deadline", redact_url(root + path))
+                new = llm_memory.PACE.still_busy(self._server, float(cfg.prompt_throughput))
+                if new is not None:
+                    self._remember(prompt_tokens_per_s=round(new, 2), **llm_memory.PACE.last_busy)
+                return None  # out of time, not a verdict on the server: asked again next time
+            if isinstance(data, requests.exceptions.RequestException):
+                return None
+            if data is _UNKNOWN_ENDPOINT or isinstance(data, (LLMError, ValueError)):
+                continue  # no such endpoint, not this request shape, or an unreadable answer
+            if data is _FAILED:
+                return None
             n = count(data)
             if n is None or (n == 0 and text.strip()):
                 continue  # answered, but not with a count of this text
@@ -564,6 +662,18 @@ class LLMClient:
             self._tokenizer[self._server] = _http._NO_TOKENIZER
         log.info("LLM server %s has no tokenize endpoint; token counts are estimated", redact_url(root))
         return None
+
+    def _tokenize_once(self, url: str, body: dict, headers: dict, wait: float):
+        """One tokenize request: its JSON answer, :data:`_UNKNOWN_ENDPOINT` or :data:`_FAILED`."""
+        resp = self._session.post(url, json=body, headers=headers,
+                                  timeout=(min(self.config.connect_timeout, wait), wait), stream=True)
+        with resp:
+            if resp.status_code in (400, 404, 405, 422, 501):
+                return _UNKNOWN_ENDPOINT
+            if not 200 <= resp.status_code < 300:
+                return _FAILED
+            return _http.loads(self._read(resp, time.monotonic() + wait,
+                                          limit=self.config.max_response_bytes, what="tokenize reply"))
 
     # -- helpers -----------------------------------------------------------------
     def _first_form(self, schema) -> str:
@@ -590,28 +700,18 @@ class LLMClient:
 
     # -- one HTTP exchange -----------------------------------------------------
     def _attempt(self, payload: dict, key: str, deadline: float, attempt: int) -> _http._Answer:
-        remaining = deadline - time.monotonic()
-        if not math.isfinite(remaining):
-            return self._exchange(payload, key, deadline, attempt)
-        watch = _http._Watch()
-        timer = threading.Timer(max(remaining, 0.0), watch.fire)
-        timer.daemon = True
-        _http._Watch.current.watch = watch
-        timer.start()
-        try:
-            answer = self._exchange(payload, key, deadline, attempt)
-        except (LLMError, _Retryable, _Refused, _EmptyStream):
-            if watch.fired:
-                raise LLMError(f"LLM request to {redact_url(self.config.url)} did not finish by the "
-                               f"deadline (attempt {attempt})") from None
-            raise
-        finally:
-            timer.cancel()
-            _http._Watch.current.watch = None
-        if watch.fired:
+        late = (f"LLM request to {redact_url(self.config.url)} did not finish by the "
+                f"deadline (attempt {attempt})")
+        with _http.watchdog(deadline) as watch:
+            try:
+                answer = self._exchange(payload, key, deadline, attempt)
+            except (LLMError, _Retryable, _Refused, _EmptyStream):
+                if watch is not None and watch.fired:
+                    raise _http.DeadlineError(late) from None
+                raise
+        if watch is not None and watch.fired:
             # The stream was cut by the watchdog: what arrived is not the whole answer.
-            raise LLMError(f"LLM request to {redact_url(self.config.url)} did not finish by the "
-                           f"deadline (attempt {attempt})")
+            raise _http.DeadlineError(late)
         return answer
 
     def _exchange(self, payload: dict, key: str, deadline: float, attempt: int) -> _http._Answer:
@@ -629,6 +729,7 @@ class LLMClient:
         timeouts = (min(cfg.connect_timeout, remaining), min(cfg.read_timeout, remaining))
         log.debug("LLM attempt %d: POST %s (timeouts %.2f / %.2f s, stream=%s, response_format=%s)", attempt,
                   where, *timeouts, streamed, (payload.get("response_format") or {}).get("type", "none"))
+        self._sent_at, self._first_at = time.monotonic(), None
         try:
             resp = self._session.post(cfg.url, json=payload, headers=headers, timeout=timeouts, stream=True)
         except requests.exceptions.ConnectTimeout:
@@ -637,10 +738,10 @@ class LLMClient:
             # Not retried: the server is most likely still working on it, and a
             # second request would only queue behind the first.
             if time.monotonic() >= deadline - 1e-3:
-                raise LLMError(f"LLM at {where} sent no reply before the deadline "
-                               f"({timeouts[1]:.3g} s were left)") from None
-            raise LLMError(f"LLM at {where} sent no reply within the read timeout of "
-                           f"{timeouts[1]:.3g} s") from None
+                raise _http.DeadlineError(f"LLM at {where} sent no reply before the deadline "
+                                          f"({timeouts[1]:.3g} s were left)") from None
+            raise _http.DeadlineError(f"LLM at {where} sent no reply within the read timeout of "
+                                      f"{timeouts[1]:.3g} s") from None
         except requests.exceptions.ConnectionError as exc:
             raise _Retryable(f"connection failed ({_http._root_reason(exc)})") from None
         except requests.exceptions.RequestException as exc:
@@ -655,7 +756,9 @@ class LLMClient:
             ctype = (resp.headers.get("Content-Type") or "").lower()
             if streamed and "text/event-stream" in ctype:
                 return self._read_events(resp, deadline, key)
-            # A server that ignores "stream" answers one JSON body.
+            # A server that ignores "stream" answers one JSON body, after it has
+            # read the prompt and written the answer: its headers are the first sign.
+            self._first_at = time.monotonic()
             return self._parse(self._read(resp, deadline, limit=cfg.max_response_bytes, what="reply"), key)
 
     def _refuse(self, status: int, resp, text: str, payload: dict) -> None:
@@ -675,116 +778,21 @@ class LLMClient:
                 raise _Refused("response_format", status_line)
         if status == 429 or status >= 500:
             raise _Retryable(status_line, _http._retry_after(resp.headers.get("Retry-After"),
-                                                        self.config.retry_after_cap))
+                                                        self.config.retry_after_cap),
+                             reached=status not in (429, 503))
         raise LLMError(f"LLM at {where} answered {status_line}")
 
-    def _chunks(self, resp, deadline: float, what: str, quiet: bool = False):
-        """The body as it arrives; no read waits past the deadline.
-
-        read1 returns whatever has arrived (at most _CHUNK bytes); before
-        each read the socket's timeout is set to the time left (at most the
-        read timeout), so a server dripping a byte just under the read
-        timeout still cannot keep the call past its deadline.
-        """
-        where = redact_url(self.config.url)
-        raw = resp.raw
-        read1 = getattr(raw, "read1", None)
-        sock = _http._socket_of(resp)
-        if read1 is None:
-            pieces = resp.iter_content(chunk_size=_CHUNK)
-        read_timeout = self.config.read_timeout
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                if quiet:
-                    return
-                raise LLMError(f"LLM {what} from {where} was still arriving when the deadline passed")
-            try:
-                if sock is not None:
-                    sock.settimeout(max(min(read_timeout, left), 1e-3))
-                chunk = read1(_CHUNK, decode_content=True) if read1 is not None else next(pieces, b"")
-            except (requests.exceptions.RequestException, urllib3.exceptions.HTTPError, OSError) as exc:
-                if quiet:
-                    return
-                if isinstance(exc, (urllib3.exceptions.ReadTimeoutError, TimeoutError,
-                                    requests.exceptions.Timeout)) or "timed out" in str(exc):
-                    if time.monotonic() >= deadline - 1e-3:
-                        raise LLMError(f"LLM {what} from {where} was still arriving when the deadline "
-                                       f"passed") from None
-                    raise LLMError(f"LLM {what} from {where} stalled for longer than the read timeout") from None
-                raise LLMError(f"reading the LLM {what} from {where} failed: {_http._root_reason(exc)}") from None
-            if not chunk:
-                return
-            yield chunk
-
     def _read(self, resp, deadline: float, *, limit: int, what: str, quiet: bool = False) -> bytes:
-        """Up to ``limit`` bytes of the body; LLMError when larger (unless ``quiet``)."""
-        where = redact_url(self.config.url)
-        declared = resp.headers.get("Content-Length")
-        if not quiet and declared is not None and declared.isdigit() and int(declared) > limit:
-            raise LLMError(f"LLM {what} from {where} is {int(declared)} bytes, more than "
-                           f"max_response_bytes={limit}")
-        chunks, size = [], 0
-        for chunk in self._chunks(resp, deadline, what, quiet):
-            chunks.append(chunk)
-            size += len(chunk)
-            if size > limit:
-                if quiet:
-                    break
-                raise LLMError(f"LLM {what} from {where} exceeds max_response_bytes={limit}")
-        return b"".join(chunks)
+        return _http.read_body(resp, deadline, where=redact_url(self.config.url),
+                               read_timeout=self.config.read_timeout, limit=limit, what=what, quiet=quiet)
 
     def _read_events(self, resp, deadline: float, key: str) -> _http._Answer:
-        """Assemble a streamed answer from its server-sent events."""
-        where = redact_url(self.config.url)
-        limit = self.config.max_response_bytes
-        stream = _http._EventStream(where, key)
-        size, buf = 0, b""
-        for chunk in self._chunks(resp, deadline, "reply"):
-            size += len(chunk)
-            if size > limit:
-                raise LLMError(f"LLM reply from {where} exceeds max_response_bytes={limit}")
-            buf += chunk
-            while not stream.done:
-                nl = buf.find(b"\n")
-                if nl < 0:
-                    break
-                line, buf = buf[:nl].rstrip(b"\r"), buf[nl + 1:]
-                stream.feed(line)
-            if stream.done:
-                break
-        if not stream.done and buf.strip():
-            stream.feed(buf.strip())
-        if stream.events == 0:
-            raise _EmptyStream()
-        answer = stream.answer()
-        # What follows [DONE] is the end of the chunked body; reading it lets
-        # the connection be reused instead of closed.
-        self._read(resp, min(deadline, time.monotonic() + 0.05), limit=_CHUNK, what="reply", quiet=True)
-        return answer
+        def first_event():
+            self._first_at = time.monotonic()
+
+        return _http.read_events(resp, deadline, key, where=redact_url(self.config.url),
+                                 read_timeout=self.config.read_timeout, limit=self.config.max_response_bytes,
+                                 on_first_event=first_event)
 
     def _parse(self, body: bytes, key: str = "") -> _http._Answer:
-        where = redact_url(self.config.url)
-        try:
-            data = json.loads(body)
-        except ValueError:
-            raise LLMError(f"LLM reply from {where} is not JSON: {_http._snippet(body, key)!r}") from None
-        if not isinstance(data, dict):
-            raise LLMError(f"LLM reply from {where} is JSON but not an object: {_http._snippet(body, key)!r}")
-        choices = data.get("choices")
-        if not isinstance(choices, list) or not choices:
-            detail = f" (error: {_http._snippet(str(data['error']), key)})" if data.get("error") else ""
-            raise LLMError(f"LLM reply from {where} has no choices{detail}")
-        first = choices[0] if isinstance(choices[0], dict) else {}
-        message = first.get("message") if isinstance(first.get("message"), dict) else {}
-        text = _http._content_text(message.get("content"))
-        if text is None and isinstance(first.get("text"), str):
-            text = first["text"]  # completion-style servers
-        reasoning = next((message[f] for f in ("reasoning_content", "reasoning")
-                          if isinstance(message.get(f), str) and message[f]), None)
-        finish = first.get("finish_reason") if isinstance(first.get("finish_reason"), str) else None
-        usage = data.get("usage") if isinstance(data.get("usage"), dict) else {}
-        model = data.get("model") if isinstance(data.get("model"), str) and data.get("model") else None
-        return _http._Answer(text, reasoning, _http._int_or_none(usage.get("prompt_tokens")),
-                       _http._int_or_none(usage.get("completion_tokens")), model, finish)
-
+        return _http.parse_body(body, key, where=redact_url(self.config.url))

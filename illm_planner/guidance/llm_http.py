@@ -7,6 +7,7 @@ the mechanics of one exchange with an OpenAI-compatible server.
 
 from __future__ import annotations
 
+import contextlib
 import email.utils
 import json
 import math
@@ -14,6 +15,7 @@ import re
 import socket
 import threading
 import time
+import urllib.parse
 from dataclasses import dataclass
 from typing import List, Optional, Tuple
 
@@ -24,6 +26,30 @@ import urllib3.connectionpool
 
 from ..core.checks import is_int
 from .errors import LLMError
+
+
+def redact_url(url) -> str:
+    """``url`` without any ``user:password@`` part (``***@`` instead).
+
+    Anything that is not a URL with credentials comes back as ``str(url)``.
+    """
+    url = str(url)
+    try:
+        parts = urllib.parse.urlsplit(url)
+        if parts.username is None and parts.password is None:
+            return url
+        host = parts.hostname or ""
+        if parts.port is not None:
+            host = f"{host}:{parts.port}"
+    except ValueError:
+        # A malformed netloc (bad port, bad IPv6): hide everything before the last "@".
+        head, sep, tail = url.rpartition("@")
+        if not sep:
+            return url
+        scheme = head.split("://", 1)[0] + "://" if "://" in head else ""
+        return scheme + "***@" + tail
+    return urllib.parse.urlunsplit((parts.scheme, "***@" + host, parts.path, parts.query, parts.fragment))
+
 
 #: Characters of an error reply quoted in the exception message.
 SNIPPET = 300
@@ -188,6 +214,46 @@ class _Watch:
                 pass
 
 
+@contextlib.contextmanager
+def watchdog(deadline: float):
+    """Shut down every connection the calls in this block open once ``deadline`` passes.
+
+    Yields the :class:`_Watch` (``fired`` tells whether it cut the calls
+    short), or None for an infinite ``deadline``. Only sessions mounting
+    :class:`_WatchedAdapter` register their connections.
+    """
+    remaining = deadline - time.monotonic()
+    if not math.isfinite(remaining):
+        yield None
+        return
+    watch = _Watch()
+    timer = threading.Timer(max(remaining, 0.0), watch.fire)
+    timer.daemon = True
+    _Watch.current.watch = watch
+    timer.start()
+    try:
+        yield watch
+    finally:
+        timer.cancel()
+        _Watch.current.watch = None
+
+
+class NestedTooDeeply(ValueError):
+    """A JSON document nested deeper than the parser can follow."""
+
+
+def loads(data):
+    """``json.loads``, with a document nested too deeply raised as :class:`NestedTooDeeply`.
+
+    The C parser recurses once per level and ends in RecursionError around
+    1,000 levels; from a server that is a bad reply like any other.
+    """
+    try:
+        return json.loads(data)
+    except RecursionError:
+        raise NestedTooDeeply("JSON nested too deeply") from None
+
+
 def _watched(base):
     class Watched(base):
         def request(self, *args, **kwargs):
@@ -301,7 +367,10 @@ class _EventStream:
             self.done = True
             return
         try:
-            obj = json.loads(data)
+            obj = loads(data)
+        except NestedTooDeeply:
+            raise LLMError(f"LLM at {self.where} sent an event nested too deeply to read "
+                           f"({len(data)} bytes)") from None
         except ValueError:
             raise LLMError(f"LLM at {self.where} sent an event that is not JSON: "
                            f"{_snippet(data, self.key)!r}") from None
@@ -354,3 +423,153 @@ class _EventStream:
         self._state.content = "".join(self._content)
         self._state.reasoning = "".join(self._reasoning) or None
         return self._state
+
+
+# -- reading a body ------------------------------------------------------------
+
+#: Bytes asked of the socket per read.
+CHUNK = 64 * 1024
+
+
+class DeadlineError(LLMError):
+    """The exchange ran out of time after the request was sent.
+
+    The server may still be working on it (reading the prompt cannot be
+    interrupted by a disconnect): the client's caller must not queue
+    another long prompt behind it.
+    """
+
+
+class ServerBusyError(LLMError):
+    """Not sent: the server may still be reading a prompt abandoned earlier (a verdict on now, not on the request)."""
+
+
+def _chunks(resp, deadline: float, *, where: str, read_timeout: float, what: str, quiet: bool = False):
+    """The body as it arrives; no read waits past the deadline.
+
+    read1 returns whatever has arrived (at most :data:`CHUNK` bytes); before
+    each read the socket's timeout is set to the time left (at most the
+    read timeout), so a server dripping a byte just under the read timeout
+    still cannot keep the call past its deadline.
+    """
+    raw = resp.raw
+    read1 = getattr(raw, "read1", None)
+    sock = _socket_of(resp)
+    if read1 is None:
+        pieces = resp.iter_content(chunk_size=CHUNK)
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            if quiet:
+                return
+            raise DeadlineError(f"LLM {what} from {where} was still arriving when the deadline passed")
+        try:
+            # A response read to its end under "Connection: close" has
+            # closed its socket already (fileno -1): then read1 just says b"".
+            if sock is not None and sock.fileno() >= 0:
+                sock.settimeout(max(min(read_timeout, left), 1e-3))
+            chunk = read1(CHUNK, decode_content=True) if read1 is not None else next(pieces, b"")
+        except (requests.exceptions.RequestException, urllib3.exceptions.HTTPError, OSError) as exc:
+            if quiet:
+                return
+            if isinstance(exc, (urllib3.exceptions.ReadTimeoutError, TimeoutError,
+                                requests.exceptions.Timeout)) or "timed out" in str(exc):
+                if time.monotonic() >= deadline - 1e-3:
+                    raise DeadlineError(f"LLM {what} from {where} was still arriving when the deadline "
+                                        f"passed") from None
+                raise DeadlineError(f"LLM {what} from {where} stalled for longer than the read "
+                                    f"timeout") from None
+            raise LLMError(f"reading the LLM {what} from {where} failed: {_root_reason(exc)}") from None
+        if not chunk:
+            return
+        yield chunk
+
+
+def read_body(resp, deadline: float, *, where: str, read_timeout: float, limit: int, what: str,
+              quiet: bool = False) -> bytes:
+    """Up to ``limit`` bytes of the body; LLMError when larger (unless ``quiet``)."""
+    declared = resp.headers.get("Content-Length")
+    if not quiet and declared is not None and declared.isdigit() and int(declared) > limit:
+        raise LLMError(f"LLM {what} from {where} is {int(declared)} bytes, more than "
+                       f"max_response_bytes={limit}")
+    chunks, size = [], 0
+    for chunk in _chunks(resp, deadline, where=where, read_timeout=read_timeout, what=what, quiet=quiet):
+        chunks.append(chunk)
+        size += len(chunk)
+        if size > limit:
+            if quiet:
+                break
+            raise LLMError(f"LLM {what} from {where} exceeds max_response_bytes={limit}")
+    return b"".join(chunks)
+
+
+def read_events(resp, deadline: float, key: str, *, where: str, read_timeout: float, limit: int,
+                on_first_event=None) -> _Answer:
+    """Assemble a streamed answer from its server-sent events.
+
+    ``on_first_event()`` is called when the first event arrives (the server
+    has read the prompt by then), even if the stream fails later.
+    """
+    stream = _EventStream(where, key)
+    size, buf = 0, b""
+    first = None
+    for chunk in _chunks(resp, deadline, where=where, read_timeout=read_timeout, what="reply"):
+        size += len(chunk)
+        if size > limit:
+            raise LLMError(f"LLM reply from {where} exceeds max_response_bytes={limit}")
+        buf += chunk
+        while not stream.done:
+            nl = buf.find(b"\n")
+            if nl < 0:
+                break
+            line, buf = buf[:nl].rstrip(b"\r"), buf[nl + 1:]
+            stream.feed(line)
+            if first is None and stream.events:
+                first = time.monotonic()
+                if on_first_event is not None:
+                    on_first_event()
+        if stream.done:
+            break
+    if not stream.done and buf.strip():
+        stream.feed(buf.strip())
+    if stream.events == 0:
+        raise EmptyStream()
+    answer = stream.answer()
+    # What follows [DONE] is the end of the chunked body; reading it lets
+    # the connection be reused instead of closed.
+    read_body(resp, min(deadline, time.monotonic() + 0.05), where=where, read_timeout=read_timeout,
+              limit=CHUNK, what="reply", quiet=True)
+    return answer
+
+
+class EmptyStream(Exception):
+    """The server answered 200 with an event stream that held no event."""
+
+
+def parse_body(body: bytes, key: str, *, where: str) -> _Answer:
+    """The answer in an unstreamed chat-completion body."""
+    try:
+        data = loads(body)
+    except NestedTooDeeply:
+        raise LLMError(f"LLM reply from {where} is JSON nested too deeply to read "
+                       f"({len(body)} bytes)") from None
+    except ValueError:
+        raise LLMError(f"LLM reply from {where} is not JSON: {_snippet(body, key)!r}") from None
+    if not isinstance(data, dict):
+        raise LLMError(f"LLM reply from {where} is JSON but not an object: {_snippet(body, key)!r}")
+    choices = data.get("choices")
+    if not isinstance(choices, list) or not choices:
+        detail = f" (error: {_snippet(str(data['error']), key)})" if data.get("error") else ""
+        raise LLMError(f"LLM reply from {where} has no choices{detail}")
+    first = choices[0] if isinstance(choices[0], dict) else {}
+    message = first.get("message") if isinstance(first.get("message"), dict) else {}
+    text = _content_text(message.get("content"))
+    if text is None and isinstance(first.get("text"), str):
+        text = first["text"]  # completion-style servers
+    reasoning = next((message[f] for f in ("reasoning_content", "reasoning")
+                      if isinstance(message.get(f), str) and message[f]), None)
+    finish = first.get("finish_reason") if isinstance(first.get("finish_reason"), str) else None
+    usage = data.get("usage") if isinstance(data.get("usage"), dict) else {}
+    model = data.get("model") if isinstance(data.get("model"), str) and data.get("model") else None
+    return _Answer(text, reasoning, _int_or_none(usage.get("prompt_tokens")),
+                   _int_or_none(usage.get("completion_tokens")), model, finish)

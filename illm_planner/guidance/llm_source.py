@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from dataclasses import dataclass, field
-from typing import List, Optional, Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 from ..core.checks import is_int
 from ..core.errors import InputError, OutOfBoundsError
@@ -19,9 +20,27 @@ from ..core.grid import Grid
 from .barriers import prompt_view
 from .errors import LLMError
 from .llm_client import ContextLengthError, LLMClient
-from .prompt import answer_schema, build_messages, build_prompt, estimate_tokens, render_example, rescale_example
+from .llm_http import ServerBusyError
+from .prompt import (
+    EXAMPLES_HEADER,
+    SYSTEM_TEMPLATE,
+    TASK_INSTRUCTIONS,
+    answer_schema,
+    build_messages,
+    build_prompt,
+    estimate_tokens,
+    render_example,
+    rescale_example,
+)
 from .source import Guidance, SourceJob, WaypointSource
-from .waypoints import WaypointReport, clean_waypoints, parse_reply, select_waypoints
+from .waypoints import (
+    NOT_A_ROUTE,
+    WaypointReport,
+    clean_waypoints,
+    parse_reply,
+    select_waypoints,
+    untrusted_reason,
+)
 
 __all__ = ["LLMWaypointSource", "LLMSource", "LLMWaypoints", "LLMCall", "REPLY_CAP"]
 
@@ -40,6 +59,20 @@ MIN_ANSWER_TOKENS = 384
 TEMPLATE_TOKENS = 32
 #: Fewest segments a query keeps before its map is pooled further instead.
 MIN_QUERY_SEGMENTS = 16
+#: Counts scaled from the estimate by a tokenizer's ratio are raised by this
+#: much: the ratio of one text is not exactly that of another.
+COUNT_MARGIN = 1.03
+#: Share of ``llm_timeout`` the server may spend reading the prompt: the rest
+#: is for the answer (a few hundred tokens, slow on a CPU) and for slack in
+#: the throughput estimate.
+PROCESSING_SHARE = 0.5
+#: Share of ``llm_timeout`` one tokenizer request may wait (at least
+#: TOKENIZER_MIN_S): a tokenizer that takes longer means a busy server.
+TOKENIZER_SHARE = 0.25
+TOKENIZER_MIN_S = 2.0
+#: Longest side of the coarsest query map the time budget pools to (the
+#: context budget may pool to 16 cells).
+TIME_MIN_EXTENT = 64
 
 
 @dataclass(frozen=True)
@@ -76,6 +109,16 @@ class LLMCall:
     dropped : dict of str to int
         The LLM's points dropped by reason (and ``snapped``), when cleaned.
     latency_s : float or None
+    prompt_throughput : float or None
+        Prompt tokens per second the time budget assumed of the server.
+    throughput_measured : bool
+        Whether that was measured on this server (else the starting guess,
+        ``llm_prompt_throughput``).
+    time_budget_tokens : int or None
+        Prompt tokens the server reads in its share of ``llm_timeout``
+        (:data:`PROCESSING_SHARE`); the prompt was fitted to it.
+    expected_prompt_s : float or None
+        Seconds the prompt was expected to take to read at that throughput.
     """
 
     reply: Optional[str] = None
@@ -96,6 +139,10 @@ class LLMCall:
     points: list = field(default_factory=list)
     dropped: dict = field(default_factory=dict)
     latency_s: Optional[float] = None
+    prompt_throughput: Optional[float] = None
+    throughput_measured: bool = False
+    time_budget_tokens: Optional[int] = None
+    expected_prompt_s: Optional[float] = None
 
     def as_dict(self) -> dict:
         """Plain JSON-able values, for the CLI and the evaluation."""
@@ -140,15 +187,7 @@ class _Prompt:
     tokens: int          # counted prompt tokens, template allowance included
     context: int
     max_tokens: int
-
-
-def _points_of(rows, n: int) -> List[Tuple[int, int]]:
-    out = []
-    for r in rows:
-        r = list(r)
-        if len(r) >= n:
-            out.append((int(round(float(r[0]))), int(round(float(r[1])))))
-    return out
+    time_tokens: Optional[int] = None   # the time budget it was fitted to
 
 
 class LLMSource:
@@ -193,44 +232,89 @@ class LLMSource:
         self.max_tokens = int(max_tokens)
         self._counter = "estimate"
         self._deadline: Optional[float] = None  # of the LLM step in progress (time.monotonic)
+        self._example_ratio = 1.0               # server count / estimate of the store's text
+        self._timeout: Optional[float] = None   # of the LLM step in progress
+        self._rate: Optional[float] = None      # the server's prompt throughput, tokens/s ...
+        self._measured = False                  # ... and whether it was measured
 
     # -- token budget -----------------------------------------------------------
-    def _count(self, text: str) -> int:
+    def _server_count(self, text: str) -> Optional[int]:
+        """The server tokenizer's count of ``text`` (the client caches it), or None."""
         counter = getattr(self.client, "count_tokens", None)
-        n = None
-        if counter is not None:
-            left = None if self._deadline is None else self._deadline - time.monotonic()
-            try:
-                n = counter(text, timeout=left)
-            except LLMError:
-                n = None
-        if is_int(n) and n >= 0:
-            self._counter = "server"
-            return n
-        self._counter = "estimate"
-        return estimate_tokens(text)
+        if counter is None:
+            return None
+        left = None if self._deadline is None else self._deadline - time.monotonic()
+        if left is not None and self._timeout:
+            # A tokenizer that does not answer quickly is a server still busy with
+            # something else: it gets a share of the step, not all of it.
+            left = min(left, max(TOKENIZER_MIN_S, TOKENIZER_SHARE * self._timeout))
+        try:
+            n = counter(text, timeout=left)
+        except LLMError:
+            return None
+        return n if is_int(n) and n >= 0 else None
 
-    def _fit_query(self, grid: Grid, start: Cell, goal: Cell, budget: int):
-        """The largest query view whose prompt fits ``budget`` tokens (alone)."""
+    def _calibrate(self, examples: Sequence[dict]) -> None:
+        """Count the static template and every stored example, in one request per store version.
+
+        What the tokenizer says of them, against :func:`estimate_tokens`, is
+        the ratio every example piece is counted with afterwards (rescaled,
+        cut to its longest walls): no further request. The client caches the
+        count by text, so the next plan with the same store sends none.
+        """
+        pieces = [SYSTEM_TEMPLATE, TASK_INSTRUCTIONS, EXAMPLES_HEADER]
+        for ex in examples:
+            try:
+                pieces.append(render_example(ex))
+            except InputError:
+                continue
+        text = "\n\n".join(pieces)
+        n = self._server_count(text)
+        self._example_ratio = 1.0 if n is None else max(0.05, n / max(1, estimate_tokens(text)))
+
+    def _count(self, text: str, ratio: float) -> int:
+        """Tokens of ``text`` by the estimate scaled to the server's tokenizer, with a margin."""
+        n = estimate_tokens(text)
+        return n if ratio == 1.0 else int(math.ceil(n * ratio * COUNT_MARGIN))
+
+    def _fit_query(self, grid: Grid, start: Cell, goal: Cell, budget: int, floor: Optional[int] = None,
+                   min_extent: int = 16):
+        """The largest query view whose prompt fits ``budget`` tokens (alone).
+
+        Only the first, full-detail prompt is counted by the server; the
+        smaller ones are estimated with the ratio it gave. The map is pooled
+        down to ``min_extent`` cells at most; when nothing fits ``budget``
+        but the smallest query fits ``floor``, that one is returned.
+        """
         extent, segments = self.max_extent, self.max_segments
+        ratio = None
         while True:
             view = prompt_view(grid, extent, segments)
             query = view.query(start, goal)
-            n = self._count(build_prompt(query, [], view.dropped))
+            text = build_prompt(query, [], view.dropped)
+            if ratio is None:
+                exact = self._server_count(text)
+                self._counter = "estimate" if exact is None else "server"
+                ratio = 1.0 if exact is None else max(0.05, exact / max(1, estimate_tokens(text)))
+                n = estimate_tokens(text) if exact is None else exact
+            else:
+                n = self._count(text, ratio)
             if n <= budget:
                 return view, query, n
             listed = len(view.barriers)
             if listed > MIN_QUERY_SEGMENTS:
                 bare = self._count(build_prompt(dict(query, horizontal=[], vertical=[]), [],
-                                                view.dropped + listed))
+                                                view.dropped + listed), ratio)
                 per = max(1.0, (n - bare) / listed)
                 keep = int((budget - bare) / per * 0.95)
                 segments = max(MIN_QUERY_SEGMENTS, min(listed - 1, keep))
                 continue
-            if extent > 16:
+            if extent > min_extent and max(view.prompt_width, view.prompt_height) > min_extent:
                 # Pooling merges neighbouring walls into fewer, longer segments.
-                extent, segments = max(16, extent // 2), self.max_segments
+                extent, segments = max(min_extent, extent // 2), self.max_segments
                 continue
+            if floor is not None and n <= floor:
+                return view, query, n
             raise LLMError(f"the query does not fit a context of {self.context_tokens} tokens: "
                            f"{n} prompt tokens with {listed} segments on a {extent}-cell prompt map, "
                            f"budget {budget}")
@@ -242,11 +326,12 @@ class LLMSource:
         except InputError as exc:
             log.debug("few-shot example skipped: %s", exc)
             return None, 0
-        n = self._count(render_example(ex)) + 8  # "Example k" and separators
+        ratio = self._example_ratio
+        n = self._count(render_example(ex), ratio) + 8  # "Example k" and separators
         if n <= room:
             return ex, n
         segs = [("h", r) for r in ex["horizontal"]] + [("v", r) for r in ex["vertical"]]
-        bare = self._count(render_example(dict(ex, horizontal=[], vertical=[]))) + 8
+        bare = self._count(render_example(dict(ex, horizontal=[], vertical=[])), ratio) + 8
         if not segs or bare >= room:
             return None, 0
         per = max(1.0, (n - bare) / len(segs))
@@ -256,39 +341,57 @@ class LLMSource:
         segs.sort(key=lambda s: -(s[1][2] - s[1][1]))
         kept = segs[:keep]
         ex = dict(ex, horizontal=[r for k, r in kept if k == "h"], vertical=[r for k, r in kept if k == "v"])
-        n = self._count(render_example(ex)) + 8
+        n = self._count(render_example(ex), ratio) + 8
         return (ex, n) if n <= room else (None, 0)
 
     def fit(self, grid: Grid, start: Cell, goal: Cell, examples: Sequence[dict] = (),
-            context: Optional[int] = None, max_examples: Optional[int] = None) -> _Prompt:
+            context: Optional[int] = None, max_examples: Optional[int] = None,
+            time_tokens: Optional[int] = None) -> _Prompt:
         """Build the prompt that fits ``context`` tokens with room for the answer.
+
+        ``time_tokens`` (the time budget: prompt tokens the server reads in
+        its share of the deadline) caps the prompt too: examples go first,
+        then the query's map is pooled; the smallest query is kept even
+        when it is over the time budget (the caller decides whether to send it).
+        Tokens are counted with at most two tokenizer requests: the store
+        (template and examples, once per store version) and the query.
 
         Raises
         ------
         LLMError
-            When even the smallest query does not fit.
+            When even the smallest query does not fit the context.
         """
         context = self.context_tokens if context is None else int(context)
         reserve = min(self.max_tokens, max(MIN_ANSWER_TOKENS, context // 8))
-        budget = context - reserve - TEMPLATE_TOKENS
-        view, query, n = self._fit_query(grid, start, goal, budget)
-        chosen = []  # (store index, example), newest first
-        room = budget - n - self._count("Here are solved examples of the same task.\n\n") - 8
+        room_of_context = context - reserve - TEMPLATE_TOKENS
+        budget = room_of_context if time_tokens is None else min(room_of_context, time_tokens - TEMPLATE_TOKENS)
+        self._calibrate(examples)
+        try:
+            # The time budget pools the map less far than the context does: a
+            # slow server gets a coarser map, not a meaningless one.
+            view, query, n = self._fit_query(
+                grid, start, goal, budget, floor=None if budget == room_of_context else room_of_context,
+                min_extent=16 if budget == room_of_context else TIME_MIN_EXTENT)
+        except LLMError:
+            if budget == room_of_context:
+                raise
+            budget = room_of_context
+            view, query, n = self._fit_query(grid, start, goal, budget)
+        chosen = []  # (store index, example, tokens), newest first
+        room = budget - n - self._count(EXAMPLES_HEADER + "\n\n", self._example_ratio) - 8
         limit = len(examples) if max_examples is None else max(0, int(max_examples))
         for i in range(len(examples) - 1, -1, -1):
             if len(chosen) >= limit or room <= 0:
                 break
             ex, cost = self._fit_example(examples[i], query["size"], room)
             if ex is not None:
-                chosen.append((i, ex))
+                chosen.append((i, ex, cost))
                 room -= cost
-        while True:
-            shown = [ex for _, ex in sorted(chosen, key=lambda c: c[0])]
-            messages = build_messages(query, shown, view.dropped)
-            tokens = self._count(messages[-1]["content"]) + TEMPLATE_TOKENS
-            if tokens <= budget or not chosen:
-                break
-            chosen.pop()  # pieces counted apart came out short: drop the oldest chosen
+        shown = [ex for _, ex, _ in sorted(chosen, key=lambda c: c[0])]
+        messages = build_messages(query, shown, view.dropped)
+        tokens = n + TEMPLATE_TOKENS
+        if chosen:
+            tokens += sum(cost for _, _, cost in chosen) + self._count(EXAMPLES_HEADER, self._example_ratio)
         return _Prompt(view=view, query=query, shown=shown, messages=messages, tokens=tokens,
                        context=context, max_tokens=max(1, min(self.max_tokens, context - tokens)))
 
@@ -313,20 +416,47 @@ class LLMSource:
         t0 = time.monotonic()
         # Counting tokens asks the server too: it spends the step's time, not time of its own.
         self._deadline = None if timeout is None else t0 + timeout
+        self._timeout = timeout
         context, limit, retries = self.context_tokens, None, 0
+        throughput = getattr(self.client, "prompt_throughput", None)
+        self._rate, self._measured = throughput() if throughput is not None else (None, False)
+        busy_check = getattr(self.client, "busy_reason", None)
+        busy = busy_check() if busy_check is not None else None
+        if busy:
+            # Even a tokenizer request would queue behind the abandoned prompt.
+            raise ServerBusyError(busy, call=LLMCall(examples_available=len(examples), context_tokens=context,
+                                                     prompt_throughput=self._rate,
+                                                     throughput_measured=self._measured))
         while True:
+            time_tokens = None
+            if timeout is not None and self._rate:
+                time_tokens = int(self._rate * PROCESSING_SHARE * timeout)
             try:
-                prompt = self.fit(grid, start, goal, examples, context, limit)
+                prompt = self.fit(grid, start, goal, examples, context, limit, time_tokens)
+                prompt = dataclasses.replace(prompt, time_tokens=time_tokens)
+                self._check_time(prompt, timeout)
             except LLMError as exc:
-                raise LLMError(str(exc), call=LLMCall(examples_available=len(examples), context_tokens=context,
-                                                      context_retries=retries)) from exc
+                raise LLMError(str(exc), call=LLMCall(
+                    examples_available=len(examples), context_tokens=context, context_retries=retries,
+                    prompt_throughput=self._rate, throughput_measured=self._measured,
+                    time_budget_tokens=time_tokens)) from exc
             left = None if timeout is None else timeout - (time.monotonic() - t0)
             if left is not None and left <= 0:
                 raise LLMError(f"the LLM step ran out of its {timeout:g} s before a retry",
                                call=self._call(prompt, None, examples, retries))
+            if left is not None and self._measured and prompt.tokens / self._rate > left:
+                # Counting took long (a slow tokenizer): what is left cannot hold the reading.
+                raise LLMError(f"not sent: the {left:.1f} s left cannot fit the prompt's expected "
+                               f"{prompt.tokens / self._rate:.1f} s of reading ({prompt.tokens} tokens at "
+                               f"{self._rate:.0f} tokens/s)", call=self._call(prompt, None, examples, retries))
+            busy = busy_check() if busy_check is not None else None
+            if busy:
+                # Found while counting: the tokenizer did not answer behind an abandoned prompt.
+                raise ServerBusyError(busy, call=self._call(prompt, None, examples, retries))
             try:
                 reply = self.client.complete(prompt.messages, timeout=left, max_tokens=prompt.max_tokens,
-                                             schema=answer_schema(prompt.query["size"]))
+                                             schema=answer_schema(prompt.query["size"]),
+                                             prompt_tokens=prompt.tokens)
                 break
             except ContextLengthError as exc:
                 log.info("LLM context exceeded with %d example(s), %d counted prompt tokens "
@@ -345,6 +475,22 @@ class LLMSource:
                                call=self._call(prompt, None, examples, retries)) from exc
         return self._read_reply(reply, prompt, examples, retries, grid, start, goal)
 
+    def _check_time(self, prompt: _Prompt, timeout: Optional[float]) -> None:
+        """LLMError when the server, at its measured throughput, cannot read ``prompt`` in time.
+
+        The fitted prompt is over the time budget only when it is the
+        smallest query; it is still sent while the throughput is a guess
+        (its answer, or its timeout, measures the server) or when it is
+        expected to be read within most of ``timeout``.
+        """
+        if prompt.time_tokens is None or prompt.tokens <= prompt.time_tokens or not self._measured:
+            return
+        expected = prompt.tokens / self._rate
+        if expected > 0.9 * timeout:
+            raise LLMError(f"the LLM server reads about {self._rate:.0f} prompt tokens/s: even the "
+                           f"smallest prompt ({prompt.tokens} tokens) would take {expected:.0f} s, "
+                           f"more than llm_timeout {timeout:g} s allows")
+
     def _call(self, prompt: _Prompt, reply, examples, retries, points=(), dropped=None) -> LLMCall:
         usage = getattr(reply, "prompt_tokens", None) if reply is not None else None
         text = getattr(reply, "text", None) if reply is not None else None
@@ -360,29 +506,10 @@ class LLMSource:
             scale=prompt.view.scale, context_retries=retries,
             response_format=getattr(reply, "response_format", None),
             points=list(points), dropped=dict(dropped or {}),
-            latency_s=getattr(reply, "latency_s", None))
-
-    @staticmethod
-    def _copied(points, prompt: _Prompt) -> Optional[str]:
-        """Why ``points`` are a copy of something in the prompt, or None."""
-        answer = [(int(round(x)), int(round(y))) for x, y in points]
-        if len(answer) < 2:
-            return None
-        q = prompt.query
-        for k, ex in enumerate(prompt.shown, 1):
-            path = _points_of(ex["path"], 2)
-            if answer == path and (path[0], path[-1]) != (tuple(q["start"]), tuple(q["goal"])):
-                return f"it repeats the path of few-shot example {k}"
-            if (answer[0], answer[-1]) == (path[0], path[-1]) and path[0] != tuple(q["start"]) \
-                    and path[-1] != tuple(q["goal"]):
-                return f"it runs from the start to the goal of few-shot example {k}, not the query's"
-        for case, what in [(q, "the query")] + [(ex, f"few-shot example {k}")
-                                                 for k, ex in enumerate(prompt.shown, 1)]:
-            for key in ("horizontal", "vertical"):
-                rows = _points_of(case[key], 3)
-                if len(answer) >= 2 and len(rows) >= 2 and answer == rows[:len(answer)]:
-                    return f"it lists the {key} barriers of {what}"
-        return None
+            latency_s=getattr(reply, "latency_s", None),
+            prompt_throughput=self._rate, throughput_measured=self._measured,
+            time_budget_tokens=prompt.time_tokens,
+            expected_prompt_s=None if not self._rate else round(prompt.tokens / self._rate, 3))
 
     def _read_reply(self, reply, prompt: _Prompt, examples, retries, grid, start, goal) -> "LLMWaypoints":
         view, query = prompt.view, prompt.query
@@ -417,9 +544,12 @@ class LLMSource:
         if reply.finish_reason == "length":
             raise fail(f"the reply was cut off at max_tokens={prompt.max_tokens} (finish_reason length): "
                        f"its {len(parsed.points)} point(s) are not a whole answer", parsed.points)
-        copied = self._copied(parsed.points, prompt)
-        if copied:
-            raise fail(f"the answer is copied from the prompt: {copied}", parsed.points)
+        untrusted = untrusted_reason(parsed.points, prompt.query, prompt.shown)
+        if untrusted:
+            trivial = untrusted.startswith(NOT_A_ROUTE)
+            what, why = ("is not a route", untrusted[len(NOT_A_ROUTE):]) if trivial else \
+                ("is copied from the prompt", untrusted)
+            raise fail(f"the answer {what}: {why}", parsed.points)
         report = clean_waypoints(parsed.points, grid, start, goal,
                                  to_cell=to_cell, snap_radius=self.snap_radius,
                                  costs=grid.costs if self.cost_aware else None)
@@ -438,12 +568,17 @@ class LLMSource:
             prompt_path.append(list(query["goal"]))
         raw_cells = cells(parsed.points)
         call = self._call(prompt, reply, examples, retries, raw_cells, dropped)
-        log.info("LLM call: %d example(s) of %d, %s prompt tokens (%s counted by %s), %s completion "
-                 "tokens, finish %s, format %s, %d point(s), %d usable, %.2f s",
+        completion = ("completion tokens not reported" if call.completion_tokens is None
+                      else f"{call.completion_tokens} completion tokens")
+        log.info("LLM call: %d example(s) of %d, %s prompt tokens (%s counted by %s), %s, finish %s, "
+                 "format %s, %d point(s), %d usable, %.2f s; server read ~%.0f prompt tokens/s (%s), "
+                 "time budget %s tokens",
                  call.examples_used, call.examples_available, call.prompt_tokens,
-                 call.prompt_tokens_counted, call.token_counter, call.completion_tokens,
+                 call.prompt_tokens_counted, call.token_counter, completion,
                  call.finish_reason, call.response_format, len(parsed.points), len(report.valid),
-                 reply.latency_s)
+                 reply.latency_s, call.prompt_throughput or 0.0,
+                 "measured" if call.throughput_measured else "starting guess",
+                 "none" if call.time_budget_tokens is None else call.time_budget_tokens)
         return LLMWaypoints(report=report, query=query, prompt_path=prompt_path, raw_cells=raw_cells,
                             latency_s=reply.latency_s, call=call)
 
