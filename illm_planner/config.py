@@ -21,12 +21,12 @@ from dataclasses import dataclass, field, fields
 from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
 
 from .core.checks import is_finite_real, is_int
-from .core.errors import ConfigError
+from .core.errors import InputError
 from .guidance.llm_client import DEFAULT_PROMPT_THROUGHPUT, RESPONSE_FORMATS, redact_url
 from .guidance.registry import FALLBACK_SOURCES, PLANNER_SOURCES
 from .guidance.source import resolve_source
 
-__all__ = ["PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_SOURCES",
+__all__ = ["ConfigError", "PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_SOURCES",
            "SELECTION_STRATEGIES", "config_from_env", "Limits", "NUMERIC_LIMITS", "Parameter",
            "PARAMETERS", "MAP_POLICY_FIELDS", "READ_ONLY_FIELDS", "add_config_arguments",
            "config_changes_from_args"]
@@ -36,6 +36,14 @@ WAYPOINT_SOURCES = ("auto",) + PLANNER_SOURCES
 SELECTION_STRATEGIES = ("start", "uniform", "goal", "random", "all")
 #: How the answer schema is sent (see :class:`illm_planner.guidance.llm_client.LLMConfig`).
 LLM_RESPONSE_FORMATS = RESPONSE_FORMATS
+
+
+class ConfigError(InputError):
+    """A configuration value (a node parameter, a CLI setting) is out of range or inconsistent.
+
+    Raised here and by what builds a planner from a config; the guidance code
+    below refuses a bad argument with a plain :class:`InputError`.
+    """
 
 
 @dataclass(frozen=True)

@@ -33,9 +33,9 @@ from typing import Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
-from .config import WAYPOINT_SOURCES, PlannerConfig, validate_config
+from .config import WAYPOINT_SOURCES, ConfigError, PlannerConfig, validate_config
 from .core.checks import is_finite_real
-from .core.errors import ConfigError, InputError, PlanningError
+from .core.errors import InputError, PlanningError
 from .core.grid import Grid
 from .core.search import SearchResult, check_query, plan_path
 from .core.smoothing import clearance_stats, corners, polyline_cost, polyline_length, resample, taut_path
@@ -244,6 +244,12 @@ class IllmPlanner:
         default gives each thread its own (a requests.Session is not
         documented as thread-safe).
 
+    Raises
+    ------
+    ConfigError
+        ``config`` is invalid, or a part built from it (the few-shot store,
+        the LLM settings) refuses its value.
+
     Notes
     -----
     :meth:`close` releases the HTTP sessions of the per-thread clients the
@@ -256,8 +262,22 @@ class IllmPlanner:
     def __init__(self, config: PlannerConfig, *, store: Optional[FewShotStore] = None,
                  llm: Optional[LLMClient] = None):
         self.config = validate_config(config)
-        if store is None and config.store_path:
-            store = FewShotStore(config.store_path, capacity=config.store_capacity)
+        try:
+            # The parts refuse what validate_config cannot see (a store path that is a directory)
+            # with an InputError about their argument; here it is a value of the configuration.
+            if store is None and config.store_path:
+                store = FewShotStore(config.store_path, capacity=config.store_capacity)
+            self._sources = {name: make_source(name, self.config) for name in PLANNER_SOURCES}
+            self._llm_config = None
+            if llm is None and config.llm_base_url:
+                self._llm_config = LLMConfig(
+                    base_url=config.llm_base_url, model=config.llm_model or "default",
+                    temperature=config.llm_temperature, max_tokens=config.llm_max_tokens,
+                    read_timeout=config.llm_timeout, api_key_env=config.llm_api_key_env,
+                    total_timeout=config.llm_timeout, response_format=config.llm_response_format,
+                    prompt_throughput=config.llm_prompt_throughput)
+        except InputError as exc:
+            raise ConfigError(str(exc)) from exc
         self.store = store
         self._shared_llm = llm
         self._llm_lock = threading.Lock()
@@ -267,15 +287,6 @@ class IllmPlanner:
         self._sessions: List[_Session] = []
         self._running = 0
         self._closed = False
-        self._sources = {name: make_source(name, self.config) for name in PLANNER_SOURCES}
-        self._llm_config = None
-        if llm is None and config.llm_base_url:
-            self._llm_config = LLMConfig(
-                base_url=config.llm_base_url, model=config.llm_model or "default",
-                temperature=config.llm_temperature, max_tokens=config.llm_max_tokens,
-                read_timeout=config.llm_timeout, api_key_env=config.llm_api_key_env,
-                total_timeout=config.llm_timeout, response_format=config.llm_response_format,
-                prompt_throughput=config.llm_prompt_throughput)
 
     # -- LLM plumbing -----------------------------------------------------------
     @property

@@ -4,8 +4,7 @@ import dataclasses
 
 import pytest
 
-from illm_planner.config import PlannerConfig, config_from_env, config_from_mapping, validate_config
-from illm_planner.core.errors import ConfigError
+from illm_planner.config import ConfigError, PlannerConfig, config_from_env, config_from_mapping, validate_config
 
 
 def test_defaults_are_valid_and_frozen():

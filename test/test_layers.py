@@ -188,6 +188,18 @@ def test_no_module_is_over_800_lines():
     assert long == {}
 
 
+def test_config_error_lives_in_the_layer_that_raises_it():
+    """ConfigError is the facade's (config.py): core and guidance refuse a bad argument with InputError."""
+    def names_it(node):
+        return (isinstance(node, ast.Name) and node.id == "ConfigError") or \
+            (isinstance(node, (ast.alias, ast.ClassDef)) and node.name == "ConfigError")
+    named = [f"{path.relative_to(REPO)}:{node.lineno}" for layer in ("core", "guidance")
+             for path in sorted((REPO / "illm_planner" / layer).rglob("*.py"))
+             for node in ast.walk(ast.parse(path.read_text())) if names_it(node)]
+    assert named == []
+    assert "class ConfigError(InputError)" in (REPO / "illm_planner" / "config.py").read_text()
+
+
 # -- the checker catches what it should (so a pass above means something) ---------------
 
 def _tree(tmp_path: Path, files: Dict[str, str]) -> Path:

@@ -11,12 +11,12 @@ from illm_planner.config import (
     MAP_POLICY_FIELDS,
     NUMERIC_LIMITS,
     PARAMETERS,
+    ConfigError,
     PlannerConfig,
     add_config_arguments,
     config_changes_from_args,
     config_from_mapping,
 )
-from illm_planner.core.errors import ConfigError
 from illm_planner.core.grid import Grid
 from illm_planner.map_policy import MapPolicy
 

@@ -20,7 +20,7 @@ import pytest
 from llm_server import LLMServer, Reply, chat_reply, free_port
 from path_checks import assert_grid_path
 
-from illm_planner.config import PlannerConfig
+from illm_planner.config import ConfigError, PlannerConfig
 from illm_planner.core.errors import (
     GoalOccupiedError,
     InputError,
@@ -1147,3 +1147,12 @@ def test_costs_and_smoothing_through_the_planner(source):
         if smooth:
             unsmoothed = IllmPlanner(cfg.replace(smooth=False)).plan(grid, prob.start, prob.goal)
             assert res.length <= unsmoothed.length + 1e-9 and res.cost <= unsmoothed.cost + 1e-9
+
+
+def test_a_value_only_the_store_can_refuse_is_a_config_error(tmp_path):
+    # validate_config cannot know store_path is a directory; the store says so with an InputError about
+    # its argument, and the planner built from the config reports it as the configuration's (the node
+    # refuses to start on ConfigError).
+    with pytest.raises(ConfigError, match="not a regular file .a directory") as info:
+        IllmPlanner(PlannerConfig(store_path=str(tmp_path)))
+    assert isinstance(info.value.__cause__, InputError) and not isinstance(info.value.__cause__, ConfigError)

@@ -17,7 +17,6 @@ __all__ = [
     "NoPathError",
     "SearchLimitError",
     "SearchCancelledError",
-    "ConfigError",
     "short_repr",
 ]
 
@@ -67,10 +66,6 @@ class SearchLimitError(PlanningError):
 
 class SearchCancelledError(SearchLimitError):
     """The caller's cancel event was set while the search ran (e.g. the node is shutting down)."""
-
-
-class ConfigError(InputError):
-    """A configuration value is out of range or inconsistent."""
 
 
 def short_repr(value, limit: int = 64) -> str:

@@ -56,7 +56,8 @@ import time
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
-from ..core.errors import ConfigError, InputError, PlanningError
+from ..config import ConfigError
+from ..core.errors import InputError, PlanningError
 from .catalog import (
     ABLATION_METHODS,
     LABELS,

@@ -8,8 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Tuple
 
-from ..config import PlannerConfig, add_config_arguments, config_changes_from_args, config_from_mapping
-from ..core.errors import ConfigError
+from ..config import ConfigError, PlannerConfig, add_config_arguments, config_changes_from_args, config_from_mapping
 from ..guidance.registry import SOURCES as REGISTERED
 from ..guidance.registry import make_source
 from ..guidance.simulated import SimulatedParams

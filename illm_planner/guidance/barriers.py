@@ -42,7 +42,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from ..core.errors import ConfigError, InputError, MapError
+from ..core.errors import InputError, MapError
 
 __all__ = ["Barriers", "barriers_from_grid", "PromptMap", "prompt_view", "pool_blocked"]
 
@@ -261,7 +261,7 @@ def pool_blocked(blocked, scale: int) -> np.ndarray:
     b = _as_blocked(blocked)
     s = int(scale)
     if s != scale or s < 1:
-        raise ConfigError(f"pooling scale must be an integer >= 1, got {scale!r}")
+        raise InputError(f"pooling scale must be an integer >= 1, got {scale!r}")
     if s == 1:
         return b.copy()
     h, w = b.shape
@@ -450,7 +450,7 @@ def prompt_view(blocked, max_extent: int = 500, max_segments: Optional[int] = 30
 
     Raises
     ------
-    ConfigError
+    InputError
         When a limit is not a positive integer (``max_segments`` may be 0).
     MapError
         When ``blocked`` is not a non-empty 2-D boolean array.
@@ -462,10 +462,10 @@ def prompt_view(blocked, max_extent: int = 500, max_segments: Optional[int] = 30
     The waypoints only guide the search, which still runs on the fine grid.
     """
     if isinstance(max_extent, bool) or int(max_extent) != max_extent or max_extent < 1:
-        raise ConfigError(f"max_extent must be an integer >= 1, got {max_extent!r}")
+        raise InputError(f"max_extent must be an integer >= 1, got {max_extent!r}")
     if max_segments is not None and (isinstance(max_segments, bool)
                                      or int(max_segments) != max_segments or max_segments < 0):
-        raise ConfigError(f"max_segments must be an integer >= 0 or None, got {max_segments!r}")
+        raise InputError(f"max_segments must be an integer >= 0 or None, got {max_segments!r}")
     max_extent = int(max_extent)
     max_segments = None if max_segments is None else int(max_segments)
     cached = getattr(blocked, "cached", None)

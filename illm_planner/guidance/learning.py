@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 
 from ..core.checks import is_finite_real
-from ..core.errors import ConfigError, InputError
+from ..core.errors import InputError
 
 __all__ = ["Verdict", "qualifies", "ratio"]
 
@@ -63,15 +63,9 @@ def ratio(value: float, base: float) -> float:
     return value / base
 
 
-def _measure(v, name: str) -> float:
+def _non_negative(v, name: str) -> float:
     if not is_finite_real(v) or v < 0:
         raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
-    return float(v)
-
-
-def _threshold(v, name: str) -> float:
-    if not is_finite_real(v) or v < 0:
-        raise ConfigError(f"{name} must be a finite number >= 0, got {v!r}")
     return float(v)
 
 
@@ -99,9 +93,7 @@ def qualifies(length: float, length_base: float, time: float, time_base: float,
     Raises
     ------
     InputError
-        A measurement is negative, non-finite or not a number.
-    ConfigError
-        A threshold is negative, non-finite or not a number.
+        A measurement or a threshold is negative, non-finite or not a number.
 
     Notes
     -----
@@ -111,12 +103,12 @@ def qualifies(length: float, length_base: float, time: float, time_base: float,
     that measured nothing can only be matched by a run that measured nothing,
     so a coarse timer reading 0 never lets a slower run in.
     """
-    length, length_base = _measure(length, "length"), _measure(length_base, "length_base")
-    time, time_base = _measure(time, "time"), _measure(time_base, "time_base")
-    memory, memory_base = _measure(memory, "memory"), _measure(memory_base, "memory_base")
-    tl = _threshold(theta_length, "theta_length")
-    tt = _threshold(theta_time, "theta_time")
-    tm = _threshold(theta_memory, "theta_memory")
+    length, length_base = _non_negative(length, "length"), _non_negative(length_base, "length_base")
+    time, time_base = _non_negative(time, "time"), _non_negative(time_base, "time_base")
+    memory, memory_base = _non_negative(memory, "memory"), _non_negative(memory_base, "memory_base")
+    tl = _non_negative(theta_length, "theta_length")
+    tt = _non_negative(theta_time, "theta_time")
+    tm = _non_negative(theta_memory, "theta_memory")
     lr = ratio(abs(length - length_base), length_base)
     tr = ratio(time, time_base)
     mr = ratio(memory, memory_base)

@@ -50,7 +50,7 @@ import requests
 import requests.adapters
 
 from ..core.checks import is_finite_real, is_int
-from ..core.errors import ConfigError, InputError
+from ..core.errors import InputError
 from . import llm_http as _http
 from . import llm_memory
 from .errors import LLMError
@@ -137,7 +137,7 @@ class LLMConfig:
 
     Raises
     ------
-    ConfigError
+    InputError
         When a value is out of range.
     """
 
@@ -158,26 +158,26 @@ class LLMConfig:
 
     def __post_init__(self):
         if not isinstance(self.base_url, str):
-            raise ConfigError(f"LLM base_url must be a string, got {type(self.base_url).__name__}")
+            raise InputError(f"LLM base_url must be a string, got {type(self.base_url).__name__}")
         parts = urllib.parse.urlsplit(self.base_url)
         if parts.scheme not in ("http", "https") or not parts.hostname:
-            raise ConfigError(f"LLM base_url must be an http:// or https:// URL with a host, "
+            raise InputError(f"LLM base_url must be an http:// or https:// URL with a host, "
                               f"got {_redact_url(self.base_url)!r}")
         if not isinstance(self.model, str) or not self.model.strip():
-            raise ConfigError(f"LLM model must be a non-empty string, got {self.model!r}")
+            raise InputError(f"LLM model must be a non-empty string, got {self.model!r}")
 
         def number(name, lo, hi=math.inf, lo_open=False):
             v = getattr(self, name)
             ok = is_finite_real(v) and (v > lo if lo_open else v >= lo) and v <= hi
             if not ok:
                 bound = f"> {lo}" if lo_open else f">= {lo}"
-                raise ConfigError(f"LLM {name} must be a finite number {bound}"
+                raise InputError(f"LLM {name} must be a finite number {bound}"
                                   + (f" and <= {hi}" if hi != math.inf else "") + f", got {v!r}")
 
         def integer(name, lo):
             v = getattr(self, name)
             if not is_int(v) or v < lo:
-                raise ConfigError(f"LLM {name} must be an integer >= {lo}, got {v!r}")
+                raise InputError(f"LLM {name} must be an integer >= {lo}, got {v!r}")
 
         number("temperature", 0.0, 2.0)
         integer("max_tokens", 1)
@@ -191,9 +191,9 @@ class LLMConfig:
         if self.total_timeout is not None:
             number("total_timeout", 0.0, lo_open=True)
         if not isinstance(self.api_key_env, str) or not self.api_key_env:
-            raise ConfigError(f"LLM api_key_env must name an environment variable, got {self.api_key_env!r}")
+            raise InputError(f"LLM api_key_env must name an environment variable, got {self.api_key_env!r}")
         if self.response_format not in RESPONSE_FORMATS:
-            raise ConfigError(f"LLM response_format must be one of {', '.join(RESPONSE_FORMATS)}, "
+            raise InputError(f"LLM response_format must be one of {', '.join(RESPONSE_FORMATS)}, "
                               f"got {self.response_format!r}")
 
     @property
@@ -326,7 +326,7 @@ class LLMClient:
 
     def __init__(self, config: LLMConfig, session: Optional[requests.Session] = None):
         if not isinstance(config, LLMConfig):
-            raise ConfigError(f"LLMClient needs an LLMConfig, got {type(config).__name__}")
+            raise InputError(f"LLMClient needs an LLMConfig, got {type(config).__name__}")
         self.config = config
         self._own_session = session is None
         if session is None:

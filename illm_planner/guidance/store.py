@@ -37,7 +37,7 @@ from numbers import Real
 from typing import List, Optional, Tuple
 
 from ..core.checks import is_finite_real, is_int
-from ..core.errors import ConfigError, PlanningError
+from ..core.errors import InputError, PlanningError
 from ..core.files import FileTooLargeError, NotRegularFileError, file_kind, read_regular
 
 __all__ = ["SCHEMA_VERSION", "REQUIRED_KEYS", "METRIC_KEYS", "MAX_EPISODE_SEGMENTS", "MAX_EPISODE_PATH",
@@ -251,7 +251,7 @@ class FewShotStore:
 
     Raises
     ------
-    ConfigError
+    InputError
         ``capacity`` < 1 or ``lock_timeout`` <= 0, or ``path`` exists but is
         not a regular file (a FIFO, a device, a directory).
     StoreError
@@ -273,9 +273,9 @@ class FewShotStore:
 
     def __init__(self, path, capacity: int = 10, seed_path=None, *, lock_timeout: float = 10.0):
         if not is_int(capacity) or capacity < 1:
-            raise ConfigError(f"few-shot store capacity must be an integer >= 1, got {capacity!r}")
+            raise InputError(f"few-shot store capacity must be an integer >= 1, got {capacity!r}")
         if not (isinstance(lock_timeout, Real) and math.isfinite(lock_timeout) and lock_timeout > 0):
-            raise ConfigError(f"lock_timeout must be a positive number of seconds, got {lock_timeout!r}")
+            raise InputError(f"lock_timeout must be a positive number of seconds, got {lock_timeout!r}")
         self._path = pathlib.Path(os.fspath(path))
         self._capacity = capacity
         self._lock_timeout = float(lock_timeout)
@@ -286,7 +286,7 @@ class FewShotStore:
             mode = None     # missing (an empty store) or unreachable (load says why)
         if mode is not None and not stat.S_ISREG(mode):
             # A FIFO would block every read, /dev/zero never ends: refuse the path itself.
-            raise ConfigError(f"few-shot store path {str(self._path)!r} is not a regular file "
+            raise InputError(f"few-shot store path {str(self._path)!r} is not a regular file "
                               f"({file_kind(mode)})")
         self._seed: List[dict] = []
         self._seed_path = None if seed_path is None else pathlib.Path(os.fspath(seed_path))

@@ -25,7 +25,7 @@ from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..core.errors import ConfigError, OutOfBoundsError
+from ..core.errors import InputError, OutOfBoundsError
 from .errors import LLMError
 
 __all__ = [
@@ -463,13 +463,13 @@ def clean_waypoints(points: Iterable, grid, start, goal, *,
 
     Raises
     ------
-    ConfigError
+    InputError
         ``snap_radius`` is negative or not an integer.
     OutOfBoundsError
         ``start`` or ``goal`` is not an integer cell.
     """
     if isinstance(snap_radius, bool) or int(snap_radius) != snap_radius or snap_radius < 0:
-        raise ConfigError(f"snap_radius must be an integer >= 0 cells, got {snap_radius!r}")
+        raise InputError(f"snap_radius must be an integer >= 0 cells, got {snap_radius!r}")
     snap_radius = int(snap_radius)
     start_c, goal_c = _as_cell(start, "start"), _as_cell(goal, "goal")
     raw = list(points)
@@ -541,7 +541,7 @@ def clean_waypoints(points: Iterable, grid, start, goal, *,
 
 def _check_count(count) -> int:
     if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
-        raise ConfigError(f"waypoint count must be an integer >= 1, got {count!r}")
+        raise InputError(f"waypoint count must be an integer >= 1, got {count!r}")
     return int(count)
 
 
@@ -692,12 +692,12 @@ def select_waypoints(valid: Sequence, start, goal, strategy: str = "start", coun
 
     Raises
     ------
-    ConfigError
+    InputError
         Unknown ``strategy`` or ``count`` < 1.
     """
     name = strategy.strip().lower() if isinstance(strategy, str) else strategy
     if name not in STRATEGIES:
-        raise ConfigError(f"unknown waypoint selection strategy {strategy!r}; "
+        raise InputError(f"unknown waypoint selection strategy {strategy!r}; "
                           f"expected one of {', '.join(STRATEGIES)}")
     count = _check_count(count)
     items = [tuple(p) for p in valid]

@@ -39,8 +39,8 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
-from ..config import config_from_env
-from ..core.errors import ConfigError, PlanningError
+from ..config import ConfigError, config_from_env
+from ..core.errors import PlanningError
 from ..core.grid import Frame, Grid
 
 __all__ = ["demo_grid", "write_demo_map", "default_map_path", "add_arguments", "run", "run_demo",

@@ -15,7 +15,8 @@ from std_msgs.msg import Header
 
 from msg_adapters import grid_from_occupancy_grid
 
-from ..core.errors import ConfigError, InputError, MapError
+from ..config import ConfigError
+from ..core.errors import InputError, MapError
 from ..core.grid import Grid
 from ..map_policy import MapPolicy
 

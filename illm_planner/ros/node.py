@@ -72,8 +72,8 @@ from msg_adapters import (
     reply_frame_id,
 )
 
-from ..config import PlannerConfig
-from ..core.errors import ConfigError, InputError, PlanningError, short_repr
+from ..config import ConfigError, PlannerConfig
+from ..core.errors import InputError, PlanningError, short_repr
 from ..core.grid import Grid
 from ..map_policy import MapPolicy
 from .deferred_service import DeferredService

@@ -27,8 +27,8 @@ from rclpy.exceptions import (
 from rclpy.parameter import Parameter as RosParameter
 from rclpy.parameter_service import ParameterService
 
-from ..config import PARAMETERS, Parameter, PlannerConfig, config_from_mapping
-from ..core.errors import ConfigError, PlanningError
+from ..config import PARAMETERS, ConfigError, Parameter, PlannerConfig, config_from_mapping
+from ..core.errors import PlanningError
 from ..guidance.llm_client import redact_url
 
 __all__ = ["descriptor", "declare_parameters", "ParameterHandler", "AllOrNothingParameterService"]

@@ -20,7 +20,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-from ..core.errors import ConfigError
+from ..config import ConfigError
 
 __all__ = ["run_node"]
 

@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pytest
 
-from illm_planner.core.errors import ConfigError, InputError, MapError
+from illm_planner.core.errors import InputError, MapError
 from illm_planner.core.grid import Grid
 from illm_planner.guidance.barriers import Barriers, PromptMap, barriers_from_grid, pool_blocked, prompt_view
 
@@ -313,5 +313,5 @@ def test_prompt_view_on_a_grid_is_memoised_and_read_only():
     ({"max_segments": -1}, "max_segments"), ({"max_segments": True}, "max_segments"),
 ])
 def test_prompt_view_rejects_bad_limits(kwargs, match):
-    with pytest.raises(ConfigError, match=match):
+    with pytest.raises(InputError, match=match):
         prompt_view(np.zeros((4, 4), dtype=bool), **kwargs)

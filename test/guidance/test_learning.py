@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from illm_planner.core.errors import ConfigError, InputError
+from illm_planner.core.errors import InputError
 from illm_planner.guidance.learning import Verdict, qualifies, ratio
 
 
@@ -69,5 +69,5 @@ def test_bad_measurements_are_input_errors(bad):
 
 @pytest.mark.parametrize("bad", [-0.1, float("nan"), "0.1", None])
 def test_bad_thresholds_are_config_errors(bad):
-    with pytest.raises(ConfigError, match="theta_memory"):
+    with pytest.raises(InputError, match="theta_memory"):
         qualifies(100, 100, 1, 10, 1, 10, theta_memory=bad)

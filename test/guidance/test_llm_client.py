@@ -11,7 +11,7 @@ from llm_server import LLMServer, Reply, chat_reply, fixture, free_port
 
 import illm_planner.guidance.llm_client as llm_client
 import illm_planner.guidance.llm_http as llm_http
-from illm_planner.core.errors import ConfigError, InputError
+from illm_planner.core.errors import InputError
 from illm_planner.guidance.errors import LLMError
 from illm_planner.guidance.llm_client import ContextLengthError, LLMClient, LLMConfig, LLMReply
 
@@ -262,7 +262,7 @@ def test_credentials_in_the_url_are_redacted():
 ])
 def test_config_is_validated(kwargs, match):
     args = {"base_url": "http://127.0.0.1:1/v1", "model": "m", **kwargs}
-    with pytest.raises(ConfigError, match=match):
+    with pytest.raises(InputError, match=match):
         LLMConfig(**args)
 
 

@@ -11,7 +11,7 @@ import tracemalloc
 import pytest
 from bounded_call import call_within
 
-from illm_planner.core.errors import ConfigError
+from illm_planner.core.errors import InputError
 from illm_planner.guidance.store import (
     MAX_EPISODE_BYTES,
     MAX_EPISODE_PATH,
@@ -202,15 +202,15 @@ def test_validate_episode_accepts_tuples_and_sizes_and_extra_keys():
 
 def test_capacity_and_timeout_are_checked():
     for bad in (0, -3, 2.5, True):
-        with pytest.raises(ConfigError, match="capacity"):
+        with pytest.raises(InputError, match="capacity"):
             FewShotStore("x.json", capacity=bad)
-    with pytest.raises(ConfigError, match="lock_timeout"):
+    with pytest.raises(InputError, match="lock_timeout"):
         FewShotStore("x.json", lock_timeout=0)
 
 
 def test_unreadable_path_is_a_store_error(tmp_path):
     (tmp_path / "fs.json").mkdir()
-    with pytest.raises(ConfigError, match="not a regular file .a directory"):
+    with pytest.raises(InputError, match="not a regular file .a directory"):
         FewShotStore(tmp_path / "fs.json")
     (tmp_path / "fs.json").rmdir()
     store = FewShotStore(tmp_path / "fs.json")
@@ -345,14 +345,14 @@ def test_deeply_nested_file_is_quarantined(tmp_path):
 def test_a_device_as_store_path_is_refused_up_front(device):
     if not os.path.exists(device):
         pytest.skip(f"{device} does not exist here")
-    with pytest.raises(ConfigError, match="not a regular file"):
+    with pytest.raises(InputError, match="not a regular file"):
         call_within(lambda: FewShotStore(device))
 
 
 def test_a_fifo_as_store_path_never_blocks(tmp_path):
     fifo = tmp_path / "fs.json"
     os.mkfifo(fifo)
-    with pytest.raises(ConfigError, match="not a regular file"):
+    with pytest.raises(InputError, match="not a regular file"):
         call_within(lambda: FewShotStore(fifo))
 
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from illm_planner.core.errors import ConfigError, OutOfBoundsError
+from illm_planner.core.errors import InputError, OutOfBoundsError
 from illm_planner.core.grid import Grid
 from illm_planner.guidance.errors import LLMError
 from illm_planner.guidance.waypoints import (
@@ -251,7 +251,7 @@ def test_to_cell_maps_prompt_coordinates():
 
 
 def test_clean_rejects_bad_arguments():
-    with pytest.raises(ConfigError, match="snap_radius"):
+    with pytest.raises(InputError, match="snap_radius"):
         clean_waypoints([], _grid(), START, GOAL, snap_radius=-1)
     with pytest.raises(OutOfBoundsError, match="start"):
         clean_waypoints([], _grid(), (0.5, 0), GOAL)
@@ -316,10 +316,10 @@ def test_empty_input_gives_empty_output():
 
 
 def test_selection_rejects_bad_strategy_and_count():
-    with pytest.raises(ConfigError, match="unknown waypoint selection strategy 'nearest'"):
+    with pytest.raises(InputError, match="unknown waypoint selection strategy 'nearest'"):
         select_waypoints(PATH, S, G, "nearest")
     for bad in (0, -1, 1.5, True):
-        with pytest.raises(ConfigError, match="count"):
+        with pytest.raises(InputError, match="count"):
             select_waypoints(PATH, S, G, "start", bad)
 
 

@@ -29,8 +29,7 @@ from ros_harness import (
 )
 from visualization_msgs.msg import MarkerArray
 
-from illm_planner.config import PlannerConfig
-from illm_planner.core.errors import ConfigError
+from illm_planner.config import ConfigError, PlannerConfig
 from illm_planner.core.grid import Frame, Grid
 from illm_planner.ros.node import LATCHED_QOS, IllmPlannerNode
 from msg_adapters import DIAGNOSTIC_NAME, occupancy_grid_from_grid
@@ -542,7 +541,7 @@ def test_robot_radius_change_reinflates_the_current_map(ros):
     assert all(msg_world_to_cell(msg, p.pose.position.x, p.pose.position.y)[1] == 5 for p in path.poses)
 
 
-def test_invalid_parameters_at_start_up_refuse_to_start():
+def test_invalid_parameters_at_start_up_refuse_to_start(tmp_path):
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
@@ -555,6 +554,7 @@ def test_invalid_parameters_at_start_up_refuse_to_start():
             ({"connectivity": 6}, "connectivity"),
             ({"time_limit": -1.0}, "time_limit"),
             ({"robot_radius": 1}, "robot_radius"),  # an integer for a double parameter
+            ({"store_path": str(tmp_path)}, "not a regular file"),  # refused by the store, not by the check
         ]:
             with pytest.raises(ConfigError, match=words):
                 IllmPlannerNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
