@@ -57,7 +57,7 @@ class BuildPyWithKernels(build_py):
 
 PACKAGE = "illm_planner"
 # Sub-packages, bottom layer first (README "Layout").
-LAYERS = ("core", "guidance", "ros", "evaluation")
+LAYERS = ("core", "guidance", "ros", "evaluation", "benchmarks")
 
 install_requires = [
     "numpy>=1.24",

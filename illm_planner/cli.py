@@ -41,7 +41,8 @@ CLI_COST_SCALING = 0.15
 
 # Subcommands owned by other modules: name -> (module, help).
 _DELEGATED = {
-    "bench-search": ("illm_planner.evaluation.bench", "Opt-A* speed and memory on paper-style maps"),
+    "bench-search": ("illm_planner.benchmarks.bench_search", "Opt-A* speed and memory on paper-style maps"),
+    "bench-guided": ("illm_planner.benchmarks.bench_guided", "guided (coarse) vs plain search, prompt building cost"),
     "evaluate": ("illm_planner.evaluation.evaluate", "reproduce the paper's tables and figures"),
     "demo": ("illm_planner.ros.demo", "run the ROS 2 node on a built-in map and call it"),
 }
@@ -236,24 +237,6 @@ def _run_train(args) -> int:
     return EXIT_OK
 
 
-# -- bench-guided ----------------------------------------------------------------
-def _add_bench_guided(sub):
-    p = sub.add_parser("bench-guided", help="guided (coarse) vs plain search, prompt building cost")
-    p.add_argument("--sizes", default="450,1000,2000,4000")
-    p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--family", choices=("lines", "cross", "bars"), default="lines")
-    p.set_defaults(func=_run_bench_guided)
-
-
-def _run_bench_guided(args) -> int:
-    from .evaluation.bench_guided import run_bench_guided
-    try:
-        sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
-    except ValueError:
-        raise InputError(f"--sizes must be comma-separated integers, got {args.sizes!r}") from None
-    return run_bench_guided(sizes, args.seeds, args.family)
-
-
 # -- main ----------------------------------------------------------------------
 def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
     """The ``illm-planner`` parser.
@@ -271,7 +254,6 @@ def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_plan(sub)
     _add_train(sub)
-    _add_bench_guided(sub)
     for name, (module, help_text) in _DELEGATED.items():
         p = sub.add_parser(name, help=help_text)
         if command is not None and name != command:

@@ -11,10 +11,12 @@ facade         ``illm_planner.config``, ``.planner``, ``.train``   + guidance
 adapters       ``msg_adapters.*``                                  core (and ROS messages)
 ros            ``illm_planner.ros.*``                              + facade, adapters
 evaluation     ``illm_planner.evaluation.*``                       + facade (never ros)
+benchmarks     ``illm_planner.benchmarks.*``                       + ros, evaluation
 cli            ``illm_planner.cli``                                anything
 =============  ==================================================  =========================
 
-rclpy (and every ROS package) is imported only in ``ros`` and ``msg_adapters``.
+rclpy (and every ROS package) is imported only in ``ros``, ``msg_adapters`` and
+``benchmarks`` (whose node benchmarks are ROS clients).
 Every import counts, also one inside a function: a lazy import still ties the
 layers together. The walk reads the source with :mod:`ast`; nothing is imported.
 """
@@ -35,9 +37,10 @@ ALLOWED = {
     "adapters": {"core", "adapters"},
     "ros": {"core", "guidance", "facade", "adapters", "ros"},
     "evaluation": {"core", "guidance", "facade", "evaluation"},
-    "cli": {"core", "guidance", "facade", "adapters", "ros", "evaluation", "cli"},
+    "benchmarks": {"core", "guidance", "facade", "adapters", "ros", "evaluation", "benchmarks"},
+    "cli": {"core", "guidance", "facade", "adapters", "ros", "evaluation", "benchmarks", "cli"},
 }
-ROS_ALLOWED = {"ros", "adapters"}
+ROS_ALLOWED = {"ros", "adapters", "benchmarks"}
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "ament_index_python", "rosidl_runtime_py",
                 "launch", "launch_ros"}
 
@@ -46,7 +49,7 @@ def layer_of(module: str) -> str:
     parts = module.split(".")
     if parts[0] == "msg_adapters":
         return "adapters"
-    if len(parts) >= 2 and parts[1] in ("core", "guidance", "ros", "evaluation"):
+    if len(parts) >= 2 and parts[1] in ("core", "guidance", "ros", "evaluation", "benchmarks"):
         return parts[1]
     if module == "illm_planner.cli":
         return "cli"
@@ -215,21 +218,25 @@ def test_checker_finds_an_upward_import_a_lazy_one_and_rclpy_in_core(tmp_path):
         "illm_planner/__init__.py": "",
         "illm_planner/core/__init__.py": "",
         "illm_planner/core/grid.py": "from ..guidance import prompt\n",
-        "illm_planner/core/search.py": "def f():\n    import rclpy\n    from ..evaluation.bench import x\n",
+        "illm_planner/core/search.py": "def f():\n    import rclpy\n    from ..evaluation.evaluate import x\n",
         "illm_planner/guidance/__init__.py": "",
         "illm_planner/guidance/prompt.py": "from ..core.grid import Grid\n",
         "illm_planner/evaluation/__init__.py": "",
-        "illm_planner/evaluation/bench.py": "from ..ros import node\n",
+        "illm_planner/evaluation/evaluate.py": "import rclpy\nfrom ..ros import node\n",
+        "illm_planner/benchmarks/__init__.py": "",
+        "illm_planner/benchmarks/bench_node.py": "import rclpy\nfrom ..ros import node\n"
+                                                 "from ..evaluation import evaluate\n",
         "illm_planner/ros/__init__.py": "",
         "illm_planner/ros/node.py": "import rclpy\nfrom msg_adapters import poses\n",
-        "illm_planner/cli.py": "from .evaluation import bench\n",
+        "illm_planner/cli.py": "from .evaluation import evaluate\nfrom .benchmarks import bench_node\n",
         "msg_adapters/__init__.py": "",
         "msg_adapters/poses.py": "from illm_planner.core.grid import Grid\nimport geometry_msgs.msg\n",
     })
     bad = "\n".join(layer_violations(repo))
     assert "illm_planner.core.grid (core) imports illm_planner.guidance.prompt (guidance)" in bad
-    assert "illm_planner.core.search (core) imports illm_planner.evaluation.bench (evaluation)" in bad
+    assert "illm_planner.core.search (core) imports illm_planner.evaluation.evaluate (evaluation)" in bad
     assert "illm_planner.core.search (core) imports ROS package rclpy" in bad
-    assert "illm_planner.evaluation.bench (evaluation) imports illm_planner.ros.node (ros)" in bad
-    assert len(bad.splitlines()) == 4  # the ROS node, the adapters and the CLI are allowed theirs
+    assert "illm_planner.evaluation.evaluate (evaluation) imports illm_planner.ros.node (ros)" in bad
+    assert "illm_planner.evaluation.evaluate (evaluation) imports ROS package rclpy" in bad
+    assert len(bad.splitlines()) == 5  # the ROS node, the adapters, the benchmarks and the CLI are allowed theirs
     assert import_cycles(repo) == [["illm_planner.core.grid", "illm_planner.guidance.prompt"]]

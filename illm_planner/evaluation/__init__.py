@@ -1,3 +1,3 @@
-"""Evaluation tooling: map families, reference baselines, the paper's methods, the benchmarks,
-``evaluate`` and its plots. Imports anything below it; only the CLI imports it.
+"""Evaluation tooling: map families, reference baselines, the paper's methods, ``evaluate`` and its
+plots. Imports anything below it; only the CLI and the benchmarks import it.
 """

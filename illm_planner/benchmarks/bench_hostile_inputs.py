@@ -1,6 +1,6 @@
 """Figures for hostile inputs (issue 18, items 5, 9 and 11): time, peak RSS, output size.
 
-Run: ``.venv/bin/python benchmarks/bench_hostile_inputs.py [--skip-node]``. Prints one line per case:
+Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_hostile_inputs [--skip-node]``. Prints one line per case:
 
 * the CLI (``illm-planner plan``, its own process) on a 3 GB sparse MovingAI
   ``.map`` (header 32768 x 32768), a map YAML naming a 3 GB sparse ``.pgm``
@@ -26,7 +26,7 @@ import tempfile
 import threading
 import time
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+REPO = pathlib.Path(__file__).resolve().parents[2]
 GB3 = 3 << 30
 YAML_TAIL = "resolution: 0.05\norigin: [0, 0, 0]\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
 
@@ -83,7 +83,6 @@ def node_huge_frame_id(frame_bytes: int = 1 << 20):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.serialization import serialize_message
 
-    sys.path.insert(0, str(REPO))
     from illm_planner.core.grid import Frame, Grid
     from illm_planner.ros.node import MAP_QOS
     from msg_adapters import occupancy_grid_from_grid

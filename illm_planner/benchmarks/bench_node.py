@@ -1,6 +1,6 @@
 """Figures for the node: service round trip, map conversion, start-up.
 
-Run: ``.venv/bin/python benchmarks/bench_node.py [--calls 20] [--size 1000]``. Prints
+Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_node [--calls 20] [--size 1000]``. Prints
 
 * ``round trip``: median (and min/max) milliseconds from ``call_async`` to the
   response of ``/illm_planner/plan_path`` on a paper-style 1000 x 1000
@@ -39,9 +39,8 @@ import time
 
 import numpy as np
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))  # run from a checkout without installing
-sys.path.insert(0, str(REPO / "test"))  # ros_harness: SerialActionClient
+REPO = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "test"))  # ros_harness: SerialActionClient (in a checkout)
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(101 + os.getpid() % 100))

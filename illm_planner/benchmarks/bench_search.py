@@ -45,8 +45,8 @@ from ..core import search
 from ..core.errors import PlanningError
 from ..core.grid import Grid
 from ..core.maps import check_scenarios, load_movingai_map, load_scenarios
-from .baseline import heapq_astar
-from .generate import MIN_SIZE, make_problem
+from ..evaluation.baseline import heapq_astar
+from ..evaluation.generate import MIN_SIZE, make_problem
 from .tcod_reference import TCOD_CARDINAL, TCOD_DIAGONAL, tcod_graph
 from .tcod_reference import import_tcod as _import_tcod
 from .tcod_reference import median as _median
@@ -456,7 +456,7 @@ def run(args) -> int:
 
 
 def _cost_and_smooth_figures(args, tcod_path, out) -> dict:
-    """``--cost-weight`` and ``--smooth`` tables (see :mod:`illm_planner.evaluation.bench_costs`)."""
+    """``--cost-weight`` and ``--smooth`` tables (see :mod:`illm_planner.benchmarks.bench_costs`)."""
     from .bench_costs import (
         COST_TARGETS,
         bench_costs_size,

@@ -1,18 +1,21 @@
-"""bench-search on tiny inputs: the output has its rows and its numbers make sense.
+"""The benchmarks package, and bench-search on tiny inputs: the output has its rows and its numbers make sense.
 
 Only a tiny run (one small map, few repeats): the benchmark itself prints
 figures; these tests check that it measures what it says.
 """
 
 import argparse
+import ast
 import json
+import pathlib
 import re
 
 import numpy as np
 import pytest
 
+import illm_planner.benchmarks as package
+from illm_planner.benchmarks import bench_search as bench
 from illm_planner.core.search import path_length
-from illm_planner.evaluation import bench
 
 
 def run_bench(argv, capsys):
@@ -180,9 +183,9 @@ def test_tcod_with_costs_finds_our_weighted_optimum():
     tcod_path = bench._import_tcod()
     if tcod_path is None:
         pytest.skip("python-tcod (the bench extra) is not installed")
+    from illm_planner.benchmarks.bench_costs import tcod_cost_graph
     from illm_planner.core import kernels as K
     from illm_planner.core.search import plan_path
-    from illm_planner.evaluation.bench_costs import tcod_cost_graph
     from illm_planner.evaluation.generate import make_problem
     prob = make_problem("lines", 80, 1)
     grid = prob.to_grid().with_costs(6.0, 0.3)
@@ -193,3 +196,16 @@ def test_tcod_with_costs_finds_our_weighted_optimum():
     ours = plan_path(grid, prob.start, prob.goal, cost_weight=2.0).cost
     theirs = K.step_cost_sum(path, grid.costs_flat, grid.width, 0.02)
     assert theirs == pytest.approx(ours, rel=1e-4)  # integer costs: the same optimum to rounding
+
+
+def test_every_benchmark_script_is_a_module_with_main():
+    # One home: each script in illm_planner/benchmarks runs as `python -m illm_planner.benchmarks.NAME`.
+    helpers = {"__init__", "bench_costs", "tcod_reference"}  # parts of bench_search, not scripts
+    scripts = sorted(p for p in pathlib.Path(package.__file__).parent.glob("*.py") if p.stem not in helpers)
+    assert len(scripts) >= 10
+    for path in scripts:
+        tree = ast.parse(path.read_text())
+        assert any(isinstance(n, ast.FunctionDef) and n.name == "main" for n in tree.body), path.name
+        assert "if __name__ == \"__main__\":" in path.read_text(), path.name
+        assert f"-m illm_planner.benchmarks.{path.stem}" in (ast.get_docstring(tree) or "") or \
+            path.stem in ("bench_search", "bench_guided"), f"{path.name}: its Run: line"

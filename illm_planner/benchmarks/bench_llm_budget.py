@@ -17,7 +17,7 @@ static template and examples): first and second latency and their ratio.
 Needs a running OpenAI-compatible server; only 127.0.0.1 in this repository's
 measurements::
 
-    python benchmarks/bench_llm_budget.py --url http://127.0.0.1:18765/v1 --model smollm2 \\
+    .venv/bin/python -m illm_planner.benchmarks.bench_llm_budget --url http://127.0.0.1:18765/v1 --model smollm2 \\
         --context 8192 --sizes 450,1000 --maps 3
 """
 

@@ -1,6 +1,6 @@
 """Soak the node: many clients at once while maps are republished and parameters change.
 
-Run: ``.venv/bin/python benchmarks/soak_node.py [--clients 32] [--seconds 60] [--size 1000]``.
+Run: ``.venv/bin/python -m illm_planner.benchmarks.soak_node [--clients 32] [--seconds 60] [--size 1000]``.
 
 The node runs in its own process (``python -m illm_planner.ros.node``,
 coarse waypoints, no learning). ``--clients`` clients, spread over
@@ -43,8 +43,7 @@ import time
 
 import numpy as np
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))  # run from a checkout without installing
+REPO = pathlib.Path(__file__).resolve().parents[2]
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(101 + os.getpid() % 100))
@@ -237,7 +236,7 @@ def start_clients(args, total: int):
     for i, m in enumerate(per):
         if m:
             procs.append(subprocess.Popen(
-                [sys.executable, __file__, "--worker-clients", str(m), "--worker-seed", str(i),
+                [sys.executable, "-m", __spec__.name, "--worker-clients", str(m), "--worker-seed", str(i),
                  "--size", str(args.size)],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True))
     for p in procs:

@@ -1,7 +1,7 @@
 """Figures for issue 18 item 6: a huge map on the topic, and a parameter change during a conversion.
 
-Run: ``.venv/bin/python benchmarks/bench_map_cap.py [--size 12000] [--repo DIR] [--param NAME:=VALUE]``. Starts
-``python -m illm_planner.ros.node`` from ``--repo`` (default this checkout; give an older checkout to
+Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_map_cap [--size 12000] [--repo DIR] [--param NAME:=VALUE]``.
+Starts ``python -m illm_planner.ros.node`` from ``--repo`` (default this checkout; give an older checkout to
 compare) in its own process, publishes one ``size`` x ``size`` free map (robot_radius 0.2 m) and prints
 
 * ``map``: seconds from publishing to the node's "map ... accepted" / "map rejected" line, and that line;
@@ -23,8 +23,7 @@ import time
 
 import numpy as np
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))  # run from a checkout without installing
+REPO = pathlib.Path(__file__).resolve().parents[2]
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(101 + os.getpid() % 100))

@@ -1,6 +1,6 @@
 """How long a plan to a sealed goal takes on a big open map, under the plan's limits.
 
-Run: ``.venv/bin/python benchmarks/bench_plan_budget.py [N ...]`` (default 4000 8000). For each N the
+Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_plan_budget [N ...]`` (default 4000 8000). For each N the
 goal sits in a sealed 5 x 5 pocket of an open N x N map; the coarse source plans with
 ``time_limit`` 0.5 s, then with ``max_expansions`` 1000, and the seconds to the
 SearchLimitError are printed. ``time_limit`` and ``max_expansions`` bound the
@@ -11,20 +11,16 @@ the same plans took 6.4 s and 7.2 s at N = 4000 (measured on the code before), a
 issue 18 reports 24 s and 34 s at 8000.
 """
 
-import pathlib
 import sys
 import time
 
 import numpy as np
 
-# Run from a checkout without installing the package.
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
-
-from illm_planner.config import PlannerConfig  # noqa: E402
-from illm_planner.core.errors import PlanningError  # noqa: E402
-from illm_planner.core.grid import Grid  # noqa: E402
-from illm_planner.core.search import warmup  # noqa: E402
-from illm_planner.planner import IllmPlanner  # noqa: E402
+from illm_planner.config import PlannerConfig
+from illm_planner.core.errors import PlanningError
+from illm_planner.core.grid import Grid
+from illm_planner.core.search import warmup
+from illm_planner.planner import IllmPlanner
 
 
 def sealed(n: int):

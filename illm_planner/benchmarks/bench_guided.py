@@ -11,17 +11,21 @@ before its HTTP call) per size.
 
 from __future__ import annotations
 
+import argparse
 import statistics
+import sys
 import time
+from typing import List, Optional
 
 from ..config import PlannerConfig
+from ..core.errors import InputError
 from ..core.search import plan_path, warmup
+from ..evaluation.generate import make_problem
 from ..guidance.barriers import barriers_from_grid, prompt_view
 from ..guidance.prompt import build_messages
 from ..planner import IllmPlanner
-from .generate import make_problem
 
-__all__ = ["run_bench_guided"]
+__all__ = ["add_arguments", "run", "run_bench_guided", "main"]
 
 
 def _best_ms(fn, repeat=3):
@@ -72,3 +76,33 @@ def run_bench_guided(sizes, seeds: int = 3, family: str = "lines") -> int:
     print("\ntargets: at N >= 1000, >= 5x fewer expansions, mean length <= 103 % of optimal; "
           "barriers + prompt <= 100 ms at N = 4000")
     return 0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``illm-planner bench-guided``."""
+    parser.add_argument("--sizes", default="450,1000,2000,4000")
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--family", choices=("lines", "cross", "bars"), default="lines")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark on the parsed options; InputError on bad ``--sizes``."""
+    try:
+        sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
+    except ValueError:
+        raise InputError(f"--sizes must be comma-separated integers, got {args.sizes!r}") from None
+    return run_bench_guided(sizes, args.seeds, args.family)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = argparse.ArgumentParser(prog="illm-planner bench-guided", description=__doc__.split("\n")[0])
+    add_arguments(parser)
+    try:
+        return run(parser.parse_args(argv))
+    except InputError as exc:
+        print(f"bench-guided: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,6 +1,6 @@
 """Time barrier extraction and prompt building on paper-style random-line maps.
 
-Run: ``.venv/bin/python benchmarks/bench_barriers.py [N ...]``. Prints
+Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_barriers [N ...]``. Prints
 milliseconds (best of several runs) for
 
 * ``barriers``: :func:`barriers_from_grid` on the full N x N map,
@@ -13,17 +13,13 @@ lengths 10..50, horizontal or vertical at random, from
 family stands in when that module is absent.
 """
 
-import pathlib
 import sys
 import time
 
 import numpy as np
 
-# Run from a checkout without installing the package.
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
-
-from illm_planner.guidance.barriers import barriers_from_grid, prompt_view  # noqa: E402
-from illm_planner.guidance.prompt import build_messages  # noqa: E402
+from illm_planner.guidance.barriers import barriers_from_grid, prompt_view
+from illm_planner.guidance.prompt import build_messages
 
 
 def inline_random_lines(n: int, seed: int = 0) -> np.ndarray:

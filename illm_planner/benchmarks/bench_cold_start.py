@@ -1,6 +1,6 @@
 """Cold start: seconds from launching a freshly installed node to its first plan.
 
-Run: ``.venv/bin/python benchmarks/bench_cold_start.py [--source DIR] [--size 1000]``. For the
+Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_cold_start [--source DIR] [--size 1000]``. For the
 checkout ``DIR`` (default: this one) it prints two figures, each from a new
 ``illm_planner_node`` process (``python -m illm_planner.ros.node``) asked for
 a plan on a paper-style N x N random-line map with the node's defaults
@@ -32,13 +32,13 @@ import tempfile
 import threading
 import time
 
-HERE = pathlib.Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+from nav_msgs.srv import GetPlan
 
-import bench_node  # noqa: E402  (the client side and the map of the node benchmark)
-from nav_msgs.srv import GetPlan  # noqa: E402
+from msg_adapters import occupancy_grid_from_grid
 
-from msg_adapters import occupancy_grid_from_grid  # noqa: E402
+from . import bench_node  # the client side and the map of the node benchmark
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
 
 TARGET_S = 5.0
 
@@ -93,7 +93,7 @@ def time_to_first_plan(site: pathlib.Path, size: int, cwd: pathlib.Path) -> floa
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--source", type=pathlib.Path, default=HERE.parent, help="checkout to install and start")
+    ap.add_argument("--source", type=pathlib.Path, default=REPO, help="checkout to install and start")
     ap.add_argument("--size", type=int, default=1000)
     ap.add_argument("--modes", nargs="+", choices=("installed", "no-cache"), default=["installed", "no-cache"])
     args = ap.parse_args(argv)

@@ -32,7 +32,7 @@ from ..core.grid import Grid
 from ..core.kernels import per_unit, step_cost_sum, step_factor
 from ..core.maps import load_movingai_map, load_scenarios
 from ..core.smoothing import polyline_length, taut_path
-from .generate import make_problem
+from ..evaluation.generate import make_problem
 from .tcod_reference import median as _median
 from .tcod_reference import tcod_graph, tcod_query
 
