@@ -66,7 +66,8 @@ class Parameter:
     Attributes
     ----------
     name, type, default
-        The field's name, type (bool, int, float or str) and default.
+        The field's name, type (bool, int, float, str, or tuple for a list of
+        non-empty strings, a ROS string array) and default.
     description : str
         One line: what it does, with its unit.
     limits : Limits or None
@@ -96,6 +97,11 @@ class Parameter:
     def node_description(self) -> str:
         """The description the node and its YAML file give: with "read-only after start-up" when it is."""
         return self.description + (" (read-only after start-up)" if self.read_only else "")
+
+    @property
+    def type_name(self) -> str:
+        """``bool``, ``int``, ``float``, ``str`` or ``str[]`` (a list of strings)."""
+        return "str[]" if self.type is tuple else self.type.__name__
 
     @property
     def span(self) -> str:
@@ -212,6 +218,21 @@ class PlannerConfig:
     theta_length: float = _param(0.1, "learning threshold: relative path length gain", limits=Limits(0.0, 1e6))
     theta_time: float = _param(0.1, "learning threshold: relative search time gain", limits=Limits(0.0, 1e6))
     theta_memory: float = _param(0.1, "learning threshold: relative memory gain", limits=Limits(0.0, 1e6))
+    # -- lifecycle and Nav2 planner_server (read by the node on configure; docs/nav2.md)
+    autostart: bool = _param(True, "configure and activate at start-up (false: wait for nav2_lifecycle_manager)",
+                             read_only=True, flags=_NO_FLAG)
+    planner_ids: Tuple[str, ...] = _param(
+        ("GridBased",), "planner ids a goal may name (empty planner_id = the planner)", read_only=True,
+        flags=_NO_FLAG)
+    global_frame: str = _param("map", "frame of the robot pose lookup (the map's frame)", read_only=True,
+                               flags=_NO_FLAG)
+    robot_base_frame: str = _param("base_link", "the robot's frame: use_start false plans from its pose",
+                                   read_only=True, flags=_NO_FLAG)
+    transform_tolerance: float = _param(0.3, "seconds a TF lookup waits for the transform",
+                                        limits=Limits(0.0, 10.0), read_only=True, flags=_NO_FLAG)
+    costmap_topic: str = _param(
+        "", "nav2_msgs/Costmap topic used as the map (e.g. /global_costmap/costmap_raw); empty = none",
+        read_only=True, flags=_NO_FLAG)
 
     def __repr__(self) -> str:
         # The generated repr would print llm_base_url with any user:key@ in it,
@@ -255,6 +276,11 @@ def _value_problem(p: Parameter, v) -> Optional[str]:
     if p.type is bool:
         # bool("false") is True: a string here would silently free unknown space.
         return None if isinstance(v, bool) else f"{p.name} must be true or false, got {v!r}"
+    if p.type is tuple:
+        # A ROS string array; an empty list or an empty id could never be named by a goal.
+        if not isinstance(v, tuple) or not v or not all(isinstance(s, str) and s for s in v):
+            return f"{p.name} must be a non-empty list of non-empty strings, got {v!r}"
+        return None
     if p.type is str:
         if not isinstance(v, str):
             return f"{p.name} must be a string, got {v!r}"
@@ -279,8 +305,9 @@ def _problems(cfg: PlannerConfig):
         if problem:
             yield problem
     # Rules between fields, or beyond one field's type and range.
-    if isinstance(cfg.map_topic, str) and not cfg.map_topic:
-        yield f"map_topic must be a non-empty topic name, got {cfg.map_topic!r}"
+    for name in ("map_topic", "global_frame", "robot_base_frame"):
+        if getattr(cfg, name) == "":
+            yield f"{name} must not be empty"
     if cfg.waypoint_source == "llm" and not cfg.llm_base_url:
         yield "waypoint_source is 'llm' but llm_base_url is empty"
     if cfg.llm_base_url and not str(cfg.llm_base_url).startswith(("http://", "https://")):
@@ -308,7 +335,8 @@ def config_from_mapping(values: Mapping[str, Any], base: PlannerConfig | None = 
     """Build a validated config from a mapping of field name -> value.
 
     Unknown keys are refused (a typo in a YAML file should not be silently
-    ignored). Integers are accepted where floats are expected.
+    ignored). Integers are accepted where floats are expected, a list where
+    a tuple of strings is (a ROS string array arrives as a list).
     """
     base = base or _DEFAULTS
     unknown = sorted(set(values) - set(PARAMETERS))
@@ -318,6 +346,8 @@ def config_from_mapping(values: Mapping[str, Any], base: PlannerConfig | None = 
     for key, value in values.items():
         if PARAMETERS[key].type is float and is_int(value):
             value = float(value)
+        elif PARAMETERS[key].type is tuple and isinstance(value, list):
+            value = tuple(value)
         coerced[key] = value
     return validate_config(dataclasses.replace(base, **coerced))
 

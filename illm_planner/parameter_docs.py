@@ -23,7 +23,8 @@ TABLE_END = "<!-- parameters: end -->"
 #: The first parameter of each section of the YAML file -> the section's title.
 _SECTIONS = {"map_topic": "map and motion model", "cost_weight": "costs and smoothing", "top_k": "search",
              "waypoint_source": "waypoints", "llm_base_url": "LLM (OpenAI-compatible chat completions)",
-             "store_path": "few-shot store and incremental learning"}
+             "store_path": "few-shot store and incremental learning",
+             "autostart": "lifecycle and Nav2 planner_server (docs/nav2.md)"}
 
 _YAML_HEAD = """\
 # Parameters of the illm_planner node (ros2 run illm_planner illm_planner_node --ros-args
@@ -39,8 +40,8 @@ illm_planner:
 def _value(p: Parameter) -> str:
     if p.type is bool:
         return "true" if p.default else "false"
-    if p.type is str:
-        return json.dumps(p.default)
+    if p.type in (str, tuple):
+        return json.dumps(list(p.default) if p.type is tuple else p.default)
     return repr(p.default)
 
 
@@ -62,7 +63,7 @@ def render_table() -> str:
             "|---|---|---|---|---|---|---|---|"]
     for p in PARAMETERS.values():
         span = p.span or " \\| ".join(p.choices)
-        rows.append(f"| `{p.name}` | {p.type.__name__} | `{_value(p)}` | {span} | {'yes' if p.map_policy else ''} | "
+        rows.append(f"| `{p.name}` | {p.type_name} | `{_value(p)}` | {span} | {'yes' if p.map_policy else ''} | "
                     f"{'yes' if p.read_only else ''} | {' '.join(f'`{f}`' for f in p.flags)} | "
                     f"{p.description.replace('|', '/')} |")
     rows.append(TABLE_END)

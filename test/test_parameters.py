@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 def test_every_field_is_declared_with_a_description_and_numbers_with_a_range():
     assert list(PARAMETERS) == [f.name for f in fields(PlannerConfig)]
     for p in PARAMETERS.values():
-        assert p.description and p.type in (bool, int, float, str), p.name
+        assert p.description and p.type in (bool, int, float, str, tuple), p.name
         assert (p.limits is not None) == (p.type in (int, float)), p.name
         assert p.default == getattr(PlannerConfig(), p.name)
     assert set(NUMERIC_LIMITS) == {p.name for p in PARAMETERS.values() if p.type in (int, float)}
@@ -81,3 +81,26 @@ def test_cli_flags_come_from_the_declarations():
     assert (cfg.top_k, cfg.smooth) == (7, False)
     with pytest.raises(ConfigError, match="top_k must be an integer in 1..100000"):
         config_from_mapping(config_changes_from_args(parser.parse_args(["--top-k", "0"])))
+
+
+def test_a_string_array_parameter_is_a_non_empty_list_of_non_empty_strings():
+    # planner_ids (Nav2): a ROS string array arrives as a list; the config holds a tuple.
+    assert PARAMETERS["planner_ids"].type_name == "str[]"
+    cfg = config_from_mapping({"planner_ids": ["GridBased", "Smac"]})
+    assert cfg.planner_ids == ("GridBased", "Smac")
+    for bad in ([], [""], ["GridBased", 3], "GridBased"):
+        with pytest.raises(ConfigError, match="planner_ids must be a non-empty list of non-empty strings"):
+            config_from_mapping({"planner_ids": bad})
+    assert 'planner_ids: ["GridBased"]' in parameter_docs.render_yaml()
+
+
+def test_the_nav2_and_lifecycle_parameters_are_node_only_read_only_and_checked():
+    nav2 = ("autostart", "planner_ids", "global_frame", "robot_base_frame", "transform_tolerance", "costmap_topic")
+    for name in nav2:
+        assert PARAMETERS[name].read_only and not PARAMETERS[name].flags, name
+    assert PARAMETERS["transform_tolerance"].span == "0..10"
+    with pytest.raises(ConfigError, match="transform_tolerance must be a finite number >= 0 and <= 10"):
+        config_from_mapping({"transform_tolerance": 11.0})
+    for frame in ("global_frame", "robot_base_frame"):
+        with pytest.raises(ConfigError, match=f"{frame} must not be empty"):
+            config_from_mapping({frame: ""})

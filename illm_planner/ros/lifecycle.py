@@ -72,11 +72,6 @@ class PlannerLifecycle:
     """
 
     def _lifecycle_setup(self) -> None:
-        from rcl_interfaces.msg import ParameterDescriptor
-
-        self.declare_parameter("autostart", True, ParameterDescriptor(
-            description="configure and activate at start-up (false: wait for nav2_lifecycle_manager)",
-            read_only=True))
         self._lifecycle_active = False
         self._bond = None
         self._nav2 = None
@@ -92,7 +87,7 @@ class PlannerLifecycle:
         self._nav2 = Nav2Server(self)
 
     def _lifecycle_start(self) -> None:
-        if not self.get_parameter("autostart").value:
+        if not self.config.autostart:  # read-only: the start-up config's
             self._log("info", "autostart false: unconfigured, waiting for the lifecycle manager")
         elif not autostart(self):
             self._log("error", f"autostart failed: the node is {self._state_machine.current_state[1]!r}")

@@ -38,7 +38,6 @@ from nav2_msgs.action import ComputePathThroughPoses, ComputePathToPose
 from nav2_msgs.msg import Costmap
 from nav2_msgs.srv import ClearEntireCostmap, IsPathValid
 from nav_msgs.msg import Path
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.duration import Duration
@@ -60,16 +59,8 @@ from ..core.errors import (
 from .map_intake import MapState
 from .tf_listener import TransformError, compose, make_tf
 
-__all__ = ["Nav2Server", "NAV2_PARAMETERS", "PlanFailure"]
+__all__ = ["Nav2Server", "PlanFailure"]
 
-#: name -> (default, description): the Nav2 parameters, beside the planner's own.
-NAV2_PARAMETERS = {
-    "planner_ids": (["GridBased"], "planner ids a goal may name (empty planner_id = the planner)"),
-    "global_frame": ("map", "frame of the robot pose lookup (the map's frame)"),
-    "robot_base_frame": ("base_link", "the robot's frame: use_start false plans from its pose"),
-    "transform_tolerance": (0.3, "seconds a TF lookup waits for the transform"),
-    "costmap_topic": ("", "nav2_msgs/Costmap topic used as the map (e.g. /global_costmap/costmap_raw); empty = none"),
-}
 #: A Nav2 costmap publisher's QoS (costmap_raw is reliable + transient local).
 COSTMAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -112,16 +103,15 @@ class Nav2Server:
     Parameters
     ----------
     node : IllmPlannerNode
-        Declares the :data:`NAV2_PARAMETERS` on it; the entities are made by
-        :meth:`configure` and released by :meth:`cleanup`.
+        Its config holds the Nav2 parameters (``planner_ids``, ``global_frame``,
+        ``robot_base_frame``, ``transform_tolerance``, ``costmap_topic``: declared
+        in :mod:`illm_planner.config`, read-only, read on configure); the
+        entities are made by :meth:`configure` and released by :meth:`cleanup`.
     """
 
     def __init__(self, node):
         self._node = node
         self._log = node._log
-        for name, (default, text) in NAV2_PARAMETERS.items():
-            if not node.has_parameter(name):
-                node.declare_parameter(name, default, ParameterDescriptor(description=text))
         self._lock = threading.Lock()
         self._goals: Dict[int, _Goal] = {}     # id(goal handle) -> every goal accepted, not finished
         self._running: Dict[str, _Goal] = {}   # action -> its newest goal (the others are preempted)
@@ -141,11 +131,11 @@ class Nav2Server:
 
     def _configure(self) -> None:
         node = self._node
-        p = {name: node.get_parameter(name).value for name in NAV2_PARAMETERS}
-        self.planner_ids = list(p["planner_ids"])
-        self.global_frame = p["global_frame"]
-        self.robot_base_frame = p["robot_base_frame"]
-        self.transform_tolerance = float(p["transform_tolerance"])
+        config = node.config
+        self.planner_ids = list(config.planner_ids)
+        self.global_frame = config.global_frame
+        self.robot_base_frame = config.robot_base_frame
+        self.transform_tolerance = config.transform_tolerance
         self._tf = make_tf(node)
         for action_type, name in ((ComputePathToPose, "compute_path_to_pose"),
                                   (ComputePathThroughPoses, "compute_path_through_poses")):
@@ -158,9 +148,9 @@ class Nav2Server:
         self._entities.append(node.create_service(ClearEntireCostmap,
                                                   "global_costmap/clear_entirely_global_costmap",
                                                   self._clear_costmap, callback_group=self._group))
-        if p["costmap_topic"]:
+        if config.costmap_topic:
             self._entities.append(node.create_subscription(
-                Costmap, p["costmap_topic"], self._on_costmap, COSTMAP_QOS,
+                Costmap, config.costmap_topic, self._on_costmap, COSTMAP_QOS,
                 callback_group=MutuallyExclusiveCallbackGroup()))
 
     def activate(self) -> None:

@@ -31,14 +31,20 @@ from ..config import PARAMETERS, ConfigError, Parameter, PlannerConfig, config_f
 from ..core.errors import PlanningError
 from ..guidance.llm_client import redact_url
 
-__all__ = ["descriptor", "declare_parameters", "ParameterHandler", "AllOrNothingParameterService"]
+__all__ = ["ros_default", "descriptor", "declare_parameters", "ParameterHandler", "AllOrNothingParameterService"]
+
+
+def ros_default(p: Parameter):
+    """``p``'s default as a ROS parameter value: a tuple of strings is declared as a string array (a list)."""
+    return list(p.default) if p.type is tuple else p.default
 
 
 def descriptor(p: Parameter) -> ParameterDescriptor:
     """The descriptor ``ros2 param describe`` shows for ``p``: description, range, default, read-only."""
     lim = p.limits
     span = f"range {p.span}, " if lim is not None else ""
-    d = ParameterDescriptor(description=f"{p.node_description} ({span}default {p.default!r})", read_only=p.read_only)
+    d = ParameterDescriptor(description=f"{p.node_description} ({span}default {ros_default(p)!r})",
+                            read_only=p.read_only)
     if lim is not None and p.type is int:
         d.integer_range = [IntegerRange(from_value=int(lim.low), to_value=int(lim.high), step=lim.step)]
     elif lim is not None:
@@ -62,7 +68,7 @@ def declare_parameters(node) -> PlannerConfig:
     problems = []
     for p in PARAMETERS.values():
         try:
-            node.declare_parameter(p.name, p.default, descriptor(p))
+            node.declare_parameter(p.name, ros_default(p), descriptor(p))
         except InvalidParameterValueException as exc:
             # rclpy's text is "Invalid parameter value (v) for parameter. Reason: <why>: <name>".
             reason = _strip_name(str(exc).partition("Reason: ")[2] or str(exc), p.name)

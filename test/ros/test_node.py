@@ -555,6 +555,8 @@ def test_invalid_parameters_at_start_up_refuse_to_start(tmp_path):
             ({"time_limit": -1.0}, "time_limit"),
             ({"robot_radius": 1}, "robot_radius"),  # an integer for a double parameter
             ({"store_path": str(tmp_path)}, "not a regular file"),  # refused by the store, not by the check
+            ({"planner_ids": [""]}, "planner_ids must be a non-empty list"),  # Nav2's, in the one table
+            ({"transform_tolerance": 30.0}, "transform_tolerance"),
         ]:
             with pytest.raises(ConfigError, match=words):
                 IllmPlannerNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
@@ -573,6 +575,8 @@ def test_params_file_holds_the_config_defaults():
     assert set(params) == set(defaults.__dataclass_fields__)
     for name, value in params.items():
         expected = getattr(defaults, name)
+        if isinstance(expected, tuple):  # a string array is a YAML list
+            expected = list(expected)
         assert value == expected and type(value) is type(expected), name
 
 
