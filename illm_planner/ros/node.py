@@ -11,6 +11,9 @@ This module only wires ROS: each concept has its own module.
 :mod:`.deferred_service`          the plan requests, answered by planning threads
 :mod:`.learning_worker`           incremental learning off the planning path
 :mod:`.run`                       signals and shutdown of the process
+:mod:`.lifecycle`, :mod:`.bond`   the lifecycle states, autostart and the bond
+:mod:`.nav2_server`               the Nav2 planner_server actions and services
+:mod:`.graph_check`               a second node of the same name, warned about
 ================================  ==================================================
 
 Interfaces
@@ -77,6 +80,7 @@ from ..core.errors import ConfigError, InputError, PlanningError, short_repr
 from ..core.grid import Grid
 from ..map_policy import MapPolicy
 from .deferred_service import DeferredService
+from .graph_check import schedule_duplicate_name_check
 from .latched import LatchedOnDemandPublisher
 from .learning_worker import LearningWorker
 from .lease import Active, PlannerLease
@@ -200,8 +204,7 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
                                             callback_group=ReentrantCallbackGroup())
         self._plans.attach(self._service)
         self._learning = LearningWorker(cancel=self._cancel, log=self._log)
-        self._duplicate_timer = self.create_timer(DUPLICATE_CHECK_DELAY, self._warn_if_duplicate,
-                                                  callback_group=self._map_group)
+        self._duplicate_check = schedule_duplicate_name_check(self, DUPLICATE_CHECK_DELAY, self._map_group, self._log)
         self._lifecycle_setup()  # issue 16 (lifecycle.py, nav2_server.py)
 
     def _log(self, severity: str, text: str) -> None:
@@ -220,19 +223,6 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
                 logger.info(text)
         except Exception:  # noqa: BLE001 - a log line must never cost a request or the node
             pass
-
-    def _warn_if_duplicate(self) -> None:
-        """Once, after discovery: two nodes of one name both serve and both take parameter changes."""
-        try:
-            self._duplicate_timer.cancel()
-            me = (self.get_name(), self.get_namespace())
-            count = sum(1 for entry in self.get_node_names_and_namespaces() if tuple(entry) == me)
-            if count > 1:
-                self._log("warning", f"{count} nodes are named {self.get_fully_qualified_name()!r} on this graph: "
-                                     "each serves the plan requests and takes the parameter changes; give each "
-                                     "its own name (--ros-args -r __node:=NAME) or namespace")
-        except Exception as exc:  # noqa: BLE001 - a check, never a reason to stop
-            self._log("warning", f"could not check the graph for a node of the same name: {exc}")
 
     def _build_planner(self, config: PlannerConfig):
         try:
