@@ -2,7 +2,8 @@
 
 Two nodes of one fully qualified name both serve the plan requests and both
 take the parameter changes, and nothing in ROS refuses the second one; so the
-node looks once discovery has had a moment, and warns.
+node looks every few seconds for a while after start-up (discovery of the other
+node may take a moment, or the other node may start later), and warns once.
 """
 
 from __future__ import annotations
@@ -12,16 +13,27 @@ from typing import Callable
 __all__ = ["schedule_duplicate_name_check"]
 
 
+#: How many times the graph is looked at (every ``delay`` seconds) before the check gives up.
+CHECKS = 15
+
+
 def schedule_duplicate_name_check(node, delay: float, callback_group, log: Callable[[str, str], None]):
-    """Check, once after ``delay`` seconds, whether another node has ``node``'s name; returns the timer."""
+    """Check every ``delay`` seconds, :data:`CHECKS` times, whether another node has ``node``'s name.
+
+    Warns once, then stops; returns the timer.
+    """
     timer = None
+    left = [CHECKS]
 
     def check() -> None:
         try:
-            timer.cancel()
+            left[0] -= 1
+            if left[0] <= 0:
+                timer.cancel()
             me = (node.get_name(), node.get_namespace())
             count = sum(1 for entry in node.get_node_names_and_namespaces() if tuple(entry) == me)
             if count > 1:
+                timer.cancel()
                 log("warning", f"{count} nodes are named {node.get_fully_qualified_name()!r} on this graph: "
                                "each serves the plan requests and takes the parameter changes; give each "
                                "its own name (--ros-args -r __node:=NAME) or namespace")

@@ -117,7 +117,7 @@ SERVICE_QOS = QoSProfile(depth=256, history=HistoryPolicy.KEEP_LAST, reliability
 #: Seconds shutdown waits for plans and learning in flight (searches stop at
 #: their next budget; an LLM call still waiting is abandoned).
 SHUTDOWN_GRACE = 2.0
-#: Seconds after start-up the graph is checked for another node of the same name (discovery takes a moment).
+#: Seconds between the start-up checks of the graph for another node of the same name (graph_check.py).
 DUPLICATE_CHECK_DELAY = 2.0
 
 
