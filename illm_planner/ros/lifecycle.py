@@ -119,14 +119,15 @@ class PlannerLifecycle:
         return self._transition("configure", lambda: self._nav2 and self._nav2.configure())
 
     def _activate(self) -> None:
-        if self._nav2 is not None:
-            self._nav2.activate()
-        self._lifecycle_active = True
+        # The bond first: an activation that fails there leaves goals and GetPlan refused.
         from .bond import make_bond
         try:
             self._bond = make_bond(self, self.get_name())
         except ImportError as exc:
             self._log("warning", f"no bond with the lifecycle manager (bond messages unavailable: {exc})")
+        if self._nav2 is not None:
+            self._nav2.activate()
+        self._lifecycle_active = True
 
     def on_activate(self, state):
         return self._transition("activate", self._activate)
@@ -153,4 +154,9 @@ class PlannerLifecycle:
         return self._transition("shut down", shutdown)
 
     def on_error(self, state):
-        return self._transition("error recovery", self._deactivate)
+        # Back to unconfigured: release what configure made too, or the next configure doubles it.
+        def recover():
+            self._deactivate()
+            if self._nav2 is not None:
+                self._nav2.cleanup()
+        return self._transition("error recovery", recover)

@@ -42,6 +42,13 @@ class MapState:
     generation: int
 
 
+def check_map_size(width: int, height: int, values: int, max_cells: int) -> None:
+    """Raise MapError, before any conversion, for a map of more than ``max_cells`` cells (or values)."""
+    if max(width * height, values) > max_cells:
+        raise MapError(f"{width} x {height} cells ({values} values) is more than max_map_cells = {max_cells}; "
+                       "raise max_map_cells to accept it")
+
+
 def convert_map(msg: OccupancyGrid, policy: MapPolicy, max_cells: int) -> Grid:
     """The grid of ``msg`` under ``policy`` (metres: one cell is the map's resolution).
 
@@ -51,10 +58,7 @@ def convert_map(msg: OccupancyGrid, policy: MapPolicy, max_cells: int) -> Grid:
         At once, before any conversion, for more than ``max_cells`` cells (or
         values); else whatever the message or the policy cannot do.
     """
-    width, height, values = int(msg.info.width), int(msg.info.height), len(msg.data)
-    if max(width * height, values) > max_cells:
-        raise MapError(f"{width} x {height} cells ({values} values) is more than max_map_cells = {max_cells}; "
-                       "raise max_map_cells to accept it")
+    check_map_size(int(msg.info.width), int(msg.info.height), len(msg.data), max_cells)
     grid = grid_from_occupancy_grid(msg, **policy.grid_kwargs(float(msg.info.resolution)))
     return policy.finish(grid, grid.frame.resolution)
 

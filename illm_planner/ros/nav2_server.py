@@ -39,7 +39,7 @@ from nav2_msgs.msg import Costmap
 from nav2_msgs.srv import ClearEntireCostmap, IsPathValid
 from nav_msgs.msg import Path
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -56,7 +56,7 @@ from ..core.errors import (
     SearchLimitError,
     StartOccupiedError,
 )
-from .map_intake import MapState
+from .map_intake import MapState, check_map_size
 from .tf_listener import TransformError, compose, make_tf
 
 __all__ = ["Nav2Server", "PlanFailure"]
@@ -147,11 +147,11 @@ class Nav2Server:
                                                   callback_group=self._group))
         self._entities.append(node.create_service(ClearEntireCostmap,
                                                   "global_costmap/clear_entirely_global_costmap",
-                                                  self._clear_costmap, callback_group=self._group))
+                                                  # the map's group: one map writer at a time
+                                                  self._clear_costmap, callback_group=node._map_group))
         if config.costmap_topic:
             self._entities.append(node.create_subscription(
-                Costmap, config.costmap_topic, self._on_costmap, COSTMAP_QOS,
-                callback_group=MutuallyExclusiveCallbackGroup()))
+                Costmap, config.costmap_topic, self._on_costmap, COSTMAP_QOS, callback_group=node._map_group))
 
     def activate(self) -> None:
         """Accept goals from now on."""
@@ -239,6 +239,12 @@ class Nav2Server:
             if text:
                 self._log("warning", f"{'compute_path_through_poses' if through else 'compute_path_to_pose'} "
                                      f"failed: {code}: {text}")
+        except Exception as exc:  # noqa: BLE001 - a bug must cost one goal (aborted with a code), not the node
+            result.error_code = result_type.UNKNOWN
+            result.error_msg = f"internal error {type(exc).__name__}: {exc}"
+            handle.abort()
+            self._log("error", f"{'compute_path_through_poses' if through else 'compute_path_to_pose'} "
+                               f"failed: UNKNOWN: {result.error_msg}")
         finally:
             with self._lock:
                 self._goals.pop(id(handle), None)
@@ -393,6 +399,8 @@ class Nav2Server:
         node = self._node
         node._last_map_msg = (self._on_costmap, msg)
         try:
+            meta = msg.metadata
+            check_map_size(int(meta.size_x), int(meta.size_y), len(msg.data), node.config.max_map_cells)
             while True:  # converted under the config in use when it is made current
                 config = node.config
                 grid = grid_from_costmap(msg, occupied_threshold=config.occupied_threshold,

@@ -285,6 +285,19 @@ def test_every_failure_aborts_with_its_error_code(nav2, goal, code, words):
     assert res.path.poses == []
 
 
+def test_a_goal_the_path_cannot_be_built_for_aborts_with_a_code_and_the_reason(nav2):
+    # A non-finite goal orientation fails where the Path is built, past the planning steps:
+    # the goal still ends with an error code and a reason, not rclpy's bare abort (code 0).
+    side, _ = nav2
+    goal = to_pose_goal(2.0, 1.0, start=(1, 1))
+    goal.goal.pose.orientation.w = float("nan")
+    status, res = side.plan(side.to_pose, goal)
+    assert status == GoalStatus.STATUS_ABORTED
+    assert res.error_code == R.UNKNOWN and "orientation" in res.error_msg, res
+    status, res = side.plan(side.to_pose, to_pose_goal(2.0, 1.0, start=(1, 1)))
+    assert status == GoalStatus.STATUS_SUCCEEDED, res
+
+
 def test_search_limit_is_timeout(nav2):
     side, _ = nav2
     side.set_parameters(max_expansions=20)
