@@ -138,7 +138,13 @@ class CachedClient:
         return n
 
     def prompt_throughput(self):
-        return self.client.prompt_throughput()
+        """No throughput: the evaluation's prompts are fitted to the context alone.
+
+        A prompt sized to a throughput measured live (or recalled from the
+        server memory) would differ between runs for the same problem, and
+        so would its cache key: a rerun would ask again instead of reusing.
+        """
+        return None, False
 
     def busy_reason(self) -> Optional[str]:
         return self.client.busy_reason()

@@ -214,6 +214,27 @@ def test_no_tokenizer_call_when_the_evaluation_cache_answers(tmp_path):
     assert cached.hits == 1 and again.report.valid == first.report.valid
 
 
+def test_the_evaluation_cache_reuses_an_answer_whatever_the_server_was_measured_at(tmp_path):
+    # A prompt sized to a measured (or remembered) throughput would change the request, and
+    # so its cache key, between runs: the evaluation's prompts are fitted to the context alone.
+    grid, start, goal = lines_problem(450)
+    examples = store_examples(3)
+
+    def run(srv, rate):
+        LLMClient.forget_servers()
+        client = CachedClient(LLMClient(config(srv.url, response_format="none", prompt_throughput=rate)),
+                              tmp_path / "cache")
+        return LLMSource(client, context_tokens=32768).waypoints(grid, start, goal, examples,
+                                                                  timeout=10.0).call, client
+
+    with LLMServer([Reply(body=chat_reply(answer_between(start, goal, scale=1)))]) as srv:
+        first, _ = run(srv, 1e6)
+    with LLMServer([]) as srv:
+        again, cached = run(srv, 100.0)   # would fit no example and a coarser query
+        assert srv.requests == []
+    assert cached.hits == 1 and again.examples_used == first.examples_used == 3
+
+
 # -- item 6: what worked is remembered across processes -----------------------------------
 
 def test_response_format_and_throughput_are_remembered_in_the_memory_file(tmp_path, monkeypatch):
