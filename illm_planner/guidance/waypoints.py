@@ -588,13 +588,26 @@ def _copy_variants(path: List[Tuple[int, int]]):
             yield f"the interior of the {name}path", p[1:-1]
 
 
+def _on_segment(points: Sequence[Tuple[int, int]], start, goal, slack: float = 1.5) -> bool:
+    """Every point within ``slack`` cells of the straight segment from ``start`` to ``goal``."""
+    (sx, sy), (gx, gy) = start, goal
+    dx, dy = gx - sx, gy - sy
+    length2 = dx * dx + dy * dy
+    for x, y in points:
+        t = 0.0 if length2 == 0 else min(1.0, max(0.0, ((x - sx) * dx + (y - sy) * dy) / length2))
+        if math.hypot(x - (sx + t * dx), y - (sy + t * dy)) > slack:
+            return False
+    return True
+
+
 def _trivial(core: Sequence[Tuple[int, int]], start, goal) -> Optional[str]:
     """Why ``core`` is a counting sequence rather than a route, or None."""
     if len(core) < 3:
         return None
     flat = [v for p in core for v in p]
     step = flat[1] - flat[0]
-    if all(b - a == step for a, b in zip(flat, flat[1:])):
+    if all(b - a == step for a, b in zip(flat, flat[1:])) and not _on_segment(core, start, goal):
+        # Such numbers draw a diagonal line: a route only when it is the straight one.
         return f"its numbers count up in steps of {step} ({list(map(list, core[:3]))}, ...)"
     for axis, name in ((0, "column"), (1, "row")):
         other = 1 - axis

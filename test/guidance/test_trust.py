@@ -64,6 +64,13 @@ def test_the_straight_column_between_start_and_goal_is_a_route():
     assert untrusted_reason([[7, 1], [7, 2], [7, 3], [7, 4], [7, 5], [7, 6]], q) is None
 
 
+def test_a_diagonal_whose_numbers_count_up_is_a_route_when_it_is_the_straight_one():
+    # [[10, 11], [12, 13], [14, 15]] counts up in steps of 1, and is the straight route from (8, 9) to (16, 17).
+    q = dict(QUERY, start=[8, 9], goal=[16, 17])
+    assert untrusted_reason([[10, 11], [12, 13], [14, 15]], q) is None
+    assert untrusted_reason([[10, 11], [12, 13], [14, 15]], QUERY) is not None  # elsewhere: counting
+
+
 def test_the_path_of_the_same_task_solved_before_may_be_reused():
     q = dict(QUERY, start=PATH[0], goal=PATH[-1])
     assert untrusted_reason(PATH, q, [EXAMPLE]) is None
