@@ -277,10 +277,11 @@ class Nav2Server:
             goal_poses = [self._in_frame(g, frame) for g in goals]
             goal_cells = [self._cell(g, grid, f"goal {i}" if len(goals) > 1 else "goal", "GOAL_OUTSIDE_MAP")
                           for i, g in enumerate(goal_poses)]
-            tolerance = active.config.default_tolerance / grid.frame.resolution
+            tolerance = node._tolerance_cells(0.0, active.config, grid)  # Nav2 goals carry none
             path, leg_start, leg_pose, last = None, start, start_ps, None
             for cell, pose in zip(goal_cells, goal_poses):
                 last = self._plan_leg(active.planner, grid, leg_start, cell, tolerance, cancel)
+                node._learn_from(active, grid, leg_start, cell, last, tolerance)
                 leg = path_from_cells(last.poses, grid, leg_pose, pose, stamp)
                 if path is None:
                     path = leg

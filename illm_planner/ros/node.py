@@ -416,9 +416,13 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
             f"{result.length * res_m:.2f} m, source {result.source}{fallback}, "
             f"{len(result.waypoints_selected)} waypoints, search {result.search_ms:.1f} ms, "
             f"total {(time.perf_counter() - t0) * 1e3:.1f} ms")
+        self._learn_from(active, grid, start, goal, result, tolerance)
+        return lambda: self._publish_plan(response.plan, result, grid, stamp)
+
+    def _learn_from(self, active: Active, grid: Grid, start, goal, result, tolerance: float) -> None:
+        """Hand an LLM episode of a successful plan (GetPlan or a Nav2 goal's leg) to the learning worker."""
         if active.config.learning and getattr(result, "episode", None) is not None:
             self._learning.enqueue(active.planner, grid, start, goal, result, tolerance)
-        return lambda: self._publish_plan(response.plan, result, grid, stamp)
 
     def _publish_plan(self, path: Path, result, grid: Grid, stamp) -> None:
         """``plan``, ``~/waypoints`` and ``/diagnostics`` for a successful plan."""

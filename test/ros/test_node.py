@@ -415,6 +415,36 @@ def test_learning_writes_the_store_while_calls_go_on(ros, tmp_path):
         assert episodes[-1]["path"][0] == [4, 4] and episodes[-1]["path"][-1] == [42, 30]
 
 
+def test_a_nav2_goal_planned_with_the_llm_is_learnt_as_a_getplan_call_is(ros, tmp_path):
+    pytest.importorskip("nav2_msgs", reason="the Nav2 interfaces are built by make venv")
+    from llm_server import LLMServer, Reply, chat_reply
+    from nav2_msgs.action import ComputePathToPose
+    from ros_harness import SerialActionClient
+
+    from illm_planner.guidance.store import FewShotStore
+
+    store = tmp_path / "fewshot.json"
+    with LLMServer([Reply(body=chat_reply(LLM_ANSWER))]) as server:
+        node = ros.start_planner({"llm_base_url": server.url, "waypoint_source": "llm", "store_path": str(store),
+                                  "theta_length": 1e6, "theta_time": 1e6, "theta_memory": 1e6})
+        msg = make_map(warehouse_values())
+        ros.publish_map(msg)
+        assert node.wait_for_maps(1, TIMEOUT)
+        client = SerialActionClient(ros.client_node, ComputePathToPose, "compute_path_to_pose")
+        assert client.wait_for_server(timeout_sec=TIMEOUT)
+        goal = ComputePathToPose.Goal(goal=pose_in_cell(msg, 42, 30), start=pose_in_cell(msg, 4, 4),
+                                      use_start=True, planner_id="GridBased")
+        handle = wait_future(client.send_goal_async(goal))
+        assert handle.accepted
+        result = wait_future(client.result_async(handle)).result
+        assert result.error_code == 0 and result.path.poses, result
+        assert node.wait_learning_idle(TIMEOUT * 2)
+        assert node.learning_stats["enqueued"] == 1
+        assert node.last_learn_outcome.stored, node.last_learn_outcome.reason
+    episodes = FewShotStore(store).load()
+    assert episodes[-1]["path"][0] == [4, 4] and episodes[-1]["path"][-1] == [42, 30]
+
+
 # --------------------------------------------------------------------------- parameters
 def test_invalid_parameter_set_is_rejected_with_a_reason(ros):
     node = ros.start_planner()
