@@ -7,6 +7,8 @@ map's is refused (the node has no TF buffer, and silently treating an
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
 from typing import Optional, Sequence, Tuple
 
@@ -94,67 +96,107 @@ def cell_from_pose(pose_stamped: PoseStamped, grid: Grid, what: str = "pose") ->
 # (PoseStamped() makes a Header, a Time, a Pose, a Point and a Quaternion only
 # to have them replaced), which costs ~12 us per pose: 14 ms for a
 # 1000-pose path, a third of a service round trip. Filling the generated
-# classes' slots directly is ~15x faster. It relies on rosidl_generator_py's
-# layout (one ``_<field>`` slot per field plus ``_check_fields``), so it is
-# verified against the public constructors once at import and not used
-# when the two disagree (another ROS distribution, say).
+# classes' slots directly, in one loop, costs ~1.5 us per pose. It relies on
+# rosidl_generator_py's layout (one ``_<field>`` slot per field plus
+# ``_check_fields``), so it is verified against the public constructors once
+# at import and not used when the two disagree (another ROS distribution, say).
 
-def _pose_stamped_public(frame_id, stamp, x, y, z, q) -> PoseStamped:
-    ps = PoseStamped()
-    ps.header.frame_id = frame_id
-    ps.header.stamp = stamp
-    p = ps.pose.position
-    p.x, p.y, p.z = x, y, z
-    ps.pose.orientation = q
-    return ps
-
-
-def _quaternion_public(x, y, z, w) -> Quaternion:
-    return Quaternion(x=x, y=y, z=z, w=w)
+def _poses_public(frame_id, stamp, xs, ys, zs, qx, qy, qz, qw) -> list:
+    """PoseStamped messages through the generated constructors (the reference for the fast builder)."""
+    return [PoseStamped(header=Header(stamp=stamp, frame_id=frame_id),
+                        pose=Pose(position=Point(x=x, y=y, z=z), orientation=Quaternion(x=a, y=b, z=c, w=d)))
+            for x, y, z, a, b, c, d in zip(xs, ys, zs, qx, qy, qz, qw)]
 
 
 _new = object.__new__
 
 
-def _pose_stamped_slots(frame_id, stamp, x, y, z, q) -> PoseStamped:
-    h = _new(Header)
-    h._check_fields = False
-    h._stamp = stamp
-    h._frame_id = frame_id
-    pt = _new(Point)
-    pt._check_fields = False
-    pt._x, pt._y, pt._z = x, y, z
-    po = _new(Pose)
-    po._check_fields = False
-    po._position = pt
-    po._orientation = q
-    ps = _new(PoseStamped)
-    ps._check_fields = False
-    ps._header = h
-    ps._pose = po
-    return ps
+def _poses_slots(frame_id, stamp, xs, ys, zs, qx, qy, qz, qw) -> list:
+    """The same messages as :func:`_poses_public`, their slots filled directly."""
+    poses = []
+    append = poses.append
+    for x, y, z, a, b, c, d in zip(xs, ys, zs, qx, qy, qz, qw):
+        h = _new(Header)
+        h._check_fields = False
+        h._stamp = stamp
+        h._frame_id = frame_id
+        pt = _new(Point)
+        pt._check_fields = False
+        pt._x, pt._y, pt._z = x, y, z
+        q = _new(Quaternion)
+        q._check_fields = False
+        q._x, q._y, q._z, q._w = a, b, c, d
+        po = _new(Pose)
+        po._check_fields = False
+        po._position = pt
+        po._orientation = q
+        ps = _new(PoseStamped)
+        ps._check_fields = False
+        ps._header = h
+        ps._pose = po
+        append(ps)
+    return poses
 
 
-def _quaternion_slots(x, y, z, w) -> Quaternion:
-    q = _new(Quaternion)
-    q._check_fields = False
-    q._x, q._y, q._z, q._w = x, y, z, w
-    return q
-
-
-def _pick_constructors():
+def _pick_builder():
     try:
         t = Time(sec=5, nanosec=7)
-        fast = _pose_stamped_slots("f", t, 1.5, -2.5, 0.25, _quaternion_slots(0.1, 0.2, 0.3, 0.9))
-        ref = _pose_stamped_public("f", t, 1.5, -2.5, 0.25, _quaternion_public(0.1, 0.2, 0.3, 0.9))
-        if fast == ref and repr(fast) == repr(ref) and fast.pose.orientation.w == 0.9:
-            return _pose_stamped_slots, _quaternion_slots
+        sample = ("f", t, [1.5, 0.5], [-2.5, 1.0], [0.25, 0.0], [0.1, 0.0], [0.2, 0.0], [0.3, 0.6], [0.9, 0.8])
+        fast, ref = _poses_slots(*sample), _poses_public(*sample)
+        if fast == ref and repr(fast) == repr(ref) and fast[1].pose.orientation.w == 0.8:
+            return _poses_slots
     except Exception:  # noqa: BLE001 - any mismatch: use the public constructors
         pass
-    return _pose_stamped_public, _quaternion_public
+    return _poses_public
 
 
-_pose_stamped, _quaternion = _pick_constructors()
+_build_poses = _pick_builder()
+
+
+@contextlib.contextmanager
+def _collector_paused():
+    """No garbage collection inside the block; the collector's own state is restored after.
+
+    Every pose is six objects the cyclic collector tracks (28,000 for a
+    4000-cell diagonal). Collections that run while they are being made scan
+    them all and promote them to the old generations, so every few plans a
+    full collection of the whole process ran inside the build: 80-110 ms in
+    the node, whose heap holds numba's compiler. The poses hold no reference
+    cycles; refcounting frees them, and whatever cycles other threads make
+    meanwhile wait for the next collection.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        # Only the caller that disabled it re-enables it: two builds at once, or a
+        # program that runs with the collector off, keep working as before.
+        if was_enabled:
+            gc.enable()
+
+
+def _orientations(ax: np.ndarray, ay: np.ndarray, goal_q):
+    """Per-pose quaternions ``(qx, qy, qz, qw)`` as lists, see :func:`path_from_cells`.
+
+    Pose ``i`` faces along the first segment ``i -> i+1`` or later that has a
+    length (world coordinates already include the map's yaw). Where no such
+    segment follows, and always for the last pose, it takes ``goal_q``, or
+    without one the heading of the last move (identity when nothing moves).
+    """
+    n = len(ax)
+    dx, dy = np.diff(ax), np.diff(ay)
+    moving = (dx != 0.0) | (dy != 0.0)
+    half = np.arctan2(dy, dx) / 2.0
+    sz, cw = np.sin(half), np.cos(half)
+    if goal_q is None:
+        moves = np.flatnonzero(moving)
+        goal_q = (0.0, 0.0, sz[moves[-1]], cw[moves[-1]]) if len(moves) else (0.0, 0.0, 0.0, 1.0)
+    # Entry n-1 stands for the end orientation; each pose takes the first moving segment at or after it.
+    first_move = np.where(np.append(moving, True), np.arange(n), n - 1)
+    first_move = np.minimum.accumulate(first_move[::-1])[::-1]
+    zeros = np.zeros(n - 1)
+    return [np.append(along, end)[first_move].tolist() for along, end in zip((zeros, zeros, sz, cw), goal_q)]
 
 
 def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseStamped,
@@ -187,7 +229,10 @@ def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseS
         orientation, normalised. A goal quaternion of all zeros (no
         orientation given) makes the last pose face the way the path arrives,
         as Nav2's planners do with ``use_final_approach_orientation``. A
-        single-cell path gives two poses, start and goal.
+        single-cell path gives two poses, start and goal. Every pose's header
+        is the path's (frame and stamp), as Nav2's NavFn and Smac 2D planners
+        fill them; each pose is its own message (its header and pose can be
+        changed alone), the stamp's ``Time`` object is shared.
 
     Raises
     ------
@@ -199,65 +244,49 @@ def path_from_cells(cells, grid: Grid, start_pose: PoseStamped, goal_pose: PoseS
     pts = pts.astype(np.float64 if pts.dtype.kind == "f" else np.int64).reshape(-1, 2)
     if len(pts) == 0:
         raise InputError("path_from_cells needs at least one cell")
+    go = goal_pose.pose.orientation
+    gq = (float(go.x), float(go.y), float(go.z), float(go.w))
+    if not all(math.isfinite(c) for c in gq):
+        raise InputError(f"goal orientation (x={go.x}, y={go.y}, z={go.z}, w={go.w}) is not finite")
     wx, wy = grid.cell_to_world(pts[:, 0], pts[:, 1])
-    xs = np.asarray(wx, dtype=float).reshape(-1).tolist()
-    ys = np.asarray(wy, dtype=float).reshape(-1).tolist()
-    zs = [0.0] * len(xs)
-    if len(xs) == 1:
+    ax = np.array(wx, dtype=np.float64).reshape(-1)
+    ay = np.array(wy, dtype=np.float64).reshape(-1)
+    if len(ax) == 1:
         # Start and goal share a cell: the path is the straight move between them.
-        xs, ys, zs = xs * 2, ys * 2, zs * 2
-    # The path's own first point (its start cell's centre): the first pose faces along
-    # the path from there, not from the requested start, which may lie anywhere in
-    # that cell (towards the next centre from a cell corner is 45 degrees off).
-    first_x, first_y = xs[0], ys[0]
+        ax, ay = np.repeat(ax, 2), np.repeat(ay, 2)
+    zs = [0.0] * len(ax)
     sp, gp = start_pose.pose.position, goal_pose.pose.position
-    xs[0], ys[0], zs[0] = float(sp.x), float(sp.y), float(sp.z)
     last = (int(math.floor(pts[-1, 0] + 0.5)), int(math.floor(pts[-1, 1] + 0.5)))
     try:
         goal_cell = grid.world_to_cell(float(gp.x), float(gp.y), "goal")
     except OutOfBoundsError:
         goal_cell = None
     if goal_cell == last:
-        xs[-1], ys[-1], zs[-1] = float(gp.x), float(gp.y), float(gp.z)
-
-    n = len(xs)
-    # Orientation of pose i = heading of segment i -> i+1 (world coordinates
-    # already include the map's yaw); a zero-length segment (start exactly at
-    # the goal) takes the orientation that follows.
-    ax, ay = np.asarray(xs), np.asarray(ys)
-    if len(pts) > 1:
-        ax[0], ay[0] = first_x, first_y
-    dx, dy = np.diff(ax), np.diff(ay)
-    half = np.arctan2(dy, dx) / 2.0
-    qz, qw = np.sin(half).tolist(), np.cos(half).tolist()
-    still = ((dx == 0.0) & (dy == 0.0)).tolist()
-    go = goal_pose.pose.orientation
-    gq = (float(go.x), float(go.y), float(go.z), float(go.w))
-    if not all(math.isfinite(c) for c in gq):
-        raise InputError(f"goal orientation (x={go.x}, y={go.y}, z={go.z}, w={go.w}) is not finite")
-    orientations = [None] * n
+        ax[-1], ay[-1], zs[-1] = float(gp.x), float(gp.y), float(gp.z)
+    # The first pose faces along the path from its start cell's centre (the path's own
+    # first point), not from the requested start, which may lie anywhere in that cell
+    # (towards the next centre from a cell corner is 45 degrees off).
+    if len(pts) == 1:
+        ax[0], ay[0] = float(sp.x), float(sp.y)
     # Scaled by its largest component first: squaring 1e308 overflows (the norm
     # became inf and the goal's orientation (0, 0, 0, 0)), squaring 1e-200 underflows.
     largest = max(abs(c) for c in gq)
+    goal_q = None
     if largest > 0.0:
         scaled = [c / largest for c in gq]
         norm = math.sqrt(sum(c * c for c in scaled))
-        orientations[-1] = _quaternion(*(c / norm for c in scaled))
-    for i in range(n - 2, -1, -1):
-        orientations[i] = orientations[i + 1] if still[i] else _quaternion(0.0, 0.0, qz[i], qw[i])
-    # Without a goal orientation the end faces the way of the last move,
-    # and a path without any move faces nowhere in particular (identity).
-    for i in range(n):
-        if orientations[i] is None:
-            orientations[i] = orientations[i - 1] if i > 0 else _quaternion(0.0, 0.0, 0.0, 1.0)
+        goal_q = tuple(c / norm for c in scaled)
+    qx, qy, qz, qw = _orientations(ax, ay, goal_q)
+    xs, ys = ax.tolist(), ay.tolist()
+    xs[0], ys[0], zs[0] = float(sp.x), float(sp.y), float(sp.z)
 
     t = to_time_msg(stamp)
     frame_id = grid.frame.frame_id
     path = Path()
     path.header.frame_id = frame_id
     path.header.stamp = t
-    poses = [_pose_stamped(frame_id, t, xs[i], ys[i], zs[i], orientations[i]) for i in range(n)]
-    path.poses = poses
+    with _collector_paused():
+        path.poses = _build_poses(frame_id, t, xs, ys, zs, qx, qy, qz, qw)
     return path
 
 

@@ -206,23 +206,75 @@ NODE_PARAMS = ["-p", "waypoint_source:=coarse", "-p", "learning:=false"]
 
 # Run in the node's process before main(): print, per answered request, the
 # node's own share of the round trip, from the service callback receiving the
-# request to send_response returning (planning, building the Path and
-# serialising it into DDS). The node itself is not changed for this.
+# request to send_response returning, and its parts (wrapped at the module
+# boundaries, so the node itself is not changed for this):
+#   queue     request received -> a planning thread starts serving it
+#   plan      IllmPlanner.plan (source = the waypoint source, search, rest =
+#             smoothing, clearance, cost)
+#   build     path_from_cells: the nav_msgs/Path of Python messages
+#   serve     the rest of _serve_plan: stamp, pose checks, log line, learning
+#   handoff   served -> send_response called (the executor hands the header over)
+#   send      rclpy's send_response: converting every Python message to C and
+#             DDS writing the response
+#   gc        of all the above, the time in Python's garbage collector (any thread)
 NODE_SHARE_PRELUDE = """
-import time
-from illm_planner.ros import deferred_service as _ds
-_received = {}
+import gc, sys, threading, time
+_gc = {"total": 0.0, "start": None}
+def _gc_timer(phase, info):
+    if phase == "start":
+        _gc["start"] = time.perf_counter()
+    elif _gc["start"] is not None:
+        _gc["total"] += time.perf_counter() - _gc["start"]
+gc.callbacks.append(_gc_timer)
+from illm_planner import planner as _planner
+from illm_planner.ros import deferred_service as _ds, node as _node
+_marks, _current = {}, threading.local()
+def _timed(fn, key):
+    def timed(*args, **kwargs):
+        t = time.perf_counter()
+        out = fn(*args, **kwargs)
+        marks = getattr(_current, "marks", None)
+        if marks is not None:
+            marks[key] = marks.get(key, 0.0) + time.perf_counter() - t
+            if key == "plan":
+                marks["source"], marks["search"] = out.source_ms / 1e3, out.search_ms / 1e3
+        return out
+    return timed
+_planner.IllmPlanner.plan = _timed(_planner.IllmPlanner.plan, "plan")
+_node.path_from_cells = _timed(_node.path_from_cells, "build")
 _on_request, _send = _ds.DeferredService.on_request, _ds.DeferredService._send_response
+_serve_plan = _node.IllmPlannerNode._serve_plan
 def _timed_request(self, request, response):
-    _received[id(response)] = time.perf_counter()
+    _marks[id(response)] = {"received": time.perf_counter(), "gc": _gc["total"]}
     return _on_request(self, request, response)
+def _timed_serve(self, request, response, active):
+    marks = _marks.get(id(response))
+    if marks is not None:
+        marks["serving"] = time.perf_counter()
+    _current.marks = marks
+    try:
+        return _serve_plan(self, request, response, active)
+    finally:
+        _current.marks = None
+        if marks is not None:
+            marks["served"] = time.perf_counter()
 def _timed_send(self, response, header):
+    t = time.perf_counter()
     sent = _send(self, response, header)
-    t0 = _received.pop(id(response), None)
-    if t0 is not None:
-        print(f"NODE_SHARE_MS {(time.perf_counter() - t0) * 1e3:.3f} {len(response.plan.poses)}", flush=True)
+    done = time.perf_counter()
+    m = _marks.pop(id(response), None)
+    if m is not None and "served" in m:
+        parts = dict(queue=m["serving"] - m["received"], source=m.get("source", 0.0), search=m.get("search", 0.0),
+                     rest=m.get("plan", 0.0) - m.get("source", 0.0) - m.get("search", 0.0),
+                     build=m.get("build", 0.0),
+                     serve=m["served"] - m["serving"] - m.get("plan", 0.0) - m.get("build", 0.0),
+                     handoff=t - m["served"], send=done - t, gc=_gc["total"] - m["gc"])
+        text = " ".join(f"{k}={v * 1e3:.3f}" for k, v in parts.items())
+        # One write with its newline: the node's log lines share the pipe.
+        sys.stdout.write(f"NODE_SHARE_MS {(done - m['received']) * 1e3:.3f} {len(response.plan.poses)} {text}\\n")
     return sent
 _ds.DeferredService.on_request, _ds.DeferredService._send_response = _timed_request, _timed_send
+_node.IllmPlannerNode._serve_plan = _timed_serve
 from illm_planner.ros.node import main
 raise SystemExit(main())
 """
@@ -245,7 +297,12 @@ def bench_round_trip(n: int, calls: int, nav2: bool = True):
     def read_logs():
         for line in proc.stdout:
             if line.startswith("NODE_SHARE_MS "):
-                shares.append(float(line.split()[1]))
+                words = line.split()
+                try:
+                    shares.append(dict([("total", float(words[1]))] + [
+                        (k, float(v)) for k, v in (w.split("=") for w in words[3:])]))
+                except ValueError:  # a line cut by another writer: not counted
+                    pass
 
     try:
         for line in proc.stdout:
@@ -376,6 +433,14 @@ def _median_text(ms) -> str:
     return f"median {statistics.median(ms):.1f} ms (min {min(ms):.1f}, max {max(ms):.1f})"
 
 
+def _share_text(shares) -> str:
+    """The node's share (median, min, max) and the median of each of its parts."""
+    if not shares:
+        return "not measured"
+    parts = ", ".join(f"{k} {statistics.median(s[k] for s in shares):.1f}" for k in shares[0] if k != "total")
+    return f"{_median_text([s['total'] for s in shares])}; parts (median ms): {parts}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--calls", type=int, default=20)
@@ -390,7 +455,7 @@ def main(argv=None) -> int:
     print(f"round trip {args.size}x{args.size} coarse, node in its own process, {args.calls} calls: "
           f"median {statistics.median(times):.1f} ms (min {min(times):.1f}, max {max(times):.1f}; "
           f"{poses} poses; target <= 40 ms)")
-    print(f"  node's share (request received to response sent): {_median_text(shares)}")
+    print(f"  node's share (request received to response sent): {_share_text(shares)}")
     if action is not None:
         a_times, a_poses, cancels, full, cancels_none, full_none = action
         print(f"ComputePathToPose round trip, same node and query, {args.calls} goals: median "
@@ -404,7 +469,7 @@ def main(argv=None) -> int:
     if args.large:
         times, poses, _launch, shares, _action = bench_round_trip(args.large, args.calls, nav2=False)
         print(f"round trip {args.large}x{args.large} coarse: median {statistics.median(times):.1f} ms, {poses} poses; "
-              f"node's share {_median_text(shares)} (target <= 60 ms)")
+              f"node's share {_share_text(shares)} (target <= 60 ms)")
     times, ready = bench_in_process(args.size, args.calls)
     print(f"round trip, node and client in one process (one GIL): median {statistics.median(times):.1f} ms; "
           f"construct to service discoverable {ready:.2f} s")

@@ -288,6 +288,50 @@ class TestPathFromCells:
         with pytest.raises(InputError):
             path_from_cells(np.zeros((0, 2), dtype=np.int32), self.grid, pose(0, 0), pose(1, 1))
 
+    def test_a_pose_where_the_path_stands_still_faces_the_next_move(self):
+        # Repeated points (zero-length segments) in the middle and at the end.
+        cells = [(0, 0), (1, 0), (1, 0), (1, 0), (1, 1), (2, 2), (2, 2)]
+        path = path_from_cells(cells, self.grid, pose(0.5, 0.5), pose(2.5, 2.5, yaw=-2.0))
+        yaws = [yaw_of(p.pose.orientation) for p in path.poses]
+        assert yaws[:5] == pytest.approx([0.0, math.pi / 2, math.pi / 2, math.pi / 2, math.pi / 4])
+        assert yaws[5:] == pytest.approx([-2.0, -2.0])  # nothing moves after (2, 2): the goal's orientation
+        # Without a goal orientation the still end keeps the last move's heading.
+        no_q = pose(2.5, 2.5, q=Quaternion(x=0.0, y=0.0, z=0.0, w=0.0))
+        yaws = [yaw_of(p.pose.orientation) for p in path_from_cells(cells, self.grid, pose(0.5, 0.5), no_q).poses]
+        assert yaws[4:] == pytest.approx([math.pi / 4] * 3)
+
+    def test_building_a_long_path_runs_no_garbage_collection(self):
+        """Issue 17 item 4: collections inside the build scanned its ~6 objects a pose (80-110 ms full ones).
+
+        What is left is the one young-generation collection the first allocation after
+        the build makes (the old builder ran 143 here, of every generation).
+        """
+        import gc
+
+        cells = np.stack([np.arange(20000) % 5, np.arange(20000) // 4000], axis=1)
+        start, goal = pose(0.5, 0.5), pose(0.5, 4.5)
+        collections = []
+
+        def count(phase, info):
+            if phase == "start":
+                collections.append(info["generation"])
+
+        assert gc.isenabled()
+        gc.collect()  # the young generation empty: what collects now is the build's own allocations
+        gc.callbacks.append(count)
+        try:
+            path = path_from_cells(cells, self.grid, start, goal)
+            during = list(collections)
+            assert gc.isenabled()  # as it found it
+            gc.disable()
+            path_from_cells(cells[:10], self.grid, start, goal)
+            assert not gc.isenabled()  # a program running without the collector keeps it off
+        finally:
+            gc.enable()
+            gc.callbacks.remove(count)
+        assert len(path.poses) == 20000
+        assert during in ([], [0])
+
 
 # --------------------------------------------------------------------------- markers
 def test_markers_from_waypoints():
@@ -384,12 +428,12 @@ def test_path_messages_are_ordinary_messages():
     assert back == path
     for p in path.poses:
         q = p.pose.orientation
-        ref = poses._pose_stamped_public(p.header.frame_id, p.header.stamp, p.pose.position.x,
-                                         p.pose.position.y, p.pose.position.z,
-                                         poses._quaternion_public(q.x, q.y, q.z, q.w))
-        assert p == ref and isinstance(p, PoseStamped)
+        ref, = poses._poses_public(p.header.frame_id, p.header.stamp, [p.pose.position.x], [p.pose.position.y],
+                                   [p.pose.position.z], [q.x], [q.y], [q.z], [q.w])
+        assert p == ref and isinstance(p, PoseStamped) and repr(p) == repr(ref)
         assert p.header.stamp.sec == 11 and p.header.frame_id == "map"
         assert math.isclose(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2, 1.0)
+    assert poses._build_poses is poses._poses_slots  # the fast builder passed its check here
     # Poses are independent messages: changing one leaves the others alone.
     path.poses[1].pose.position.x = 99.0
     path.poses[1].header.frame_id = "other"
