@@ -98,12 +98,14 @@ def resample(vertices, step: float = 1.0) -> np.ndarray:
     p = np.asarray(vertices, dtype=np.float64).reshape(-1, 2)
     if len(p) < 2:
         return p.copy()
-    out = [p[:1]]
-    for a, b in zip(p[:-1], p[1:]):
-        n = max(1, int(math.ceil(math.hypot(*(b - a)) / step - 1e-9)))
-        t = (np.arange(1, n + 1, dtype=np.float64) / n)[:, None]
-        out.append(a + t * (b - a))
-    return np.concatenate(out)
+    d = p[1:] - p[:-1]
+    pieces = np.array([max(1, int(math.ceil(math.hypot(dx, dy) / step - 1e-9))) for dx, dy in d.tolist()])
+    # All segments at once (a loop of small numpy calls per segment cost ~1.5 ms at 4000^2):
+    # point k (1..n) of a segment cut into n pieces is a + (k / n) * (b - a).
+    seg = np.repeat(np.arange(len(d)), pieces)
+    k = np.arange(1, len(seg) + 1) - np.repeat(np.cumsum(pieces) - pieces, pieces)
+    t = (k.astype(np.float64) / pieces[seg])[:, None]
+    return np.concatenate([p[:1], p[:-1][seg] + t * d[seg]])
 
 
 def clearance_stats(grid: Grid, points) -> Tuple[float, float]:

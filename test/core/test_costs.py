@@ -239,6 +239,11 @@ def test_resample_keeps_vertices_and_spacing():
     assert gaps.max() <= 1.0 + 1e-12 and len(pts) == 14
     with pytest.raises(ValueError):
         resample([(0, 0), (1, 1)], 0.0)
+    # Every segment on its own: a repeated vertex stays (one piece), a 5-long one is cut in 5 equal pieces.
+    pts = resample([(0, 0), (0, 0), (3, 4), (3, 5)], 1.0)
+    assert np.allclose(pts, [[0, 0], [0, 0], [0.6, 0.8], [1.2, 1.6], [1.8, 2.4], [2.4, 3.2], [3, 4], [3, 5]],
+                       rtol=0, atol=1e-12)
+    assert resample([(2, 3)]).tolist() == [[2, 3]]
 
 
 # -- the corridor criterion -------------------------------------------------------
