@@ -384,34 +384,58 @@ def bench_in_process(n: int, calls: int):
         rclpy.shutdown(context=ctx)
 
 
-def bench_parts(n: int, runs: int = 10):
-    """Where a round trip goes: planning, Path building, (de)serialising the response."""
+def bench_parts(n: int, runs: int = 15):
+    """Where a round trip goes, in this process: planning, building, (de)serialising the response.
+
+    ``build Path`` is the node's builder; ``build Path, collector running`` the
+    same with Python's garbage collector left to run during the build, as it
+    did before issue 17 (every few builds a full collection of the process).
+    ``serialise`` is rclpy's conversion of the Python messages, what the
+    node's ``send_response`` does before DDS writes the bytes; ``deserialise``
+    what a Python client pays to decode the answer, and with its collector
+    paused meanwhile (``gc.disable()`` around the call, its own choice).
+    Returns {part: (median ms, max ms)} and the number of poses.
+    """
+    import contextlib
+    import gc
+
     from nav_msgs.msg import Path
     from rclpy.serialization import deserialize_message, serialize_message
 
     from illm_planner.config import PlannerConfig
     from illm_planner.planner import IllmPlanner
     from msg_adapters import path_from_cells
+    from msg_adapters import poses as pose_builder
 
     grid, start, goal = _problem_grid(n)
     planner = IllmPlanner(PlannerConfig(waypoint_source="coarse", learning=False))
-    parts = {"plan": [], "build Path": [], "serialise": [], "deserialise": []}
+    parts = {k: [] for k in ("plan", "build Path", "build Path, collector running", "serialise", "deserialise",
+                             "deserialise, collector paused")}
     planner.plan(grid, start, goal)
     start_pose, goal_pose = _pose(grid, start), _pose(grid, goal)
-    for _ in range(runs):
+    paused = pose_builder._collector_paused
+
+    def timed(key, fn, *args):
         t = time.perf_counter()
-        r = planner.plan(grid, start, goal)
-        t1 = time.perf_counter()
+        out = fn(*args)
+        parts[key].append((time.perf_counter() - t) * 1e3)
+        return out
+
+    for _ in range(runs):
+        r = timed("plan", planner.plan, grid, start, goal)
         # What the node answers: r.poses (the taut path resampled, with the default smoothing).
-        path = path_from_cells(r.poses, grid, start_pose, goal_pose)
-        t2 = time.perf_counter()
-        data = serialize_message(path)
-        t3 = time.perf_counter()
-        deserialize_message(data, Path)
-        t4 = time.perf_counter()
-        for k, v in zip(parts, (t1 - t, t2 - t1, t3 - t2, t4 - t3)):
-            parts[k].append(v * 1e3)
-    return {k: statistics.median(v) for k, v in parts.items()}
+        path = timed("build Path", path_from_cells, r.poses, grid, start_pose, goal_pose)
+        pose_builder._collector_paused = contextlib.nullcontext
+        try:
+            timed("build Path, collector running", path_from_cells, r.poses, grid, start_pose, goal_pose)
+        finally:
+            pose_builder._collector_paused = paused
+        data = timed("serialise", serialize_message, path)
+        timed("deserialise", deserialize_message, data, Path)
+        with paused():
+            timed("deserialise, collector paused", deserialize_message, data, Path)
+        gc.collect(0)  # what the paused decode left young, not charged to the next part
+    return {k: (statistics.median(v), max(v)) for k, v in parts.items()}, len(path.poses)
 
 
 def bench_conversion(n: int = 4000, runs: int = 10):
@@ -473,8 +497,11 @@ def main(argv=None) -> int:
     times, ready = bench_in_process(args.size, args.calls)
     print(f"round trip, node and client in one process (one GIL): median {statistics.median(times):.1f} ms; "
           f"construct to service discoverable {ready:.2f} s")
-    parts = bench_parts(args.size)
-    print("parts (median ms): " + ", ".join(f"{k} {v:.1f}" for k, v in parts.items()))
+    for n in (args.size, args.large):
+        if n:
+            parts, poses = bench_parts(n)
+            print(f"parts {n}x{n}, {poses} poses, one process (median / max ms): "
+                  + ", ".join(f"{k} {med:.1f} / {top:.1f}" for k, (med, top) in parts.items()))
     return 0
 
 
