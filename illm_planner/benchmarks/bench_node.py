@@ -10,7 +10,7 @@ Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_node [--calls 20] [--si
 * ``node's share``: of the same calls, milliseconds from the node's service
   callback receiving the request to ``send_response`` returning, i.e.
   planning, building and serialising the Path (target at 4000 x 4000:
-  <= 60 ms; ``--large``);
+  <= 60 ms; ``--large``), and its parts (see ``NODE_SHARE_PRELUDE``);
 * ``ComputePathToPose round trip``: the same query as the Nav2 action (send goal,
   accepted, result) to the same node process, next to GetPlan's (when the
   Nav2 interfaces are importable), and the time from a cancel request to the
@@ -20,8 +20,10 @@ Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_node [--calls 20] [--si
 
 The round trip is measured with the node in its own process, as a
 navigation stack calls it; the same figure with node and client sharing one
-process (and one GIL) and the parts of a call (planning, building the Path,
-serialising and deserialising it) are printed too.
+process (and one GIL) and, at both sizes, the parts of a call in this process
+(:func:`bench_parts`: planning, building the Path with the garbage collector
+paused as the node does and left running as before, serialising, and the
+Python client's deserialising) are printed too.
 
 Timings on a shared machine vary; this prints, it does not assert.
 """
