@@ -1,6 +1,8 @@
 """Figures for the node: service round trip, map conversion, start-up.
 
-Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_node [--calls 20] [--size 1000]``. Prints
+Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_node [--calls 20] [--size 1000]``
+(``--compare-with TREE``: only the node's share, this node and the node of another
+checkout side by side, see :func:`bench_compare`). Prints
 
 * ``round trip``: median (and min/max) milliseconds from ``call_async`` to the
   response of ``/illm_planner/plan_path`` on a paper-style 1000 x 1000
@@ -282,6 +284,51 @@ raise SystemExit(main())
 """
 
 
+class _TimedNode:
+    """A node process run with :data:`NODE_SHARE_PRELUDE` from ``tree``; its shares collected as it logs them."""
+
+    def __init__(self, tree: pathlib.Path, namespace: str = ""):
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        args = ["-r", f"__ns:=/{namespace}"] if namespace else []
+        if tree != REPO:
+            env["PYTHONPATH"] = str(tree)  # its illm_planner and msg_adapters before the installed ones
+        t0 = time.perf_counter()
+        self.shares = []
+        self.proc = subprocess.Popen([sys.executable, "-c", NODE_SHARE_PRELUDE, "--ros-args", *NODE_PARAMS, *args],
+                                     cwd=tree, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for line in self.proc.stdout:
+            if "ready in" in line:
+                break
+        else:
+            self.stop()
+            raise RuntimeError(f"node from {tree} exited before it was ready")
+        self.launch_to_ready = time.perf_counter() - t0
+        threading.Thread(target=self._read_logs, daemon=True).start()
+
+    def _read_logs(self):
+        for line in self.proc.stdout:
+            if line.startswith("NODE_SHARE_MS "):
+                words = line.split()
+                try:
+                    self.shares.append(dict([("total", float(words[1]))] + [
+                        (k, float(v)) for k, v in (w.split("=") for w in words[3:])]))
+                except ValueError:  # a line cut by another writer: not counted
+                    pass
+
+    def wait_shares(self, count: int, timeout: float = 5.0):
+        deadline = time.monotonic() + timeout
+        while len(self.shares) < count and time.monotonic() < deadline:
+            time.sleep(0.05)
+
+    def stop(self):
+        self.proc.send_signal(2)
+        try:
+            self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
 def bench_round_trip(n: int, calls: int, nav2: bool = True):
     """Node in its own process (as a navigation stack would call it); client here.
 
@@ -289,31 +336,9 @@ def bench_round_trip(n: int, calls: int, nav2: bool = True):
     from launch to ready, and the node's own share of each timed call (ms).
     """
     grid, start, goal = _problem_grid(n)
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-c", NODE_SHARE_PRELUDE, "--ros-args", *NODE_PARAMS],
-                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    node = _TimedNode(REPO)
     client = None
-    shares = []
-
-    def read_logs():
-        for line in proc.stdout:
-            if line.startswith("NODE_SHARE_MS "):
-                words = line.split()
-                try:
-                    shares.append(dict([("total", float(words[1]))] + [
-                        (k, float(v)) for k, v in (w.split("=") for w in words[3:])]))
-                except ValueError:  # a line cut by another writer: not counted
-                    pass
-
     try:
-        for line in proc.stdout:
-            if "ready in" in line:
-                break
-        else:
-            raise RuntimeError("node exited before it was ready")
-        launch_to_ready = time.perf_counter() - t0
-        threading.Thread(target=read_logs, daemon=True).start()
         client = _Client()
         if not client.client.wait_for_service(timeout_sec=TIMEOUT):
             raise TimeoutError("service did not appear")
@@ -322,27 +347,65 @@ def bench_round_trip(n: int, calls: int, nav2: bool = True):
         req.start, req.goal = _pose(grid, start), _pose(grid, goal)
         client.first_path(req)  # also builds the per-map caches (pooled grid, tables)
         time.sleep(0.5)
-        warm = len(shares)
+        warm = len(node.shares)
         times, poses = client.timed_calls(req, calls)
-        deadline = time.monotonic() + 5.0
-        while len(shares) < warm + calls and time.monotonic() < deadline:
-            time.sleep(0.05)
+        node.wait_shares(warm + calls)
         action = None
         if nav2 and client.action is not None:
             action = client.timed_goals(req, calls) + client.cancel_latencies(2000, 5)
             # With the coarse source the cancel may land in its sketch; with none, in the search itself.
             client.set_parameter("waypoint_source", "none")
             action += client.cancel_latencies(2000, 5, publish=False)
-        return times, poses, launch_to_ready, shares[warm:], action
+        return times, poses, node.launch_to_ready, node.shares[warm:], action
     finally:
         if client is not None:
             client.close()
-        proc.send_signal(2)
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        node.stop()
+
+
+def bench_compare(other: pathlib.Path, n: int, calls: int):
+    """The node of checkout ``other`` and this one at once, calls alternated: before/after under one load.
+
+    ``other`` is a source tree of another commit (``git archive main | tar -x -C /tmp/base``) with the same
+    node modules (those :data:`NODE_SHARE_PRELUDE` wraps); its numba cache is built on its first plan.
+    Returns {"other" / "this": (round trips ms, node's shares)} and the poses of an answer.
+    """
+    grid, start, goal = _problem_grid(n)
+    nodes, client = {}, None
+    try:
+        for name, tree in (("other", other), ("this", REPO)):
+            nodes[name] = _TimedNode(tree, namespace=f"{name}_{os.getpid()}")
+        client = _Client()
+        req = GetPlan.Request()
+        req.start, req.goal = _pose(grid, start), _pose(grid, goal)
+        clients = {}
+        for name in nodes:
+            ns = f"/{name}_{os.getpid()}"
+            clients[name] = client.node.create_client(GetPlan, f"{ns}/illm_planner/plan_path")
+            if not clients[name].wait_for_service(timeout_sec=TIMEOUT):
+                raise TimeoutError(f"{ns} service did not appear")
+            client.node.create_publisher(OccupancyGrid, f"{ns}/map", MAP_QOS).publish(occupancy_grid_from_grid(grid))
+        for name in nodes:
+            deadline = time.monotonic() + TIMEOUT
+            while not _wait(clients[name].call_async(req)).plan.poses:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"the {name} node never planned on the published map")
+        time.sleep(0.5)
+        warm = {name: len(node.shares) for name, node in nodes.items()}
+        times = {name: [] for name in nodes}
+        for i in range(calls):
+            for name in (("other", "this") if i % 2 == 0 else ("this", "other")):
+                t = time.perf_counter()
+                poses = len(_wait(clients[name].call_async(req)).plan.poses)
+                times[name].append((time.perf_counter() - t) * 1e3)
+        for name, node in nodes.items():
+            node.wait_shares(warm[name] + calls)
+        return {name: (times[name], node.shares[warm[name]:]) for name, node in nodes.items()}, poses
+    finally:
+        if client is not None:
+            client.close()
+        for node in nodes.values():
+            node.stop()
 
 
 def bench_in_process(n: int, calls: int):
@@ -472,7 +535,20 @@ def main(argv=None) -> int:
     ap.add_argument("--calls", type=int, default=20)
     ap.add_argument("--size", type=int, default=1000)
     ap.add_argument("--large", type=int, default=4000, help="second map size for the node's share; 0 = skip")
+    ap.add_argument("--compare-with", type=pathlib.Path, metavar="TREE",
+                    help="only the node's share at both sizes, against the node of the checkout TREE "
+                         "(e.g. `git archive main | tar -x -C /tmp/base`), both running, calls alternated")
     args = ap.parse_args(argv)
+
+    if args.compare_with:
+        for n in (args.size, args.large):
+            if n:
+                runs, poses = bench_compare(args.compare_with.resolve(), n, args.calls)
+                print(f"{n}x{n}, {poses} poses, {args.calls} calls to each node, alternated:")
+                for name, (times, shares) in runs.items():
+                    print(f"  {name} ({args.compare_with if name == 'other' else REPO}): round trip "
+                          f"{_median_text(times)}; node's share {_share_text(shares)}")
+        return 0
 
     conv = bench_conversion()
     print(f"conversion 4000x4000: median {statistics.median(conv):.1f} ms "
