@@ -96,8 +96,14 @@ def inflate(blocked: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
-#: Cache entries that depend on the soft inflation layer (:meth:`Grid.with_costs` drops them).
+#: Cache entries that depend on the soft inflation layer (:meth:`Grid.with_costs` drops them), and the
+#: first element of the tuple keys that do (the landmark distances of :mod:`.landmarks`).
 _COST_CACHE_KEYS = ("costs", "costs_flat", "has_costs")
+_COST_CACHE_KINDS = ("landmarks",)
+
+
+def _depends_on_costs(key) -> bool:
+    return key in _COST_CACHE_KEYS or (isinstance(key, tuple) and bool(key) and key[0] in _COST_CACHE_KINDS)
 
 
 def _check_cost_layer(cost_radius, cost_scaling) -> None:
@@ -202,7 +208,7 @@ class Grid:
             setattr(g, name, getattr(self, name))
         g.cost_radius = float(cost_radius)
         g.cost_scaling = float(cost_scaling)
-        g._cache = {k: v for k, v in self._cache.items() if k not in _COST_CACHE_KEYS}
+        g._cache = {k: v for k, v in self._cache.items() if not _depends_on_costs(k)}
         return g
 
     # -- shape ----------------------------------------------------------------

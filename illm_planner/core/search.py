@@ -44,6 +44,7 @@ from .errors import (
     StartOccupiedError,
 )
 from .grid import Grid
+from .landmarks import query_landmarks
 
 __all__ = ["SearchResult", "plan_path", "check_query", "path_length", "warmup", "nearest_free_cell"]
 
@@ -303,7 +304,8 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
               max_expansions: int = 0, time_limit: Optional[float] = None,
               rescore_all: bool = False, algorithm: str = "auto",
               guidance: str = "paper", reach: int = 0, weight: float = 1.0,
-              cost_weight: float = 0.0, cancel: Optional[threading.Event] = None) -> SearchResult:
+              cost_weight: float = 0.0, cancel: Optional[threading.Event] = None,
+              landmarks: bool = True) -> SearchResult:
     """Plan a path on ``grid`` from ``start`` to ``goal`` with Opt-A*.
 
     Parameters
@@ -348,6 +350,12 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         Guided mode (``astar``): a waypoint counts as reached when the search
         expands a cell within this many cells of it (Chebyshev distance), not
         only the waypoint itself; 0 is the paper's rule.
+    landmarks : bool
+        Plain search with ``cost_weight`` > 0: bound the cost to the goal by
+        the map's landmarks as well as octile (:mod:`.landmarks`: the same
+        optimal cost, far fewer expansions). The first such query on a grid
+        computes them (a Dijkstra per landmark, cached on the grid). False:
+        octile alone.
     cancel : threading.Event, optional
         Checked between budgets of expansions (a few ms apart): once set, the
         search stops with :class:`SearchCancelledError`.
@@ -417,7 +425,7 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     t0 = time.perf_counter()
     return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
                 time_limit, rescore_all, tolerance, (gx, gy), t0, algorithm, guidance,
-                int(reach), float(weight), float(cost_weight), cancel)
+                int(reach), float(weight), float(cost_weight), cancel, bool(landmarks))
 
 
 def _kernel_kind(grid, wps, algorithm, cost_weight) -> str:
@@ -434,7 +442,7 @@ def _kernel_kind(grid, wps, algorithm, cost_weight) -> str:
 
 def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
          rescore_all, tolerance, requested_goal, t0, algorithm, guidance="paper", reach=0,
-         weight=1.0, cost_weight=0.0, cancel=None):
+         weight=1.0, cost_weight=0.0, cancel=None, landmarks=True):
     w = grid.width
     passable = grid.passable_flat
     kind = _kernel_kind(grid, wps, algorithm, cost_weight)
@@ -456,11 +464,12 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     else:
         h0 = _octile(start[0], start[1], goal_cell[0], goal_cell[1], conn8) + h_wp
     s.push_start(start_i, h0)
+    lm = query_landmarks(grid, cost_weight, connectivity, start_i, goal_i, landmarks) if radix and costed else None
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
         if radix:
             status = K.astar_radix_run(passable, costs, cw, w, grid.height, goal_i, conn8, s.gcost,
-                                       s.parent, s.state, *s.queue, s.heads, s.st, _BUDGET, max_expansions)
+                                       s.parent, s.state, *s.queue, s.heads, s.st, _BUDGET, max_expansions, lm)
         elif jps:
             status = K.jps_run(passable, w, grid.height, start_i, goal_i, s.gcost, s.parent, s.state,
                                *s.queue, s.st, _BUDGET, max_expansions)
@@ -497,7 +506,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                 # candidates are reachable: settle it with cell-by-cell A*.
                 return _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions,
                             time_limit, rescore_all, tolerance, requested_goal, t0,
-                            "astar", guidance, reach, weight, cost_weight, cancel)
+                            "astar", guidance, reach, weight, cost_weight, cancel, landmarks)
             c = _nearest(grid, requested_goal, tolerance, s, deadline)
             if c is not None:
                 goal_i = c[1] * w + c[0]
@@ -507,7 +516,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                 # A guided search's parents are not optimal: search again, plainly.
                 return _run(grid, start, goal_cell, [], connectivity, top_k, max_expansions,
                             time_limit, False, 0.0, goal_cell, t0, "auto", cost_weight=cost_weight,
-                            cancel=cancel)
+                            cancel=cancel, landmarks=landmarks)
             raise NoPathError(
                 f"no path from {start} to goal {requested_goal} or any free cell within "
                 f"tolerance {tolerance:g} cells ({int(s.st[K.ST_EXP])} cells reachable)",

@@ -44,6 +44,7 @@ from .common import (
     _move_ok,
     _stop_reason,
     _val,
+    f_bound,
     f_plain,
     g_step,
     g_value,
@@ -272,7 +273,7 @@ def astar_run(passable, cost, cw, width, height, goal, wps, n_wp, conn8, guided,
 
 @kernel(cache=True, nogil=True)
 def astar_radix_run(passable, cost, cw, width, height, goal, conn8, gcost, parent, state,
-                    rk, rc, rn, heads, st, budget, max_expansions):
+                    rk, rc, rn, heads, st, budget, max_expansions, lm):
     """Plain A* (no waypoints) over a radix heap, nodes stored by cell; same contract as astar_run.
 
     ``cost`` None: binary map, ``gcost`` packed int64. Otherwise per-cell
@@ -280,7 +281,9 @@ def astar_radix_run(passable, cost, cw, width, height, goal, conn8, gcost, paren
     ``d * step_factor(cw, cost[c]) >= d``, so octile stays consistent, the
     popped f never decreases and the radix heap still applies; its keys are
     floor(f * 2**32), the order of f to within 2**-32, far below any cost
-    difference the tests resolve (1e-9). ``rk``/``rc``/``rn`` are the entry
+    difference the tests resolve (1e-9). ``lm``: None (octile) or the
+    landmark heuristic's tuple (see :func:`.common.f_bound`), consistent
+    too. ``rk``/``rc``/``rn`` are the entry
     pool (key, cell, next in bucket list), ``heads`` the 66 bucket heads.
     ``st`` holds the scalars, including the last popped key, the pool's
     free list and its high-water mark.
@@ -337,7 +340,7 @@ def astar_radix_run(passable, cost, cw, width, height, goal, conn8, gcost, paren
             parent[nb] = mv
             state[nb] = 1
             ha, hb = _h2(x0 + DX[mv], y0 + DY[mv], gx, gy, conn8)
-            key = _radix_key(f_plain(ng, ha, hb), last)
+            key = _radix_key(f_bound(ng, ha, hb, lm, nb), last)
             free, used = _radix_push(rk, rc, rn, heads, key, nb, last, free, used)
             size += 1
         if size > peak:

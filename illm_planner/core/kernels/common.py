@@ -162,6 +162,15 @@ def f_plain(g, ha, hb):
     raise NotImplementedError("f_plain is compiled into the kernels only")
 
 
+def f_bound(g, ha, hb, lm, nb):
+    """f of cell ``nb``: :func:`f_plain` when ``lm`` is None, else g + max(octile, landmark bounds) (kernels only).
+
+    ``lm`` is :meth:`illm_planner.core.landmarks.Landmarks.for_query`'s
+    tuple (distances, rows, distances at the goal, quanta).
+    """
+    raise NotImplementedError("f_bound is compiled into the kernels only")
+
+
 @overload(g_step)
 def _g_step(gcur, mv, cost, nb, cw):
     if isinstance(cost, types.NoneType):
@@ -181,3 +190,19 @@ def _f_plain(g, ha, hb):
     if isinstance(g, types.Integer):
         return lambda g, ha, hb: _val((g & 0xFFFFFFFF) + ha, (g >> 32) + hb)
     return lambda g, ha, hb: g + _val(ha, hb)
+
+
+@overload(f_bound)
+def _f_bound(g, ha, hb, lm, nb):
+    if isinstance(lm, types.NoneType):
+        return lambda g, ha, hb, lm, nb: f_plain(g, ha, hb)
+
+    def landmark_f(g, ha, hb, lm, nb):
+        dist, rows, at_goal, quantum = lm
+        h = _val(ha, hb)
+        for i in range(rows.shape[0]):
+            b = abs(at_goal[i] - dist[rows[i], nb]) * quantum[i]
+            if b > h:
+                h = b
+        return g_value(g) + h
+    return landmark_f

@@ -1,0 +1,105 @@
+"""Landmark distances for the weighted search's differential heuristic (ALT).
+
+The weighted costs are asymmetric (a move of length d into cell b costs
+``d * step_factor(cw, v_b)``), so one Dijkstra per landmark runs on the
+*symmetric lower-bound graph*: the same moves, each edge costing the
+cheaper direction, ``d * step_factor(cw, min(v_a, v_b))``. Its distances
+``D`` obey ``|D(a) - D(b)| <= c(a, b)`` on every real move a -> b, so
+``h(n) = |D(goal) - D(n)|`` is admissible and consistent for the real
+costs, and so is its maximum with octile.
+
+Exactness does not rest on float rounding: the Dijkstra runs on integers.
+Each edge weighs ``floor(step / q)`` units of a power-of-two quantum ``q``
+(``step`` the same float64 the search adds for the cheaper direction), the
+sums are exact, so ``q * |D(a) - D(b)| <= step(a -> b)`` holds exactly. The
+distances are stored as int32 (4 bytes a cell), ``-1`` where unreachable;
+:func:`lower_bound_distances` reports an overflow so the caller can retry
+with a coarser quantum.
+"""
+
+import numpy as np
+
+from .common import DX, DY, SQRT2, _move_ok, _step_factor
+from .heaps import NBUCKETS, _radix_pop, _radix_push
+from .jit import inline, kernel
+
+#: Stored distances stay below this many quanta (int32 with headroom for the differences).
+LANDMARK_UNITS = 1 << 30
+UNREACHED = -1
+
+
+@inline
+def _edge_units(mv, cost, a, b, cw, inv_q):
+    """The lower-bound edge a <-> b in quanta: floor of the cheaper direction's float step / q."""
+    v = min(cost[a], cost[b])
+    return np.int64(((1.0 if mv < 4 else SQRT2) * _step_factor(cw, v)) * inv_q)
+
+
+@kernel(cache=True, nogil=True)
+def lower_bound_distances(passable, cost, cw, width, height, source, conn8, inv_q, out):
+    """Dijkstra from ``source`` on the symmetric lower-bound graph, in quanta of ``1 / inv_q``.
+
+    ``out`` (int32, one per cell) receives the distances, ``UNREACHED``
+    elsewhere. Returns the largest distance, or -1 when one would reach
+    :data:`LANDMARK_UNITS` (``out`` is then incomplete: retry with a
+    coarser quantum). Radix heap over the exact integer distances; its
+    entry pool starts small and doubles inside the kernel.
+    """
+    cells = width * height
+    for i in range(cells):
+        out[i] = UNREACHED
+    state = np.zeros(cells, dtype=np.uint8)
+    cap = 1024
+    rk = np.empty(cap, dtype=np.int64)
+    rc = np.empty(cap, dtype=np.int32)
+    rn = np.empty(cap, dtype=np.int32)
+    heads = np.full(NBUCKETS, -1, dtype=np.int64)
+    rk[0] = 0
+    rc[0] = source
+    rn[0] = -1
+    heads[0] = 0
+    out[source] = 0
+    last = 0
+    free = -1
+    used = 1
+    size = 1
+    top = 0
+    while size > 0:
+        if free < 0 and used + 8 > cap:
+            cap *= 2
+            rk2 = np.empty(cap, dtype=np.int64)
+            rc2 = np.empty(cap, dtype=np.int32)
+            rn2 = np.empty(cap, dtype=np.int32)
+            rk2[:used] = rk[:used]
+            rc2[:used] = rc[:used]
+            rn2[:used] = rn[:used]
+            rk, rc, rn = rk2, rc2, rn2
+        cur, last, free = _radix_pop(rk, rc, rn, heads, last, free)
+        size -= 1
+        if state[cur] == 2:
+            continue
+        state[cur] = 2
+        dcur = np.int64(out[cur])
+        top = dcur
+        x0 = cur % width
+        y0 = cur // width
+        eok = x0 + 1 < width and passable[cur + 1] != 0
+        wok = x0 > 0 and passable[cur - 1] != 0
+        sok = y0 + 1 < height and passable[cur + width] != 0
+        nok = y0 > 0 and passable[cur - width] != 0
+        for mv in range(8 if conn8 else 4):
+            if not _move_ok(mv, eok, wok, sok, nok, passable, cur, width):
+                continue
+            nb = cur + DX[mv] + DY[mv] * width
+            if state[nb] == 2:
+                continue
+            nd = dcur + _edge_units(mv, cost, cur, nb, cw, inv_q)
+            if nd >= LANDMARK_UNITS:
+                return -1
+            if state[nb] == 1 and nd >= out[nb]:
+                continue
+            out[nb] = nd
+            state[nb] = 1
+            free, used = _radix_push(rk, rc, rn, heads, nd, nb, last, free, used)
+            size += 1
+    return top

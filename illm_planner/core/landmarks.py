@@ -1,0 +1,209 @@
+"""Landmarks: a cost-aware admissible and consistent heuristic for the weighted search (ALT).
+
+Octile ignores the traversal costs, so on a costed map the weighted search
+expands every cell whose octile estimate undercuts the weighted optimum
+(~11 % above octile on the benchmark's maps: ~2.5x the binary search's
+cells). A differential heuristic sees the costs: from a few landmark cells
+the distances ``D`` on the symmetric lower-bound graph are computed once per
+map and ``cost_weight`` (:func:`kernels.landmarks.lower_bound_distances`),
+and ``h(n) = max(octile(n), |D(goal) - D(n)|)`` over the one or two
+landmarks that bound the query best at its start.
+
+The candidates are the free cells nearest the map's corners and edge
+midpoints; a landmark's distances are computed lazily, when a weighted
+plain query first picks it (at most :data:`PER_QUERY` per query, so the
+first query on a map pays one or two Dijkstras over the map), and cached
+on the grid (:meth:`Grid.cached`; a grid is immutable, and
+:meth:`Grid.with_costs` drops them with the costs). Memory: 4 bytes a cell
+per computed landmark, at most :data:`LANDMARK_BYTES` in all.
+
+Examples
+--------
+>>> import numpy as np
+>>> from illm_planner.core.grid import Grid
+>>> g = Grid(np.zeros((20, 30), np.int8)).with_costs(4.0, 0.5)
+>>> lm = landmarks_for(g, 2.0, 8)
+>>> rows = lm.for_query(0, 599)[1]            # corner to corner: computes two landmarks
+>>> len(rows), lm.nbytes == 2 * 4 * 600
+(2, True)
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Optional
+
+import numpy as np
+
+from . import kernels as K
+from .grid import Grid
+from .kernels import SQRT2
+from .kernels.landmarks import LANDMARK_UNITS, lower_bound_distances
+
+__all__ = ["Landmarks", "landmarks_for", "query_landmarks", "LANDMARK_BYTES", "MAX_LANDMARKS", "NO_LANDMARKS"]
+
+#: The most landmarks a map gets: the four corners, then the four edge midpoints.
+MAX_LANDMARKS = 8
+#: Byte cap of one map's landmark distances (4 bytes a cell each): 16 landmarks at 1000^2, one at 4000^2.
+LANDMARK_BYTES = 64 << 20
+_NO_TILES = np.zeros(0, dtype=np.int32)
+#: Landmarks the search consults per query (the ones with the largest bound at the start).
+PER_QUERY = 2
+
+
+class Landmarks:
+    """One map's landmarks for one ``cost_weight`` and connectivity, their distances computed on demand.
+
+    The candidates are fixed when the object is made (:func:`_candidates`);
+    a landmark's Dijkstra runs the first time a query picks it, so a map
+    pays for the landmarks its queries use, at most :data:`PER_QUERY` per
+    query. Thread-safe: a lock serialises the computing; reading a computed
+    row needs none (rows are written once, before they are marked ready).
+
+    Attributes
+    ----------
+    cells : ndarray of int64, shape (k,)
+        Flat index of each candidate landmark cell.
+    dist : ndarray of int32, shape (k, cells)
+        Lower-bound distance from each landmark in quanta, -1 where
+        unreachable; valid in the rows :attr:`ready` marks (the others are
+        never written, so their pages are never touched).
+    quantum : ndarray of float64, shape (k,)
+        Each landmark's quantum (a power of two): ``dist * quantum`` is the distance.
+    ready : ndarray of bool, shape (k,)
+    build_ms : float
+        Time spent computing the ready rows.
+    """
+
+    def __init__(self, grid: Grid, cw: float, conn8: bool, cells):
+        # What the Dijkstra reads, not the grid: the grid caches this object.
+        self._map = (grid.passable_flat, grid.costs_flat, grid.width, grid.height)
+        self._cw = cw
+        self._conn8 = conn8
+        self.cells = np.asarray(cells, dtype=np.int64)
+        self.dist = np.empty((len(self.cells), grid.width * grid.height), dtype=np.int32)
+        self.quantum = np.zeros(len(self.cells), dtype=np.float64)
+        self.ready = np.zeros(len(self.cells), dtype=bool)
+        self.build_ms = 0.0
+        self._lock = threading.Lock()
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the computed distances."""
+        return int(self.ready.sum()) * self.dist.shape[1] * self.dist.itemsize
+
+    def compute(self, rows) -> None:
+        """Compute the distances of the landmarks ``rows`` that are not ready yet."""
+        with self._lock:
+            for i in rows:
+                if not self.ready[i]:
+                    t0 = time.perf_counter()
+                    self.quantum[i] = _distances(self._map, self._cw, self._conn8, int(self.cells[i]),
+                                                 self.dist[i])
+                    self.ready[i] = True
+                    self.build_ms += (time.perf_counter() - t0) * 1e3
+
+    def bound(self, a: int, b: int) -> np.ndarray:
+        """Each landmark's lower bound on the cost between flat cells ``a`` and ``b`` (-1: unusable or not ready)."""
+        da = self.dist[:, a].astype(np.int64)
+        db = self.dist[:, b].astype(np.int64)
+        ok = self.ready & (da >= 0) & (db >= 0)
+        return np.where(ok, np.abs(da - db) * self.quantum, -1.0)
+
+    def for_query(self, start: int, goal: int, count: int = PER_QUERY):
+        """The kernels' heuristic argument: the ``count`` landmarks bounding start-goal best.
+
+        The ``count`` landmarks whose octile bound ``|octile(L, goal) -
+        octile(L, start)|`` is largest are computed if need be; then the
+        ``count`` ready ones with the largest real bound are used. A tuple
+        (dist, rows, dist at the goal, quanta); landmarks that do not reach
+        both ends (another component) are left out, so every cell the
+        search meets has a finite distance.
+        """
+        w = self._map[2]
+        lx, ly = self.cells % w, self.cells // w
+        guess = np.abs(_octile(lx, ly, goal % w, goal // w, self._conn8)
+                       - _octile(lx, ly, start % w, start // w, self._conn8))
+        self.compute(np.argsort(-guess, kind="stable")[:count])
+        b = self.bound(start, goal)
+        rows = [int(i) for i in np.argsort(-b, kind="stable")[:count] if b[i] >= 0]
+        rows_a = np.asarray(rows, dtype=np.int64)
+        return (self.dist, rows_a, self.dist[rows_a, goal].astype(np.int64), self.quantum[rows_a].copy())
+
+
+def _octile(x, y, gx, gy, conn8):
+    dx, dy = np.abs(x - gx), np.abs(y - gy)
+    if not conn8:
+        return (dx + dy).astype(np.float64)
+    return np.abs(dx - dy) + np.minimum(dx, dy) * SQRT2
+
+
+def _candidates(grid: Grid, k: int):
+    """Free cells nearest the map's corners, then nearest its edge midpoints (at most ``k``, distinct)."""
+    w, h = grid.width, grid.height
+    spots = [(0, 0), (w - 1, h - 1), (w - 1, 0), (0, h - 1),
+             (w // 2, 0), (w // 2, h - 1), (0, h // 2), (w - 1, h // 2)]
+    out = []
+    for x, y in spots:
+        if len(out) >= k:
+            break
+        nr = np.zeros(K.NR_LEN, dtype=np.int64)
+        nr[K.NR_BEST] = -1
+        reach = max(w, h)
+        # The ring scan (goal tolerance's): one call covers the map, whatever the budget says.
+        while not K.nearest_ring(grid.passable_flat, _NO_TILES, 1, w, h, x, y, 2.0 * reach * reach, reach, nr,
+                                 1 << 62):
+            pass
+        c = int(nr[K.NR_BEST])
+        if c >= 0 and c not in out:
+            out.append(c)
+    return out
+
+
+def _distances(grid_map, cw: float, conn8: bool, source: int, out: np.ndarray) -> float:
+    """Fill ``out`` from ``source``; returns the quantum (coarsened until the distances fit)."""
+    passable, costs, w, h = grid_map
+    x, y = source % w, source // w
+    ecc = max(math.hypot(x - cx, y - cy) for cx in (0, w - 1) for cy in (0, h - 1))
+    # 16x the farthest corner's straight distance in LANDMARK_UNITS quanta;
+    # a map whose detours cost more overflows and retries 16x coarser.
+    exp = math.ceil(math.log2(16.0 * (ecc + 1.0)))
+    while True:
+        inv_q = 2.0 ** (math.log2(LANDMARK_UNITS) - exp)
+        top = lower_bound_distances(passable, costs, cw, w, h, source, conn8, inv_q, out)
+        if top >= 0:
+            return 1.0 / inv_q
+        exp += 4
+
+
+def landmarks_for(grid: Grid, cost_weight: float, connectivity: int = 8,
+                  max_bytes: int = LANDMARK_BYTES) -> Optional[Landmarks]:
+    """The landmarks of ``grid`` for ``cost_weight``, made on the first call and cached on the grid.
+
+    Their distances are computed as queries pick them (:meth:`Landmarks.for_query`),
+    or all at once with ``compute(range(len(cells)))``. None when ``max_bytes``
+    holds not even one landmark or no cell is free.
+    """
+    cw = K.per_unit(float(cost_weight))
+    conn8 = connectivity == 8
+
+    def build():
+        k = min(MAX_LANDMARKS, int(max_bytes) // (4 * grid.width * grid.height))
+        if k < 1 or not grid.passable_flat.any():
+            return None
+        return Landmarks(grid, cw, conn8, _candidates(grid, k))
+
+    return grid.cached(("landmarks", cw, conn8, int(max_bytes)), build)
+
+
+#: :meth:`Landmarks.for_query` with no landmark: the weighted search's octile (the same compiled loop).
+NO_LANDMARKS = (np.zeros((0, 1), dtype=np.int32), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                np.zeros(0, dtype=np.float64))
+
+
+def query_landmarks(grid: Grid, cost_weight: float, connectivity: int, start: int, goal: int, use: bool = True):
+    """The weighted radix search's heuristic argument for one query (computing the landmarks if need be)."""
+    lm = landmarks_for(grid, cost_weight, connectivity) if use else None
+    return NO_LANDMARKS if lm is None else lm.for_query(start, goal)
