@@ -179,6 +179,26 @@ def test_cost_and_smoothing_figures(capsys, movingai_dir):
     assert "taut/opt" in out
 
 
+def test_the_cost_table_reports_octile_first_query_and_cached_landmarks(capsys):
+    code, out, _ = run_bench(["--sizes", "80", "--seeds", "1", "--repeat", "1", "--cost-weight", "2",
+                              "--no-plain", "--no-tcod"], capsys)
+    assert code == 0
+    _, exp0, _, _ = row(out, "opt-a* cost_weight 0")
+    ms_oct, exp_oct, len_oct, cost_oct = row(out, "octile alone, cost_weight 2")
+    ms_first, exp_first, _, cost_first = row(out, "first query, cost_weight 2")
+    ms_lm, exp_lm, len_lm, cost_lm = row(out, "opt-a* cost_weight 2")
+    # The same optimum three ways; the landmarks expand fewer cells than octile, the first query as many
+    # as the later ones, and it costs more (it computes them).
+    assert cost_oct == cost_first == cost_lm and exp_first == exp_lm < exp_oct
+    assert ms_first > ms_lm
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("landmarks: the first query computed"))
+    first_ms, first_mb = (float(v) for v in re.findall(r"computed ([\d.]+) ms, ([\d.]+) MB", line)[0])
+    count, all_ms, all_mb = re.findall(r"all a map may get \((\d+)\): ([\d.]+) ms, ([\d.]+) MB", line)[0]
+    assert int(count) == 8 and float(all_ms) >= first_ms > 0
+    assert float(all_mb) == pytest.approx(8 * 4 * 80 * 80 / 1e6, abs=0.06) and first_mb <= float(all_mb)
+    assert "random free start/goal pairs" in out
+
+
 def test_tcod_with_costs_finds_our_weighted_optimum():
     tcod_path = bench._import_tcod()
     if tcod_path is None:

@@ -8,9 +8,12 @@ seed)``):
   (:data:`BENCH_INFLATION`: out to 10 cells, decay 0.3 per cell, no lethal
   band), timed once per map (``Grid.costs``: the distance transform and the
   cost table). Then plain ``plan_path`` at ``cost_weight`` 0 (binary, the
-  radix heap over exact costs) and at ``W`` (float costs, radix heap), and
-  python-tcod's ``Pathfinder`` given the same per-cell costs (``CustomGraph``
-  with the no-corner-cutting condition, integer step costs
+  radix heap over exact costs) and at ``W`` (float costs, radix heap): with
+  octile alone, on the first query (which computes its landmarks, see
+  :mod:`illm_planner.core.landmarks`) and with the landmarks cached; the
+  landmarks' time and memory; random start/goal pairs; and python-tcod's
+  ``Pathfinder`` given the same per-cell costs (``CustomGraph`` with the
+  no-corner-cutting condition, integer step costs
   ``round(100 * (1 + W v / 100))`` times 100 / 141), and its weighted
   cost checked against ours.
 * **Smoothing** (``--smooth``): the taut path of the optimal grid path
@@ -30,6 +33,7 @@ import numpy as np
 from ..core import search
 from ..core.grid import Grid
 from ..core.kernels import per_unit, step_cost_sum, step_factor
+from ..core.landmarks import landmarks_for
 from ..core.maps import load_movingai_map, load_scenarios
 from ..core.smoothing import polyline_length, taut_path
 from ..evaluation.generate import make_problem
@@ -51,9 +55,42 @@ def tcod_cost_graph(tcod_path, grid: Grid, cost_weight: float):
     return tcod_graph(tcod_path, grid.blocked, cell_cost=mult, cardinal=100, diagonal=141, heuristic_scale=100)
 
 
-def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path=None) -> dict:
-    """Binary vs weighted plain search (and tcod with the same costs) on ``seeds`` line maps."""
+def _timed_runs(grid, prob, cost_weight, repeat, **options) -> dict:
+    runs, res = [], None
+    for _ in range(repeat):
+        res = search.plan_path(grid, prob.start, prob.goal, cost_weight=cost_weight, **options)
+        runs.append(res.search_ms)
+    return {"ms": _median(runs), "expansions": res.expansions, "length": res.length, "cost": res.cost}
+
+
+def _random_queries(binary, costed, cost_weight, count, rng) -> dict:
+    """Summed time and expansions of ``count`` random free start/goal pairs: binary, octile, landmarks."""
+    free = np.argwhere(~binary.blocked)
+    sums = {name: {"ms": 0.0, "expansions": 0} for name in ("binary", "octile", "costs")}
+    for _ in range(count):
+        a, b = rng.choice(len(free), 2, replace=False)
+        s, e = tuple(int(v) for v in free[a][::-1]), tuple(int(v) for v in free[b][::-1])
+        for name, grid, cw, lm in (("binary", binary, 0.0, True), ("octile", costed, cost_weight, False),
+                                   ("costs", costed, cost_weight, True)):
+            r = search.plan_path(grid, s, e, cost_weight=cw, landmarks=lm)
+            sums[name]["ms"] += r.search_ms
+            sums[name]["expansions"] += r.expansions
+    return sums
+
+
+def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path=None, random_queries=10) -> dict:
+    """Binary vs weighted plain search (octile, then landmarks; tcod with the same costs) on ``seeds`` line maps.
+
+    Per map: the weighted search with octile alone (what it was), the first
+    weighted query with landmarks on a fresh grid (it computes the landmarks
+    it picks: ``first``, precompute included) and then the steady state
+    (``costs``, landmarks cached); the precompute of every landmark the map
+    may get (``all``); and ``random_queries`` random free start/goal pairs
+    (the benchmark's own queries run corner to corner, where corner
+    landmarks fit best), after the fixed ones so their landmarks are warm.
+    """
     rows = []
+    rng = np.random.default_rng(0)
     for seed in range(seeds):
         prob = make_problem("lines", n, seed)
         binary = prob.to_grid()
@@ -62,13 +99,20 @@ def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path
         costed.costs  # noqa: B018 - the timed inflation layer
         inflation_ms = (time.perf_counter() - t0) * 1e3
         row = {"seed": seed, "inflation_ms": inflation_ms}
-        for name, grid, cw in (("binary", binary, 0.0), ("costs", costed, cost_weight)):
-            runs, res = [], None
-            for _ in range(repeat):
-                res = search.plan_path(grid, prob.start, prob.goal, cost_weight=cw)
-                runs.append(res.search_ms)
-            row[name] = {"ms": _median(runs), "expansions": res.expansions, "length": res.length,
-                         "cost": res.cost}
+        row["binary"] = _timed_runs(binary, prob, 0.0, repeat)
+        row["octile"] = _timed_runs(costed, prob, cost_weight, repeat, landmarks=False)
+        row["first"] = _timed_runs(costed, prob, cost_weight, 1)
+        lm = landmarks_for(costed, cost_weight, 8)
+        row["first"].update(precompute_ms=lm.build_ms if lm else 0.0, precompute_mb=(lm.nbytes if lm else 0) / 1e6)
+        row["costs"] = _timed_runs(costed, prob, cost_weight, repeat)
+        fresh = costed.with_costs(*BENCH_INFLATION)
+        fresh.costs  # noqa: B018 - not part of the landmarks' time
+        every = landmarks_for(fresh, cost_weight, 8)
+        if every is not None:
+            every.compute(range(len(every.cells)))
+            row["all"] = {"count": len(every.cells), "ms": every.build_ms, "mb": every.nbytes / 1e6}
+        if random_queries > 0:
+            row["random"] = _random_queries(binary, fresh, cost_weight, random_queries, rng)
         if tcod_path is not None:
             graph = tcod_cost_graph(tcod_path, costed, cost_weight)
             runs, path = [], None
@@ -80,11 +124,20 @@ def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path
             row["tcod"] = {"ms": _median(runs), "cost": tcost}
         rows.append(row)
     summary = {"inflation_ms": _median([r["inflation_ms"] for r in rows])}
-    for name in ("binary", "costs", "tcod"):
+    for name in ("binary", "octile", "first", "costs", "all", "tcod"):
         if name in rows[0]:
             summary[name] = {k: _median([r[name][k] for r in rows]) for k in rows[0][name]}
-    summary["time_vs_binary"] = summary["costs"]["ms"] / summary["binary"]["ms"]
-    summary["expansions_vs_binary"] = summary["costs"]["expansions"] / summary["binary"]["expansions"]
+    b = summary["binary"]
+    for name, key in (("costs", ""), ("octile", "octile_"), ("first", "first_")):
+        summary[f"{key}time_vs_binary"] = summary[name]["ms"] / b["ms"]
+        summary[f"{key}expansions_vs_binary"] = summary[name]["expansions"] / b["expansions"]
+    summary["cost_error"] = max(abs(r["costs"]["cost"] - r["octile"]["cost"]) / r["octile"]["cost"] for r in rows)
+    if "random" in rows[0]:
+        tot = {name: {k: sum(r["random"][name][k] for r in rows) for k in ("ms", "expansions")}
+               for name in rows[0]["random"]}
+        summary["random"] = {"queries": random_queries * len(rows), **{
+            f"{name}_{k}_vs_binary": tot[name][k] / tot["binary"][k] for name in ("octile", "costs")
+            for k in ("ms", "expansions")}}
     if "tcod" in summary:
         summary["tcod_vs_costs"] = summary["tcod"]["ms"] / summary["costs"]["ms"]
         summary["tcod_cost_error"] = max(abs(r["tcod"]["cost"] - r["costs"]["cost"]) / r["costs"]["cost"]
@@ -95,24 +148,39 @@ def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path
 
 def costs_table(r: dict) -> List[str]:
     s = r["summary"]
+    cw = f"{r['cost_weight']:g}"
     lines = [f"N = {r['n']} with soft inflation (radius {BENCH_INFLATION[0]:g} cells, decay "
-             f"{BENCH_INFLATION[1]:g}/cell), cost_weight {r['cost_weight']:g} vs 0 "
+             f"{BENCH_INFLATION[1]:g}/cell), cost_weight {cw} vs 0 "
              f"({r['seeds']} maps, median of {r['repeat']} runs)",
              f"  inflation layer (distance transform + costs): {s['inflation_ms']:.1f} ms per map",
-             f"  {'method':<30}{'ms':>10}{'expansions':>12}{'length':>11}{'cost':>11}"]
-    for name, label in (("binary", "opt-a* cost_weight 0"), ("costs", f"opt-a* cost_weight {r['cost_weight']:g}"),
-                        ("tcod", "tcod Pathfinder, same costs")):
+             f"  {'method':<36}{'ms':>10}{'expansions':>12}{'length':>11}{'cost':>11}"]
+    for name, label in (("binary", "opt-a* cost_weight 0"), ("octile", f"octile alone, cost_weight {cw}"),
+                        ("first", f"first query, cost_weight {cw}"),
+                        ("costs", f"opt-a* cost_weight {cw}"), ("tcod", "tcod Pathfinder, same costs")):
         if name in s:
             m = s[name]
             exp = f"{int(m['expansions']):>12,d}" if "expansions" in m else f"{'-':>12}"
             length = f"{m['length']:>11.2f}" if "length" in m else f"{'-':>11}"
-            lines.append(f"  {label:<30}{m['ms']:>10.2f}{exp}{length}{m['cost']:>11.2f}")
+            lines.append(f"  {label:<36}{m['ms']:>10.2f}{exp}{length}{m['cost']:>11.2f}")
     line = (f"  -> costs take {s['time_vs_binary']:.2f}x the binary search's time "
-            f"({s['expansions_vs_binary']:.2f}x its expansions)")
+            f"({s['expansions_vs_binary']:.2f}x its expansions) with the landmarks cached; octile alone "
+            f"{s['octile_time_vs_binary']:.2f}x ({s['octile_expansions_vs_binary']:.2f}x); the first query, "
+            f"which computes its landmarks, {s['first_time_vs_binary']:.2f}x")
     if "tcod_vs_costs" in s:
         line += (f"; tcod with the same costs takes {s['tcod_vs_costs']:.2f}x ours "
                  f"(its cost differs by {s['tcod_cost_error']:.1e} relative: integer costs)")
     lines.append(line)
+    lines.append(f"  landmarks: the first query computed {s['first']['precompute_ms']:.1f} ms, "
+                 f"{s['first']['precompute_mb']:.1f} MB (its two); all a map may get"
+                 + (f" ({int(s['all']['count'])}): {s['all']['ms']:.1f} ms, {s['all']['mb']:.1f} MB"
+                    if "all" in s else ": none (over the byte cap)")
+                 + f"; weighted cost with and without them differs by {s['cost_error']:.1e} relative")
+    if "random" in s:
+        q = s["random"]
+        lines.append(f"  {q['queries']} random free start/goal pairs: costs take {q['costs_ms_vs_binary']:.2f}x the "
+                     f"binary time ({q['costs_expansions_vs_binary']:.2f}x expansions), octile alone "
+                     f"{q['octile_ms_vs_binary']:.2f}x ({q['octile_expansions_vs_binary']:.2f}x), all landmarks "
+                     "cached")
     return lines
 
 

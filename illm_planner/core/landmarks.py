@@ -46,8 +46,9 @@ __all__ = ["Landmarks", "landmarks_for", "query_landmarks", "LANDMARK_BYTES", "M
 
 #: The most landmarks a map gets: the four corners, then the four edge midpoints.
 MAX_LANDMARKS = 8
-#: Byte cap of one map's landmark distances (4 bytes a cell each): 16 landmarks at 1000^2, one at 4000^2.
-LANDMARK_BYTES = 64 << 20
+#: Byte cap of one map's landmark distances (4 bytes a cell each): all 8 up to 2000^2, two at 4000^2
+#: (about what one dense plain search there allocates: 8-byte g, 1-byte state and parent a cell).
+LANDMARK_BYTES = 128 << 20
 _NO_TILES = np.zeros(0, dtype=np.int32)
 #: Landmarks the search consults per query (the ones with the largest bound at the start).
 PER_QUERY = 2
