@@ -169,14 +169,18 @@ def _distances(grid_map, cw: float, conn8: bool, source: int, out: np.ndarray) -
     x, y = source % w, source // w
     ecc = max(math.hypot(x - cx, y - cy) for cx in (0, w - 1) for cy in (0, h - 1))
     # 16x the farthest corner's straight distance in LANDMARK_UNITS quanta;
-    # a map whose detours cost more overflows and retries 16x coarser.
+    # a map whose detours cost more overflows and retries 16x coarser. The
+    # Dijkstra's buckets need a quantum of at most one cell (inv_q >= 1).
     exp = math.ceil(math.log2(16.0 * (ecc + 1.0)))
-    while True:
-        inv_q = 2.0 ** (math.log2(LANDMARK_UNITS) - exp)
-        top = lower_bound_distances(passable, costs, cw, w, h, source, conn8, inv_q, out)
-        if top >= 0:
+    units = int(math.log2(LANDMARK_UNITS))
+    while exp <= units:
+        inv_q = 2.0 ** (units - exp)
+        if lower_bound_distances(passable, costs, cw, w, h, source, conn8, inv_q, out) >= 0:
             return 1.0 / inv_q
         exp += 4
+    # Distances past 2**30 cells' length (an absurd cost_weight): the landmark bounds nothing.
+    out[:] = -1
+    return 0.0
 
 
 def landmarks_for(grid: Grid, cost_weight: float, connectivity: int = 8,

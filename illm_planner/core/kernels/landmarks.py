@@ -20,7 +20,6 @@ with a coarser quantum.
 import numpy as np
 
 from .common import DX, DY, SQRT2, _move_ok, _step_factor
-from .heaps import NBUCKETS, _radix_pop, _radix_push
 from .jit import inline, kernel
 
 #: Stored distances stay below this many quanta (int32 with headroom for the differences).
@@ -42,40 +41,45 @@ def lower_bound_distances(passable, cost, cw, width, height, source, conn8, inv_
     ``out`` (int32, one per cell) receives the distances, ``UNREACHED``
     elsewhere. Returns the largest distance, or -1 when one would reach
     :data:`LANDMARK_UNITS` (``out`` is then incomplete: retry with a
-    coarser quantum). Radix heap over the exact integer distances; its
-    entry pool starts small and doubles inside the kernel.
+    coarser quantum). ``inv_q`` is a power of two >= 1.
+
+    The queue is a bucket queue (Dial) with buckets one cell's length wide:
+    every edge costs at least that (``step_factor >= 1``), so no cell of the
+    current bucket can improve another, and its cells are final in whatever
+    order they leave it (exact Dijkstra, O(1) a push or pop). The buckets
+    form a ring of ``longest edge / width + 2``; each is a LIFO list in an
+    entry pool that starts small and doubles inside the kernel.
     """
     cells = width * height
     for i in range(cells):
         out[i] = UNREACHED
     state = np.zeros(cells, dtype=np.uint8)
+    unit = np.int64(inv_q)
+    # The longest edge: a diagonal into the dearest cell (uint8 costs: at most 255).
+    ring = np.int64(_edge_units(4, np.full(1, 255, dtype=np.uint8), 0, 0, cw, inv_q) // unit) + 2
+    heads = np.full(ring, -1, dtype=np.int64)
     cap = 1024
-    rk = np.empty(cap, dtype=np.int64)
     rc = np.empty(cap, dtype=np.int32)
-    rn = np.empty(cap, dtype=np.int32)
-    heads = np.full(NBUCKETS, -1, dtype=np.int64)
-    rk[0] = 0
+    rn = np.empty(cap, dtype=np.int64)
     rc[0] = source
     rn[0] = -1
     heads[0] = 0
     out[source] = 0
-    last = 0
     free = -1
     used = 1
     size = 1
+    bucket = 0
     top = 0
     while size > 0:
-        if free < 0 and used + 8 > cap:
-            cap *= 2
-            rk2 = np.empty(cap, dtype=np.int64)
-            rc2 = np.empty(cap, dtype=np.int32)
-            rn2 = np.empty(cap, dtype=np.int32)
-            rk2[:used] = rk[:used]
-            rc2[:used] = rc[:used]
-            rn2[:used] = rn[:used]
-            rk, rc, rn = rk2, rc2, rn2
-        cur, last, free = _radix_pop(rk, rc, rn, heads, last, free)
+        while heads[bucket % ring] < 0:
+            bucket += 1
+        b = bucket % ring
+        e = heads[b]
+        heads[b] = rn[e]
+        rn[e] = free
+        free = e
         size -= 1
+        cur = rc[e]
         if state[cur] == 2:
             continue
         state[cur] = 2
@@ -100,6 +104,22 @@ def lower_bound_distances(passable, cost, cw, width, height, source, conn8, inv_
                 continue
             out[nb] = nd
             state[nb] = 1
-            free, used = _radix_push(rk, rc, rn, heads, nd, nb, last, free, used)
+            if free >= 0:
+                slot = free
+                free = rn[slot]
+            else:
+                if used == cap:
+                    cap *= 2
+                    rc2 = np.empty(cap, dtype=np.int32)
+                    rn2 = np.empty(cap, dtype=np.int64)
+                    rc2[:used] = rc[:used]
+                    rn2[:used] = rn[:used]
+                    rc, rn = rc2, rn2
+                slot = used
+                used += 1
+            nbk = (nd // unit) % ring
+            rc[slot] = nb
+            rn[slot] = heads[nbk]
+            heads[nbk] = slot
             size += 1
     return top
