@@ -78,7 +78,8 @@ def _random_queries(binary, costed, cost_weight, count, rng) -> dict:
     return sums
 
 
-def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path=None, random_queries=10) -> dict:
+def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path=None,
+                     random_queries=None) -> dict:
     """Binary vs weighted plain search (octile, then landmarks; tcod with the same costs) on ``seeds`` line maps.
 
     Per map: the weighted search with octile alone (what it was), the first
@@ -89,6 +90,8 @@ def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path
     (the benchmark's own queries run corner to corner, where corner
     landmarks fit best), after the fixed ones so their landmarks are warm.
     """
+    if random_queries is None:
+        random_queries = 10 if n <= 1000 else 3     # a 4000^2 pair takes seconds
     rows = []
     rng = np.random.default_rng(0)
     for seed in range(seeds):
@@ -110,7 +113,7 @@ def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path
         every = landmarks_for(fresh, cost_weight, 8)
         if every is not None:
             every.compute(range(len(every.cells)))
-            row["all"] = {"count": len(every.cells), "ms": every.build_ms, "mb": every.nbytes / 1e6}
+            row["all"] = {"count": every.used, "ms": every.build_ms, "mb": every.nbytes / 1e6}
         if random_queries > 0:
             row["random"] = _random_queries(binary, fresh, cost_weight, random_queries, rng)
         if tcod_path is not None:

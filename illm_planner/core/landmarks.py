@@ -11,11 +11,12 @@ landmarks that bound the query best at its start.
 
 The candidates are the free cells nearest the map's corners and edge
 midpoints; a landmark's distances are computed lazily, when a weighted
-plain query first picks it (at most :data:`PER_QUERY` per query, so the
+plain query first picks it (by octile: the ones behind its start and goal) (at most :data:`PER_QUERY` per query, so the
 first query on a map pays one or two Dijkstras over the map), and cached
 on the grid (:meth:`Grid.cached`; a grid is immutable, and
 :meth:`Grid.with_costs` drops them with the costs). Memory: 4 bytes a cell
-per computed landmark, at most :data:`LANDMARK_BYTES` in all.
+per computed landmark, at most :data:`LANDMARK_BYTES` in all (then queries
+use the ones computed).
 
 Examples
 --------
@@ -52,6 +53,8 @@ LANDMARK_BYTES = 128 << 20
 _NO_TILES = np.zeros(0, dtype=np.int32)
 #: Landmarks the search consults per query (the ones with the largest bound at the start).
 PER_QUERY = 2
+#: A landmark is used when its bound at the start beats octile's by more than this share.
+USEFUL_MARGIN = 1e-3
 
 
 class Landmarks:
@@ -60,68 +63,82 @@ class Landmarks:
     The candidates are fixed when the object is made (:func:`_candidates`);
     a landmark's Dijkstra runs the first time a query picks it, so a map
     pays for the landmarks its queries use, at most :data:`PER_QUERY` per
-    query. Thread-safe: a lock serialises the computing; reading a computed
-    row needs none (rows are written once, before they are marked ready).
+    query, and holds at most ``capacity`` of them (the byte cap): once
+    full, queries use the ones computed. Thread-safe: a lock serialises the
+    computing; reading a computed row needs none (a row is written before
+    its landmark is marked computed).
 
     Attributes
     ----------
     cells : ndarray of int64, shape (k,)
         Flat index of each candidate landmark cell.
-    dist : ndarray of int32, shape (k, cells)
-        Lower-bound distance from each landmark in quanta, -1 where
-        unreachable; valid in the rows :attr:`ready` marks (the others are
-        never written, so their pages are never touched).
-    quantum : ndarray of float64, shape (k,)
-        Each landmark's quantum (a power of two): ``dist * quantum`` is the distance.
-    ready : ndarray of bool, shape (k,)
+    row : ndarray of int64, shape (k,)
+        Each candidate's row of :attr:`dist`, -1 while not computed.
+    dist : ndarray of int32, shape (capacity, cells)
+        Lower-bound distances in quanta, -1 where unreachable; rows are
+        filled in the order landmarks are computed (the rest never written,
+        so their pages are never touched).
+    quantum : ndarray of float64, shape (capacity,)
+        Each row's quantum (a power of two): ``dist * quantum`` is the distance.
     build_ms : float
-        Time spent computing the ready rows.
+        Time spent computing the rows.
     """
 
-    def __init__(self, grid: Grid, cw: float, conn8: bool, cells):
+    def __init__(self, grid: Grid, cw: float, conn8: bool, cells, capacity: int):
         # What the Dijkstra reads, not the grid: the grid caches this object.
         self._map = (grid.passable_flat, grid.costs_flat, grid.width, grid.height)
         self._cw = cw
         self._conn8 = conn8
         self.cells = np.asarray(cells, dtype=np.int64)
-        self.dist = np.empty((len(self.cells), grid.width * grid.height), dtype=np.int32)
-        self.quantum = np.zeros(len(self.cells), dtype=np.float64)
-        self.ready = np.zeros(len(self.cells), dtype=bool)
+        self.row = np.full(len(self.cells), -1, dtype=np.int64)
+        self.dist = np.empty((min(capacity, len(self.cells)), grid.width * grid.height), dtype=np.int32)
+        self.quantum = np.zeros(len(self.dist), dtype=np.float64)
+        self.used = 0
         self.build_ms = 0.0
         self._lock = threading.Lock()
 
     @property
     def nbytes(self) -> int:
         """Bytes of the computed distances."""
-        return int(self.ready.sum()) * self.dist.shape[1] * self.dist.itemsize
+        return self.used * self.dist.shape[1] * self.dist.itemsize
 
-    def compute(self, rows) -> None:
-        """Compute the distances of the landmarks ``rows`` that are not ready yet."""
+    def compute(self, which) -> None:
+        """Compute the distances of the candidates ``which`` not computed yet, while rows are free."""
         with self._lock:
-            for i in rows:
-                if not self.ready[i]:
+            for i in which:
+                if self.row[i] < 0 and self.used < len(self.dist):
                     t0 = time.perf_counter()
-                    self.quantum[i] = _distances(self._map, self._cw, self._conn8, int(self.cells[i]),
-                                                 self.dist[i])
-                    self.ready[i] = True
+                    r = self.used
+                    self.quantum[r] = _distances(self._map, self._cw, self._conn8, int(self.cells[i]), self.dist[r])
+                    self.used += 1
+                    self.row[i] = r
                     self.build_ms += (time.perf_counter() - t0) * 1e3
 
+    def distances(self, i: int):
+        """Candidate ``i``'s distances in quanta and its quantum, computing them if room is left (None if not)."""
+        self.compute([i])
+        r = int(self.row[i])
+        return None if r < 0 else (self.dist[r], float(self.quantum[r]))
+
     def bound(self, a: int, b: int) -> np.ndarray:
-        """Each landmark's lower bound on the cost between flat cells ``a`` and ``b`` (-1: unusable or not ready)."""
-        da = self.dist[:, a].astype(np.int64)
-        db = self.dist[:, b].astype(np.int64)
-        ok = self.ready & (da >= 0) & (db >= 0)
-        return np.where(ok, np.abs(da - db) * self.quantum, -1.0)
+        """Each candidate's lower bound on the cost between flat cells ``a`` and ``b`` (-1: not computed, unusable)."""
+        r = np.maximum(self.row, 0)
+        da = self.dist[r, a].astype(np.int64)
+        db = self.dist[r, b].astype(np.int64)
+        ok = (self.row >= 0) & (da >= 0) & (db >= 0)
+        return np.where(ok, np.abs(da - db) * self.quantum[r], -1.0)
 
     def for_query(self, start: int, goal: int, count: int = PER_QUERY):
         """The kernels' heuristic argument: the ``count`` landmarks bounding start-goal best.
 
-        The ``count`` landmarks whose octile bound ``|octile(L, goal) -
-        octile(L, start)|`` is largest are computed if need be; then the
-        ``count`` ready ones with the largest real bound are used. A tuple
-        (dist, rows, dist at the goal, quanta); landmarks that do not reach
-        both ends (another component) are left out, so every cell the
-        search meets has a finite distance.
+        The ``count`` candidates whose octile bound ``|octile(L, goal) -
+        octile(L, start)|`` is largest are computed if need be (and room is
+        left); then of the computed ones the ``count`` with the largest real
+        bound are used, if it beats octile at the start (a landmark that
+        bounds nothing better only costs lookups). A tuple (dist, rows,
+        dist at the goal, quanta); landmarks that do not reach both ends
+        (another component) are left out, so every cell the search meets
+        has a finite distance.
         """
         w = self._map[2]
         lx, ly = self.cells % w, self.cells // w
@@ -129,7 +146,8 @@ class Landmarks:
                        - _octile(lx, ly, start % w, start // w, self._conn8))
         self.compute(np.argsort(-guess, kind="stable")[:count])
         b = self.bound(start, goal)
-        rows = [int(i) for i in np.argsort(-b, kind="stable")[:count] if b[i] >= 0]
+        floor = float(_octile(start % w, start // w, goal % w, goal // w, self._conn8)) * (1.0 + USEFUL_MARGIN)
+        rows = [int(self.row[i]) for i in np.argsort(-b, kind="stable")[:count] if b[i] >= 0 and b[i] > floor]
         rows_a = np.asarray(rows, dtype=np.int64)
         return (self.dist, rows_a, self.dist[rows_a, goal].astype(np.int64), self.quantum[rows_a].copy())
 
@@ -195,10 +213,10 @@ def landmarks_for(grid: Grid, cost_weight: float, connectivity: int = 8,
     conn8 = connectivity == 8
 
     def build():
-        k = min(MAX_LANDMARKS, int(max_bytes) // (4 * grid.width * grid.height))
-        if k < 1 or not grid.passable_flat.any():
+        capacity = min(MAX_LANDMARKS, int(max_bytes) // (4 * grid.width * grid.height))
+        if capacity < 1 or not grid.passable_flat.any():
             return None
-        return Landmarks(grid, cw, conn8, _candidates(grid, k))
+        return Landmarks(grid, cw, conn8, _candidates(grid, MAX_LANDMARKS), capacity)
 
     return grid.cached(("landmarks", cw, conn8, int(max_bytes)), build)
 

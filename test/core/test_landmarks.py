@@ -6,7 +6,8 @@ cost, and below a plain-Python Dijkstra over the reversed moves (the cost
 of reaching the goal from every cell) and one over the symmetric
 lower-bound graph. Every comparison of the heuristic is in exact rational
 arithmetic (:class:`fractions.Fraction`), with the step costs the search
-adds (float64 ``d * (1 + cw * v)``).
+adds (float64 ``d * (1 + cw * v)``); octile, a float ``a + b * sqrt2``, is
+consistent only to its rounding (1e-12 relative is allowed for it).
 """
 
 import heapq
@@ -160,7 +161,9 @@ def test_the_heuristic_is_admissible_and_consistent_on_every_move(connectivity):
                 assert ha <= Fraction(float(to_goal[y, x])) + Fraction(1, 10 ** 9), (x, y, goal)
                 for nx, ny, length in moves(g.blocked, x, y, conn8):
                     hb = heuristic(arg, ny * w + nx, nx, ny, goal, conn8)
-                    assert ha <= Fraction(step(length, cw, g.costs[ny, nx])) + hb, ((x, y), (nx, ny))
+                    # The landmark terms are exact; octile's a + b*sqrt2 is a float, consistent to its rounding.
+                    slack = Fraction(1, 10 ** 12) * max(1, ha)
+                    assert ha <= Fraction(step(length, cw, g.costs[ny, nx])) + hb + slack, ((x, y), (nx, ny))
                     edges += 1
             assert heuristic(arg, goal[1] * w + goal[0], *goal, goal, conn8) == 0
     assert edges > 1000
@@ -171,16 +174,15 @@ def test_landmark_distances_are_the_lower_bound_graph_to_within_a_quantum_per_st
     for conn in (8, 4):
         g = mixed_grid(rng, 25, 31, allow_unknown=False)
         lm = L.landmarks_for(g, 3.0, conn)
-        lm.compute(range(len(lm.cells)))
         for i, cell in enumerate(lm.cells):
             ref = lower_bound_reference(g, (int(cell) % g.width, int(cell) // g.width), 3.0, conn == 8).ravel()
-            d = lm.dist[i]
+            d, quantum = lm.distances(i)
             assert np.array_equal(d < 0, ~np.isfinite(ref))
-            got = d[d >= 0] * lm.quantum[i]
+            got = d[d >= 0] * quantum
             exact = ref[d >= 0]
             assert np.all(got <= exact + 1e-9)
             # floor per edge: at most one quantum lost per step of a path of at most (cells) steps
-            assert np.all(got >= exact - g.width * g.height * lm.quantum[i] - 1e-9)
+            assert np.all(got >= exact - g.width * g.height * quantum - 1e-9)
 
 
 def test_a_distance_past_the_int32_range_is_reported_and_retried_coarser():
@@ -191,16 +193,15 @@ def test_a_distance_past_the_int32_range_is_reported_and_retried_coarser():
     assert lower_bound_distances(g.passable_flat, g.costs_flat, 10.0, g.width, g.height, 0, True,
                                  2.0 ** 24, out) == -1
     lm = L.landmarks_for(g, 1000.0, 8)
-    lm.compute([0])
+    d, quantum = lm.distances(0)
     ref = lower_bound_reference(g, (0, 0), 1000.0, True).ravel()
-    assert abs(lm.dist[0, -1] * lm.quantum[0] - ref[-1]) <= 1e-6 * ref[-1]
+    assert abs(d[-1] * quantum - ref[-1]) <= 1e-6 * ref[-1]
     r = plan_path(g, (0, 0), (39, 29), cost_weight=1000.0)
     assert abs(r.cost - dijkstra_reference(g.blocked, (0, 0), 8, g.costs, 1000.0)[29, 39]) <= 1e-9 * r.cost
 
 
 def all_distances(lm):
-    lm.compute(range(len(lm.cells)))
-    return lm.dist * lm.quantum[:, None]
+    return np.stack([d * q for d, q in (lm.distances(i) for i in range(len(lm.cells)))])
 
 
 def test_landmarks_are_cached_per_map_cost_weight_and_connectivity():
@@ -231,20 +232,46 @@ def test_a_query_computes_only_the_landmarks_it_uses():
     g = prob.to_grid().with_costs(10.0, 0.3)
     plan_path(g, prob.start, prob.goal, cost_weight=2.0)
     lm = L.landmarks_for(g, 2.0, 8)
-    assert lm.ready.sum() == L.PER_QUERY and lm.nbytes == L.PER_QUERY * 4 * 120 * 120
+    assert lm.used == L.PER_QUERY and lm.nbytes == L.PER_QUERY * 4 * 120 * 120
     # The same query again computes nothing; the reverse one uses the same two.
     plan_path(g, prob.goal, prob.start, cost_weight=2.0)
-    assert lm.ready.sum() == L.PER_QUERY
+    assert lm.used == L.PER_QUERY
     # Along the other diagonal: two more (the corners behind its ends).
     plan_path(g, (prob.start[0], prob.goal[1]), (prob.goal[0], prob.start[1]), cost_weight=2.0, tolerance=10.0)
-    assert lm.ready.sum() == 2 * L.PER_QUERY
+    assert lm.used == 2 * L.PER_QUERY
 
 
-def test_the_byte_cap_bounds_the_landmarks():
-    g = Grid(np.zeros((50, 40), dtype=np.int8)).with_costs(5.0, 0.5)
-    assert L.landmarks_for(g, 2.0, 8, max_bytes=3 * 4 * 2000).dist.shape == (3, 2000)
-    assert L.landmarks_for(g, 2.0, 8, max_bytes=4 * 2000 - 1) is None
+def test_the_byte_cap_bounds_the_landmarks_computed_and_queries_then_use_those():
+    prob = make_problem("lines", 100, 4)
+    g = prob.to_grid().with_costs(8.0, 0.4)
+    cells = g.width * g.height
+    assert L.landmarks_for(g, 2.0, 8, max_bytes=4 * cells - 1) is None
+    lm = L.landmarks_for(g, 2.0, 8, max_bytes=3 * 4 * cells)
+    assert len(lm.cells) == L.MAX_LANDMARKS and lm.dist.shape == (3, cells)
+    for i in range(len(lm.cells)):
+        lm.distances(i)
+    assert lm.used == 3 and lm.nbytes == 3 * 4 * cells and (lm.row >= 0).sum() == 3
+    # Every query, whichever landmarks it would have picked, gets computed ones only, and the optimum.
+    rng = np.random.default_rng(0)
+    w = g.width
+    for s, e in [random_free(rng, g, 2) for _ in range(10)]:
+        dist, rows, at_goal, quantum = lm.for_query(s[1] * w + s[0], e[1] * w + e[0])
+        assert set(rows.tolist()) <= {0, 1, 2} and lm.used == 3
     assert len(L.landmarks_for(g, 2.0, 8).cells) == L.MAX_LANDMARKS
+
+
+def test_a_landmark_that_bounds_no_better_than_octile_is_left_out():
+    # Open ground without costs: every bound is octile's at best, so no landmark is worth its lookups.
+    values = np.zeros((40, 40), dtype=np.int8)
+    values[:30, 20] = 100
+    g = Grid(values).with_costs(3.0, 0.5)
+    lm = L.landmarks_for(g, 2.0, 8)
+    assert len(lm.for_query(35 * 40 + 5, 39 * 40 + 35)[1]) == 0      # below the wall's end: open ground
+    # Round the wall from corner to corner: the landmarks there bound far more than octile.
+    dist, rows, _, _ = lm.for_query(0, 39)
+    assert len(rows) == L.PER_QUERY
+    assert plan_path(g, (0, 0), (39, 0), cost_weight=2.0).expansions < 0.6 * plan_path(
+        g, (0, 0), (39, 0), cost_weight=2.0, landmarks=False).expansions
 
 
 def test_landmarks_cut_the_expansions_of_a_paper_map_at_the_same_cost():
