@@ -53,6 +53,8 @@ LANDMARK_BYTES = 128 << 20
 _NO_TILES = np.zeros(0, dtype=np.int32)
 #: Landmarks the search consults per query (the ones with the largest bound at the start).
 PER_QUERY = 2
+#: Speed of the last landmark Dijkstra in this process (seconds a cell; a first guess until one ran).
+_SECONDS_PER_CELL = 150e-9
 #: A landmark is used when its bound at the start beats octile's by more than this share.
 USEFUL_MARGIN = 1e-3
 
@@ -102,17 +104,27 @@ class Landmarks:
         """Bytes of the computed distances."""
         return self.used * self.dist.shape[1] * self.dist.itemsize
 
-    def compute(self, which) -> None:
-        """Compute the distances of the candidates ``which`` not computed yet, while rows are free."""
+    def compute(self, which, max_seconds: Optional[float] = None) -> None:
+        """Compute the distances of the candidates ``which`` not computed yet, while rows are free.
+
+        With ``max_seconds``, nothing is computed when the missing ones would
+        take longer by the last Dijkstra's speed (a search's time limit must
+        not go on landmarks).
+        """
+        global _SECONDS_PER_CELL
         with self._lock:
-            for i in which:
-                if self.row[i] < 0 and self.used < len(self.dist):
-                    t0 = time.perf_counter()
-                    r = self.used
-                    self.quantum[r] = _distances(self._map, self._cw, self._conn8, int(self.cells[i]), self.dist[r])
-                    self.used += 1
-                    self.row[i] = r
-                    self.build_ms += (time.perf_counter() - t0) * 1e3
+            missing = [i for i in which if self.row[i] < 0][:len(self.dist) - self.used]
+            if max_seconds is not None and len(missing) * self.dist.shape[1] * _SECONDS_PER_CELL > max_seconds:
+                return
+            for i in missing:
+                t0 = time.perf_counter()
+                r = self.used
+                self.quantum[r] = _distances(self._map, self._cw, self._conn8, int(self.cells[i]), self.dist[r])
+                self.used += 1
+                self.row[i] = r
+                took = time.perf_counter() - t0
+                self.build_ms += took * 1e3
+                _SECONDS_PER_CELL = took / self.dist.shape[1]
 
     def distances(self, i: int):
         """Candidate ``i``'s distances in quanta and its quantum, computing them if room is left (None if not)."""
@@ -128,14 +140,15 @@ class Landmarks:
         ok = (self.row >= 0) & (da >= 0) & (db >= 0)
         return np.where(ok, np.abs(da - db) * self.quantum[r], -1.0)
 
-    def for_query(self, start: int, goal: int, count: int = PER_QUERY):
+    def for_query(self, start: int, goal: int, count: int = PER_QUERY, max_seconds: Optional[float] = None):
         """The kernels' heuristic argument: the ``count`` landmarks bounding start-goal best.
 
         The ``count`` candidates whose octile bound ``|octile(L, goal) -
-        octile(L, start)|`` is largest are computed if need be (and room is
-        left); then of the computed ones the ``count`` with the largest real
-        bound are used, if it beats octile at the start (a landmark that
-        bounds nothing better only costs lookups). A tuple (dist, rows,
+        octile(L, start)|`` is largest are computed if need be (room is
+        left, and they fit in ``max_seconds``, see :meth:`compute`); then of
+        the computed ones the ``count`` with the largest real bound are
+        used, if it beats octile at the start (a landmark that bounds
+        nothing better only costs lookups). A tuple (dist, rows,
         dist at the goal, quanta); landmarks that do not reach both ends
         (another component) are left out, so every cell the search meets
         has a finite distance.
@@ -144,7 +157,7 @@ class Landmarks:
         lx, ly = self.cells % w, self.cells // w
         guess = np.abs(_octile(lx, ly, goal % w, goal // w, self._conn8)
                        - _octile(lx, ly, start % w, start // w, self._conn8))
-        self.compute(np.argsort(-guess, kind="stable")[:count])
+        self.compute(np.argsort(-guess, kind="stable")[:count], max_seconds)
         b = self.bound(start, goal)
         floor = float(_octile(start % w, start // w, goal % w, goal // w, self._conn8)) * (1.0 + USEFUL_MARGIN)
         rows = [int(self.row[i]) for i in np.argsort(-b, kind="stable")[:count] if b[i] >= 0 and b[i] > floor]
@@ -226,7 +239,8 @@ NO_LANDMARKS = (np.zeros((0, 1), dtype=np.int32), np.zeros(0, dtype=np.int64), n
                 np.zeros(0, dtype=np.float64))
 
 
-def query_landmarks(grid: Grid, cost_weight: float, connectivity: int, start: int, goal: int, use: bool = True):
-    """The weighted radix search's heuristic argument for one query (computing the landmarks if need be)."""
+def query_landmarks(grid: Grid, cost_weight: float, connectivity: int, start: int, goal: int, use: bool = True,
+                    max_seconds: Optional[float] = None):
+    """The weighted radix search's heuristic argument for one query (computing landmarks if need be and time allows)."""
     lm = landmarks_for(grid, cost_weight, connectivity) if use else None
-    return NO_LANDMARKS if lm is None else lm.for_query(start, goal)
+    return NO_LANDMARKS if lm is None else lm.for_query(start, goal, max_seconds=max_seconds)

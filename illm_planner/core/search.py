@@ -208,6 +208,8 @@ _NO_TILES = np.zeros(0, dtype=np.int32)
 # Radix keys are floor(f * 2**32) in an int64, so f must stay below 2**30.
 _RADIX_LIMIT = 2 ** 30
 _NO_HEADS = np.zeros(0, dtype=np.int64)
+# Share of a query's time limit it may spend computing landmarks (predicted from the last one's speed).
+_LANDMARK_SHARE = 0.25
 
 
 def _check_endpoint(grid: Grid, cell, what: str) -> Cell:
@@ -353,9 +355,11 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     landmarks : bool
         Plain search with ``cost_weight`` > 0: bound the cost to the goal by
         the map's landmarks as well as octile (:mod:`.landmarks`: the same
-        optimal cost, far fewer expansions). The first such query on a grid
-        computes them (a Dijkstra per landmark, cached on the grid). False:
-        octile alone.
+        optimal cost, far fewer expansions). A query computes the (at most
+        two) landmarks it picks that are not computed yet (a Dijkstra over
+        the map each, ~0.1 s at 1000², cached on the grid), unless that
+        would take more than a quarter of ``time_limit``: it then plans with
+        the ones computed, or octile. False: octile alone.
     cancel : threading.Event, optional
         Checked between budgets of expansions (a few ms apart): once set, the
         search stops with :class:`SearchCancelledError`.
@@ -464,7 +468,10 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     else:
         h0 = _octile(start[0], start[1], goal_cell[0], goal_cell[1], conn8) + h_wp
     s.push_start(start_i, h0)
-    lm = query_landmarks(grid, cost_weight, connectivity, start_i, goal_i, landmarks) if radix and costed else None
+    # Landmarks a query computes take at most a quarter of its time limit (else it keeps octile).
+    lm_seconds = None if time_limit is None or time_limit <= 0 else time_limit * _LANDMARK_SHARE
+    lm = query_landmarks(grid, cost_weight, connectivity, start_i, goal_i, landmarks,
+                         lm_seconds) if radix and costed else None
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
         if radix:

@@ -281,3 +281,17 @@ def test_landmarks_cut_the_expansions_of_a_paper_map_at_the_same_cost():
     with_landmarks = plan_path(g, prob.start, prob.goal, cost_weight=2.0)
     assert with_landmarks.cost == pytest.approx(octile_only.cost, rel=1e-12)
     assert with_landmarks.expansions < 0.7 * octile_only.expansions
+
+
+def test_a_query_spends_at_most_a_quarter_of_its_time_limit_on_landmarks(monkeypatch):
+    prob = make_problem("lines", 100, 5)
+    g = prob.to_grid().with_costs(8.0, 0.4)
+    ref = dijkstra_reference(g.blocked, prob.start, 8, g.costs, 2.0)[prob.goal[1], prob.goal[0]]
+    # As if the last Dijkstra had run at 1 ms a cell: two landmarks of 10,000 cells would take 20 s.
+    monkeypatch.setattr(L, "_SECONDS_PER_CELL", 1e-3)
+    r = plan_path(g, prob.start, prob.goal, cost_weight=2.0, time_limit=60.0)
+    lm = L.landmarks_for(g, 2.0, 8)
+    assert lm.used == 0 and r.cost == pytest.approx(ref, rel=1e-12)
+    r = plan_path(g, prob.start, prob.goal, cost_weight=2.0, time_limit=90.0)   # a quarter: 22.5 s
+    assert lm.used == L.PER_QUERY and r.cost == pytest.approx(ref, rel=1e-12)
+    assert L._SECONDS_PER_CELL < 1e-3        # measured now
