@@ -16,6 +16,8 @@ public wrappers are :mod:`illm_planner.core.search`,
 :mod:`.segments`    supercover test, string pulling, segment and path costs
 :mod:`.distance`    exact distance transform, inflation costs, robot-radius disks
 :mod:`.rings`       nearest cell of a value, ring by ring (goal tolerance)
+:mod:`.landmarks`   landmark distances on the lower-bound graph (the weighted
+                    search's heuristic, :mod:`illm_planner.core.landmarks`)
 =================  ===============================================================
 """
 
