@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Optional
 
 import numpy as np
@@ -113,18 +114,28 @@ class Landmarks:
         """
         global _SECONDS_PER_CELL
         with self._lock:
-            missing = [i for i in which if self.row[i] < 0][:len(self.dist) - self.used]
-            if max_seconds is not None and len(missing) * self.dist.shape[1] * _SECONDS_PER_CELL > max_seconds:
+            missing = [int(i) for i in which if self.row[i] < 0][:len(self.dist) - self.used]
+            cells = self.dist.shape[1]
+            if not missing or (max_seconds is not None and len(missing) * cells * _SECONDS_PER_CELL > max_seconds):
                 return
-            for i in missing:
-                t0 = time.perf_counter()
-                r = self.used
-                self.quantum[r] = _distances(self._map, self._cw, self._conn8, int(self.cells[i]), self.dist[r])
-                self.used += 1
+            rows = list(range(self.used, self.used + len(missing)))
+            t0 = time.perf_counter()
+
+            def run(k):
+                self.quantum[rows[k]] = _distances(self._map, self._cw, self._conn8, int(self.cells[missing[k]]),
+                                                   self.dist[rows[k]])
+            # One thread each (the kernel releases the GIL): a query's two landmarks on two cores.
+            if len(missing) == 1:
+                run(0)
+            else:
+                with ThreadPoolExecutor(len(missing)) as pool:
+                    list(pool.map(run, range(len(missing))))
+            took = time.perf_counter() - t0
+            for i, r in zip(missing, rows):
                 self.row[i] = r
-                took = time.perf_counter() - t0
-                self.build_ms += took * 1e3
-                _SECONDS_PER_CELL = took / self.dist.shape[1]
+            self.used += len(missing)
+            self.build_ms += took * 1e3
+            _SECONDS_PER_CELL = took / (cells * len(missing))
 
     def distances(self, i: int):
         """Candidate ``i``'s distances in quanta and its quantum, computing them if room is left (None if not)."""
