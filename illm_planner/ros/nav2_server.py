@@ -11,9 +11,10 @@ plain bringup puts them where bt_navigator and the behaviour trees look:
     waiting at most ``transform_tolerance`` s). Poses in another frame are
     transformed into the map's. A failure aborts the goal with Jazzy's error
     code and an ``error_msg`` saying why; ``planning_time`` is always filled.
-    A cancel is accepted and stops the search at its next budget of
-    expansions; a new goal preempts the running one (aborted, "preempted").
-    Through poses: one path through every goal in order.
+    A cancel ends the goal at once (CANCELED), a new goal preempts the live
+    one (aborted, "preempted"), deactivate ends every live goal (aborted);
+    the search stops at its next budget of expansions. Through poses: one
+    path through every goal in order.
 ``is_path_valid`` (nav2_msgs/srv/IsPathValid)
     Checked against the current map from the pose nearest the robot, as
     planner_server does; every blocked or off-map pose is listed.
@@ -24,14 +25,26 @@ plain bringup puts them where bt_navigator and the behaviour trees look:
 
 The plan itself is the node's: the leased (config, planner) and map, and
 ``planner.plan`` with a cancel event per goal.
+
+Threading: no executor thread waits on a plan. An accepted goal is queued
+for :data:`GOAL_WORKERS` threads of its own and executed (rclpy's execute
+callback) only once it has its outcome: the worker's result, or whichever
+of a cancel, a preemption, deactivate or shutdown comes first, which ends
+it at once. A worker whose goal ended meanwhile finishes what it waits on
+(an LLM call is not cut short, ``llm_timeout`` bounds it), stops at the
+next budget, and its result is dropped; a goal ended while queued is never
+planned. So at most :data:`GOAL_WORKERS` LLM calls come from goals at a
+time, however fast bt_navigator replans.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
-from typing import Dict, List
+from collections import deque
+from typing import Deque, Dict, List
 
 from geometry_msgs.msg import PoseStamped
 from nav2_msgs.action import ComputePathThroughPoses, ComputePathToPose
@@ -59,7 +72,7 @@ from ..core.errors import (
 from .map_intake import MapState, check_map_size
 from .tf_listener import TransformError, compose, make_tf
 
-__all__ = ["Nav2Server", "PlanFailure"]
+__all__ = ["Nav2Server", "PlanFailure", "GOAL_WORKERS", "RESULT_GRACE"]
 
 #: A Nav2 costmap publisher's QoS (costmap_raw is reliable + transient local).
 COSTMAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -74,13 +87,42 @@ class PlanFailure(Exception):
         self.code = code
 
 
+#: Threads that plan Nav2 goals (apart from GetPlan's): a goal waiting on an LLM holds one of
+#: them, never an executor thread. At most one goal per action is live at a time (a new one
+#: preempts it), so two keep both actions planning while neither waits on an abandoned call.
+GOAL_WORKERS = 2
+#: Seconds deactivate waits for the results of the goals it ended to be set, so a cleanup
+#: right after it cannot destroy an action server with a result still to send.
+RESULT_GRACE = 2.0
+
+
 class _Goal:
-    __slots__ = ("handle", "cancel", "preempted")
+    """One accepted goal: live until :meth:`Nav2Server._finish` gives it its one outcome."""
+
+    __slots__ = ("handle", "action", "cancel", "accepted_at", "outcome")
 
     def __init__(self, handle):
         self.handle = handle
-        self.cancel = threading.Event()
-        self.preempted = False
+        self.action = type(handle.request).__name__
+        self.cancel = threading.Event()   # set with the outcome: the search stops at its next budget
+        self.accepted_at = time.perf_counter()
+        self.outcome = None               # (state, result) once ended
+
+
+def _code_name(result_type, code: int) -> str:
+    """``"NO_VALID_PATH"`` for a result type's error code value (the code itself when it has no name)."""
+    for name in ("UNKNOWN", "INVALID_PLANNER", "TF_ERROR", "START_OUTSIDE_MAP", "GOAL_OUTSIDE_MAP",
+                 "START_OCCUPIED", "GOAL_OCCUPIED", "TIMEOUT", "NO_VALID_PATH", "NO_VIAPOINTS_GIVEN"):
+        if getattr(result_type, name, None) == code:
+            return name
+    return str(code)
+
+
+class _YieldOnce:
+    """An awaitable that hands the executor back once (rclpy 7.1 resumes the task on its next turn)."""
+
+    def __await__(self):
+        yield
 
 
 def _duration_msg(seconds: float):
@@ -113,12 +155,20 @@ class Nav2Server:
         self._node = node
         self._log = node._log
         self._lock = threading.Lock()
-        self._goals: Dict[int, _Goal] = {}     # id(goal handle) -> every goal accepted, not finished
-        self._running: Dict[str, _Goal] = {}   # action -> its newest goal (the others are preempted)
+        self._changed = threading.Condition(self._lock)  # a goal queued, ended or delivered; stopping
+        self._goals: Dict[int, _Goal] = {}     # id(goal handle) -> every live goal (accepted, no outcome yet)
+        self._running: Dict[str, _Goal] = {}   # action -> its newest live goal (the others are preempted)
+        self._queued: Deque[_Goal] = deque()   # live goals no worker has taken yet
+        self._undelivered = 0                  # goals ended whose result rclpy has not been handed yet
         self._active = False
+        self._stopping = False
         self._entities: list = []
         self._tf = None
         self._group = ReentrantCallbackGroup()
+        self._workers = [threading.Thread(target=self._work, name=f"illm_planner_goal_{i}", daemon=True)
+                         for i in range(GOAL_WORKERS)]
+        for worker in self._workers:
+            worker.start()
 
     # -- lifecycle ------------------------------------------------------------
     def configure(self) -> None:
@@ -139,8 +189,9 @@ class Nav2Server:
         self._tf = make_tf(node)
         for action_type, name in ((ComputePathToPose, "compute_path_to_pose"),
                                   (ComputePathThroughPoses, "compute_path_through_poses")):
+            # A goal is executed only once it has its outcome, with its own callback (see _finish).
             self._entities.append(ActionServer(
-                node, action_type, name, execute_callback=self._execute, callback_group=self._group,
+                node, action_type, name, execute_callback=self._execute_unowned, callback_group=self._group,
                 goal_callback=self._on_goal, handle_accepted_callback=self._on_accepted,
                 cancel_callback=self._on_cancel))
         self._entities.append(node.create_service(IsPathValid, "is_path_valid", self._is_path_valid,
@@ -155,12 +206,20 @@ class Nav2Server:
 
     def activate(self) -> None:
         """Accept goals from now on."""
-        self._active = True
+        with self._lock:
+            self._active = True
 
     def deactivate(self) -> None:
-        """Refuse new goals and stop the running ones (aborted, "deactivated")."""
-        self._active = False
-        self.cancel_all()
+        """Refuse new goals and end every live one now (aborted, "deactivated"), its result set.
+
+        Waits at most :data:`RESULT_GRACE` s for rclpy to take the results,
+        so a cleanup that follows cannot drop one.
+        """
+        self._end_all()
+        deadline = time.monotonic() + RESULT_GRACE
+        with self._changed:
+            while self._undelivered and time.monotonic() < deadline:
+                self._changed.wait(max(0.0, deadline - time.monotonic()))
 
     def cleanup(self) -> None:
         """Release what :meth:`configure` made."""
@@ -178,11 +237,25 @@ class Nav2Server:
             self._tf.destroy()
             self._tf = None
 
-    def cancel_all(self) -> None:
-        """Stop every running search (deactivate, shutdown)."""
+    def shutdown(self) -> None:
+        """End every live goal ("shutting down") and let the workers go (quick: waits for nothing).
+
+        A worker waiting on an LLM answer is a daemon thread, abandoned.
+        """
+        with self._changed:
+            self._stopping = True
+            self._changed.notify_all()
+        self._end_all()
+
+    def _end_all(self) -> None:
         with self._lock:
-            for goal in self._goals.values():
-                goal.cancel.set()
+            self._active = False
+            live = list(self._goals.values())
+        for goal in live:
+            self._finish(goal, "aborted", self._failure(goal, "UNKNOWN", self._stop_reason()))
+
+    def _stop_reason(self) -> str:
+        return "the node is shutting down" if self._node._cancel.is_set() else "stopped: the node was deactivated"
 
     # -- actions --------------------------------------------------------------
     def _on_goal(self, _request) -> GoalResponse:
@@ -193,66 +266,142 @@ class Nav2Server:
 
     def _on_accepted(self, handle) -> None:
         # One goal at a time per action, as planner_server's simple action servers.
-        name = type(handle.request).__name__
         goal = _Goal(handle)
-        with self._lock:
-            previous = self._running.get(name)
-            if previous is not None:
-                previous.preempted = True
-                previous.cancel.set()
-            self._running[name] = self._goals[id(handle)] = goal
-        handle.execute()
+        with self._changed:
+            # Checked again here, under the lock deactivate takes: a goal accepted just before
+            # deactivate is either live now (and deactivate ends it) or ended below.
+            live = self._active and not handle.is_cancel_requested
+            previous = None
+            if live:
+                previous = self._running.get(goal.action)
+                self._running[goal.action] = self._goals[id(handle)] = goal
+                self._queued.append(goal)
+                self._changed.notify()
+        if not live:
+            if handle.is_cancel_requested:
+                self._finish(goal, "canceled", self._result_type(goal)())
+            else:
+                self._finish(goal, "aborted", self._failure(goal, "UNKNOWN", self._stop_reason()))
+        if previous is not None:
+            self._finish(previous, "aborted", self._failure(previous, "UNKNOWN", "preempted by a newer goal"))
 
     def _on_cancel(self, handle) -> CancelResponse:
+        # rclpy moves the goal to CANCELING after this returns; _deliver waits for that.
         with self._lock:
             goal = self._goals.get(id(handle))
         if goal is not None:
-            goal.cancel.set()
+            self._finish(goal, "canceled", self._result_type(goal)())
         return CancelResponse.ACCEPT
 
-    def _execute(self, handle):
-        t0 = time.perf_counter()
-        request = handle.request
-        through = isinstance(request, ComputePathThroughPoses.Goal)
-        result_type = ComputePathThroughPoses.Result if through else ComputePathToPose.Result
+    @staticmethod
+    def _result_type(goal: _Goal):
+        through = isinstance(goal.handle.request, ComputePathThroughPoses.Goal)
+        return ComputePathThroughPoses.Result if through else ComputePathToPose.Result
+
+    def _execute_unowned(self, handle):
+        """rclpy wants a default execute callback; every goal here is executed with its own _deliver."""
+        goal = _Goal(handle)
+        handle.abort()
+        return self._failure(goal, "UNKNOWN", "internal error: a goal executed without an outcome")
+
+    def _failure(self, goal: _Goal, code: str, text: str):
+        result_type = self._result_type(goal)
         result = result_type()
-        with self._lock:
-            goal = self._goals.get(id(handle)) or _Goal(handle)
-        try:
-            goals = list(request.goals) if through else [request.goal]
-            result.path = self._plan(request, goals, goal.cancel)
-            handle.succeed()
-        except PlanFailure as failure:
-            code, text = failure.code, str(failure)
-            if code == "CANCELLED" and handle.is_cancel_requested:
-                handle.canceled()
-                text = ""
-            else:
-                if code == "CANCELLED":
-                    code = "UNKNOWN"
-                    text = ("preempted by a newer goal" if goal.preempted else
-                            "the node is shutting down" if self._node._cancel.is_set() else
-                            "stopped: the node was deactivated")
-                result.error_code = getattr(result_type, code)
-                result.error_msg = text
-                handle.abort()
-            if text:
-                self._log("warning", f"{'compute_path_through_poses' if through else 'compute_path_to_pose'} "
-                                     f"failed: {code}: {text}")
-        except Exception as exc:  # noqa: BLE001 - a bug must cost one goal (aborted with a code), not the node
-            result.error_code = result_type.UNKNOWN
-            result.error_msg = f"internal error {type(exc).__name__}: {exc}"
-            handle.abort()
-            self._log("error", f"{'compute_path_through_poses' if through else 'compute_path_to_pose'} "
-                               f"failed: UNKNOWN: {result.error_msg}")
-        finally:
-            with self._lock:
-                self._goals.pop(id(handle), None)
-                for name, running in list(self._running.items()):
-                    if running is goal:
-                        del self._running[name]
-        result.planning_time = _duration_msg(time.perf_counter() - t0)
+        result.error_code = getattr(result_type, code)
+        result.error_msg = text
         return result
+
+    def _finish(self, goal: _Goal, state: str, result) -> bool:
+        """Give ``goal`` its one outcome (``succeeded``, ``aborted`` or ``canceled``) and execute it.
+
+        The first outcome wins (a worker's result, a cancel, a preemption,
+        deactivate); later ones are dropped. Never waits: a worker still
+        planning the goal stops at its next budget, or when its LLM call
+        returns, and its result goes nowhere. False when it had one already.
+        """
+        with self._changed:
+            if goal.outcome is not None:
+                return False
+            result.planning_time = _duration_msg(time.perf_counter() - goal.accepted_at)
+            goal.outcome = (state, result)
+            if self._goals.get(id(goal.handle)) is goal:
+                del self._goals[id(goal.handle)]
+            if self._running.get(goal.action) is goal:
+                del self._running[goal.action]
+            if goal in self._queued:
+                self._queued.remove(goal)
+            self._undelivered += 1
+        goal.cancel.set()
+        if state == "aborted":
+            name = "compute_path_through_poses" if goal.action.startswith("ComputePathThrough") \
+                else "compute_path_to_pose"
+            self._log("error" if result.error_msg.startswith("internal error") else "warning",
+                      f"{name} failed: {_code_name(type(result), result.error_code)}: {result.error_msg}")
+        try:
+            goal.handle.execute(functools.partial(self._deliver, goal))
+        except Exception as exc:  # noqa: BLE001 - e.g. the action server is gone at shutdown
+            self._delivered()
+            self._log("warning", f"could not end a goal: {type(exc).__name__}: {exc}")
+        return True
+
+    def _delivered(self) -> None:
+        with self._changed:
+            self._undelivered -= 1
+            self._changed.notify_all()
+
+    async def _deliver(self, goal: _Goal, handle):
+        """The execute callback: the goal's terminal state and result, at once (the outcome is known)."""
+        state, result = goal.outcome
+        try:
+            if state == "canceled":
+                # A cancel request ends the goal in the cancel callback; rclpy marks it CANCELING
+                # just after that returns, maybe on another thread: wait for it (microseconds).
+                deadline = time.monotonic() + 1.0
+                while not handle.is_cancel_requested and time.monotonic() < deadline:
+                    await _YieldOnce()
+                if handle.is_cancel_requested:
+                    handle.canceled()
+                    return result
+                result.error_code, result.error_msg = self._result_type(goal).UNKNOWN, "cancelled"
+                state = "aborted"
+            if state == "succeeded":
+                handle.succeed()
+            else:
+                handle.abort()
+            return result
+        finally:
+            self._delivered()
+
+    # -- the goal workers -----------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            with self._changed:
+                while not self._queued and not self._stopping:
+                    self._changed.wait()
+                if self._stopping:
+                    return
+                goal = self._queued.popleft()
+            try:
+                state, result = self._run(goal)
+            except BaseException as exc:  # noqa: BLE001 - every goal gets an outcome, the worker lives
+                state, result = "aborted", self._failure(goal, "UNKNOWN",
+                                                         f"internal error {type(exc).__name__}: {exc}")
+            self._finish(goal, state, result)
+
+    def _run(self, goal: _Goal):
+        """Plan ``goal``; its (state, result). Dropped by _finish when the goal ended meanwhile."""
+        request = goal.handle.request
+        through = isinstance(request, ComputePathThroughPoses.Goal)
+        result = self._result_type(goal)()
+        try:
+            result.path = self._plan(request, list(request.goals) if through else [request.goal], goal.cancel)
+            return "succeeded", result
+        except PlanFailure as failure:
+            # CANCELLED: the goal was ended (cancel, preemption, deactivate) and has its outcome.
+            code = "UNKNOWN" if failure.code == "CANCELLED" else failure.code
+            return "aborted", self._failure(goal, code, str(failure))
+        except Exception as exc:  # noqa: BLE001 - a bug must cost one goal (aborted with a code), not the node
+            return "aborted", self._failure(goal, "UNKNOWN", f"internal error {type(exc).__name__}: {exc}")
 
     def _plan(self, request, goals: List[PoseStamped], cancel: threading.Event) -> Path:
         if not goals:

@@ -445,7 +445,7 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
     def begin_shutdown(self) -> None:
         """Stop taking work: cancel searches in flight, refuse queued and new requests. Quick, idempotent."""
         self._cancel.set()
-        getattr(getattr(self, "_nav2", None), "cancel_all", lambda: None)()  # issue 16: Nav2 goals
+        getattr(getattr(self, "_nav2", None), "shutdown", lambda: None)()  # issue 16: Nav2 goals
         if self._learning is not None:
             self._learning.begin_stop()
         plans = getattr(self, "_plans", None)
