@@ -6,9 +6,11 @@ only if the policy it was converted under is still the one in use.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from dataclasses import dataclass
+from typing import Callable, Optional
 
 from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import Header
@@ -35,11 +37,31 @@ class MapState:
         Header of the message it came from.
     generation : int
         1 for the first accepted map, +1 for every later one.
+    remake : callable, optional
+        ``remake(policy) -> Grid``: the grid made again from the message under
+        another policy, for a message whose values mean something else than
+        occupancy (a Nav2 costmap); None: :func:`reapply_policy` to the grid.
     """
 
     grid: Grid
     header: Header
     generation: int
+    remake: Optional[Callable[[MapPolicy], Grid]] = None
+
+    def under(self, old: MapPolicy, new: MapPolicy) -> "MapState":
+        """This map (made under ``old``) under ``new``: the same message, header and generation.
+
+        Raises
+        ------
+        ConfigError
+            The map cannot take the new policy.
+        """
+        if self.remake is None or old.same_grid(new):
+            return dataclasses.replace(self, grid=reapply_policy(self.grid, old, new))
+        try:
+            return dataclasses.replace(self, grid=self.remake(new))
+        except InputError as exc:
+            raise ConfigError(f"current map cannot use it: {exc}") from exc
 
 
 def check_map_size(width: int, height: int, values: int, max_cells: int) -> None:

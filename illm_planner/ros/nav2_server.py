@@ -69,6 +69,7 @@ from ..core.errors import (
     SearchLimitError,
     StartOccupiedError,
 )
+from ..map_policy import MapPolicy
 from .map_intake import MapState, check_map_size
 from .tf_listener import TransformError, compose, make_tf
 
@@ -485,32 +486,47 @@ class Nav2Server:
         source = pose.header.frame_id
         if not source or source.lstrip("/") == frame.lstrip("/"):
             return pose
+        p, o = pose.pose.position, pose.pose.orientation
+        t, q = compose(self._transform(frame, source), ((p.x, p.y, p.z), (o.x, o.y, o.z, o.w)))
+        return _pose_stamped(frame, pose.header.stamp, t, q)
+
+    def _transform(self, frame: str, source: str):
+        """``frame <- source`` from TF; PlanFailure TF_ERROR without one."""
         try:
-            transform = self._tf.lookup(frame, source, self.transform_tolerance)
+            return self._tf.lookup(frame, source, self.transform_tolerance)
         except TransformError as exc:
             raise PlanFailure("TF_ERROR", f"cannot transform a pose from {source!r}: {exc}") from exc
-        p, o = pose.pose.position, pose.pose.orientation
-        t, q = compose(transform, ((p.x, p.y, p.z), (o.x, o.y, o.z, o.w)))
-        return _pose_stamped(frame, pose.header.stamp, t, q)
+
+    def _points_in(self, path: Path, frame: str) -> List[tuple]:
+        """(x, y) of every pose of ``path`` in ``frame``: one TF lookup per frame named, not per pose.
+
+        A pose with an empty frame id is in the path's header frame; an
+        empty header frame is the map's.
+        """
+        transforms = {}
+        points = []
+        for ps in path.poses:
+            source = ps.header.frame_id or path.header.frame_id
+            p = ps.pose.position
+            if source and source.lstrip("/") != frame.lstrip("/"):
+                if source not in transforms:
+                    transforms[source] = self._transform(frame, source)
+                (x, y, _), _ = compose(transforms[source], ((p.x, p.y, p.z), (0.0, 0.0, 0.0, 1.0)))
+                points.append((x, y))
+            else:
+                points.append((p.x, p.y))
+        return points
 
     # -- services -------------------------------------------------------------
     def _is_path_valid(self, request, response):
         response.is_valid = False
         try:
             current = self._node.map_state
-            poses = list(request.path.poses)
-            if current is None or not poses:
+            if current is None or not request.path.poses:
                 return response
             grid = current.grid
             frame = grid.frame.frame_id
-            points = []
-            for ps in poses:
-                if not ps.header.frame_id:
-                    ps = _pose_stamped(request.path.header.frame_id, ps.header.stamp,
-                                       (ps.pose.position.x, ps.pose.position.y, ps.pose.position.z),
-                                       (0.0, 0.0, 0.0, 1.0))
-                p = self._in_frame(ps, frame).pose.position
-                points.append((p.x, p.y))
+            points = self._points_in(request.path, frame)
             first = 0
             try:
                 robot = self.robot_pose(frame).pose.position
@@ -551,16 +567,14 @@ class Nav2Server:
         try:
             meta = msg.metadata
             check_map_size(int(meta.size_x), int(meta.size_y), len(msg.data), node.config.max_map_cells)
-            while True:  # converted under the config in use when it is made current
-                config = node.config
-                grid = grid_from_costmap(msg, occupied_threshold=config.occupied_threshold,
-                                         allow_unknown=config.allow_unknown)
-                if config.cost_weight > 0:
-                    grid.costs  # noqa: B018 - computed here, not in the first plan
+            remake = functools.partial(costmap_grid, msg)  # a parameter change converts the message again
+            while True:  # converted under the policy in use when it is made current
+                policy = MapPolicy.from_config(node.config)
+                grid = remake(policy)
                 previous = node.map_state
                 generation = 1 if previous is None else previous.generation + 1
-                if node._lease.set_map(MapState(grid, msg.header, generation),
-                                       unless=lambda cur, c=config: cur.config is not c):
+                if node._lease.set_map(MapState(grid, msg.header, generation, remake=remake),
+                                       unless=lambda cur, p=policy: MapPolicy.from_config(cur.config) != p):
                     break
             self._log("info", f"costmap {generation} accepted: {grid.width} x {grid.height} cells at "
                               f"{grid.frame.resolution:g} m, frame {grid.frame.frame_id!r}")
@@ -568,3 +582,16 @@ class Nav2Server:
             self._log("error", f"costmap rejected: {exc}")
         except Exception as exc:  # noqa: BLE001 - a bad message must never kill the node
             self._log("error", f"costmap rejected by an internal error: {type(exc).__name__}: {exc}")
+
+
+def costmap_grid(msg, policy: MapPolicy):
+    """The grid of a ``nav2_msgs/Costmap`` under ``policy``: its threshold and unknown rule, no inflation.
+
+    A Nav2 costmap is inflated already (``robot_radius`` and the soft
+    inflation apply to OccupancyGrid maps only).
+    """
+    grid = grid_from_costmap(msg, occupied_threshold=policy.occupied_threshold,
+                             allow_unknown=policy.allow_unknown)
+    if policy.cost_weight > 0:
+        grid.costs  # noqa: B018 - computed here, not in the first plan
+    return grid

@@ -85,7 +85,7 @@ from .latched import LatchedOnDemandPublisher
 from .learning_worker import LearningWorker
 from .lease import Active, PlannerLease
 from .lifecycle import PlannerLifecycle  # issue 16: lifecycle, bond, Nav2 actions
-from .map_intake import MapCounts, MapState, convert_map, reapply_policy
+from .map_intake import MapCounts, MapState, convert_map
 from .parameters import AllOrNothingParameterService, ParameterHandler, declare_parameters
 from .run import run_node
 
@@ -314,8 +314,7 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
                 current = self._lease.current.map
                 regridded = current
                 if current is not None and policy != old_policy:
-                    regridded = MapState(reapply_policy(current.grid, old_policy, policy),
-                                         current.header, current.generation)
+                    regridded = current.under(old_policy, policy)  # a costmap is converted again
                 if self._lease.swap(new, planner, regridded, expected_map=current):
                     return
         except BaseException:
