@@ -35,7 +35,7 @@ import numpy as np
 
 from .config import WAYPOINT_SOURCES, ConfigError, PlannerConfig, validate_config
 from .core.checks import is_finite_real
-from .core.errors import InputError, PlanningError
+from .core.errors import InputError, NoPathError, PlanningError
 from .core.grid import Grid
 from .core.search import SearchResult, check_query, plan_path
 from .core.smoothing import clearance_stats, corners, polyline_cost, polyline_length, resample, taut_path
@@ -44,7 +44,7 @@ from .guidance.learning import Verdict, qualifies
 from .guidance.llm_client import LLMClient, LLMConfig
 from .guidance.llm_source import LLMCall
 from .guidance.registry import PLANNER_SOURCES, SOURCES, make_source
-from .guidance.route_guard import RouteCheck, check_route
+from .guidance.route_guard import RouteCheck, check_route, unreachable
 from .guidance.source import Budget, Guidance, SourceJob, resolve_source
 from .guidance.store import FewShotStore, StoreError
 
@@ -449,6 +449,11 @@ class IllmPlanner:
             raise InputError(f"tolerance must be a finite number of cells >= 0, got {tolerance!r}")
         # Checked before any LLM round trip, with the search's own rules.
         start, goal, target = check_query(grid, start, goal, tolerance)
+        if unreachable(grid, start, goal, tolerance):
+            # Labels cached on the grid: no sketch, LLM call or search has to flood the map to find out.
+            raise NoPathError(f"no path from {start} to {goal}"
+                              + (f" or any cell within tolerance {tolerance:g}" if tolerance > 0 else "")
+                              + ": they lie in different connected components of the free space", expansions=0)
         # time_limit and max_expansions bound every search of the plan, the source's included.
         budget = Budget(cfg.time_limit, cfg.max_expansions, cancel)
         job = SourceJob(budget=budget, llm=self._lease if self.has_llm else None, examples=self._examples)

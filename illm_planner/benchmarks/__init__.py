@@ -8,6 +8,7 @@ script with ``main()``, run as ``.venv/bin/python -m illm_planner.benchmarks.NAM
   ``--cost-weight`` / ``--smooth`` and ``tcod_reference``, python-tcod as a reference)
 * ``bench_guided`` (``illm-planner bench-guided``): guided vs plain search
 * ``bench_barriers``, ``bench_plan_budget``, ``bench_llm_budget``: the prompt, the plan budget, the LLM budget
+* ``bench_unreachable``: a goal in another connected component, answered from the labels
 * ``bench_node``, ``bench_cold_start``, ``bench_map_cap``, ``bench_hostile_inputs``, ``soak_node``:
   the node in its own process
 """

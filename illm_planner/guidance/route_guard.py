@@ -17,7 +17,9 @@ same query:
   way only joins components, never splits one, so "another component" on
   the pooled map is certain on the fine one.
 
-Both cost milliseconds (the labels are cached on the grid).
+Both cost milliseconds (the labels are cached on the grid). The planner also
+asks :func:`unreachable` before any source runs: a goal outside the start's
+component is no path, found out without a search.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import numpy as np
 
 from ..core.grid import Grid
 
-__all__ = ["RouteCheck", "check_route", "route_length", "free_components", "LABEL_EXTENT"]
+__all__ = ["RouteCheck", "check_route", "route_length", "free_components", "unreachable", "LABEL_EXTENT"]
 
 Cell = Tuple[int, int]
 
@@ -130,6 +132,23 @@ def free_components(grid: Grid) -> Tuple[np.ndarray, int]:
         labels.setflags(write=False)
         return labels
     return grid.cached(("free_components", factor), build), factor
+
+
+def unreachable(grid: Grid, start: Cell, goal: Cell, tolerance: float = 0.0) -> bool:
+    """True when no cell within ``tolerance`` of ``goal`` is in the start's component: no path exists.
+
+    Exact where it says True, for both motion models and every blocking rule
+    (the labels are of ``~grid.blocked``: threshold, unknown cells unless
+    ``allow_unknown``, inflation); False on a pooled map means only "not
+    known" (pooling joins components). ``start`` must be a free cell; the
+    box around ``goal`` covers every cell a search with ``tolerance`` may end on.
+    """
+    labels, f = free_components(grid)
+    home = labels[start[1] // f, start[0] // f]
+    r = int(math.floor(tolerance))
+    x0, x1 = max(0, goal[0] - r) // f, min(grid.width - 1, goal[0] + r) // f
+    y0, y1 = max(0, goal[1] - r) // f, min(grid.height - 1, goal[1] + r) // f
+    return not bool((labels[y0:y1 + 1, x0:x1 + 1] == home).any())
 
 
 def check_route(grid: Grid, start: Cell, goal: Cell, selected: Sequence[Cell], corners: Sequence[Cell],

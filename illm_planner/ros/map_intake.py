@@ -20,9 +20,10 @@ from msg_adapters import grid_from_occupancy_grid
 from ..config import ConfigError
 from ..core.errors import InputError, MapError
 from ..core.grid import Grid
+from ..guidance.route_guard import free_components
 from ..map_policy import MapPolicy
 
-__all__ = ["MapState", "convert_map", "reapply_policy", "MapCounts"]
+__all__ = ["MapState", "convert_map", "reapply_policy", "with_components", "MapCounts"]
 
 
 @dataclass(frozen=True)
@@ -82,7 +83,17 @@ def convert_map(msg: OccupancyGrid, policy: MapPolicy, max_cells: int) -> Grid:
     """
     check_map_size(int(msg.info.width), int(msg.info.height), len(msg.data), max_cells)
     grid = grid_from_occupancy_grid(msg, **policy.grid_kwargs(float(msg.info.resolution)))
-    return policy.finish(grid, grid.frame.resolution)
+    return with_components(policy.finish(grid, grid.frame.resolution))
+
+
+def with_components(grid: Grid) -> Grid:
+    """``grid`` with its free-space components labelled now, with the map, not in its first plan.
+
+    Every plan compares the start's and the goal's (an unreachable goal is
+    answered at once, see :func:`~illm_planner.guidance.route_guard.unreachable`).
+    """
+    free_components(grid)
+    return grid
 
 
 def reapply_policy(grid: Grid, old: MapPolicy, new: MapPolicy) -> Grid:
@@ -98,7 +109,7 @@ def reapply_policy(grid: Grid, old: MapPolicy, new: MapPolicy) -> Grid:
             grid.costs  # noqa: B018 - computed now, not in the next plan
         return grid
     try:
-        return new.apply(grid, grid.frame.resolution)
+        return with_components(new.apply(grid, grid.frame.resolution))
     except InputError as exc:
         raise ConfigError(f"current map cannot use it: {exc}") from exc
 

@@ -70,7 +70,7 @@ from ..core.errors import (
     StartOccupiedError,
 )
 from ..map_policy import MapPolicy
-from .map_intake import MapState, check_map_size
+from .map_intake import MapState, check_map_size, with_components
 from .tf_listener import TransformError, compose, make_tf
 
 __all__ = ["Nav2Server", "PlanFailure", "GOAL_WORKERS", "RESULT_GRACE"]
@@ -594,4 +594,4 @@ def costmap_grid(msg, policy: MapPolicy):
                              allow_unknown=policy.allow_unknown)
     if policy.cost_weight > 0:
         grid.costs  # noqa: B018 - computed here, not in the first plan
-    return grid
+    return with_components(grid)
