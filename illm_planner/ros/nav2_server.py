@@ -277,7 +277,7 @@ class Nav2Server:
                 previous = self._running.get(goal.action)
                 self._running[goal.action] = self._goals[id(handle)] = goal
                 self._queued.append(goal)
-                self._changed.notify()
+                self._changed.notify_all()  # the workers and a deactivate waiting share the condition
         if not live:
             if handle.is_cancel_requested:
                 self._finish(goal, "canceled", self._result_type(goal)())
