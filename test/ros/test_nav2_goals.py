@@ -136,10 +136,14 @@ def test_rapid_preempting_goals_leave_the_node_answering_and_every_goal_a_result
     # after four of them nothing else was served (goal answers, lifecycle, GetPlan).
     handles = [answered(f) for f in sent]
     assert all(h.accepted for h in handles)
+    # Never more LLM calls in flight than goal workers, however many goals came.
+    assert len(server.requests) - asked_before <= GOAL_WORKERS
     state = answered(side.get.call_async(GetState.Request()))
     assert state.current_state.label == "active"
-    off_map = GetPlan.Request(start=make_pose(-5.0, 1.0), goal=make_pose(1.0, 1.0))
-    assert answered(side.get_plan.call_async(off_map)).plan.poses == []
+    # GetPlan's own LLM call gets the server's 500 at once (both slow answers are taken) and
+    # falls back to the coarse source.
+    plan = GetPlan.Request(start=make_pose(1.0, 1.0), goal=make_pose(4.0, 5.5))
+    assert len(answered(side.get_plan.call_async(plan)).plan.poses) >= 2
     path = Path()
     path.header.frame_id = "map"
     path.poses = [make_pose(1.0, 1.0), make_pose(3.05, 1.0)]
@@ -153,8 +157,6 @@ def test_rapid_preempting_goals_leave_the_node_answering_and_every_goal_a_result
     cancel = answered(side.to_pose.cancel_async(handles[-1]))
     assert len(cancel.goals_canceling) == 1
     assert answered(results[-1]).status == GoalStatus.STATUS_CANCELED
-    # Never more LLM calls in flight than goal workers, however many goals came.
-    assert len(server.requests) - asked_before <= GOAL_WORKERS
 
 
 def test_once_the_llm_answers_the_workers_plan_again(slow_llm_node):
