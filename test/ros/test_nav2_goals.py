@@ -150,13 +150,20 @@ def test_rapid_preempting_goals_leave_the_node_answering_and_every_goal_a_result
     check = answered(side.valid.call_async(IsPathValid.Request(path=path)))
     assert not check.is_valid and list(check.invalid_pose_indices) == [1]
     results = [side.to_pose.result_async(h) for h in handles]
-    for res in (answered(f) for f in results[:-1]):
+    # Every goal but the live one is preempted at once. Which one is live is the node's order of
+    # acceptance: two goal requests can be taken at once on two executor threads.
+    deadline = time.monotonic() + ANSWER_BOUND
+    while sum(f.done() for f in results) < len(results) - 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    pending = [i for i, f in enumerate(results) if not f.done()]
+    assert len(pending) == 1, f"goals {pending} have no result\n" + proc.output[-3000:]
+    for res in (f.result() for f in results if f.done()):
         assert res.status == GoalStatus.STATUS_ABORTED and "preempted" in res.result.error_msg, res
-    # The newest goal waits for a goal worker (the others still wait on abandoned LLM calls);
+    # The live goal waits for a goal worker (the others still wait on abandoned LLM calls);
     # a cancel ends it at once.
-    cancel = answered(side.to_pose.cancel_async(handles[-1]))
+    cancel = answered(side.to_pose.cancel_async(handles[pending[0]]))
     assert len(cancel.goals_canceling) == 1
-    assert answered(results[-1]).status == GoalStatus.STATUS_CANCELED
+    assert answered(results[pending[0]]).status == GoalStatus.STATUS_CANCELED
 
 
 def test_once_the_llm_answers_the_workers_plan_again(slow_llm_node):
