@@ -463,23 +463,38 @@ def test_train_bad_input_exits_2(capsys, tmp_path, argv, needle):
 # -- bench-guided -----------------------------------------------------------------------
 
 def test_bench_guided_prints_its_table(capsys):
-    rc, out, err = run(capsys, "bench-guided", "--sizes", 60, "--seeds", 1)
+    rc, out, err = run(capsys, "bench-guided", "--sizes", 60, "--seeds", 1, "--repeat", 3)
     assert rc == 0, err
     lines = out.splitlines()
     assert lines[0].startswith("guided search with coarse waypoints vs plain Opt-A*")
+    assert "median of 3 guided runs" in lines[1]
     head = lines.index(next(line for line in lines if line.split()[:3] == ["N", "plain", "exp"]))
+    assert lines[head].split()[9:13] == ["guided", "ms", "plan", "ms"]
     row = lines[head + 1].split()
-    assert row[0] == "60" and len(row) == 12
+    assert row[0] == "60" and len(row) == 13
     plain_exp, guided_exp = float(row[1]), float(row[2])
     assert plain_exp > 0 and guided_exp > 0
     assert row[3] == f"{plain_exp / guided_exp:.1f}x"
-    plain_mb, guided_mb = float(row[8]), float(row[9])
+    search_ms, plan_ms = float(row[5]), float(row[6])
+    assert 0 < search_ms < plan_ms, "the plan call includes its search"
+    plain_mb, guided_mb = float(row[9]), float(row[10])
     assert plain_mb >= 60 * 60 * 10 / 1e6 and guided_mb > 0
-    assert float(row[10]) >= 100.0 - 1e-9, "a guided path cannot beat the optimum"
+    assert float(row[11]) >= 100.0 - 1e-9, "a guided path cannot beat the optimum"
+    target = lines[lines.index("target (issue 17; guided ms as above):") + 1]
+    assert "N=450 guided search <= 0.5 ms" in target and "not measured (--sizes has no 450)" in target
     prompt = lines.index(next(line for line in lines if line.startswith("prompt cost")))
     prow = lines[prompt + 2].split()
     assert prow[0] == "60" and len(prow) == 5 and int(prow[4]) <= int(prow[3])
     assert lines[-1].startswith("targets:")
+
+
+def test_bench_guided_target_verdicts():
+    from illm_planner.benchmarks.bench_guided import target_line
+    assert target_line("lines", 5, 0.5).endswith("0.500 ms  MET")
+    assert target_line("lines", 5, 0.51).endswith("0.510 ms  MISS")
+    # The target is defined on five line maps: fewer maps or another family is no verdict.
+    assert "not measured" in target_line("lines", 3, 0.2)
+    assert "not measured" in target_line("cross", 5, 0.2)
 
 
 def test_store_that_cannot_be_written_exits_4_not_no_path(tmp_path, capsys):
@@ -496,6 +511,8 @@ def test_bench_guided_refuses_bad_sizes(capsys):
     from illm_planner.cli import main
     assert main(["bench-guided", "--sizes", "abc"]) == 2
     assert "--sizes must be comma-separated integers" in capsys.readouterr().err
+    assert main(["bench-guided", "--sizes", "60", "--repeat", "0"]) == 2
+    assert "--repeat must be >= 1" in capsys.readouterr().err
 
 
 # -- unbounded reads (issue 12, item 7) ---------------------------------------------------
