@@ -19,8 +19,6 @@ popped (their target generation is old).
 
 import math
 
-import numpy as np
-
 from .common import (
     DX,
     DY,
@@ -53,9 +51,7 @@ from .heaps import (
     CELL_MASK,
     GEN_MASK,
     _pack,
-    _pop,
     _pop_min,
-    _push,
     _push_n,
     _radix_key,
     _radix_pop,
@@ -131,22 +127,28 @@ def _advance_target(st, wps, n_wp, tiles, state, goal, width, gcost, hf, hp, top
         for i in range((size - 2) // 4, -1, -1):
             _sift_down(i, size, hf, hp)
         return
-    # Pop up to top_k live entries, re-score them, push them back.
+    # Pop up to top_k live entries, re-score them, push them back. The i-th
+    # live cell waits in hp[size - 1 - i], a slot the pops have already freed
+    # (the heap has at most size - 1 - i entries by then): the loop must not
+    # allocate (see astar_run). Pushed back last cell first, each push fills
+    # only slots below the cells still waiting. Which entries the heap holds
+    # afterwards, not their order in it, decides every later pop.
     m = min(top_k, size)
-    cells = np.empty(m, dtype=np.int64)
+    n = size
     cnt = 0
-    while cnt < m and st[ST_HEAP] > 0:
-        f, p = _pop(st, hf, hp)
+    while cnt < m and n > 0:
+        f, p, n = _pop_min(hf, hp, n)
         c = p & CELL_MASK
         if _state(state, tiles, width, c % width, c // width) == 2:
             continue
-        cells[cnt] = c
+        hp[size - 1 - cnt] = c
         cnt += 1
-    for i in range(cnt):
-        c = cells[i]
+    for i in range(cnt - 1, -1, -1):
+        c = hp[size - 1 - i]
         g = gcost[_slot(tiles, width, c % width, c // width)]
         f, h = _fval(c % width, c // width, g, gx, gy, tx, ty, conn8, True, ca, cb, hw)
-        _push(st, hf, hp, f, _pack(c, gen, h))
+        n = _push_n(hf, hp, n, f, _pack(c, gen, h))
+    st[ST_HEAP] = n
 
 
 
@@ -168,7 +170,7 @@ def _relax(nb, mv, nx, ny, gcur, tiles, width, gcost, parent, state, hf, hp, n, 
     return _push_n(hf, hp, n, f, _pack(nb, gen, h)), 1 if sn == 0 else 0
 
 
-@kernel(cache=True, nogil=True)
+@kernel(cache=True, nogil=True, refcounts=False)
 def astar_run(passable, cost, cw, width, height, goal, wps, n_wp, conn8, guided,
               tiles, gcost, parent, state, hf, hp, st,
               budget, max_expansions, top_k, rescore_all, tail, reach, hw):
@@ -183,6 +185,8 @@ def astar_run(passable, cost, cw, width, height, goal, wps, n_wp, conn8, guided,
     Returns a status code (FOUND, EXHAUSTED, PAUSED, HEAP_FULL, TILES_FULL, LIMIT).
     Scalars live in locals in the loop (stores to the heap arrays would
     otherwise force reloads of ``st``) and are written back on return.
+    Compiled without reference counting (see :func:`.jit.kernel`): nothing
+    in it, or in the helpers it calls, may allocate.
     """
     cap = hf.shape[0]
     tile_room = state.shape[0] // TILE_CELLS - TILES_PER_EXPANSION

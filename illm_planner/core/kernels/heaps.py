@@ -17,7 +17,6 @@ share a key and pop last-in first-out, the heap's deepest-first ties.
 
 import numpy as np
 
-from .common import ST_HEAP, ST_PEAK
 from .jit import inline, kernel
 
 CELL_BITS = 32
@@ -77,31 +76,6 @@ def _sift_down(pos, size, hf, hp):
         pos = best
     hf[pos] = f
     hp[pos] = p
-
-
-@kernel(cache=True)
-def _push(st, hf, hp, f, packed):
-    n = st[ST_HEAP]
-    hf[n] = f
-    hp[n] = packed
-    st[ST_HEAP] = n + 1
-    _sift_up(n, hf, hp)
-    if n + 1 > st[ST_PEAK]:
-        st[ST_PEAK] = n + 1
-
-
-@kernel(cache=True)
-def _pop(st, hf, hp):
-    """Remove the minimum; returns its (f, packed)."""
-    n = st[ST_HEAP] - 1
-    f = hf[0]
-    p = hp[0]
-    st[ST_HEAP] = n
-    if n > 0:
-        hf[0] = hf[n]
-        hp[0] = hp[n]
-        _sift_down(0, n, hf, hp)
-    return f, p
 
 
 @inline

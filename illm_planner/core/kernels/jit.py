@@ -19,6 +19,11 @@ try:  # numba internals: without them, numba's own per-file cache stamp
     from numba.core.caching import FunctionCache, IndexDataCacheFile
 except ImportError:  # pragma: no cover - a numba that moved them
     FunctionCache = IndexDataCacheFile = None
+try:  # numba's (private) switch for its reference-counting runtime; without it, refcounts stay on
+    from numba.core.options import DefaultOptions
+    _NO_REFCOUNTS = {"_nrt": False} if hasattr(DefaultOptions, "_nrt") else {}
+except ImportError:  # pragma: no cover - a numba that moved it
+    _NO_REFCOUNTS = {}
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -42,11 +47,23 @@ def _package_cache(py_func):
     return cache
 
 
-def kernel(fn=None, **options):
-    """``njit(**options)`` with the package-stamped cache; usable bare or with options."""
+def kernel(fn=None, *, refcounts=True, **options):
+    """``njit(**options)`` with the package-stamped cache; usable bare or with options.
+
+    ``refcounts=False`` compiles the kernel, and every helper it calls,
+    without numba's reference counting of arrays. numba increfs an array
+    when it enters a helper and decrefs it when it leaves, two atomic
+    instructions and two calls each, and its pruning pass cannot remove the
+    pair around a helper with a loop in it (a heap's sift). In a search
+    loop that is every push and pop: the guided loop spent about a third
+    of its time there (``illm-planner bench-guided``). Such a kernel must
+    not allocate (numba refuses ``np.empty`` in it, at compile time) and
+    touches only the arrays its caller passed in, which the caller keeps
+    alive for the call.
+    """
     if fn is None:
-        return lambda f: kernel(f, **options)
-    dispatcher = njit(**options)(fn)
+        return lambda f: kernel(f, refcounts=refcounts, **options)
+    dispatcher = njit(**options, **({} if refcounts else _NO_REFCOUNTS))(fn)
     if options.get("cache") and FunctionCache is not None:
         dispatcher._cache = _package_cache(dispatcher.py_func)
     return dispatcher
