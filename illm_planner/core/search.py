@@ -539,14 +539,19 @@ def _octile(x, y, gx, gy, conn8):
 
 def _chain_tail(wps, goal_i, width, conn8):
     """``tail[k]``: exact octile cost from waypoint k through the later ones to the goal."""
-    pts = list(wps) + [goal_i]
-    tail = np.zeros((len(wps) + 1, 2), dtype=np.int64)
-    for k in range(len(wps) - 1, -1, -1):
-        a, b = pts[k], pts[k + 1]
-        da, db = K._h2.py_func(a % width, a // width, b % width, b // width, conn8)
-        tail[k, 0] = tail[k + 1, 0] + da
-        tail[k, 1] = tail[k + 1, 1] + db
-    return tail
+    # Summed in Python ints and stored once: element-wise numpy stores took
+    # ~16 us of a ~400 us guided search at N = 450 (issue 17).
+    h2 = K._h2.py_func
+    rows = [(0, 0)]
+    sa = sb = 0
+    b = goal_i
+    for a in reversed(wps):
+        da, db = h2(a % width, a // width, b % width, b // width, conn8)
+        sa += da
+        sb += db
+        rows.append((sa, sb))
+        b = a
+    return np.array(rows[::-1], dtype=np.int64)
 
 
 _WARMED = set()
