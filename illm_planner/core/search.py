@@ -201,7 +201,8 @@ class _Search:
 
 
 # A tiled search's pool starts at 64 (+4) tiles of 16 x 16 cells (170 KB, untouched pages cost
-# nothing) and doubles: a guided search at N = 450 then never stops to grow it.
+# nothing) and doubles: the coarse-guided searches on bench-guided's five N = 450 line maps use
+# 62-71 tiles, so three of them grow it once (~20 us of a ~0.4 ms search).
 _POOL_START_TILES = 64
 _NO_TILES = np.zeros(0, dtype=np.int32)
 # Radix keys are floor(f * 2**32) in an int64, so f must stay below 2**30.
