@@ -8,7 +8,9 @@ import os
 import pathlib
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+from illm_planner.ros.domain import claim_domain_id  # noqa: E402 - no rclpy: before any init
+
+claim_domain_id()
 # No LLM from the developer's shell may leak into a test.
 for _var in ("ILLM_LLM_BASE_URL", "ILLM_LLM_MODEL", "ILLM_LLM_API_KEY"):
     os.environ.pop(_var, None)

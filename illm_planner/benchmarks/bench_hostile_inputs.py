@@ -74,7 +74,8 @@ def run_cli(path: pathlib.Path):
 def node_huge_frame_id(frame_bytes: int = 1 << 20):
     """Accepted?, answer bytes, node VmHWM (MB) for a map and a request in a ``frame_bytes`` frame id."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("ROS_DOMAIN_ID", str(151 + os.getpid() % 80))
+    from illm_planner.ros.domain import claim_domain_id
+    claim_domain_id()
     import numpy as np
     import rclpy
     from nav_msgs.msg import OccupancyGrid

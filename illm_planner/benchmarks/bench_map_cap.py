@@ -23,10 +23,12 @@ import time
 
 import numpy as np
 
+from illm_planner.ros.domain import claim_domain_id
+
 REPO = pathlib.Path(__file__).resolve().parents[2]
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", str(101 + os.getpid() % 100))
+claim_domain_id()
 
 import rclpy  # noqa: E402
 from nav_msgs.msg import OccupancyGrid  # noqa: E402
