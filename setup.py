@@ -42,7 +42,12 @@ class BuildPyWithKernels(build_py):
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
         env.pop("NUMBA_CACHE_DIR", None)  # the cache must land beside the sources
-        code = "from illm_planner.core.search import warmup; warmup()"
+        # The search kernels, then the route guard's component labels (a node labels every map it takes).
+        code = ("from illm_planner.core.search import warmup; warmup()\n"
+                "import numpy as np\n"
+                "from illm_planner.core.grid import Grid\n"
+                "from illm_planner.guidance.route_guard import free_components\n"
+                "free_components(Grid(np.zeros((2, 2), np.int8)))")
         try:
             done = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, timeout=PRECOMPILE_TIMEOUT,
                                   capture_output=True, text=True)

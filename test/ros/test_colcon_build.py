@@ -80,6 +80,13 @@ for info in pkgutil.iter_modules(kernels.__path__):
             loaded += sum(stats.cache_hits.values())
             if sum(stats.cache_misses.values()):
                 compiled.append(info.name + "." + name)
+import numpy as np
+from illm_planner.core.grid import Grid
+from illm_planner.guidance import route_guard
+route_guard.free_components(Grid(np.zeros((2, 2), np.int8)))  # the node labels every map it takes
+loaded += sum(route_guard._label4.stats.cache_hits.values())
+if sum(route_guard._label4.stats.cache_misses.values()):
+    compiled.append("route_guard._label4")
 print("loaded", loaded, "compiled", compiled)
 """
 
