@@ -49,11 +49,11 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
         itself failed (the node is still shut down in order).
     """
     stop = [False]  # a plain flag: the handler may run while the main thread holds any lock
-    spinning = [False]
 
     def on_signal(signum, _frame):
-        if not spinning[0]:
-            raise KeyboardInterrupt  # during start-up: unwind as before
+        # Only a flag, also during start-up: an exception raised here can land where Python
+        # ignores it (an import's lock callback, a __del__), and the signal was lost: a SIGTERM
+        # during configure left the node running until killed. Start-up finishes, then stops.
         stop[0] = True
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -83,8 +83,9 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
             finally:
                 stop[0] = True
 
+        if stop[0]:
+            return 0  # a signal during start-up (the finally block shuts down in order)
         spin_thread = threading.Thread(target=spin, name="illm_planner_executor", daemon=True)
-        spinning[0] = True
         spin_thread.start()
         while not stop[0]:
             time.sleep(0.1)  # the signal handler runs between two sleeps
@@ -99,7 +100,6 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
         if rclpy.ok():
             raise
     finally:
-        spinning[0] = True  # a second signal from here on only sets the flag again
         if node is not None:
             getattr(node, "stop_work", lambda: None)()  # cancel work, answer what is queued
         if executor is not None:

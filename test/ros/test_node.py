@@ -690,6 +690,35 @@ def test_main_shuts_down_cleanly_on_a_signal(sig):
     assert "Traceback" not in out, out
 
 
+# A SIGTERM whose handler runs where Python ignores exceptions (here a __del__; in the node it was
+# an import's module-lock callback during configure): start-up goes on and the process must still stop.
+_SIGNAL_IN_START_UP = """
+import os, signal, sys
+from rclpy.node import Node
+from illm_planner.ros.run import run_node
+
+class SignalWhileDeleted:
+    def __del__(self):
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(10000):  # the handler runs between these bytecodes, inside __del__
+            pass
+
+def make_node():
+    node = Node("signal_during_start_up")
+    SignalWhileDeleted()
+    return node
+
+sys.exit(run_node(make_node, logger_name="signal_during_start_up", grace=1.0))
+"""
+
+
+def test_a_signal_during_start_up_is_never_lost():
+    proc = subprocess.run([sys.executable, "-c", _SIGNAL_IN_START_UP], cwd=REPO, capture_output=True, text=True,
+                          timeout=TIMEOUT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "Exception ignored" not in proc.stderr, proc.stderr
+
+
 def test_main_refuses_invalid_parameters():
     proc = subprocess.run([sys.executable, "-m", "illm_planner.ros.node", "--ros-args", "-p", "connectivity:=6"],
                           cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT * 2)
