@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import math
+import threading
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
@@ -153,6 +154,10 @@ def _pick_builder():
 _build_poses = _pick_builder()
 
 
+_PAUSE_LOCK = threading.Lock()
+_pause = {"depth": 0, "resume": False}  # builds inside a pause now; whether the collector was on before the first
+
+
 @contextlib.contextmanager
 def _collector_paused():
     """No garbage collection inside the block; the collector's own state is restored after.
@@ -164,16 +169,24 @@ def _collector_paused():
     the node, whose heap holds numba's compiler. The poses hold no reference
     cycles; refcounting frees them, and whatever cycles other threads make
     meanwhile wait for the next collection.
+
+    The collector is one per process and builds run at once (GetPlan and the
+    Nav2 goal workers): the pauses nest under a lock, and the last one to end
+    restores what the first one found. Each build reading and restoring the
+    state by itself left the collector off for good when two interleaved.
     """
-    was_enabled = gc.isenabled()
-    gc.disable()
+    with _PAUSE_LOCK:
+        if _pause["depth"] == 0:
+            _pause["resume"] = gc.isenabled()
+            gc.disable()
+        _pause["depth"] += 1
     try:
         yield
     finally:
-        # Only the caller that disabled it re-enables it: two builds at once, or a
-        # program that runs with the collector off, keep working as before.
-        if was_enabled:
-            gc.enable()
+        with _PAUSE_LOCK:
+            _pause["depth"] -= 1
+            if _pause["depth"] == 0 and _pause["resume"]:
+                gc.enable()
 
 
 def _orientations(ax: np.ndarray, ay: np.ndarray, goal_q):

@@ -2,6 +2,7 @@
 
 import array
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -331,6 +332,42 @@ class TestPathFromCells:
             gc.callbacks.remove(count)
         assert len(path.poses) == 20000
         assert during in ([], [0])
+
+    def test_overlapping_builds_keep_the_collector_paused_until_the_last_ends(self):
+        """Builds run at once (GetPlan, two Nav2 goal workers) and the collector is one per process.
+
+        Each build restoring what it had read let the first to end switch the collector back on
+        under the second, and an interleaving of the read and the disable left it off for good.
+        """
+        import gc
+
+        from msg_adapters.poses import _collector_paused
+        assert gc.isenabled()
+        first, second = _collector_paused(), _collector_paused()
+        try:
+            first.__enter__()
+            second.__enter__()
+            first.__exit__(None, None, None)
+            assert not gc.isenabled()  # the second build is still inside its pause
+            second.__exit__(None, None, None)
+            assert gc.isenabled()  # the last to end restores what the first found
+        finally:
+            gc.enable()
+        errors = []
+
+        def build_many():
+            try:
+                for _ in range(300):
+                    with _collector_paused():
+                        pass
+            except Exception as exc:  # noqa: BLE001 - reported below
+                errors.append(exc)
+        threads = [threading.Thread(target=build_many) for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(30)
+        assert not errors and gc.isenabled()
 
 
 # --------------------------------------------------------------------------- markers
