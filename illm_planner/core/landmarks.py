@@ -32,6 +32,7 @@ Examples
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -56,6 +57,10 @@ _NO_TILES = np.zeros(0, dtype=np.int32)
 PER_QUERY = 2
 #: Speed of the last landmark Dijkstra in this process (seconds a cell; a first guess until one ran).
 _SECONDS_PER_CELL = 150e-9
+#: Only Dijkstras over maps this large set the speed: on warm-up's 4x4 map the fixed costs made it
+#: 17-50 us a cell (0.11 us is typical), and every later query over ~15k cells then skipped landmarks.
+SPEED_SAMPLE_CELLS = 1 << 16
+_BUILD_LOCK = threading.Lock()  # two first queries on a map share one Landmarks (it is mutable)
 #: A landmark is used when its bound at the start beats octile's by more than this share.
 USEFUL_MARGIN = 1e-3
 
@@ -110,13 +115,18 @@ class Landmarks:
 
         With ``max_seconds``, nothing is computed when the missing ones would
         take longer by the last Dijkstra's speed (a search's time limit must
-        not go on landmarks).
+        not go on landmarks). A query whose landmarks are computed takes no
+        lock: it must not wait for another query's Dijkstras.
         """
         global _SECONDS_PER_CELL
+        if self.used >= len(self.dist) or all(self.row[int(i)] >= 0 for i in which):
+            return  # a row is marked computed only once it is written
         with self._lock:
             missing = [int(i) for i in which if self.row[i] < 0][:len(self.dist) - self.used]
             cells = self.dist.shape[1]
-            if not missing or (max_seconds is not None and len(missing) * cells * _SECONDS_PER_CELL > max_seconds):
+            threads = max(1, min(len(missing), os.cpu_count() or 1))
+            rounds = -(-len(missing) // threads)  # Dijkstras one after another in one thread
+            if not missing or (max_seconds is not None and rounds * cells * _SECONDS_PER_CELL > max_seconds):
                 return
             rows = list(range(self.used, self.used + len(missing)))
             t0 = time.perf_counter()
@@ -125,17 +135,19 @@ class Landmarks:
                 self.quantum[rows[k]] = _distances(self._map, self._cw, self._conn8, int(self.cells[missing[k]]),
                                                    self.dist[rows[k]])
             # One thread each (the kernel releases the GIL): a query's two landmarks on two cores.
-            if len(missing) == 1:
-                run(0)
+            if threads == 1:
+                for k in range(len(missing)):
+                    run(k)
             else:
-                with ThreadPoolExecutor(len(missing)) as pool:
+                with ThreadPoolExecutor(threads) as pool:
                     list(pool.map(run, range(len(missing))))
             took = time.perf_counter() - t0
             for i, r in zip(missing, rows):
                 self.row[i] = r
             self.used += len(missing)
             self.build_ms += took * 1e3
-            _SECONDS_PER_CELL = took / (cells * len(missing))
+            if cells >= SPEED_SAMPLE_CELLS:
+                _SECONDS_PER_CELL = took / (cells * rounds)
 
     def distances(self, i: int):
         """Candidate ``i``'s distances in quanta and its quantum, computing them if room is left (None if not)."""
@@ -242,7 +254,8 @@ def landmarks_for(grid: Grid, cost_weight: float, connectivity: int = 8,
             return None
         return Landmarks(grid, cw, conn8, _candidates(grid, MAX_LANDMARKS), capacity)
 
-    return grid.cached(("landmarks", cw, conn8, int(max_bytes)), build)
+    with _BUILD_LOCK:
+        return grid.cached(("landmarks", cw, conn8, int(max_bytes)), build)
 
 
 #: :meth:`Landmarks.for_query` with no landmark: the weighted search's octile (the same compiled loop).

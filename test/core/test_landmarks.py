@@ -12,6 +12,8 @@ consistent only to its rounding (1e-12 relative is allowed for it).
 
 import heapq
 import math
+import threading
+import time
 from fractions import Fraction
 
 import numpy as np
@@ -287,11 +289,57 @@ def test_a_query_spends_at_most_a_quarter_of_its_time_limit_on_landmarks(monkeyp
     prob = make_problem("lines", 100, 5)
     g = prob.to_grid().with_costs(8.0, 0.4)
     ref = dijkstra_reference(g.blocked, prob.start, 8, g.costs, 2.0)[prob.goal[1], prob.goal[0]]
-    # As if the last Dijkstra had run at 1 ms a cell: two landmarks of 10,000 cells would take 20 s.
+    # As if the last Dijkstra had run at 1 ms a cell: two landmarks of 10,000 cells would take 10 s
+    # side by side (20 s one after the other on one core).
     monkeypatch.setattr(L, "_SECONDS_PER_CELL", 1e-3)
-    r = plan_path(g, prob.start, prob.goal, cost_weight=2.0, time_limit=60.0)
+    r = plan_path(g, prob.start, prob.goal, cost_weight=2.0, time_limit=30.0)   # a quarter: 7.5 s
     lm = L.landmarks_for(g, 2.0, 8)
     assert lm.used == 0 and r.cost == pytest.approx(ref, rel=1e-12)
     r = plan_path(g, prob.start, prob.goal, cost_weight=2.0, time_limit=90.0)   # a quarter: 22.5 s
     assert lm.used == L.PER_QUERY and r.cost == pytest.approx(ref, rel=1e-12)
-    assert L._SECONDS_PER_CELL < 1e-3        # measured now
+    assert L._SECONDS_PER_CELL == 1e-3       # 10,000 cells are too few to measure the speed by
+
+
+def test_a_tiny_map_does_not_set_the_landmark_speed_the_next_map_is_judged_by(monkeypatch):
+    """The node's warm-up plans on a 4x4 map: its fixed costs made the speed 17-50 us a cell,
+    and every later query over ~15k cells with a time limit then skipped the landmarks."""
+    monkeypatch.setattr(L, "_SECONDS_PER_CELL", 150e-9)
+    tiny = Grid(np.zeros((4, 4), np.int8)).with_costs(2.0, 1.0)
+    plan_path(tiny, (0, 0), (3, 3), cost_weight=2.0)
+    assert L.landmarks_for(tiny, 2.0, 8).used >= 1 and L._SECONDS_PER_CELL == 150e-9
+    prob = make_problem("lines", 300, 1)
+    g = prob.to_grid().with_costs(8.0, 0.4)
+    plan_path(g, prob.start, prob.goal, cost_weight=2.0, time_limit=5.0)
+    assert L.landmarks_for(g, 2.0, 8).used >= 1
+    assert L._SECONDS_PER_CELL < 5e-6  # measured on 90,000 cells
+
+
+def test_a_query_whose_landmarks_are_computed_waits_for_no_other_query():
+    prob = make_problem("lines", 100, 3)
+    g = prob.to_grid().with_costs(8.0, 0.4)
+    lm = L.landmarks_for(g, 2.0, 8)
+    s, t = prob.start[1] * g.width + prob.start[0], prob.goal[1] * g.width + prob.goal[0]
+    lm.for_query(s, t)
+    answered = []
+    with lm._lock:  # as while another query computes other landmarks
+        worker = threading.Thread(target=lambda: answered.append(lm.for_query(s, t)))
+        worker.start()
+        worker.join(10)
+    assert answered and len(answered[0][1]) >= 1
+
+
+def test_two_first_queries_on_a_map_share_one_landmarks_object(monkeypatch):
+    g = make_problem("lines", 60, 0).to_grid().with_costs(8.0, 0.4)
+    slow = L._candidates
+
+    def slow_candidates(grid, k):
+        time.sleep(0.2)  # both threads inside the build at once
+        return slow(grid, k)
+    monkeypatch.setattr(L, "_candidates", slow_candidates)
+    got = []
+    threads = [threading.Thread(target=lambda: got.append(L.landmarks_for(g, 2.0, 8))) for _ in range(2)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(10)
+    assert len(got) == 2 and got[0] is got[1]
