@@ -22,7 +22,8 @@ __all__ = ["claim_domain_id", "DOMAIN_IDS"]
 #: Domain ids handed out (0 is the default every stray node uses; Fast DDS allows up to 232).
 DOMAIN_IDS = range(1, 201)
 
-_held = []  # open lock files: the claim lasts as long as the process
+_held = []  # open lock file descriptors: the claim lasts as long as the process
+_LOCK_DIR = Path("/tmp") if Path("/tmp").is_dir() else Path(tempfile.gettempdir())
 
 
 def claim_domain_id(lock_dir: Optional[Path] = None) -> int:
@@ -40,17 +41,22 @@ def claim_domain_id(lock_dir: Optional[Path] = None) -> int:
     """
     if os.environ.get("ROS_DOMAIN_ID"):
         return int(os.environ["ROS_DOMAIN_ID"])
-    where = Path(lock_dir or tempfile.gettempdir())
+    # One directory for every user of the host (not TMPDIR, which differs between accounts).
+    where = Path(lock_dir) if lock_dir else _LOCK_DIR
     ids = list(DOMAIN_IDS)
     first = os.getpid() % len(ids)  # start at different ids, so runs rarely try the same lock
     for domain in ids[first:] + ids[:first]:
-        fh = open(where / f"illm_planner_ros_domain_{domain}.lock", "a")
         try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            # Read-only is enough for flock, and lets another account lock a file the first one made.
+            fd = os.open(where / f"illm_planner_ros_domain_{domain}.lock", os.O_RDONLY | os.O_CREAT, 0o666)
         except OSError:
-            fh.close()
+            continue  # a lock file this account may not open: someone else's id
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
             continue
-        _held.append(fh)
+        _held.append(fd)
         os.environ["ROS_DOMAIN_ID"] = str(domain)
         return domain
     raise RuntimeError(f"every ROS domain id in {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} is held by another run")

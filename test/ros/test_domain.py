@@ -60,6 +60,6 @@ def test_a_full_host_is_a_clear_error(tmp_path, monkeypatch):
             domain.claim_domain_id(tmp_path)
         assert "ROS_DOMAIN_ID" not in os.environ
     finally:
-        for fh in domain._held[held:]:
-            fh.close()
+        for fd in domain._held[held:]:
+            os.close(fd)
         del domain._held[held:]
