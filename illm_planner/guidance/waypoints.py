@@ -601,7 +601,16 @@ def _on_segment(points: Sequence[Tuple[int, int]], start, goal, slack: float = 1
 
 
 def _trivial(core: Sequence[Tuple[int, int]], start, goal) -> Optional[str]:
-    """Why ``core`` is a counting sequence rather than a route, or None."""
+    """Why ``core`` is a counting sequence, a list with repeats or a detour through an end, or None."""
+    seen = set()
+    for p in core:
+        if p in seen:
+            # A route does not come back to where it was: such lists are filler.
+            return f"it repeats the point {list(p)}"
+        seen.add(p)
+    for p, name in ((start, "start"), (goal, "goal")):
+        if p in seen:
+            return f"it passes the query's {name} {list(p)} between other points"
     if len(core) < 3:
         return None
     flat = [v for p in core for v in p]
@@ -626,9 +635,11 @@ def untrusted_reason(points: Sequence, query: dict, examples: Sequence[dict] = (
     Not an answer: a copy of a few-shot example's path (whole, moved by one
     offset, reversed, with its ends swapped for the query's, or only its
     interior), a point on an example's start or goal, a list of barrier
-    rows of the query or an example, and a counting sequence (``[[1, 2],
+    rows of the query or an example, a counting sequence (``[[1, 2],
     [3, 4], ...]``, one row or column of unit steps that is not the
-    straight route between the query's start and goal). An example of the
+    straight route between the query's start and goal), a list that
+    repeats a point, and one through the query's start or goal between
+    other points. An example of the
     very task asked (same start and goal) may be copied: its path is a
     solution. The query's own start and goal around the list are ignored.
     """

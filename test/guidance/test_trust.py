@@ -40,6 +40,12 @@ COPIES = {
     "counting pairs behind the ends": [S, [1, 2], [3, 4], [5, 6], G],
     "a column of unit steps": [[7, 1], [7, 2], [7, 3], [7, 4], [7, 5]],
     "a row of unit steps": [S, [9, 20], [10, 20], [11, 20], [12, 20], G],
+    # Real SmolLM2 replies (issue 19): filler that repeats points ...
+    "repeated points": [[18, 26], [43, 7], [50, 9], [18, 26], [18, 26]],
+    "one point again and again": [[6, 23], [23, 23], [23, 23], [23, 23], [43, 43], [43, 5], [8, 6]],
+    # ... and the start and goal put first, then numbers counting on (answer to a 5-point schema).
+    "the goal second, then counting": [S, G, [5, 6], [7, 8], [9, 10]],
+    "the start again inside": [S, [20, 21], S, [30, 12], G],
 }
 
 HONEST = {
