@@ -24,6 +24,7 @@ closes them; a planner is also a context manager that closes on exit.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import threading
@@ -58,6 +59,11 @@ Cell = Tuple[int, int]
 # OPEN entry (f, packed key): the memory the paper's thresholds compare.
 NODE_BYTES = 10
 OPEN_ENTRY_BYTES = 16
+#: Seconds of ``llm_timeout`` kept for what follows the LLM step (the final
+#: search, smoothing) at least, and the share of it at most; in between,
+#: twice the coarse sketch's time (the final search is of its kind).
+FALLBACK_RESERVE_S = 0.1
+FALLBACK_RESERVE_SHARE = 0.25
 
 
 def search_memory_bytes(result: SearchResult) -> int:
@@ -218,6 +224,7 @@ class _Choice:
     call: Optional[LLMCall]
     llm_ms: Optional[float]
     route_check: Optional[RouteCheck]
+    sketch: Optional[Guidance] = None   # the coarse sketch, when the LLM was asked
 
 
 @dataclass(eq=False)
@@ -447,6 +454,7 @@ class IllmPlanner:
             raise ConfigError(f"source must be one of {', '.join(WAYPOINT_SOURCES)}, got {source!r}")
         if not is_finite_real(tolerance) or tolerance < 0:
             raise InputError(f"tolerance must be a finite number of cells >= 0, got {tolerance!r}")
+        began = time.monotonic()  # llm_timeout bounds the whole plan from here
         # Checked before any LLM round trip, with the search's own rules.
         start, goal, target = check_query(grid, start, goal, tolerance)
         # time_limit and max_expansions bound every search of the plan, the source's included.
@@ -454,12 +462,27 @@ class IllmPlanner:
         job = SourceJob(budget=budget, llm=self._lease if self.has_llm else None, examples=self._examples)
         t0 = time.perf_counter()
         chosen = self._choose(resolve_source(source or cfg.waypoint_source, self.has_llm),
-                              grid, start, target, job)
-        guidance = chosen.guidance
+                              grid, start, target, job, began)
+        guidance, fallback = chosen.guidance, chosen.fallback
         source_ms = (time.perf_counter() - t0) * 1e3
-        result = budget.search(f"search from {start} to {target}", grid, start, goal,
-                               waypoints=guidance.selected, connectivity=cfg.connectivity, tolerance=tolerance,
-                               top_k=cfg.top_k, cost_weight=cfg.cost_weight, **guidance.search)
+
+        def final_search(g: Guidance) -> SearchResult:
+            return budget.search(f"search from {start} to {target}", grid, start, goal,
+                                 waypoints=g.selected, connectivity=cfg.connectivity, tolerance=tolerance,
+                                 top_k=cfg.top_k, cost_weight=cfg.cost_weight, **g.search)
+
+        result = final_search(guidance)
+        if SOURCES[guidance.source].uses_llm and chosen.sketch is not None and cfg.llm_route_guard:
+            # The route guard judges the waypoints before searching; this judges the path, by
+            # the same margin: an answer may not make the plan longer than the coarse plan it
+            # competes with (the paper's guidance through its exact points costs a little).
+            coarse = final_search(chosen.sketch)
+            if result.length > coarse.length * (1.0 + cfg.llm_route_margin) + 1e-6:
+                fallback = (f"LLM answer not used: its path ({result.length:.1f} cells) is longer than "
+                            f"the coarse plan's ({coarse.length:.1f}) by more than llm_route_margin "
+                            f"{cfg.llm_route_margin:g}")
+                log.info("waypoint source llm refused after the search: %s", fallback)
+                guidance, result = chosen.sketch, coarse
         if cfg.smooth:
             vertices = taut_path(grid, result.path, cfg.cost_weight)
             length = polyline_length(vertices)
@@ -471,7 +494,7 @@ class IllmPlanner:
                           vertices=vertices, smoothed=cfg.smooth,
                           cost=polyline_cost(grid, vertices, cfg.cost_weight),
                           min_clearance=min_clear, mean_clearance=mean_clear, poses=points,
-                          fallback=chosen.fallback, waypoints_raw=list(guidance.raw),
+                          fallback=fallback, waypoints_raw=list(guidance.raw),
                           waypoints_valid=list(guidance.valid), waypoints_selected=list(guidance.selected),
                           dropped=dict(guidance.dropped), llm_ms=chosen.llm_ms,
                           search_ms=result.search_ms, expansions=result.expansions,
@@ -480,19 +503,32 @@ class IllmPlanner:
                           episode=guidance.episode, search=result, llm=chosen.call,
                           route_check=chosen.route_check)
 
-    def _choose(self, wanted: str, grid: Grid, start: Cell, target: Cell, job: SourceJob) -> "_Choice":
+    def _choose(self, wanted: str, grid: Grid, start: Cell, target: Cell, job: SourceJob,
+                began: float) -> "_Choice":
         """Guidance from the ``wanted`` source, or from the fallback source and why.
 
         The fallback logic, the only part of waypoint production the planner
         keeps: a source that cannot deliver (:class:`SourceError`, e.g. the
         LLM timed out) or an LLM answer the route guard refuses
         (:func:`~illm_planner.guidance.route_guard.check_route`) gives way to
-        ``fallback_source``; the LLM step is reported either way.
+        ``fallback_source``; the LLM step is reported either way. The LLM
+        step ends by ``began + llm_timeout`` less a reserve for what follows
+        it: the coarse sketch is made first (the route guard compares the
+        answer with it, and the coarse fallback is it), so that after the
+        LLM's deadline only the final search is left.
         """
         cfg = self.config
-        fallback = call = llm_ms = check = None
+        fallback = call = llm_ms = check = sketch = None
         if SOURCES[wanted].uses_llm and not self.has_llm:
             wanted, fallback = cfg.fallback_source, "no LLM configured (llm_base_url is empty)"
+        sketch_s = 0.0
+        if SOURCES[wanted].uses_llm:
+            t_sketch = time.perf_counter()
+            if cfg.llm_route_guard or cfg.fallback_source == "coarse":
+                sketch = self._sources["coarse"].propose(grid, start, target, job)
+                sketch_s = time.perf_counter() - t_sketch
+            reserve = min(FALLBACK_RESERVE_SHARE * cfg.llm_timeout, FALLBACK_RESERVE_S + 2.0 * sketch_s)
+            job = dataclasses.replace(job, llm_deadline=began + cfg.llm_timeout - reserve)
         try:
             guidance = self._sources[wanted].propose(grid, start, target, job)
         except SourceError as exc:
@@ -500,21 +536,25 @@ class IllmPlanner:
             call = exc.call
             llm_ms = None if exc.latency_s is None else exc.latency_s * 1e3
             log.warning("waypoint source %s failed, falling back to %s: %s", wanted, cfg.fallback_source, exc)
-            guidance = self._sources[cfg.fallback_source].propose(grid, start, target, job)
+            guidance = self._fallback(grid, start, target, job, sketch)
         else:
             call = guidance.call
             llm_ms = None if guidance.latency_s is None else guidance.latency_s * 1e3
         if SOURCES[guidance.source].uses_llm and cfg.llm_route_guard:
-            t0 = time.perf_counter()
-            sketch = self._sources["coarse"].propose(grid, start, target, job)
             check = check_route(grid, start, target, guidance.selected, sketch.raw, cfg.llm_route_margin,
-                                cfg.connectivity, t0=t0)
+                                cfg.connectivity, t0=time.perf_counter() - sketch_s)
             if check.reason is not None:
                 fallback = f"LLM answer not used: {check.reason}"
                 log.info("waypoint source llm refused, falling back to %s: %s", cfg.fallback_source, check.reason)
-                guidance = sketch if cfg.fallback_source == "coarse" else \
-                    self._sources[cfg.fallback_source].propose(grid, start, target, job)
-        return _Choice(guidance, fallback, call, llm_ms, check)
+                guidance = self._fallback(grid, start, target, job, sketch)
+        return _Choice(guidance, fallback, call, llm_ms, check,
+                       sketch if cfg.fallback_source == "coarse" else None)
+
+    def _fallback(self, grid: Grid, start: Cell, target: Cell, job: SourceJob,
+                  sketch: Optional[Guidance]) -> Guidance:
+        if sketch is not None and self.config.fallback_source == "coarse":
+            return sketch
+        return self._sources[self.config.fallback_source].propose(grid, start, target, job)
 
     # -- incremental learning ---------------------------------------------------
     def learn(self, grid: Grid, start: Cell, goal: Cell, result: PlanResult,

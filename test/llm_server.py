@@ -42,6 +42,12 @@ It speaks like llama-cpp-python's server where a test needs it:
   answers with ``Connection: close`` (an HTTP/1.0-style server);
   ``tokenizer_body`` (bytes) is sent as every tokenize answer's 200 body;
 * ``Reply(drip=s)`` sends the body one byte every ``s`` seconds;
+* the planner's calibration probe (``llm_memory.CALIBRATION_PROMPT``) is
+  answered like a fast server would, without using the script: twelve
+  numbers in twelve pieces ``probe_piece_s`` apart after ``probe_delay``
+  seconds (a refused ``response_format`` is refused as for any request); it
+  is recorded in :attr:`LLMServer.probe_requests`, not ``requests``;
+  ``probe=False`` leaves it to the script;
 * ``serial=True`` serves one chat request at a time, like a single-slot
   model server: an unstreamed reply a client abandoned still holds the slot
   for its whole ``delay``.
@@ -60,6 +66,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Dict, Iterable, List, Optional
+
+from illm_planner.guidance.llm_memory import CALIBRATION_PROMPT
 
 __all__ = ["Reply", "Recorded", "LLMServer", "chat_reply", "free_port", "fixture", "sse_events",
            "prompt_words"]
@@ -247,7 +255,8 @@ class LLMServer:
     def __init__(self, replies=(), *, refuse_formats: Iterable[str] = (), n_ctx: Optional[int] = None,
                  tokenizer: bool = False, serial: bool = False, tokenizer_delay: float = 0.0,
                  tokenizer_drip: float = 0.0, tokenizer_close: bool = False,
-                 tokenizer_body: Optional[bytes] = None):
+                 tokenizer_body: Optional[bytes] = None, probe: bool = True, probe_delay: float = 0.0,
+                 probe_piece_s: float = 0.001):
         # Reentrant: a wait_until predicate reads the properties, which lock too.
         self._lock = threading.RLock()
         self._changed = threading.Condition(self._lock)
@@ -264,6 +273,8 @@ class LLMServer:
         self._script: List[Reply] = []
         self._requests: List[Recorded] = []
         self._tokenize_requests: List[Recorded] = []
+        self._probe_requests: List[Recorded] = []
+        self.probe, self.probe_delay, self.probe_piece_s = probe, probe_delay, probe_piece_s
         self._stop = threading.Event()
         self._server: Optional[_Server] = None
         self._thread: Optional[threading.Thread] = None
@@ -319,8 +330,30 @@ class LLMServer:
             self._open += delta
             self._changed.notify_all()
 
+    def _probe(self, rec: Recorded) -> Optional[Reply]:
+        """The answer to the planner's calibration probe, or None when ``rec`` is not one."""
+        body = rec.json if isinstance(rec.json, dict) else {}
+        messages = body.get("messages") if isinstance(body.get("messages"), list) else []
+        if not (self.probe and any(isinstance(m, dict) and m.get("content") == CALIBRATION_PROMPT
+                                   for m in messages)):
+            return None
+        self._probe_requests.append(rec)
+        self._changed.notify_all()
+        numbers = json.dumps({"numbers": list(range(100, 112))})
+        return self._special(rec) or Reply(body=chat_reply(numbers), chunks=12, chunk_delay=self.probe_piece_s,
+                                           delay=self.probe_delay)
+
+    @property
+    def probe_requests(self) -> List[Recorded]:
+        """Calibration probes received (answered without the script)."""
+        with self._lock:
+            return list(self._probe_requests)
+
     def _next(self, rec: Recorded) -> Reply:
         with self._lock:
+            probe = self._probe(rec)
+            if probe is not None:
+                return probe
             self._requests.append(rec)
             self._changed.notify_all()
             special = self._special(rec)

@@ -274,7 +274,8 @@ def test_waypoints_llm_without_url_exits_2(capsys, map_file):
 
 
 def test_waypoints_llm_with_a_loopback_server(capsys, map_file, plan_calls):
-    reply = "Generated Path: [[0, 7], [3, 7], [5, 1], [8, 2], [9, 0]]"
+    # Along the coarse plan's path (a detour is refused as longer than it).
+    reply = "Generated Path: [[0, 7], [2, 5], [3, 2], [6, 0], [9, 0]]"
     with LLMServer([chat_reply(reply)]) as server:
         rc, out, err = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0,
                            "--waypoints", "llm", "--llm-url", server.url, "--model", "tiny",
@@ -284,8 +285,8 @@ def test_waypoints_llm_with_a_loopback_server(capsys, map_file, plan_calls):
     (o,) = json_lines(out)
     assert o["source"] == "llm" and o["fallback"] is None
     assert isinstance(o["llm_ms"], float) and o["llm_ms"] > 0
-    assert o["waypoints_raw"] == [[0, 7], [3, 7], [5, 1], [8, 2], [9, 0]]
-    assert o["waypoints_selected"] == [[3, 7], [5, 1]] == o["waypoints"]
+    assert o["waypoints_raw"] == [[0, 7], [2, 5], [3, 2], [6, 0], [9, 0]]
+    assert o["waypoints_selected"] == [[2, 5], [3, 2]] == o["waypoints"]
     check_path(o["path"], (0, 7), (9, 0))
     # An LLM answer is not repeated: one round trip, one plan.
     assert len(reqs) == 1 and len(plan_calls) == 1
@@ -331,7 +332,7 @@ def test_plan_json_reports_the_route_guard(capsys, map_file):
 
 
 def test_plan_text_names_the_llm_step(capsys, map_file):
-    with LLMServer([chat_reply('{"waypoints": [[0, 7], [3, 7], [5, 1], [9, 0]]}')]) as server:
+    with LLMServer([chat_reply('{"waypoints": [[0, 7], [2, 5], [3, 2], [9, 0]]}')]) as server:
         rc, out, _ = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0,
                          "--llm-url", server.url)
     assert rc == 0 and "source llm" in out
@@ -372,7 +373,7 @@ def test_llm_failure_is_a_fallback_not_an_error(capsys, map_file):
 
 def test_learn_flag_agrees_with_the_store_file(capsys, map_file, tmp_path):
     store = tmp_path / "store.json"
-    with LLMServer([chat_reply("Generated Path: [[0, 7], [3, 7], [5, 1], [8, 2], [9, 0]]")]) as server:
+    with LLMServer([chat_reply("Generated Path: [[0, 7], [2, 5], [3, 2], [6, 0], [9, 0]]")]) as server:
         rc, out, _ = run(capsys, "plan", "--map", map_file, "--start", 0, 7, "--goal", 9, 0, "--llm-url",
                          server.url, "--store", store, "--learn", "--json")
     assert rc == 0
@@ -594,11 +595,12 @@ def test_train_takes_the_llm_flags_plan_takes(capsys, tmp_path):
     store = tmp_path / "store.json"
     with LLMServer([chat_reply("I would rather not.")]) as server:
         rc, out, err = run(capsys, "train", "--maps", 1, "--size", 60, "--store", store, "--llm-url", server.url,
-                           "--llm-context-tokens", 4096, "--llm-max-tokens", 400, "--llm-response-format", "none",
+                           "--llm-context-tokens", 4096, "--llm-max-tokens", 40, "--llm-response-format", "none",
                            "--llm-prompt-throughput", 1e6, "--llm-timeout", 20)
         body = server.requests[0].json
     assert rc == 0, err
-    assert body["max_tokens"] == 400 and "response_format" not in body
+    # 40 is below what a 5-point answer may take: the flag caps it.
+    assert body["max_tokens"] == 40 and "response_format" not in body
 
 
 def test_verbose_plan_says_completion_tokens_were_not_reported(capsys, tmp_path, caplog):

@@ -328,8 +328,10 @@ def test_tolerance_unreachable_goal(source):
     # (15, 10) is free but enclosed; the reachable free cells 2 away are (15, 8),
     # (13, 10), (17, 10), (15, 12): the first row wins.
     b = pocket()
-    with LLMServer([chat_reply(GOOD)]) as server:
-        p = planner(waypoint_source=source, llm_base_url=server.url if source == "llm" else "")
+    # An answer towards (15, 8), which the tolerance plans to.
+    with LLMServer([chat_reply("Generated Path: [[2, 6], [5, 10], [10, 12], [15, 8]]")]) as server:
+        p = planner(waypoint_source=source, llm_base_url=server.url if source == "llm" else "",
+                    llm_route_guard=False)  # the answer is not what is tested
         res = p.plan(Grid.from_blocked(b), WALL_START, (15, 10), tolerance=2.0)
     check_result(b, res, WALL_START, (15, 8))
     assert res.source == source
@@ -402,10 +404,16 @@ GOOD = "Generated Path: [[2, 6], [5, 10], [10, 12], [15, 10], [18, 6]]"
 
 @contextmanager
 def llm_planner(replies, **cfg):
-    """A planner whose ``llm_base_url`` is a scripted server; yields (planner, server)."""
+    """A planner whose ``llm_base_url`` is a scripted server; yields (planner, server).
+
+    The route and path guards are off unless ``cfg`` turns them on: these tests are about
+    what becomes of a reply (the scripted answers are not better than the coarse plan on
+    this small map); test_route_guard.py has the guards' own.
+    """
     replies = [r if isinstance(r, Reply) else Reply(body=chat_reply(r)) for r in replies]
     with LLMServer(replies) as server:
-        yield IllmPlanner(PlannerConfig(**{"llm_base_url": server.url, "smooth": False, **cfg})), server
+        yield IllmPlanner(PlannerConfig(**{"llm_base_url": server.url, "smooth": False, "llm_route_guard": False,
+                                           **cfg})), server
 
 
 def plan_wall(replies, blocked=WALL, **cfg):
@@ -457,11 +465,15 @@ def test_llm_good_answer():
     assert res.episode["source"] == "llm"
     assert len(reqs) == 1
     body = assert_prompt_carries_the_map(reqs[0])
-    assert body["temperature"] == 0.0 and body["max_tokens"] == 1024
+    # The answer's room: its 5 points (what the selection can use), not llm_max_tokens' 1024.
+    assert body["temperature"] == 0.0 and body["max_tokens"] == res.llm.max_tokens < 1024
+    assert res.llm.answer_points == 5
 
 
 def test_llm_step_is_reported_on_success():
-    res, reqs = plan_wall(['{"waypoints": [[2, 6], [5, 10], [10, 12], [15, 10], [18, 6]]}'])
+    # A generous margin: the guard's verdict is reported, whatever it is.
+    res, reqs = plan_wall(['{"waypoints": [[2, 6], [5, 10], [10, 12], [15, 10], [18, 6]]}'],
+                          llm_route_guard=True, llm_route_margin=1.0)
     assert (res.source, res.fallback) == ("llm", None)
     call = res.llm
     assert call.reply == '{"waypoints": [[2, 6], [5, 10], [10, 12], [15, 10], [18, 6]]}'
@@ -495,14 +507,15 @@ def test_llm_without_a_server_reports_no_reply():
     res = planner(llm_base_url=f"http://127.0.0.1:{free_port()}/v1", llm_timeout=2.0).plan(
         Grid.from_blocked(WALL), WALL_START, WALL_GOAL)
     assert res.source == "coarse" and res.llm.reply is None and res.llm.points == []
-    assert res.llm.examples_used == 0 and res.llm.prompt_tokens > 0  # the counted prompt
+    # The probe that measures a new server found none: no prompt was built for it.
+    assert "measuring it failed" in res.fallback and "connection" in res.fallback
 
 
 def test_llm_context_and_format_reach_the_request():
     res, reqs = plan_wall([GOOD], llm_context_tokens=2048, llm_max_tokens=2000,
                           llm_response_format="json_object_schema")
     body = reqs[0].json
-    assert body["max_tokens"] < 2000 and body["max_tokens"] + res.llm.prompt_tokens_counted == 2048
+    assert body["max_tokens"] < 2000 and body["max_tokens"] + res.llm.prompt_tokens_counted <= 2048
     assert body["response_format"]["type"] == "json_object"
     assert res.source == "llm"
 
@@ -571,7 +584,7 @@ def test_llm_waypoint_in_an_enclosed_pocket_still_gives_a_path():
 
 def test_llm_waypoint_in_an_enclosed_pocket_is_not_used_by_the_route_guard():
     # Before: the waypoint the start cannot reach guided the search (source llm).
-    res, _ = plan_wall(["Generated Path: [[2, 6], [15, 10], [18, 6]]"], blocked=pocket())
+    res, _ = plan_wall(["Generated Path: [[2, 6], [15, 10], [18, 6]]"], blocked=pocket(), llm_route_guard=True)
     assert res.source == "coarse" and "another connected component" in res.fallback
     assert res.fallback.startswith("LLM answer not used") and res.episode is None
     assert res.route_check.reason in res.fallback and res.llm.points == [(2, 6), (15, 10), (18, 6)]
@@ -636,7 +649,7 @@ def test_llm_429_retry_after_past_the_deadline_falls_back():
 
 
 def test_llm_slower_than_the_timeout():
-    res, reqs = plan_wall([Reply(body=chat_reply(GOOD), delay=5.0)], llm_timeout=0.5)
+    res, reqs = plan_wall([Reply(body=chat_reply(GOOD), delay=5.0)], llm_timeout=2.0)
     # llm_timeout is the one deadline of the whole LLM step.
     assert_fell_back(res, "deadline")
     assert len(reqs) == 1
@@ -848,7 +861,8 @@ def test_close_leaves_an_injected_client_open():
 # Waypoints on the optimal path (below the wall) and a long detour.
 ON_PATH = "Generated Path: [[2, 6], [6, 9], [10, 12], [14, 9], [18, 6]]"
 DETOUR = "Generated Path: [[2, 6], [5, 13], [19, 0], [18, 6]]"
-RELAXED = dict(theta_time=1e6, theta_memory=1e6)  # tiny maps: timings mean nothing
+# Tiny maps: timings mean nothing; learning is under test, not whether the answer beats coarse.
+RELAXED = dict(theta_time=1e6, theta_memory=1e6, llm_route_guard=False)
 
 
 def test_learn_stores_a_qualifying_llm_episode(tmp_path):
@@ -893,7 +907,7 @@ def test_learn_rejects_a_detour_with_the_reason(tmp_path):
     grid = Grid.from_blocked(WALL)
     with LLMServer([chat_reply(DETOUR)]) as server:
         # The route guard would refuse the detour before the search; learning must refuse it too.
-        p = IllmPlanner(PlannerConfig(llm_base_url=server.url, llm_route_guard=False, **RELAXED), store=store)
+        p = IllmPlanner(PlannerConfig(llm_base_url=server.url, **RELAXED), store=store)
         res = p.plan(grid, WALL_START, WALL_GOAL)
     assert res.source == "llm" and res.waypoints_selected == [(5, 13), (19, 0)]
     out = p.learn(grid, WALL_START, WALL_GOAL, res)
@@ -907,7 +921,8 @@ def test_learn_rejects_on_time_with_a_strict_threshold(tmp_path):
     store = FewShotStore(tmp_path / "store.json")
     grid = Grid.from_blocked(WALL)
     with LLMServer([chat_reply(ON_PATH)]) as server:
-        p = IllmPlanner(PlannerConfig(llm_base_url=server.url, theta_time=0.0, theta_memory=1e6),
+        p = IllmPlanner(PlannerConfig(llm_base_url=server.url, theta_time=0.0, theta_memory=1e6,
+                                      llm_route_guard=False),
                         store=store)
         res = p.plan(grid, WALL_START, WALL_GOAL)
     out = p.learn(grid, WALL_START, WALL_GOAL, res)
@@ -960,7 +975,7 @@ def test_stored_examples_appear_in_the_next_prompt(tmp_path):
         # Its two nearest points lead below the wall, longer than the coarse sketch over it:
         # the route guard would refuse them, and this test is about the prompt.
         p = IllmPlanner(PlannerConfig(llm_base_url=server.url, store_path=str(tmp_path / "s.json"),
-                                      llm_route_guard=False, **RELAXED))
+                                      **RELAXED))
         first = p.plan(grid, WALL_START, WALL_GOAL)
         assert p.learn(grid, WALL_START, WALL_GOAL, first).stored
         second = p.plan(grid, (0, 0), WALL_GOAL)

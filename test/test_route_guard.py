@@ -56,10 +56,24 @@ def test_the_guard_is_a_parameter(lines450):
 
 def test_a_good_answer_passes(lines450):
     grid, start, goal, coarse = lines450
+    # Points on the coarse plan's own path: through them the plan is as short.
+    on_path = [list(map(int, coarse.path[i])) for i in (len(coarse.path) // 4, len(coarse.path) // 2)]
+    res = plan_with_reply(json.dumps({"waypoints": [list(start)] + on_path + [list(goal)]}), grid, start, goal)
+    assert res.source == "llm" and res.fallback is None and res.route_check.ratio <= 1.05
+    assert res.length <= coarse.length * 1.05
+
+
+def test_an_answer_whose_path_is_longer_than_the_coarse_plan_is_not_used(lines450):
+    # The coarse sketch's own corners pass the route guard (their octile route is the
+    # sketch's), but the paper's search through the two nearest the start makes a path 9 %
+    # longer than the coarse plan: before, that was source llm.
+    grid, start, goal, coarse = lines450
     corners = coarse.waypoints_selected
     res = plan_with_reply(json.dumps({"waypoints": [list(start)] + [list(c) for c in corners] + [list(goal)]}),
                           grid, start, goal)
-    assert res.source == "llm" and res.fallback is None and res.route_check.ratio <= 1.05
+    assert res.route_check.reason is None and res.route_check.ratio <= 1.05
+    assert res.source == "coarse" and "longer than the coarse plan" in res.fallback, res.fallback
+    assert res.length == pytest.approx(coarse.length)
 
 
 def test_route_length_is_octile():

@@ -112,8 +112,12 @@ def main(argv=None) -> int:
         planner = IllmPlanner(cfg, store=store)
         print(f"store: {args.store_size} episodes of N={args.store_n}; context {args.context}, "
               f"max_tokens {args.max_tokens}, model {args.model}, llm_timeout {timeout:g} s", flush=True)
-        rows += _plans(args, planner, timeout)
+        got = _plans(args, planner, timeout)
         planner.close()
+        print(f"llm_timeout {timeout:g} s: source llm in {sum(r['source'] == 'llm' for r in got)}/{len(got)} "
+              f"plans, plan times {', '.join(str(r['plan_s']) for r in got)} s, tokenizer requests "
+              f"{', '.join(str(r['tokenize_requests']) for r in got)}", flush=True)
+        rows += got
     used = sum(r["source"] == "llm" for r in rows)
     print(f"source llm in {used}/{len(rows)} plans", flush=True)
     if args.cache_check:
@@ -169,6 +173,7 @@ def _plans(args, planner, timeout) -> list:
                    "throughput": llm.get("prompt_throughput"), "measured": llm.get("throughput_measured"),
                    "time_budget_tokens": llm.get("time_budget_tokens"),
                    "expected_prompt_s": llm.get("expected_prompt_s"), "plan_s": round(wall, 2),
+                   "answer_throughput": llm.get("answer_throughput"), "answer_points": llm.get("answer_points"),
                    "tokenize_requests": _TOKENIZE_REQUESTS[0] - before, "waited_busy_s": round(waited, 1),
                    "reply": (llm.get("reply") or "")[:160]}
             rows.append(row)
@@ -185,6 +190,7 @@ def _plans(args, planner, timeout) -> list:
                       f"{'-' if rate is None else f'{rate:.0f}'} tokens/s "
                       f"({'measured' if row['measured'] else 'guess'}), time budget "
                       f"{row['time_budget_tokens']} tokens, expected {row['expected_prompt_s']} s, "
+                      f"answer {row['answer_points']} points at {row['answer_throughput']} tokens/s, "
                       f"max_tokens {row['max_tokens']}, finish {row['finish_reason']}, llm {row['llm_s']} s, "
                       f"{row['waypoints_valid']} usable waypoint(s)"
                       + (f", fallback: {row['fallback']}" if row["fallback"] else ""), flush=True)

@@ -35,7 +35,6 @@ No ROS here: the node and the CLI wrap this client.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import os
@@ -52,7 +51,7 @@ import requests.adapters
 from ..core.checks import is_finite_real, is_int
 from ..core.errors import InputError
 from . import llm_http as _http
-from . import llm_memory
+from . import llm_memory, llm_tokenize
 from .errors import LLMError
 from .llm_http import ContextLengthError, redact_url
 
@@ -77,9 +76,8 @@ DEFAULT_PROMPT_THROUGHPUT = 500.0
 _FORMS = ("json_schema", "json_object_schema", "none")
 
 
-# What a tokenize request can end in besides a JSON answer.
-_UNKNOWN_ENDPOINT = object()
-_FAILED = object()
+_UNKNOWN_ENDPOINT = llm_tokenize.UNKNOWN_ENDPOINT
+_FAILED = llm_tokenize.FAILED
 
 
 def _sleep(seconds: float) -> None:
@@ -340,6 +338,7 @@ class LLMClient:
         self._memory_key = llm_memory.server_key(self._server, config.model)
         self._sent_at: Optional[float] = None    # the last request of complete(), and ...
         self._first_at: Optional[float] = None   # ... when its first answer token came
+        self._writing: Tuple[int, float] = (0, 0.0)   # its streamed answer: pieces, seconds first to last
         self._recall()
 
     def __repr__(self) -> str:
@@ -375,14 +374,15 @@ class LLMClient:
     # -- what the server is like: remembered across processes ------------------
     def _recall(self) -> None:
         with self._memory_lock:
-            if self._server in self._recalled:
+            if self._memory_key in self._recalled:
                 return
-            self._recalled.add(self._server)
+            self._recalled.add(self._memory_key)
         known = llm_memory.recall(self._memory_key)
         with self._memory_lock:
             if "response_format" in known:
                 self._forms.setdefault(self._server, known["response_format"])
-        llm_memory.PACE.recall(self._server, known.get("prompt_tokens_per_s"), known)
+        llm_memory.PACE.recall(self._memory_key, known.get("prompt_tokens_per_s"), known,
+                               known.get("answer_tokens_per_s"))
 
     def _remember(self, **values) -> None:
         llm_memory.remember(self._memory_key, redact_url(self._server), **values)
@@ -394,29 +394,56 @@ class LLMClient:
         to the first answer token) or bounded by one it did not answer in
         time; until then ``config.prompt_throughput``.
         """
-        return llm_memory.PACE.rate(self._server, float(self.config.prompt_throughput))
+        return llm_memory.PACE.rate(self._memory_key, float(self.config.prompt_throughput))
 
     def busy_reason(self) -> Optional[str]:
         """Why no long prompt should go to this server now, or None (see :class:`llm_memory.Pace`)."""
-        return llm_memory.PACE.busy_reason(self._server)
+        return llm_memory.PACE.busy_reason(self._memory_key)
+
+    def answer_throughput(self) -> Tuple[float, bool]:
+        """``(tokens_per_s, measured)``: how fast the server writes an answer (after a short prompt).
+
+        Measured from the streamed answers it sent (pieces after the first
+        over their seconds), else :data:`llm_memory.DEFAULT_ANSWER_THROUGHPUT`.
+        """
+        return llm_memory.PACE.answer_throughput(self._memory_key)
+
+    def calibrate(self, *, timeout: float) -> Optional[Tuple[float, Optional[float]]]:
+        """Measure the server with one short timed request, unless it was measured (:func:`llm_memory.calibrate`)."""
+        return llm_memory.calibrate(self, timeout=timeout)
+
+    @property
+    def last_timing(self) -> Tuple[Optional[float], Optional[float], int, float]:
+        """The last :meth:`complete`: when it was sent and got its first answer token
+        (``time.monotonic()``, None when not), its streamed pieces and their seconds."""
+        return self._sent_at, self._first_at, self._writing[0], self._writing[1]
+
+    @property
+    def memory_key(self) -> str:
+        """What the server is known by, in this process and in the memory file (base URL and model)."""
+        return self._memory_key
 
     def _learn_throughput(self, tokens: Optional[int]) -> None:
         if tokens and self._sent_at is not None and self._first_at is not None:
-            new = llm_memory.PACE.answered(self._server, tokens, self._first_at - self._sent_at,
+            new = llm_memory.PACE.answered(self._memory_key, tokens, self._first_at - self._sent_at,
                                            float(self.config.prompt_throughput))
             if new is not None:
                 self._remember(prompt_tokens_per_s=round(new, 2), busy_until=0)  # 0: not busy
+            pieces, writing_s = self._writing
+            written = llm_memory.PACE.wrote(self._memory_key, pieces - 1, writing_s, tokens)
+            if written is not None:
+                self._remember(answer_tokens_per_s=round(written, 2))
 
     def _abandoned(self, tokens: Optional[int]) -> None:
         if tokens and self._sent_at is not None and self._first_at is None:
             # Not when the answer had begun: a disconnect stops generating.
-            new = llm_memory.PACE.abandoned(self._server, tokens, self._sent_at,
+            new = llm_memory.PACE.abandoned(self._memory_key, tokens, self._sent_at,
                                             float(self.config.prompt_throughput))
             # The next process (a CLI run) must not queue behind it either.
             self._remember(prompt_tokens_per_s=None if new is None else round(new, 2), **llm_memory.PACE.last_busy)
 
     def _no_time_for(self, tokens: Optional[int], deadline: float) -> Optional[str]:
-        return llm_memory.PACE.no_time_for(self._server, tokens, deadline, float(self.config.prompt_throughput))
+        return llm_memory.PACE.no_time_for(self._memory_key, tokens, deadline, float(self.config.prompt_throughput))
 
     # -- public ----------------------------------------------------------------
     def complete(self, messages: Sequence[dict], *, timeout: Optional[float] = None,
@@ -495,6 +522,7 @@ class LLMClient:
             stream_options = not self._no_stream_options.get(self._server, False)
         attempt = failures = 0
         self._sent_at = self._first_at = None
+        self._writing = (0, 0.0)
         try:
             while True:
                 attempt += 1
@@ -558,6 +586,7 @@ class LLMClient:
                     _sleep(delay)
                     continue
                 break
+            self._writing = (answer.pieces, answer.writing_s)
             reply = self._reply(answer, t0, attempt, form, where)
         except _http.DeadlineError as exc:
             self._abandoned(prompt_tokens)
@@ -604,64 +633,7 @@ class LLMClient:
         deadline) ends the asking: None is returned, and the caller estimates.
         Chat-template tokens around each message are not included.
         """
-        if not isinstance(text, str):
-            raise InputError(f"count_tokens needs a string, got {type(text).__name__}")
-        cfg = self.config
-        digest = (self._server, cfg.model, hashlib.sha256(text.encode("utf-8", "surrogatepass")).hexdigest())
-        with self._memory_lock:
-            if digest in self._token_counts:
-                self._token_counts.move_to_end(digest)
-                return self._token_counts[digest]
-            known = self._tokenizer.get(self._server)
-        if known == _http._NO_TOKENIZER or (timeout is not None and not timeout > 0):
-            return None
-        end = None if timeout is None else time.monotonic() + timeout
-        root = self._server[:-3] if self._server.endswith("/v1") else self._server
-        headers = {"Content-Type": "application/json", "Accept": "application/json"}
-        key = os.environ.get(cfg.api_key_env, "").strip()
-        if key and key.isascii() and key.isprintable() and " " not in key:
-            headers["Authorization"] = f"Bearer {key}"
-        for idx in ([known] if known is not None else range(len(_http._TOKENIZERS))):
-            path, body, count = _http._TOKENIZERS[idx]
-            wait = min(cfg.read_timeout, 10.0)
-            if end is not None:
-                wait = min(wait, end - time.monotonic())
-                if wait <= 0:
-                    return None  # out of time, not a verdict on the server: asked again next time
-            # Per-read timeouts cannot bound a server dripping its headers:
-            # the watchdog shuts the socket when this request's time is up.
-            with _http.watchdog(time.monotonic() + wait) as watch:
-                try:
-                    data = self._tokenize_once(root + path, body(text, cfg.model), headers, wait)
-                except _http.NestedTooDeeply:
-                    data = None
-                except (LLMError, ValueError, requests.exceptions.RequestException) as exc:
-                    data = exc
-            if watch is not None and watch.fired:
-                log.debug("tokenize request to %s cut at its deadline", redact_url(root + path))
-                new = llm_memory.PACE.still_busy(self._server, float(cfg.prompt_throughput))
-                if new is not None:
-                    self._remember(prompt_tokens_per_s=round(new, 2), **llm_memory.PACE.last_busy)
-                return None  # out of time, not a verdict on the server: asked again next time
-            if isinstance(data, requests.exceptions.RequestException):
-                return None
-            if data is _UNKNOWN_ENDPOINT or isinstance(data, (LLMError, ValueError)):
-                continue  # no such endpoint, not this request shape, or an unreadable answer
-            if data is _FAILED:
-                return None
-            n = count(data)
-            if n is None or (n == 0 and text.strip()):
-                continue  # answered, but not with a count of this text
-            with self._memory_lock:
-                self._tokenizer[self._server] = idx
-                self._token_counts[digest] = n
-                while len(self._token_counts) > _http._TOKEN_CACHE_SIZE:
-                    self._token_counts.popitem(last=False)
-            return n
-        with self._memory_lock:
-            self._tokenizer[self._server] = _http._NO_TOKENIZER
-        log.info("LLM server %s has no tokenize endpoint; token counts are estimated", redact_url(root))
-        return None
+        return llm_tokenize.count_tokens(self, text, timeout)
 
     def _tokenize_once(self, url: str, body: dict, headers: dict, wait: float):
         """One tokenize request: its JSON answer, :data:`_UNKNOWN_ENDPOINT` or :data:`_FAILED`."""

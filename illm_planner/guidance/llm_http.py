@@ -292,6 +292,8 @@ class _Answer:
     completion_tokens: Optional[int]
     model: Optional[str]
     finish_reason: Optional[str]
+    pieces: int = 0              # streamed content pieces (about one token each) ...
+    writing_s: float = 0.0       # ... and the seconds from the first to the last
 
 
 # Tokenize endpoints, relative to the server root (base_url without /v1):
@@ -357,6 +359,7 @@ class _EventStream:
         self._content: List[str] = []
         self._reasoning: List[str] = []
         self._state = _Answer(None, None, None, None, None, None)
+        self._first_piece: Optional[float] = None
 
     def feed(self, line: bytes) -> None:
         """Take one line of the stream; ``done`` turns True at ``data: [DONE]``."""
@@ -400,14 +403,23 @@ class _EventStream:
             piece = _content_text(delta.get("content"))
             if piece:
                 self._content.append(piece)
+                self._piece()
             for field in ("reasoning_content", "reasoning"):
                 if isinstance(delta.get(field), str) and delta[field]:
                     self._reasoning.append(delta[field])
                     break
         elif isinstance(first.get("text"), str):
             self._content.append(first["text"])
+            self._piece()
         if isinstance(first.get("finish_reason"), str):
             state.finish_reason = first["finish_reason"]
+
+    def _piece(self) -> None:
+        now = time.monotonic()
+        if self._first_piece is None:
+            self._first_piece = now
+        self._state.pieces += 1
+        self._state.writing_s = now - self._first_piece
 
     def answer(self) -> _Answer:
         """The assembled answer; LLMError when the stream stopped before its end."""

@@ -1,10 +1,10 @@
 """What worked for an LLM server, kept on disk so the next process need not find it again.
 
-The client learns two things per server: the ``response_format`` form it
+The client learns three things per server: the ``response_format`` form it
 accepts (llama-cpp-python refuses the OpenAI form with HTTP 500 and a
 traceback in its log, so probing every process is noisy and costs an
-attempt) and its prompt throughput (tokens per second to the first answer
-token, which the time budget fits the prompt to). Both are written to one
+attempt), its prompt throughput (which the time budget fits the prompt to)
+and its answer throughput (which the answer's length is fitted to). Both are written to one
 small JSON file:
 
 * ``$ILLM_LLM_MEMORY`` when set (``off`` or empty: nothing is read or written);
@@ -31,8 +31,11 @@ from pathlib import Path
 from typing import Dict, Optional, Tuple
 
 from ..core.files import read_regular, write_atomic
+from .errors import LLMError
+from .llm_http import redact_url
 
-__all__ = ["memory_path", "recall", "remember", "server_key", "Pace", "PACE"]
+__all__ = ["memory_path", "recall", "remember", "server_key", "Pace", "PACE", "KNEE_TOKENS",
+           "DEFAULT_ANSWER_THROUGHPUT", "calibrate", "CALIBRATION_PROMPT", "CALIBRATION_SCHEMA"]
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +69,7 @@ def _clean(entry) -> Optional[dict]:
         out["url"] = entry["url"][:300]
     if entry.get("response_format") in _FORMS:
         out["response_format"] = entry["response_format"]
-    for key in ("prompt_tokens_per_s", "busy_until", "busy_tokens", "busy_expected_s"):
+    for key in ("prompt_tokens_per_s", "answer_tokens_per_s", "busy_until", "busy_tokens", "busy_expected_s"):
         v = entry.get(key)
         if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0:
             out[key] = float(v)
@@ -126,19 +129,35 @@ def remember(key: str, url: str, **values) -> None:
             log.warning("LLM server memory %s not written: %s", path, exc)
 
 
+#: Prompt tokens at which reading one more token costs twice what it costs
+#: in a short prompt (attention grows with the context). Measured on
+#: llama-cpp-python with SmolLM2-135M on one CPU thread: 1,097 tokens read in
+#: 15.7 s, 6,397 in 210 s, i.e. ``t = n / r * (1 + n / 3000)``. A bigger
+#: model spends more per token outside attention, so its knee lies further
+#: out: this one errs on the slow side for it.
+KNEE_TOKENS = 3000.0
+#: Answer tokens per second assumed of a server before one was measured.
+DEFAULT_ANSWER_THROUGHPUT = 10.0
+
+
 class Pace:
     """What calls have shown of each server's speed, in this process.
 
-    The prompt throughput (tokens per second to the first answer token) and
-    the prompt a call abandoned before its first answer token: reading a
-    prompt cannot be interrupted by a disconnect, so the server stays busy
-    with it for its expected reading time, and another request would only
-    queue behind it. Thread-safe; servers are keyed by base URL.
+    Reading a prompt of ``n`` tokens is modelled as ``n / rate * (1 + n /
+    KNEE_TOKENS)`` seconds: ``rate`` (the throughput on short prompts) is
+    what is learnt. Writing the answer: ``answer_rate`` tokens per second,
+    slowed by the same factor for the prompt before it. Also the prompt a
+    call abandoned before its first answer token: reading a prompt cannot be
+    interrupted by a disconnect, so the server stays busy with it for its
+    expected reading time, and another request would only queue behind it.
+    Thread-safe; servers are keyed by the client's server key (base URL and
+    model, as the memory file).
     """
 
     def __init__(self):
         self._lock = threading.Lock()
-        self.throughput: Dict[str, float] = {}                 # measured tokens/s
+        self.throughput: Dict[str, float] = {}                 # measured short-prompt tokens/s
+        self.answer_rate: Dict[str, float] = {}                # measured answer tokens/s
         self.busy: Dict[str, Tuple[float, int, float]] = {}    # until (monotonic), tokens, expected s
         self.last_busy: dict = {}                              # the last abandoned(), for the memory file
         self.abandon: Dict[str, Tuple[float, int]] = {}        # the last abandoned prompt: sent at, tokens
@@ -146,10 +165,12 @@ class Pace:
     def clear(self) -> None:
         with self._lock:
             self.throughput.clear()
+            self.answer_rate.clear()
             self.busy.clear()
             self.abandon.clear()
 
-    def recall(self, server: str, rate: Optional[float] = None, busy: Optional[dict] = None) -> None:
+    def recall(self, server: str, rate: Optional[float] = None, busy: Optional[dict] = None,
+               answer_rate: Optional[float] = None) -> None:
         """Start from what an earlier process measured (unless this one has measured).
 
         ``busy``: the memory file's ``busy_until`` (wall clock), ``busy_tokens``
@@ -158,16 +179,36 @@ class Pace:
         with self._lock:
             if rate:
                 self.throughput.setdefault(server, float(rate))
+            if answer_rate:
+                self.answer_rate.setdefault(server, float(answer_rate))
             left = (busy or {}).get("busy_until", 0.0) - time.time()
             if left > 0 and server not in self.busy:
                 tokens, expected = int(busy.get("busy_tokens", 0)), float(busy.get("busy_expected_s", left))
                 self.busy[server] = (time.monotonic() + left, tokens, max(expected, 1e-3))
 
     def rate(self, server: str, guess: float) -> Tuple[float, bool]:
-        """``(tokens_per_s, measured)``: the measured throughput, else ``guess``."""
+        """``(tokens_per_s, measured)``: the measured short-prompt throughput, else ``guess``."""
         with self._lock:
             rate = self.throughput.get(server)
         return (rate, True) if rate else (guess, False)
+
+    def answer_throughput(self, server: str) -> Tuple[float, bool]:
+        """``(tokens_per_s, measured)`` of the answer, else :data:`DEFAULT_ANSWER_THROUGHPUT`."""
+        with self._lock:
+            rate = self.answer_rate.get(server)
+        return (rate, True) if rate else (DEFAULT_ANSWER_THROUGHPUT, False)
+
+    @staticmethod
+    def reading_s(tokens: float, rate: float) -> float:
+        """Seconds to read a prompt of ``tokens`` at short-prompt throughput ``rate``."""
+        return tokens / rate * (1.0 + tokens / KNEE_TOKENS)
+
+    @staticmethod
+    def tokens_read_in(seconds: float, rate: float) -> int:
+        """The longest prompt read in ``seconds`` (the inverse of :meth:`reading_s`)."""
+        if seconds <= 0:
+            return 0
+        return int(0.5 * KNEE_TOKENS * (math.sqrt(1.0 + 4.0 * seconds * rate / KNEE_TOKENS) - 1.0))
 
     def busy_reason(self, server: str) -> Optional[str]:
         """Why no prompt should go to ``server`` now, or None."""
@@ -180,29 +221,62 @@ class Pace:
         if left <= 0:
             return None
         return (f"the LLM server may still be reading an abandoned {tokens}-token prompt for about "
-                f"{left:.0f} s more (expected {expected:.0f} s at {tokens / expected:.0f} tokens/s); "
-                f"not sending it another one")
+                f"{left:.0f} s more (expected {expected:.0f} s in all); not sending it another one")
+
+    def calibrated(self, server: str, tokens: int, seconds: float, answer_tokens: int,
+                   answer_s: float) -> Tuple[float, Optional[float]]:
+        """A probe of ``tokens`` got its first answer token after ``seconds``: set the rates from it.
+
+        The probe's seconds include the request's fixed cost, so the rate is
+        on the slow side. Returns ``(rate, answer_rate)`` (None when the
+        probe's answer was too short to time).
+        """
+        rate = tokens * (1.0 + tokens / KNEE_TOKENS) / max(seconds, 1e-3)
+        written = answer_tokens / answer_s if answer_tokens >= 3 and answer_s > 0 else None
+        with self._lock:
+            self.throughput[server] = rate
+            if written:
+                self.answer_rate[server] = written
+        return rate, written
 
     def answered(self, server: str, tokens: int, seconds: float, guess: float) -> Optional[float]:
         """A call of ``tokens`` got its first answer token after ``seconds``.
 
-        The estimate moves half way to the sample, but at most doubles per
-        call: a server that had most of the prompt in its prefix cache
-        answers far sooner than it would read a new prompt. Returns the new
-        throughput when it moved by more than 10 % or the server was taken
-        to be busy (worth writing to the memory file), else None.
+        A slower sample replaces the estimate at once (a prompt fitted to a
+        rate the server no longer has would be abandoned); a faster one moves
+        it half way, at most doubling: a server that had most of the prompt
+        in its prefix cache answers far sooner than it would read a new
+        prompt. Returns the new throughput when it moved by more than 10 % or
+        the server was taken to be busy (worth writing to the memory file),
+        else None.
         """
         if tokens < 1 or seconds <= 0:
             return None
-        sample = tokens / seconds
+        sample = tokens * (1.0 + tokens / KNEE_TOKENS) / seconds
         with self._lock:
             old = self.throughput.get(server)
             base = guess if old is None else old
-            rate = min(0.5 * (base + sample), 2.0 * base)
+            rate = sample if sample < base else min(0.5 * (base + sample), 2.0 * base)
             self.throughput[server] = rate
             was_busy = self.busy.pop(server, None) is not None  # it answered: nothing of ours is left on it
             self.abandon.pop(server, None)
         return rate if old is None or abs(rate - old) > 0.1 * old or was_busy else None
+
+    def wrote(self, server: str, tokens: int, seconds: float, prompt_tokens: int) -> Optional[float]:
+        """An answer of ``tokens`` took ``seconds`` after its first token, behind ``prompt_tokens``.
+
+        Slower replaces, faster moves half way (as :meth:`answered`). Returns
+        the new answer rate (short-context tokens/s) when it moved by more
+        than 10 %, else None.
+        """
+        if tokens < 3 or seconds <= 0:
+            return None
+        sample = tokens * (1.0 + prompt_tokens / KNEE_TOKENS) / seconds
+        with self._lock:
+            old = self.answer_rate.get(server)
+            rate = sample if old is None or sample < old else 0.5 * (old + sample)
+            self.answer_rate[server] = rate
+        return rate if old is None or abs(rate - old) > 0.1 * old else None
 
     def abandoned(self, server: str, tokens: int, sent_at: float, guess: float) -> Optional[float]:
         """A call of ``tokens``, sent at ``sent_at``, ended without a first answer token.
@@ -214,10 +288,10 @@ class Pace:
         """
         elapsed = time.monotonic() - sent_at
         rate, _ = self.rate(server, guess)
-        slower = elapsed >= 0.9 * tokens / rate
+        slower = elapsed >= 0.9 * self.reading_s(tokens, rate)
         if slower:
-            rate = min(rate, 0.5 * tokens / max(elapsed, 1e-3))
-        expected = tokens / rate
+            rate = min(rate, 0.5 * tokens * (1.0 + tokens / KNEE_TOKENS) / max(elapsed, 1e-3))
+        expected = self.reading_s(tokens, rate)
         with self._lock:
             if slower:
                 self.throughput[server] = rate
@@ -225,7 +299,7 @@ class Pace:
             self.abandon[server] = (sent_at, int(tokens))
         left = sent_at + expected - time.monotonic()
         log.info("LLM prompt of %d tokens abandoned after %.1f s; the server may be busy with it for "
-                 "%.0f s more (%.0f tokens/s)", tokens, elapsed, left, rate)
+                 "%.0f s more (%.0f tokens/s on short prompts)", tokens, elapsed, left, rate)
         self.last_busy = {"busy_until": time.time() + left, "busy_tokens": int(tokens), "busy_expected_s": expected}
         return rate if slower else None
 
@@ -251,12 +325,70 @@ class Pace:
         if not tokens:
             return None
         rate, _ = self.rate(server, guess)
-        need, left = tokens / rate, deadline - time.monotonic()
+        need, left = self.reading_s(tokens, rate), deadline - time.monotonic()
         if left >= need:
             return None
         return (f"not asked again: the {max(left, 0.0):.1f} s left cannot fit the prompt's expected "
-                f"{need:.1f} s of processing ({tokens} tokens at {rate:.0f} tokens/s)")
+                f"{need:.1f} s of processing ({tokens} tokens at {rate:.0f} tokens/s on short prompts)")
 
 
 #: The process's one :class:`Pace`, shared by every client.
 PACE = Pace()
+
+
+#: The probe :func:`calibrate` times: about 150 tokens with digit-splitting
+#: tokenizers, an answer forced by its schema to be a dozen numbers.
+CALIBRATION_PROMPT = ("Here are numbers: " + " ".join(str(i) for i in range(40, 100))
+                      + '. Reply with the next twelve numbers as JSON {"numbers": [...]}.')
+CALIBRATION_SCHEMA = {"type": "object", "properties": {"numbers": {
+    "type": "array", "items": {"type": "integer"}, "minItems": 12, "maxItems": 12}}, "required": ["numbers"]}
+CALIBRATION_ANSWER_TOKENS = 24
+#: Tokens of the chat template around one user message (role markers, BOS).
+CHAT_TEMPLATE_TOKENS = 16
+
+
+def calibrate(client, *, timeout: float) -> Optional[Tuple[float, Optional[float]]]:
+    """Time one short request to measure a server, unless it was measured already.
+
+    Sends :data:`CALIBRATION_PROMPT` through ``client`` (an
+    :class:`~illm_planner.guidance.llm_client.LLMClient`; the prompt is
+    counted by the server's tokenizer when it has one) with
+    :data:`CALIBRATION_SCHEMA` and a few answer tokens: the seconds to the
+    first answer token give the prompt throughput (on the slow side: they
+    include the request's fixed cost), the pieces after it the answer
+    throughput. Both are kept in :data:`PACE` and in the memory file, so this
+    happens once per server (and model). The probe also finds the
+    ``response_format`` the server takes, on a request that costs it nothing.
+
+    Returns
+    -------
+    (float, float or None) or None
+        The measured prompt and answer throughputs, or None when the
+        server was measured before (nothing sent).
+
+    Raises
+    ------
+    LLMError
+        The probe failed or did not finish within ``timeout`` seconds.
+    """
+    if client.prompt_throughput()[1]:
+        return None
+    t0 = time.monotonic()
+    n = client.count_tokens(CALIBRATION_PROMPT, timeout=0.5 * timeout)
+    n = (len(CALIBRATION_PROMPT) // 2 if n is None else n) + CHAT_TEMPLATE_TOKENS
+    left = timeout - (time.monotonic() - t0)
+    if left <= 0:
+        raise LLMError(f"no time left of {timeout:.1f} s to measure the LLM server")
+    client.complete([{"role": "user", "content": CALIBRATION_PROMPT}], timeout=left,
+                    max_tokens=CALIBRATION_ANSWER_TOKENS, schema=CALIBRATION_SCHEMA)
+    sent_at, first_at, pieces, writing_s = client.last_timing
+    if first_at is None or sent_at is None:
+        raise LLMError("the LLM server's probe answer came without a first token to time")
+    rate, written = PACE.calibrated(client.memory_key, n, first_at - sent_at, max(0, pieces - 1), writing_s)
+    url = getattr(client, "_server", "")
+    remember(client.memory_key, redact_url(url), prompt_tokens_per_s=round(rate, 2),
+             answer_tokens_per_s=None if written is None else round(written, 2))
+    log.info("LLM server %s measured: %d-token probe read in %.2f s (%.0f tokens/s on short prompts), "
+             "%d answer pieces in %.2f s (%s tokens/s)", redact_url(url), n, first_at - sent_at, rate,
+             pieces, writing_s, "-" if written is None else f"{written:.1f}")
+    return rate, written

@@ -21,8 +21,11 @@ from .barriers import prompt_view
 from .errors import LLMError
 from .llm_client import ContextLengthError, LLMClient
 from .llm_http import ServerBusyError
+from .llm_memory import DEFAULT_ANSWER_THROUGHPUT, KNEE_TOKENS, Pace
 from .prompt import (
     EXAMPLES_HEADER,
+    MAX_ANSWER_POINTS,
+    MIN_POINTS,
     SYSTEM_TEMPLATE,
     TASK_INSTRUCTIONS,
     answer_schema,
@@ -42,7 +45,8 @@ from .waypoints import (
     untrusted_reason,
 )
 
-__all__ = ["LLMWaypointSource", "LLMSource", "LLMWaypoints", "LLMCall", "REPLY_CAP"]
+__all__ = ["LLMWaypointSource", "LLMSource", "LLMWaypoints", "LLMCall", "REPLY_CAP", "answer_points",
+           "answer_tokens"]
 
 Cell = Tuple[int, int]
 
@@ -62,10 +66,17 @@ MIN_QUERY_SEGMENTS = 16
 #: Counts scaled from the estimate by a tokenizer's ratio are raised by this
 #: much: the ratio of one text is not exactly that of another.
 COUNT_MARGIN = 1.03
-#: Share of ``llm_timeout`` the server may spend reading the prompt: the rest
-#: is for the answer (a few hundred tokens, slow on a CPU) and for slack in
-#: the throughput estimate.
-PROCESSING_SHARE = 0.5
+#: Share of the step's time left, after the answer's expected writing time,
+#: that reading the prompt may be expected to take: slack for a server that
+#: is slower now than when it was measured (other work on its cores).
+PROCESSING_SHARE = 0.75
+#: A prompt whose expected reading and shortest answer take more than this
+#: share of the time left is not sent (it would be abandoned unread).
+SEND_SHARE = 0.9
+#: Seconds an answer costs besides its tokens (the grammar, the request).
+ANSWER_FIXED_S = 0.3
+#: Share of the step a first plan may spend measuring an unknown server.
+CALIBRATION_SHARE = 0.5
 #: Share of ``llm_timeout`` one tokenizer request may wait (at least
 #: TOKENIZER_MIN_S): a tokenizer that takes longer means a busy server.
 TOKENIZER_SHARE = 0.25
@@ -73,6 +84,29 @@ TOKENIZER_MIN_S = 2.0
 #: Longest side of the coarsest query map the time budget pools to (the
 #: context budget may pool to 16 cells).
 TIME_MIN_EXTENT = 64
+
+
+def answer_points(selection: str, select_count: int) -> int:
+    """Most points the answer is asked for: what the selection can use, at least the prompt's minimum.
+
+    The selection keeps ``select_count`` waypoints (the paper: the nearest
+    the start), so beyond them, the start and the goal, more points only
+    cost answer time; ``all`` uses every point.
+    """
+    if selection == "all":
+        return MAX_ANSWER_POINTS
+    return min(MAX_ANSWER_POINTS, max(MIN_POINTS, int(select_count) + 3))
+
+
+def answer_tokens(points: int, extent: int) -> int:
+    """Tokens an answer of ``points`` points on an ``extent``-cell prompt map may take.
+
+    Every digit a token (:func:`estimate_tokens`), and a quarter more for
+    the spaces a grammar lets the model put between them.
+    """
+    m = max(1, int(extent) - 1)
+    text = '{"waypoints": [' + ", ".join(f"[{m}, {m}]" for _ in range(max(1, int(points)))) + "]}"
+    return int(math.ceil(1.25 * estimate_tokens(text))) + 4
 
 
 @dataclass(frozen=True)
@@ -119,6 +153,11 @@ class LLMCall:
         (:data:`PROCESSING_SHARE`); the prompt was fitted to it.
     expected_prompt_s : float or None
         Seconds the prompt was expected to take to read at that throughput.
+    answer_throughput : float or None
+        Answer tokens per second assumed of the server (measured, or
+        :data:`~illm_planner.guidance.llm_memory.DEFAULT_ANSWER_THROUGHPUT`).
+    answer_points : int
+        Most points the answer's schema allowed (fitted to the time left).
     """
 
     reply: Optional[str] = None
@@ -143,6 +182,8 @@ class LLMCall:
     throughput_measured: bool = False
     time_budget_tokens: Optional[int] = None
     expected_prompt_s: Optional[float] = None
+    answer_throughput: Optional[float] = None
+    answer_points: int = 0
 
     def as_dict(self) -> dict:
         """Plain JSON-able values, for the CLI and the evaluation."""
@@ -188,6 +229,7 @@ class _Prompt:
     context: int
     max_tokens: int
     time_tokens: Optional[int] = None   # the time budget it was fitted to
+    points: int = MAX_ANSWER_POINTS     # most points the answer's schema allows
 
 
 class LLMSource:
@@ -207,6 +249,9 @@ class LLMSource:
         Most tokens the answer may take (``llm_max_tokens``).
     cost_aware : bool
         Also move waypoints off high-cost cells (the search weighs costs).
+    answer_points : int, default :data:`MAX_ANSWER_POINTS`
+        Most points asked for (:func:`answer_points`); fewer when the time
+        left cannot hold the answer's tokens.
 
     Notes
     -----
@@ -222,8 +267,9 @@ class LLMSource:
 
     def __init__(self, client: LLMClient, *, max_extent: int = 500, max_segments: int = 300,
                  snap_radius: int = 3, context_tokens: int = 8192, max_tokens: int = 1024,
-                 cost_aware: bool = False):
+                 cost_aware: bool = False, answer_points: int = MAX_ANSWER_POINTS):
         self.cost_aware = cost_aware
+        self.answer_points = max(MIN_POINTS, int(answer_points))
         self.client = client
         self.max_extent = max_extent
         self.max_segments = max_segments
@@ -236,6 +282,7 @@ class LLMSource:
         self._timeout: Optional[float] = None   # of the LLM step in progress
         self._rate: Optional[float] = None      # the server's prompt throughput, tokens/s ...
         self._measured = False                  # ... and whether it was measured
+        self._answer_rate = DEFAULT_ANSWER_THROUGHPUT  # answer tokens/s
 
     # -- token budget -----------------------------------------------------------
     def _server_count(self, text: str) -> Optional[int]:
@@ -427,14 +474,12 @@ class LLMSource:
             raise ServerBusyError(busy, call=LLMCall(examples_available=len(examples), context_tokens=context,
                                                      prompt_throughput=self._rate,
                                                      throughput_measured=self._measured))
+        self._measure(timeout, examples)
         while True:
-            time_tokens = None
-            if timeout is not None and self._rate:
-                time_tokens = int(self._rate * PROCESSING_SHARE * timeout)
+            time_tokens = self._time_tokens()
             try:
                 prompt = self.fit(grid, start, goal, examples, context, limit, time_tokens)
-                prompt = dataclasses.replace(prompt, time_tokens=time_tokens)
-                self._check_time(prompt, timeout)
+                prompt = self._fit_answer(dataclasses.replace(prompt, time_tokens=time_tokens))
             except LLMError as exc:
                 raise LLMError(str(exc), call=LLMCall(
                     examples_available=len(examples), context_tokens=context, context_retries=retries,
@@ -444,18 +489,13 @@ class LLMSource:
             if left is not None and left <= 0:
                 raise LLMError(f"the LLM step ran out of its {timeout:g} s before a retry",
                                call=self._call(prompt, None, examples, retries))
-            if left is not None and self._measured and prompt.tokens / self._rate > left:
-                # Counting took long (a slow tokenizer): what is left cannot hold the reading.
-                raise LLMError(f"not sent: the {left:.1f} s left cannot fit the prompt's expected "
-                               f"{prompt.tokens / self._rate:.1f} s of reading ({prompt.tokens} tokens at "
-                               f"{self._rate:.0f} tokens/s)", call=self._call(prompt, None, examples, retries))
             busy = busy_check() if busy_check is not None else None
             if busy:
                 # Found while counting: the tokenizer did not answer behind an abandoned prompt.
                 raise ServerBusyError(busy, call=self._call(prompt, None, examples, retries))
             try:
                 reply = self.client.complete(prompt.messages, timeout=left, max_tokens=prompt.max_tokens,
-                                             schema=answer_schema(prompt.query["size"]),
+                                             schema=answer_schema(prompt.query["size"], prompt.points),
                                              prompt_tokens=prompt.tokens)
                 break
             except ContextLengthError as exc:
@@ -475,21 +515,73 @@ class LLMSource:
                                call=self._call(prompt, None, examples, retries)) from exc
         return self._read_reply(reply, prompt, examples, retries, grid, start, goal)
 
-    def _check_time(self, prompt: _Prompt, timeout: Optional[float]) -> None:
-        """LLMError when the server, at its measured throughput, cannot read ``prompt`` in time.
+    def _answer_s(self, prompt_tokens: int, answer: int) -> float:
+        """Seconds to write ``answer`` tokens after a prompt of ``prompt_tokens`` (:class:`Pace`'s model)."""
+        return ANSWER_FIXED_S + answer * (1.0 + prompt_tokens / KNEE_TOKENS) / self._answer_rate
 
-        The fitted prompt is over the time budget only when it is the
-        smallest query; it is still sent while the throughput is a guess
-        (its answer, or its timeout, measures the server) or when it is
-        expected to be read within most of ``timeout``.
+    def _time_tokens(self) -> Optional[int]:
+        """Prompt tokens the server reads in time to write the shortest answer before the deadline.
+
+        None without a deadline or a throughput. The answer's time is taken
+        at the prompt size found (one refinement: a longer prompt slows the
+        answer too).
         """
-        if prompt.time_tokens is None or prompt.tokens <= prompt.time_tokens or not self._measured:
-            return
-        expected = prompt.tokens / self._rate
-        if expected > 0.9 * timeout:
-            raise LLMError(f"the LLM server reads about {self._rate:.0f} prompt tokens/s: even the "
-                           f"smallest prompt ({prompt.tokens} tokens) would take {expected:.0f} s, "
-                           f"more than llm_timeout {timeout:g} s allows")
+        if self._deadline is None or not self._rate:
+            return None
+        left = self._deadline - time.monotonic()
+        shortest = answer_tokens(MIN_POINTS, self.max_extent)
+        n = 0
+        for _ in range(2):
+            n = Pace.tokens_read_in(PROCESSING_SHARE * (left - self._answer_s(n, shortest)), self._rate)
+        return n
+
+    def _fit_answer(self, prompt: _Prompt) -> _Prompt:
+        """``prompt`` with its answer fitted to the time left: points and ``max_tokens``.
+
+        Raises LLMError (nothing is sent) when the server, at its measured
+        rates, cannot read the prompt and write the shortest answer in
+        :data:`SEND_SHARE` of the time left: such a prompt would be abandoned
+        while the server still reads it. With only a starting guess (a
+        client that cannot measure the server) the prompt is sent anyway:
+        its answer, or its timeout, measures the server.
+        """
+        if self._deadline is None or not self._rate:
+            return prompt
+        extent = max(prompt.query["size"]) if isinstance(prompt.query["size"], (list, tuple)) \
+            else int(prompt.query["size"])
+        left = self._deadline - time.monotonic()
+        reading = Pace.reading_s(prompt.tokens, self._rate)
+        shortest = answer_tokens(MIN_POINTS, extent)
+        need = reading + self._answer_s(prompt.tokens, shortest)
+        if self._measured and need > SEND_SHARE * left:
+            raise LLMError(
+                f"not sent: the LLM server (about {self._rate:.0f} prompt tokens/s on short prompts, "
+                f"{self._answer_rate:.1f} answer tokens/s) would need {need:.1f} s to read the smallest "
+                f"prompt ({prompt.tokens} tokens) and write a {MIN_POINTS}-point answer; {left:.1f} s "
+                f"of llm_timeout are left")
+        writing = max(0.0, SEND_SHARE * left - reading - ANSWER_FIXED_S)
+        room = int(writing * self._answer_rate / (1.0 + prompt.tokens / KNEE_TOKENS))
+        points = MIN_POINTS
+        while points < self.answer_points and answer_tokens(points + 1, extent) <= room:
+            points += 1
+        # Room for the points asked (the grammar ends the answer there), not for what the time allows.
+        max_tokens = max(1, min(prompt.max_tokens, answer_tokens(points, extent)))
+        return dataclasses.replace(prompt, points=points, max_tokens=max_tokens)
+
+    def _measure(self, timeout: Optional[float], examples) -> None:
+        """Time the server once (the client's ``calibrate``) before any prompt is fitted to it."""
+        calibrate = getattr(self.client, "calibrate", None)
+        if self._deadline is not None and calibrate is not None and not self._measured:
+            try:
+                calibrate(timeout=max(1e-3, min(CALIBRATION_SHARE * timeout, self._deadline - time.monotonic())))
+            except LLMError as exc:
+                raise LLMError(f"the LLM server's speed is not known and measuring it failed: {exc}",
+                               call=LLMCall(examples_available=len(examples), context_tokens=self.context_tokens,
+                                            prompt_throughput=self._rate)) from exc
+            self._rate, self._measured = self.client.prompt_throughput()
+        rates = getattr(self.client, "answer_throughput", None)
+        if rates is not None:
+            self._answer_rate = rates()[0]
 
     def _call(self, prompt: _Prompt, reply, examples, retries, points=(), dropped=None) -> LLMCall:
         usage = getattr(reply, "prompt_tokens", None) if reply is not None else None
@@ -509,7 +601,8 @@ class LLMSource:
             latency_s=getattr(reply, "latency_s", None),
             prompt_throughput=self._rate, throughput_measured=self._measured,
             time_budget_tokens=prompt.time_tokens,
-            expected_prompt_s=None if not self._rate else round(prompt.tokens / self._rate, 3))
+            expected_prompt_s=None if not self._rate else round(Pace.reading_s(prompt.tokens, self._rate), 3),
+            answer_throughput=round(self._answer_rate, 2), answer_points=prompt.points)
 
     def _read_reply(self, reply, prompt: _Prompt, examples, retries, grid, start, goal) -> "LLMWaypoints":
         view, query = prompt.view, prompt.query
@@ -611,12 +704,18 @@ class LLMWaypointSource(WaypointSource):
         if job.llm is None:
             raise LLMError("no LLM configured (llm_base_url is empty)")
         examples = list(job.examples())
-        with job.budget.paused(), job.llm() as client:
+        # A shared client's lock is waited for on the plan's time; the answer on llm_timeout's.
+        with job.llm() as client, job.budget.paused():
+            timeout = cfg.llm_timeout if job.llm_deadline is None else job.llm_deadline - time.monotonic()
+            if timeout <= 0:
+                raise LLMError(f"no time left of llm_timeout {cfg.llm_timeout:g} s for the LLM step "
+                               f"(the plan's search before it, or the wait for the shared LLM client, took it)")
             # One deadline for the whole step, context-length retries included.
             got = LLMSource(client, max_extent=cfg.prompt_max_extent, max_segments=cfg.prompt_max_segments,
                             snap_radius=cfg.snap_radius, context_tokens=cfg.llm_context_tokens,
                             max_tokens=cfg.llm_max_tokens, cost_aware=cfg.cost_weight > 0,
-                            ).waypoints(grid, start, goal, examples, timeout=cfg.llm_timeout)
+                            answer_points=answer_points(cfg.selection, cfg.select_count),
+                            ).waypoints(grid, start, goal, examples, timeout=timeout)
         valid = [tuple(map(int, p)) for p in got.report.valid]
         selected = select_waypoints(valid, start, goal, cfg.selection, cfg.select_count, seed=cfg.selection_seed)
         return Guidance(self.name, raw=list(got.raw_cells), valid=valid, selected=selected,

@@ -150,6 +150,10 @@ class SourceJob:
         evaluation); sources that imitate an LLM from it need it.
     seed : sequence of int
         Seeds a stochastic source, so a rerun proposes the same.
+    llm_deadline : float, optional
+        When the LLM step must end (``time.monotonic()``): the plan's start
+        plus ``llm_timeout``, less what the planner keeps for the search
+        after it. None: ``llm_timeout`` from when the source asks.
     """
 
     budget: Budget = field(default_factory=Budget)
@@ -157,6 +161,7 @@ class SourceJob:
     examples: Callable[[], Sequence[dict]] = tuple
     reference_path: Optional[np.ndarray] = None
     seed: Tuple[int, ...] = ()
+    llm_deadline: Optional[float] = None
 
 
 @dataclass(frozen=True)

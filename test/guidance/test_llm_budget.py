@@ -101,8 +101,9 @@ def test_retries_stay_for_busy_answers_not_for_a_request_the_server_worked_on(st
 
 
 def test_plan_after_an_abandoned_prompt_falls_back_at_once_and_says_why():
-    with LLMServer([Reply(body=chat_reply(ANSWER), delay=4.0)] * 2) as srv:
-        cfg = PlannerConfig(waypoint_source="llm", llm_base_url=srv.url, llm_model="m", llm_timeout=1.0,
+    # The probe measured a fast server; then the server stalls (as a loaded one does).
+    with LLMServer([Reply(body=chat_reply(ANSWER), delay=6.0)] * 2) as srv:
+        cfg = PlannerConfig(waypoint_source="llm", llm_base_url=srv.url, llm_model="m", llm_timeout=2.0,
                             llm_prompt_throughput=100.0, learning=False)
         with IllmPlanner(cfg) as planner:
             first = planner.plan(walled(), (2, 2), (27, 27))
@@ -133,43 +134,51 @@ def test_the_time_budget_drops_examples_then_pools_the_query():
     examples = store_examples(3)
     with LLMServer([Reply(body=chat_reply(answer_between(start, goal, scale=1)))] * 3) as srv:
         def call(rate, timeout):
-            LLMClient.forget_servers()  # the guess, not what the last call measured
-            client = LLMClient(config(srv.url, response_format="none", prompt_throughput=rate))
+            LLMClient.forget_servers()
+            client = LLMClient(config(srv.url, response_format="none"))
+            llm_memory.PACE.recall(client.memory_key, rate, answer_rate=1000.0)  # as measured
             try:
                 return LLMSource(client, context_tokens=32768).waypoints(grid, start, goal, examples,
                                                                           timeout=timeout).call
             except LLMError as exc:
                 return exc.call
         fast = call(1e6, 30.0)
-        some = call(1200.0, 10.0)      # 6000 tokens: the query and one example
-        slow = call(100.0, 10.0)       # 500 tokens: the query on a coarser map, no example
+        some = call(2500.0, 10.0)      # about 6000 tokens: the query and one example
+        slow = call(100.0, 20.0)       # about 1000 tokens: the query with fewer walls, no example
     assert fast.examples_used == 3 and fast.scale == 1
-    assert 0 < some.examples_used < 3 and some.scale == 1 and some.time_budget_tokens == 6000
-    assert some.prompt_tokens_counted <= 6000
-    assert slow.examples_used == 0 and slow.scale > 1
-    assert slow.prompt_throughput == 100.0 and slow.throughput_measured is False
+    # 3/4 of the ~9.6 s left after a 5-point answer, read at 2500 tokens/s slowed past the knee.
+    assert 0 < some.examples_used < 3 and some.scale == 1 and 5800 <= some.time_budget_tokens <= 6000
+    assert some.prompt_tokens_counted <= some.time_budget_tokens
+    assert slow.examples_used == 0 and (slow.scale > 1 or slow.dropped_segments > 0), slow
+    assert slow.prompt_tokens_counted <= slow.time_budget_tokens
+    assert slow.prompt_throughput == 100.0 and slow.throughput_measured is True
 
 
 def test_a_server_measured_too_slow_for_even_the_smallest_prompt_is_not_asked():
     with LLMServer([]) as srv:
         client = LLMClient(config(srv.url))
-        llm_memory.PACE.recall(client._server, 5.0)  # as measured: 5 tokens/s
-        with pytest.raises(LLMError, match="tokens/s: even the smallest prompt") as info:
+        llm_memory.PACE.recall(client.memory_key, 5.0)  # as measured: 5 tokens/s
+        with pytest.raises(LLMError, match="not sent: the LLM server .* smallest prompt") as info:
             LLMSource(client).waypoints(walled(), (2, 2), (27, 27), timeout=10.0)
         assert srv.requests == []
     assert info.value.call.throughput_measured and info.value.call.prompt_throughput == 5.0
 
 
 def test_the_estimate_and_the_fitted_size_are_reported_with_the_plan():
-    with LLMServer([Reply(body=chat_reply(ANSWER))]) as srv:
+    # On an open map the straight answer's path is the coarse plan's: it is used.
+    with LLMServer([Reply(body=chat_reply(answer_between((2, 2), (27, 27))))]) as srv:
         cfg = PlannerConfig(waypoint_source="llm", llm_base_url=srv.url, llm_model="m", llm_timeout=4.0,
                             learning=False)
         with IllmPlanner(cfg) as planner:
-            res = planner.plan(walled(), (2, 2), (27, 27))
-    assert res.source == "llm"
+            res = planner.plan(Grid.from_blocked(np.zeros((30, 30), dtype=bool)), (2, 2), (27, 27))
+    assert res.source == "llm", res.fallback
     llm = res.as_dict()["llm"]  # as the CLI's --json and /diagnostics give it
-    assert llm["prompt_throughput"] == 500.0 and llm["time_budget_tokens"] == 1000
-    assert llm["expected_prompt_s"] == pytest.approx(llm["prompt_tokens_counted"] / 500.0, abs=1e-3)
+    # The first plan measured the server (the probe), then fitted the prompt and the answer to it.
+    assert llm["throughput_measured"] and len(srv.probe_requests) == 1
+    assert llm["prompt_tokens_counted"] <= llm["time_budget_tokens"]
+    assert llm["expected_prompt_s"] == pytest.approx(
+        llm_memory.Pace.reading_s(llm["prompt_tokens_counted"], llm["prompt_throughput"]), abs=1e-3)
+    assert llm["answer_points"] == 5 and llm["answer_throughput"] > 100
 
 
 # -- item 4: tokenizer calls per plan ---------------------------------------------------
@@ -193,7 +202,8 @@ def test_at_most_two_tokenizer_calls_per_plan_and_one_once_the_store_is_counted(
         LLMSource(LLMClient(config(srv.url, response_format="none"))).waypoints(
             grid, start, goal, examples[:4], timeout=30.0)
         counts.append(len(srv.tokenize_requests) - before)
-    assert counts == [2, 1, 1, 2]
+    # The first plan also counts the calibration probe (once per server: it is remembered).
+    assert counts == [3, 1, 1, 2]
 
 
 def test_no_tokenizer_call_when_the_evaluation_cache_answers(tmp_path):
@@ -302,7 +312,7 @@ def test_a_tokenizer_stuck_behind_an_abandoned_prompt_extends_the_busy_time():
             client.complete(MESSAGES, timeout=1.0, prompt_tokens=400)   # expected 0.8 s at 500/s
         assert client._sent_at is not None, "the request was never sent"
         rate_after_call, _ = client.prompt_throughput()
-        busy_until = llm_memory.PACE.busy[client._server][0]
+        busy_until = llm_memory.PACE.busy[client.memory_key][0]
         time.sleep(max(0.0, busy_until - time.monotonic()) + 0.05)
         assert client.busy_reason() is None
         assert client.count_tokens("a b c", timeout=1.0) is None         # the tokenizer is stuck
