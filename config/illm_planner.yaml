@@ -33,13 +33,13 @@ illm_planner:
     # -- LLM (OpenAI-compatible chat completions)
     llm_base_url: ""  # OpenAI-compatible base URL (http:// or https://), empty = no LLM (read-only after start-up)
     llm_model: ""  # LLM model name
-    llm_timeout: 30.0  # deadline in seconds of the whole LLM step (token counts, retries, reading the answer) (> 0..3600)
+    llm_timeout: 30.0  # deadline in seconds of a plan with its LLM step (token counts, retries, the answer, the search) (> 0..3600)
     llm_api_key_env: "ILLM_LLM_API_KEY"  # name of the environment variable holding the LLM API key (read-only after start-up)
-    llm_max_tokens: 1024  # max tokens of an LLM answer (the schema's 32 points take ~300) (16..131072)
+    llm_max_tokens: 1024  # cap on an LLM answer's tokens (5 points take ~90, selection all's 32 ~300) (16..131072)
     llm_temperature: 0.0  # LLM sampling temperature (0..2)
     llm_context_tokens: 8192  # the LLM server's context size in tokens: prompt plus answer fit in it (1536..10000000)
     llm_response_format: "auto"  # how the answer schema is sent: auto | json_schema | json_object_schema | none
-    llm_prompt_throughput: 500.0  # prompt tokens/s assumed of the LLM server until its answers measure it (~50 for a small model on a few CPU cores) (> 0..1e+07)
+    llm_prompt_throughput: 500.0  # prompt tokens/s assumed of an LLM server not measured yet: whether a plan has time to probe it (~50 for a small model on a few CPU cores) (> 0..1e+07)
     llm_route_guard: true  # use no LLM waypoints whose route is longer than the coarse sketch's by over llm_route_margin
     llm_route_margin: 0.05  # how much longer (a fraction) the LLM's route may be than the coarse sketch's (0..10)
     prompt_max_extent: 500  # longest map side shown to the LLM; larger maps are pooled (16..4096)

@@ -185,11 +185,11 @@ class PlannerConfig:
     llm_model: str = _param("", "LLM model name", flags=("--model", "--llm-model"))
     # Up to an hour: a 32k-token prompt on a CPU takes well over 10 minutes.
     llm_timeout: float = _param(
-        30.0, "deadline in seconds of the whole LLM step (token counts, retries, reading the answer)",
+        30.0, "deadline in seconds of a plan with its LLM step (token counts, retries, the answer, the search)",
         limits=Limits(0.0, 3600.0, low_open=True))
     llm_api_key_env: str = _param(
         "ILLM_LLM_API_KEY", "name of the environment variable holding the LLM API key", read_only=True)
-    llm_max_tokens: int = _param(1024, "max tokens of an LLM answer (the schema's 32 points take ~300)",
+    llm_max_tokens: int = _param(1024, "cap on an LLM answer's tokens (5 points take ~90, selection all's 32 ~300)",
                                  limits=Limits(16, 131_072))
     llm_temperature: float = _param(0.0, "LLM sampling temperature", limits=Limits(0.0, 2.0))
     # The rules template alone is ~600 tokens.
@@ -199,8 +199,8 @@ class PlannerConfig:
         "auto", "how the answer schema is sent: auto | json_schema | json_object_schema | none",
         choices=LLM_RESPONSE_FORMATS)
     llm_prompt_throughput: float = _param(
-        DEFAULT_PROMPT_THROUGHPUT, "prompt tokens/s assumed of the LLM server until its answers measure it "
-        "(~50 for a small model on a few CPU cores)", limits=Limits(0.0, 1e7, low_open=True))
+        DEFAULT_PROMPT_THROUGHPUT, "prompt tokens/s assumed of an LLM server not measured yet: whether a plan "
+        "has time to probe it (~50 for a small model on a few CPU cores)", limits=Limits(0.0, 1e7, low_open=True))
     llm_route_guard: bool = _param(
         True, "use no LLM waypoints whose route is longer than the coarse sketch's by over llm_route_margin")
     llm_route_margin: float = _param(

@@ -334,7 +334,7 @@ class LLMServer:
         """The answer to the planner's calibration probe, or None when ``rec`` is not one."""
         body = rec.json if isinstance(rec.json, dict) else {}
         messages = body.get("messages") if isinstance(body.get("messages"), list) else []
-        if not (self.probe and any(isinstance(m, dict) and m.get("content") == CALIBRATION_PROMPT
+        if not (self.probe and any(isinstance(m, dict) and CALIBRATION_PROMPT in str(m.get("content"))
                                    for m in messages)):
             return None
         self._probe_requests.append(rec)

@@ -21,7 +21,7 @@ def test_plan_with_a_dripping_llm_falls_back_by_the_deadline():
     answer = chat_reply('{"waypoints": [[10, 2], [20, 27]]}')
     with LLMServer([Reply(body=answer, stream=False, drip=0.4)] * 4) as srv:
         cfg = PlannerConfig(waypoint_source="llm", llm_base_url=srv.url, llm_model="m", llm_timeout=1.0,
-                            llm_context_tokens=8192, learning=False)
+                            llm_context_tokens=8192, learning=False, llm_prompt_throughput=1e5)
         with IllmPlanner(cfg) as planner:
             t0 = time.monotonic()
             res = planner.plan(Grid.from_blocked(blocked), (2, 2), (27, 27))

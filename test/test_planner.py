@@ -504,7 +504,9 @@ def test_llm_reply_cut_off_at_length_falls_back():
 
 
 def test_llm_without_a_server_reports_no_reply():
-    res = planner(llm_base_url=f"http://127.0.0.1:{free_port()}/v1", llm_timeout=2.0).plan(
+    # A fast server's guess: the step may probe it (a slow guess with this short deadline sends nothing).
+    res = planner(llm_base_url=f"http://127.0.0.1:{free_port()}/v1", llm_timeout=2.0,
+                  llm_prompt_throughput=1e5).plan(
         Grid.from_blocked(WALL), WALL_START, WALL_GOAL)
     assert res.source == "coarse" and res.llm.reply is None and res.llm.points == []
     # The probe that measures a new server found none: no prompt was built for it.
@@ -643,20 +645,21 @@ def test_llm_429_then_success_honours_retry_after():
 
 
 def test_llm_429_retry_after_past_the_deadline_falls_back():
-    res, reqs = plan_wall([Reply(429, headers={"Retry-After": "5"}), GOOD], llm_timeout=1.0)
+    res, reqs = plan_wall([Reply(429, headers={"Retry-After": "5"}), GOOD], llm_timeout=1.0,
+                          llm_prompt_throughput=1e5)
     assert_fell_back(res, "429", "5.00 s")
     assert len(reqs) == 1
 
 
 def test_llm_slower_than_the_timeout():
-    res, reqs = plan_wall([Reply(body=chat_reply(GOOD), delay=5.0)], llm_timeout=2.0)
+    res, reqs = plan_wall([Reply(body=chat_reply(GOOD), delay=5.0)], llm_timeout=2.0, llm_prompt_throughput=1e5)
     # llm_timeout is the one deadline of the whole LLM step.
     assert_fell_back(res, "deadline")
     assert len(reqs) == 1
 
 
 def test_llm_closed_port():
-    p = planner(llm_base_url=f"http://127.0.0.1:{free_port()}/v1", llm_timeout=0.5)
+    p = planner(llm_base_url=f"http://127.0.0.1:{free_port()}/v1", llm_timeout=0.5, llm_prompt_throughput=1e5)
     res = p.plan(Grid.from_blocked(WALL), WALL_START, WALL_GOAL)
     check_result(WALL, res, WALL_START, WALL_GOAL)
     assert_fell_back(res, "connection")

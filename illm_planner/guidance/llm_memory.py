@@ -25,6 +25,7 @@ import json
 import logging
 import math
 import os
+import secrets
 import threading
 import time
 from pathlib import Path
@@ -227,8 +228,9 @@ class Pace:
                    answer_s: float) -> Tuple[float, Optional[float]]:
         """A probe of ``tokens`` got its first answer token after ``seconds``: set the rates from it.
 
-        The probe's seconds include the request's fixed cost, so the rate is
-        on the slow side. Returns ``(rate, answer_rate)`` (None when the
+        The probe's seconds include the request's fixed cost (a cold
+        server's first request took 2.5 s more here), so the rate is on the
+        slow side; answered prompts move it up. Returns ``(rate, answer_rate)`` (None when the
         probe's answer was too short to time).
         """
         rate = tokens * (1.0 + tokens / KNEE_TOKENS) / max(seconds, 1e-3)
@@ -336,10 +338,14 @@ class Pace:
 PACE = Pace()
 
 
-#: The probe :func:`calibrate` times: about 150 tokens with digit-splitting
-#: tokenizers, an answer forced by its schema to be a dozen numbers.
-CALIBRATION_PROMPT = ("Here are numbers: " + " ".join(str(i) for i in range(40, 100))
+#: The probe :func:`calibrate` times: about 250 tokens with digit-splitting
+#: tokenizers (a tiny one measures the request's fixed cost, not reading: a
+#: 45-token probe showed 173 tokens/s on a warm server and 6 on a cold one,
+#: where a 1,336-token prompt got 41), an answer forced by its schema to be a
+#: dozen numbers.
+CALIBRATION_PROMPT = ("Here are numbers: " + " ".join(str(i) for i in range(100, 160))
                       + '. Reply with the next twelve numbers as JSON {"numbers": [...]}.')
+
 CALIBRATION_SCHEMA = {"type": "object", "properties": {"numbers": {
     "type": "array", "items": {"type": "integer"}, "minItems": 12, "maxItems": 12}}, "required": ["numbers"]}
 CALIBRATION_ANSWER_TOKENS = 24
@@ -374,14 +380,22 @@ def calibrate(client, *, timeout: float) -> Optional[Tuple[float, Optional[float
     if client.prompt_throughput()[1]:
         return None
     t0 = time.monotonic()
-    n = client.count_tokens(CALIBRATION_PROMPT, timeout=0.5 * timeout)
-    n = (len(CALIBRATION_PROMPT) // 2 if n is None else n) + CHAT_TEMPLATE_TOKENS
+    # A number of its own first: a server's prefix cache holding an earlier probe (one cut at
+    # its deadline is still read to the end) would answer at once and seem thousands of times
+    # faster than it reads (measured: 0.03 s for the 45 tokens, then a 7,608-token prompt
+    # fitted to that was abandoned after 119 s).
+    text = f"Probe {secrets.randbelow(10 ** 6):06d}. {CALIBRATION_PROMPT}"
+    n = client.count_tokens(text, timeout=0.5 * timeout)
+    n = (len(text) // 2 if n is None else n) + CHAT_TEMPLATE_TOKENS
     left = timeout - (time.monotonic() - t0)
     if left <= 0:
         raise LLMError(f"no time left of {timeout:.1f} s to measure the LLM server")
-    client.complete([{"role": "user", "content": CALIBRATION_PROMPT}], timeout=left,
+    # Without its token count: a probe cut at the deadline (a cold server's first request
+    # took 2.5-3.8 s here) neither marks the server busy for long nor bounds its throughput
+    # by that wait, which would keep every later prompt away; the next plan probes again.
+    client.complete([{"role": "user", "content": text}], timeout=left,
                     max_tokens=CALIBRATION_ANSWER_TOKENS, schema=CALIBRATION_SCHEMA)
-    sent_at, first_at, pieces, writing_s = client.last_timing
+    sent_at, first_at, pieces, writing_s = client.last_timing  # of the attempt that was answered
     if first_at is None or sent_at is None:
         raise LLMError("the LLM server's probe answer came without a first token to time")
     rate, written = PACE.calibrated(client.memory_key, n, first_at - sent_at, max(0, pieces - 1), writing_s)

@@ -73,10 +73,15 @@ PROCESSING_SHARE = 0.75
 #: A prompt whose expected reading and shortest answer take more than this
 #: share of the time left is not sent (it would be abandoned unread).
 SEND_SHARE = 0.9
+#: An unmeasured server is probed (:func:`~illm_planner.guidance.llm_memory.calibrate`)
+#: only when the step has this many times the probe's reading time at the
+#: starting guess left, or PROBE_MIN_S: the probe took 6.1 s on one loaded
+#: CPU thread, 2.5 s more as a cold server's first request.
+PROBE_SHARE_FACTOR = 4.0
+PROBE_MIN_S = 10.0
+CALIBRATION_TOKENS = 300
 #: Seconds an answer costs besides its tokens (the grammar, the request).
 ANSWER_FIXED_S = 0.3
-#: Share of the step a first plan may spend measuring an unknown server.
-CALIBRATION_SHARE = 0.5
 #: Share of ``llm_timeout`` one tokenizer request may wait (at least
 #: TOKENIZER_MIN_S): a tokenizer that takes longer means a busy server.
 TOKENIZER_SHARE = 0.25
@@ -572,8 +577,20 @@ class LLMSource:
         """Time the server once (the client's ``calibrate``) before any prompt is fitted to it."""
         calibrate = getattr(self.client, "calibrate", None)
         if self._deadline is not None and calibrate is not None and not self._measured:
+            left = self._deadline - time.monotonic()
+            need = min(PROBE_MIN_S, PROBE_SHARE_FACTOR * Pace.reading_s(CALIBRATION_TOKENS, self._rate))
+            if left < need:
+                # A probe cut at the deadline would still be read by the server, and the next
+                # plan would wait behind it: not sent.
+                raise LLMError(
+                    f"not sent: the LLM server's speed is not measured yet and measuring it may take "
+                    f"{need:.1f} s ({PROBE_SHARE_FACTOR:g} x a {CALIBRATION_TOKENS}-token probe at "
+                    f"llm_prompt_throughput {self._rate:g} tokens/s, at most {PROBE_MIN_S:g} s); {left:.1f} s "
+                    f"are left (a plan with a longer llm_timeout measures it once, and it is remembered)",
+                    call=LLMCall(examples_available=len(examples), context_tokens=self.context_tokens,
+                                 prompt_throughput=self._rate))
             try:
-                calibrate(timeout=max(1e-3, min(CALIBRATION_SHARE * timeout, self._deadline - time.monotonic())))
+                calibrate(timeout=max(1e-3, self._deadline - time.monotonic()))
             except LLMError as exc:
                 raise LLMError(f"the LLM server's speed is not known and measuring it failed: {exc}",
                                call=LLMCall(examples_available=len(examples), context_tokens=self.context_tokens,

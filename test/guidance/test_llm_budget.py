@@ -104,7 +104,7 @@ def test_plan_after_an_abandoned_prompt_falls_back_at_once_and_says_why():
     # The probe measured a fast server; then the server stalls (as a loaded one does).
     with LLMServer([Reply(body=chat_reply(ANSWER), delay=6.0)] * 2) as srv:
         cfg = PlannerConfig(waypoint_source="llm", llm_base_url=srv.url, llm_model="m", llm_timeout=2.0,
-                            llm_prompt_throughput=100.0, learning=False)
+                            llm_prompt_throughput=1e5, learning=False)
         with IllmPlanner(cfg) as planner:
             first = planner.plan(walled(), (2, 2), (27, 27))
             t0 = time.monotonic()

@@ -15,6 +15,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from typing import List, Optional
 
@@ -117,3 +118,43 @@ class LlamaServer:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+class LogWatch:
+    """Timestamps (``time.monotonic()``) the lines a server writes to its log from now on.
+
+    llama-cpp-python's log has no times of its own: uvicorn writes an access
+    line when it answers a request (a streamed chat's when its stream
+    starts, a tokenize request's when it is answered: only once the server
+    is free), and ``Llama.generate: ... prompt tokens to eval`` when it
+    begins reading a prompt. A context manager; the thread stops on exit.
+    """
+
+    def __init__(self, server: LlamaServer, poll: float = 0.02):
+        self.path, self.poll = server.log.name, poll
+        self.lines: List[tuple] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        with open(self.path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            while not self._stop.is_set():
+                line = f.readline()
+                if not line:
+                    time.sleep(self.poll)
+                    continue
+                self.lines.append((time.monotonic(), line.decode("utf-8", "replace").rstrip()))
+
+    def work_after(self, t0: float) -> List[tuple]:
+        """``(seconds after t0, line)`` of the server's request and prompt lines since ``t0``."""
+        marks = ('"POST /v1/chat/completions', '"POST /extras/tokenize/count', "Llama.generate")
+        return [(t - t0, text) for t, text in list(self.lines) if t >= t0 and any(m in text for m in marks)]
+
+    def __enter__(self) -> "LogWatch":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(5)

@@ -10,12 +10,12 @@ import re
 import time
 
 import pytest
-from llama_server import MODEL_ALIAS, LlamaServer
+from llama_server import MODEL_ALIAS, LlamaServer, LogWatch
 
 from illm_planner.config import PlannerConfig
 from illm_planner.evaluation.generate import make_problem
 from illm_planner.guidance.barriers import prompt_view
-from illm_planner.guidance.llm_client import LLMClient, LLMConfig
+from illm_planner.guidance.llm_client import LLMClient
 from illm_planner.guidance.waypoints import untrusted_reason
 from illm_planner.planner import IllmPlanner
 
@@ -39,62 +39,44 @@ def server_log(server) -> bytes:
         return f.read()
 
 
-def test_a_timeout_while_the_prompt_is_read_then_the_next_plan_starts_at_once():
-    # A wrong guess (a GPU's throughput) sends the whole N=450 query (~4000 tokens,
-    # tens of seconds here) with a 4 s deadline: the plan returns by the deadline,
-    # and the next one does not queue behind the prompt the server is still reading.
+def test_short_timeouts_send_nothing_the_server_cannot_finish_and_the_next_plan_starts_at_once(full_store):
+    # The N=450 query with the full store on this slow CPU: a 4 s plan could not have the
+    # server read even the smallest prompt. Before, the prompt went anyway, was abandoned at
+    # the deadline (the plan came back 0.6-0.8 s after it) and the next plan sent nothing
+    # ("still reading"). Now nothing unfinishable is sent, and every next plan starts at once.
+    LLMClient.forget_servers()
     problem = make_problem("lines", 450, 3)
-    with LlamaServer(8192) as server:
-        cfg = config(server.url, llm_timeout=4.0, llm_prompt_throughput=100_000.0)
-        with IllmPlanner(cfg) as planner:
-            t0 = time.monotonic()
-            first = planner.plan(problem.to_grid(), problem.start, problem.goal)
-            first_s = time.monotonic() - t0
-            t0 = time.monotonic()
-            second = planner.plan(problem.to_grid(), problem.start, problem.goal)
-            second_s = time.monotonic() - t0
-            chats = len(CHAT.findall(server_log(server)))
-    assert first.source == "coarse" and "deadline" in first.fallback, first.fallback
-    assert first_s < 4.0 + 1.5, f"the plan took {first_s:.1f} s with llm_timeout 4 s"
-    assert second.source == "coarse" and "abandoned" in second.fallback, second.fallback
-    assert second_s < 1.0, f"the next plan took {second_s:.1f} s"
-    assert chats == 1, "a second prompt was sent while the first was still being read"
-    # The unanswered call bounded the throughput: the next prompt is fitted to it.
-    assert first.llm.prompt_throughput == 100_000.0
-    print(f"first plan {first_s:.2f} s ({first.llm.prompt_tokens_counted} tokens), next plan "
-          f"{second_s:.3f} s: {second.fallback}")
+    grid = problem.to_grid()
+    with LlamaServer(8192) as server, LogWatch(server) as watch:
+        def plan(timeout, p=problem, g=grid):
+            cfg = config(server.url, llm_timeout=timeout, llm_prompt_throughput=50.0, store_path=str(full_store))
+            with IllmPlanner(cfg) as planner:
+                t0 = time.monotonic()
+                res = planner.plan(g, p.start, p.goal)
+                took = time.monotonic() - t0
+            time.sleep(0.3)  # the access log line of the last answer
+            return res, took, watch.work_after(t0)
 
-
-def test_with_a_measured_throughput_the_prompt_fits_the_deadline_and_the_server_stays_free():
-    problem = make_problem("lines", 450, 4)
-    with LlamaServer(8192) as server:
-        warm = make_problem("lines", 50, 1)
-        with IllmPlanner(config(server.url, llm_timeout=120.0)) as planner:
-            planner.plan(warm.to_grid(), warm.start, warm.goal)  # measures the server
-        rate, measured = LLMClient(LLMConfig(server.url, MODEL_ALIAS)).prompt_throughput()
-        assert measured and rate > 0
-        # Generous for this slow CPU (tens of tokens/s measured under load): the budget
-        # is half of it, the rest is for the answer.
-        timeout = 120.0
-        with IllmPlanner(config(server.url, llm_timeout=timeout)) as planner:
-            t0 = time.monotonic()
-            first = planner.plan(problem.to_grid(), problem.start, problem.goal)
-            first_s = time.monotonic() - t0
-            t0 = time.monotonic()
-            other = make_problem("lines", 450, 5)
-            second = planner.plan(other.to_grid(), other.start, other.goal)
-            second_s = time.monotonic() - t0
-    for res, took in ((first, first_s), (second, second_s)):
-        call = res.as_dict()["llm"]
-        assert call["throughput_measured"] and call["time_budget_tokens"] is not None
-        for unwanted in ("deadline", "abandoned", "reads about"):
-            assert unwanted not in (res.fallback or ""), res.fallback
-        assert call["reply"] is not None, res.fallback  # the server answered in time
-        assert call["prompt_tokens_counted"] <= call["time_budget_tokens"]
-        assert took < timeout + 1.5
-        print(f"{took:.1f} s: throughput {call['prompt_throughput']:.0f} tokens/s, budget "
-              f"{call['time_budget_tokens']}, prompt {call['prompt_tokens_counted']} tokens, scale "
-              f"{call['scale']}, expected {call['expected_prompt_s']} s, source {res.source}, {res.fallback}")
+        unmeasured, took, work = plan(4.0)
+        assert "not measured yet" in unmeasured.fallback and took < 4.0, (took, unmeasured.fallback)
+        assert not any("chat/completions" in line for _, line in work), work
+        measured, took, work = plan(120.0)    # probes the server, then asks it
+        assert work and work[0][0] < 1.0, f"the plan's first request reached the server after {work[:2]}"
+        call = measured.as_dict()["llm"]
+        assert call["throughput_measured"] and call["reply"] is not None, measured.fallback
+        assert call["prompt_tokens_counted"] <= call["time_budget_tokens"] and took < 120.0
+        print(f"120 s plan: {took:.1f} s, throughput {call['prompt_throughput']:.0f} tokens/s, answer "
+              f"{call['answer_throughput']} tokens/s, budget {call['time_budget_tokens']}, prompt "
+              f"{call['prompt_tokens_counted']} tokens ({call['examples_used']} examples, scale {call['scale']}), "
+              f"expected {call['expected_prompt_s']} s, source {measured.source}, {measured.fallback}")
+        short, took, work = plan(4.0)          # measured now: the smallest prompt does not fit 4 s
+        assert short.source == "coarse" and "not sent" in short.fallback and took < 4.0, (took, short.fallback)
+        assert not any("chat/completions" in line for _, line in work), work
+        small = make_problem("lines", 50, 1)
+        after, took, work = plan(60.0, small, small.to_grid())
+        assert work and work[0][0] < 1.0, f"the next plan's first request reached the server after {work[:2]}"
+        assert after.llm.reply is not None, after.fallback
+        print(f"4 s plan: {short.fallback}; the next plan's first request {work[0][0]:.2f} s after it began")
 
 
 def test_junk_answers_never_give_source_llm(tmp_path):
@@ -140,4 +122,5 @@ def test_tokenizer_calls_per_plan(full_store):
                 print(f"seed {seed}: {counts[-1]} tokenizer call(s), {res.source}, "
                       f"examples {res.llm.examples_used if res.llm else None}, {res.fallback}")
         assert "abandoned" not in (res.fallback or "") and "deadline" not in (res.fallback or ""), res.fallback
-    assert counts == [2, 1], counts
+    # The first plan also counts the probe that measures the new server (once per server).
+    assert counts == [3, 1], counts
