@@ -331,3 +331,50 @@ def test_a_refused_form_is_not_probed_again_even_when_the_call_then_times_out():
         assert client.learned_format() == "json_object_schema"
         reply = client.complete(MESSAGES, schema={"type": "object"})
     assert reply.attempts == 1 and len(srv.requests) == 3
+
+
+# -- client leftovers ---------------------------------------------------------------------
+
+def test_a_tokenizer_answer_still_arriving_at_its_deadline_is_not_a_missing_endpoint(monkeypatch):
+    # Before: the DeadlineError of a body still arriving counted as "no such endpoint", the
+    # other endpoints were tried and the server was marked as having no tokenizer for the
+    # whole process: every later count was an estimate.
+    from illm_planner.guidance import llm_http
+    with LLMServer([], tokenizer=True) as srv:
+        client = LLMClient(config(srv.url))
+        real = LLMClient._tokenize_once
+
+        def late(self, *args, **kwargs):
+            raise llm_http.DeadlineError("tokenize reply was still arriving when the deadline passed")
+
+        monkeypatch.setattr(LLMClient, "_tokenize_once", late)
+        assert client.count_tokens("a b c", timeout=1.0) is None
+        monkeypatch.setattr(LLMClient, "_tokenize_once", real)
+        assert client.count_tokens("a b c d", timeout=1.0) == 4
+
+
+def test_the_wait_for_a_shared_client_is_the_plans_own_time():
+    # Budget.paused() covered the wait for the shared client's lock too: a plan that waited
+    # 1.5 s for it still had its whole time_limit of 0.5 s for the searches after.
+    import threading
+
+    from illm_planner.core.errors import SearchLimitError
+    with LLMServer([Reply(body=chat_reply(ANSWER))]) as srv:
+        client = LLMClient(config(srv.url))
+        cfg = PlannerConfig(waypoint_source="llm", llm_base_url=srv.url, llm_model="m", llm_timeout=5.0,
+                            time_limit=0.5, learning=False, llm_prompt_throughput=1e5)
+        with IllmPlanner(cfg, llm=client) as planner:
+            planner.plan(walled(), (2, 2), (27, 27))  # compiled, measured
+            held = threading.Event()
+
+            def hold():
+                with planner._llm_lock:
+                    held.set()
+                    time.sleep(1.5)
+
+            t = threading.Thread(target=hold)
+            t.start()
+            held.wait(5)
+            with pytest.raises(SearchLimitError, match="time limit"):
+                planner.plan(walled(), (2, 3), (27, 26))
+            t.join()
