@@ -483,13 +483,17 @@ class LLMSource:
         while True:
             time_tokens = self._time_tokens()
             try:
-                prompt = self.fit(grid, start, goal, examples, context, limit, time_tokens)
-                prompt = self._fit_answer(dataclasses.replace(prompt, time_tokens=time_tokens))
+                prompt = dataclasses.replace(self.fit(grid, start, goal, examples, context, limit, time_tokens),
+                                             time_tokens=time_tokens)
             except LLMError as exc:
                 raise LLMError(str(exc), call=LLMCall(
                     examples_available=len(examples), context_tokens=context, context_retries=retries,
                     prompt_throughput=self._rate, throughput_measured=self._measured,
                     time_budget_tokens=time_tokens)) from exc
+            try:
+                prompt = self._fit_answer(prompt)
+            except LLMError as exc:  # not sent: the call says what would have been
+                raise LLMError(str(exc), call=self._call(prompt, None, examples, retries)) from exc
             left = None if timeout is None else timeout - (time.monotonic() - t0)
             if left is not None and left <= 0:
                 raise LLMError(f"the LLM step ran out of its {timeout:g} s before a retry",

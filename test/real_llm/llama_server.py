@@ -63,7 +63,9 @@ class LlamaServer:
             sys.executable, "-m", "llama_cpp.server", "--model", str(smollm2_path()),
             "--model_alias", MODEL_ALIAS, "--host", "127.0.0.1", "--port", str(self.port),
             "--n_ctx", str(n_ctx), "--interrupt_requests", str(interrupt),
-            "--n_threads", str(threads or max(1, min(4, os.cpu_count() or 1))), "--verbose", "True"]
+            # One thread by default: on a shared 2-core machine two threads of llama.cpp
+            # wait on each other between tokens, and answers slow to a token a second.
+            "--n_threads", str(threads or 1), "--verbose", "True"]
         self.start_timeout = start_timeout
         self.proc: Optional[subprocess.Popen] = None
 

@@ -60,12 +60,12 @@ def test_short_timeouts_send_nothing_the_server_cannot_finish_and_the_next_plan_
         unmeasured, took, work = plan(4.0)
         assert "not measured yet" in unmeasured.fallback and took < 4.0, (took, unmeasured.fallback)
         assert not any("chat/completions" in line for _, line in work), work
-        measured, took, work = plan(120.0)    # probes the server, then asks it
+        measured, took, work = plan(60.0)     # probes the server, then asks it
         assert work and work[0][0] < 1.0, f"the plan's first request reached the server after {work[:2]}"
         call = measured.as_dict()["llm"]
         assert call["throughput_measured"] and call["reply"] is not None, measured.fallback
-        assert call["prompt_tokens_counted"] <= call["time_budget_tokens"] and took < 120.0
-        print(f"120 s plan: {took:.1f} s, throughput {call['prompt_throughput']:.0f} tokens/s, answer "
+        assert call["prompt_tokens_counted"] <= call["time_budget_tokens"] and took < 60.0
+        print(f"60 s plan: {took:.1f} s, throughput {call['prompt_throughput']:.0f} tokens/s, answer "
               f"{call['answer_throughput']} tokens/s, budget {call['time_budget_tokens']}, prompt "
               f"{call['prompt_tokens_counted']} tokens ({call['examples_used']} examples, scale {call['scale']}), "
               f"expected {call['expected_prompt_s']} s, source {measured.source}, {measured.fallback}")
@@ -110,7 +110,7 @@ def test_tokenizer_calls_per_plan(full_store):
     # each plan after the first counts only its query.
     counts = []
     with LlamaServer(8192) as server:
-        cfg = config(server.url, llm_timeout=120.0, store_path=str(full_store), llm_prompt_throughput=20.0)
+        cfg = config(server.url, llm_timeout=60.0, store_path=str(full_store), llm_prompt_throughput=20.0)
         with IllmPlanner(cfg) as planner:
             for seed in range(2):
                 p = make_problem("lines", 450, 30 + seed)
