@@ -44,6 +44,7 @@ from .errors import (
     StartOccupiedError,
 )
 from .grid import Grid
+from .landmarks import query_landmarks
 
 __all__ = ["SearchResult", "plan_path", "check_query", "path_length", "warmup", "nearest_free_cell"]
 
@@ -201,12 +202,15 @@ class _Search:
 
 
 # A tiled search's pool starts at 64 (+4) tiles of 16 x 16 cells (170 KB, untouched pages cost
-# nothing) and doubles: a guided search at N = 450 then never stops to grow it.
+# nothing) and doubles: the coarse-guided searches on bench-guided's five N = 450 line maps use
+# 62-71 tiles, so three of them grow it once (~20 us of a ~0.4 ms search).
 _POOL_START_TILES = 64
 _NO_TILES = np.zeros(0, dtype=np.int32)
 # Radix keys are floor(f * 2**32) in an int64, so f must stay below 2**30.
 _RADIX_LIMIT = 2 ** 30
 _NO_HEADS = np.zeros(0, dtype=np.int64)
+# Share of a query's time limit it may spend computing landmarks (predicted from the last one's speed).
+_LANDMARK_SHARE = 0.25
 
 
 def _check_endpoint(grid: Grid, cell, what: str) -> Cell:
@@ -303,7 +307,8 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
               max_expansions: int = 0, time_limit: Optional[float] = None,
               rescore_all: bool = False, algorithm: str = "auto",
               guidance: str = "paper", reach: int = 0, weight: float = 1.0,
-              cost_weight: float = 0.0, cancel: Optional[threading.Event] = None) -> SearchResult:
+              cost_weight: float = 0.0, cancel: Optional[threading.Event] = None,
+              landmarks: bool = True) -> SearchResult:
     """Plan a path on ``grid`` from ``start`` to ``goal`` with Opt-A*.
 
     Parameters
@@ -348,6 +353,14 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         Guided mode (``astar``): a waypoint counts as reached when the search
         expands a cell within this many cells of it (Chebyshev distance), not
         only the waypoint itself; 0 is the paper's rule.
+    landmarks : bool
+        Plain search with ``cost_weight`` > 0: bound the cost to the goal by
+        the map's landmarks as well as octile (:mod:`.landmarks`: the same
+        optimal cost, far fewer expansions). A query computes the (at most
+        two) landmarks it picks that are not computed yet (a Dijkstra over
+        the map each, ~0.1 s at 1000², cached on the grid), unless that
+        would take more than a quarter of ``time_limit``: it then plans with
+        the ones computed, or octile. False: octile alone.
     cancel : threading.Event, optional
         Checked between budgets of expansions (a few ms apart): once set, the
         search stops with :class:`SearchCancelledError`.
@@ -417,7 +430,7 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
     t0 = time.perf_counter()
     return _run(grid, (sx, sy), goal_cell, wps, connectivity, top_k, max_expansions,
                 time_limit, rescore_all, tolerance, (gx, gy), t0, algorithm, guidance,
-                int(reach), float(weight), float(cost_weight), cancel)
+                int(reach), float(weight), float(cost_weight), cancel, bool(landmarks))
 
 
 def _kernel_kind(grid, wps, algorithm, cost_weight) -> str:
@@ -434,7 +447,7 @@ def _kernel_kind(grid, wps, algorithm, cost_weight) -> str:
 
 def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
          rescore_all, tolerance, requested_goal, t0, algorithm, guidance="paper", reach=0,
-         weight=1.0, cost_weight=0.0, cancel=None):
+         weight=1.0, cost_weight=0.0, cancel=None, landmarks=True):
     w = grid.width
     passable = grid.passable_flat
     kind = _kernel_kind(grid, wps, algorithm, cost_weight)
@@ -456,11 +469,15 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     else:
         h0 = _octile(start[0], start[1], goal_cell[0], goal_cell[1], conn8) + h_wp
     s.push_start(start_i, h0)
+    # Landmarks a query computes take at most a quarter of its time limit (else it keeps octile).
+    lm_seconds = None if time_limit is None or time_limit <= 0 else time_limit * _LANDMARK_SHARE
+    lm = query_landmarks(grid, cost_weight, connectivity, start_i, goal_i, landmarks,
+                         lm_seconds) if radix and costed else None
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
         if radix:
             status = K.astar_radix_run(passable, costs, cw, w, grid.height, goal_i, conn8, s.gcost,
-                                       s.parent, s.state, *s.queue, s.heads, s.st, _BUDGET, max_expansions)
+                                       s.parent, s.state, *s.queue, s.heads, s.st, _BUDGET, max_expansions, lm)
         elif jps:
             status = K.jps_run(passable, w, grid.height, start_i, goal_i, s.gcost, s.parent, s.state,
                                *s.queue, s.st, _BUDGET, max_expansions)
@@ -497,7 +514,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                 # candidates are reachable: settle it with cell-by-cell A*.
                 return _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions,
                             time_limit, rescore_all, tolerance, requested_goal, t0,
-                            "astar", guidance, reach, weight, cost_weight, cancel)
+                            "astar", guidance, reach, weight, cost_weight, cancel, landmarks)
             c = _nearest(grid, requested_goal, tolerance, s, deadline)
             if c is not None:
                 goal_i = c[1] * w + c[0]
@@ -507,7 +524,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                 # A guided search's parents are not optimal: search again, plainly.
                 return _run(grid, start, goal_cell, [], connectivity, top_k, max_expansions,
                             time_limit, False, 0.0, goal_cell, t0, "auto", cost_weight=cost_weight,
-                            cancel=cancel)
+                            cancel=cancel, landmarks=landmarks)
             raise NoPathError(
                 f"no path from {start} to goal {requested_goal} or any free cell within "
                 f"tolerance {tolerance:g} cells ({int(s.st[K.ST_EXP])} cells reachable)",
@@ -539,14 +556,19 @@ def _octile(x, y, gx, gy, conn8):
 
 def _chain_tail(wps, goal_i, width, conn8):
     """``tail[k]``: exact octile cost from waypoint k through the later ones to the goal."""
-    pts = list(wps) + [goal_i]
-    tail = np.zeros((len(wps) + 1, 2), dtype=np.int64)
-    for k in range(len(wps) - 1, -1, -1):
-        a, b = pts[k], pts[k + 1]
-        da, db = K._h2.py_func(a % width, a // width, b % width, b // width, conn8)
-        tail[k, 0] = tail[k + 1, 0] + da
-        tail[k, 1] = tail[k + 1, 1] + db
-    return tail
+    # Summed in Python ints and stored once: element-wise numpy stores took
+    # ~16 us of a ~400 us guided search at N = 450 (issue 17).
+    h2 = K._h2.py_func
+    rows = [(0, 0)]
+    sa = sb = 0
+    b = goal_i
+    for a in reversed(wps):
+        da, db = h2(a % width, a // width, b % width, b // width, conn8)
+        sa += da
+        sb += db
+        rows.append((sa, sb))
+        b = a
+    return np.array(rows[::-1], dtype=np.int64)
 
 
 _WARMED = set()

@@ -6,9 +6,11 @@ only if the policy it was converted under is still the one in use.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from dataclasses import dataclass
+from typing import Callable, Optional
 
 from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import Header
@@ -18,9 +20,10 @@ from msg_adapters import grid_from_occupancy_grid
 from ..config import ConfigError
 from ..core.errors import InputError, MapError
 from ..core.grid import Grid
+from ..guidance.route_guard import free_components
 from ..map_policy import MapPolicy
 
-__all__ = ["MapState", "convert_map", "reapply_policy", "MapCounts"]
+__all__ = ["MapState", "convert_map", "reapply_policy", "with_components", "MapCounts"]
 
 
 @dataclass(frozen=True)
@@ -35,11 +38,31 @@ class MapState:
         Header of the message it came from.
     generation : int
         1 for the first accepted map, +1 for every later one.
+    remake : callable, optional
+        ``remake(policy) -> Grid``: the grid made again from the message under
+        another policy, for a message whose values mean something else than
+        occupancy (a Nav2 costmap); None: :func:`reapply_policy` to the grid.
     """
 
     grid: Grid
     header: Header
     generation: int
+    remake: Optional[Callable[[MapPolicy], Grid]] = None
+
+    def under(self, old: MapPolicy, new: MapPolicy) -> "MapState":
+        """This map (made under ``old``) under ``new``: the same message, header and generation.
+
+        Raises
+        ------
+        ConfigError
+            The map cannot take the new policy.
+        """
+        if self.remake is None or old.same_grid(new):
+            return dataclasses.replace(self, grid=reapply_policy(self.grid, old, new))
+        try:
+            return dataclasses.replace(self, grid=self.remake(new))
+        except InputError as exc:
+            raise ConfigError(f"current map cannot use it: {exc}") from exc
 
 
 def check_map_size(width: int, height: int, values: int, max_cells: int) -> None:
@@ -60,7 +83,17 @@ def convert_map(msg: OccupancyGrid, policy: MapPolicy, max_cells: int) -> Grid:
     """
     check_map_size(int(msg.info.width), int(msg.info.height), len(msg.data), max_cells)
     grid = grid_from_occupancy_grid(msg, **policy.grid_kwargs(float(msg.info.resolution)))
-    return policy.finish(grid, grid.frame.resolution)
+    return with_components(policy.finish(grid, grid.frame.resolution))
+
+
+def with_components(grid: Grid) -> Grid:
+    """``grid`` with its free-space components labelled now, with the map, not in its first plan.
+
+    Every plan compares the start's and the goal's (an unreachable goal is
+    answered at once, see :func:`~illm_planner.guidance.route_guard.unreachable`).
+    """
+    free_components(grid)
+    return grid
 
 
 def reapply_policy(grid: Grid, old: MapPolicy, new: MapPolicy) -> Grid:
@@ -76,7 +109,7 @@ def reapply_policy(grid: Grid, old: MapPolicy, new: MapPolicy) -> Grid:
             grid.costs  # noqa: B018 - computed now, not in the next plan
         return grid
     try:
-        return new.apply(grid, grid.frame.resolution)
+        return with_components(new.apply(grid, grid.frame.resolution))
     except InputError as exc:
         raise ConfigError(f"current map cannot use it: {exc}") from exc
 

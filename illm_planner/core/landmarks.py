@@ -1,0 +1,257 @@
+"""Landmarks: a cost-aware admissible and consistent heuristic for the weighted search (ALT).
+
+Octile ignores the traversal costs, so on a costed map the weighted search
+expands every cell whose octile estimate undercuts the weighted optimum
+(~11 % above octile on the benchmark's maps: ~2.5x the binary search's
+cells). A differential heuristic sees the costs: from a few landmark cells
+the distances ``D`` on the symmetric lower-bound graph are computed once per
+map and ``cost_weight`` (:func:`kernels.landmarks.lower_bound_distances`),
+and ``h(n) = max(octile(n), |D(goal) - D(n)|)`` over the one or two
+landmarks that bound the query best at its start.
+
+The candidates are the free cells nearest the map's corners and edge
+midpoints; a landmark's distances are computed lazily, when a weighted
+plain query first picks it (by octile: the ones behind its start and goal) (at most :data:`PER_QUERY` per query, so the
+first query on a map pays one or two Dijkstras over the map), and cached
+on the grid (:meth:`Grid.cached`; a grid is immutable, and
+:meth:`Grid.with_costs` drops them with the costs). Memory: 4 bytes a cell
+per computed landmark, at most :data:`LANDMARK_BYTES` in all (then queries
+use the ones computed).
+
+Examples
+--------
+>>> import numpy as np
+>>> from illm_planner.core.grid import Grid
+>>> g = Grid(np.zeros((20, 30), np.int8)).with_costs(4.0, 0.5)
+>>> lm = landmarks_for(g, 2.0, 8)
+>>> rows = lm.for_query(0, 599)[1]            # corner to corner: computes two landmarks
+>>> len(rows), lm.nbytes == 2 * 4 * 600
+(2, True)
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Optional
+
+import numpy as np
+
+from . import kernels as K
+from .grid import Grid
+from .kernels import SQRT2
+from .kernels.landmarks import LANDMARK_UNITS, lower_bound_distances
+
+__all__ = ["Landmarks", "landmarks_for", "query_landmarks", "LANDMARK_BYTES", "MAX_LANDMARKS", "NO_LANDMARKS"]
+
+#: The most landmarks a map gets: the four corners, then the four edge midpoints.
+MAX_LANDMARKS = 8
+#: Byte cap of one map's landmark distances (4 bytes a cell each): all 8 up to 2000^2, two at 4000^2
+#: (about what one dense plain search there allocates: 8-byte g, 1-byte state and parent a cell).
+LANDMARK_BYTES = 128 << 20
+_NO_TILES = np.zeros(0, dtype=np.int32)
+#: Landmarks the search consults per query (the ones with the largest bound at the start).
+PER_QUERY = 2
+#: Speed of the last landmark Dijkstra in this process (seconds a cell; a first guess until one ran).
+_SECONDS_PER_CELL = 150e-9
+#: A landmark is used when its bound at the start beats octile's by more than this share.
+USEFUL_MARGIN = 1e-3
+
+
+class Landmarks:
+    """One map's landmarks for one ``cost_weight`` and connectivity, their distances computed on demand.
+
+    The candidates are fixed when the object is made (:func:`_candidates`);
+    a landmark's Dijkstra runs the first time a query picks it, so a map
+    pays for the landmarks its queries use, at most :data:`PER_QUERY` per
+    query, and holds at most ``capacity`` of them (the byte cap): once
+    full, queries use the ones computed. Thread-safe: a lock serialises the
+    computing; reading a computed row needs none (a row is written before
+    its landmark is marked computed).
+
+    Attributes
+    ----------
+    cells : ndarray of int64, shape (k,)
+        Flat index of each candidate landmark cell.
+    row : ndarray of int64, shape (k,)
+        Each candidate's row of :attr:`dist`, -1 while not computed.
+    dist : ndarray of int32, shape (capacity, cells)
+        Lower-bound distances in quanta, -1 where unreachable; rows are
+        filled in the order landmarks are computed (the rest never written,
+        so their pages are never touched).
+    quantum : ndarray of float64, shape (capacity,)
+        Each row's quantum (a power of two): ``dist * quantum`` is the distance.
+    build_ms : float
+        Time spent computing the rows.
+    """
+
+    def __init__(self, grid: Grid, cw: float, conn8: bool, cells, capacity: int):
+        # What the Dijkstra reads, not the grid: the grid caches this object.
+        self._map = (grid.passable_flat, grid.costs_flat, grid.width, grid.height)
+        self._cw = cw
+        self._conn8 = conn8
+        self.cells = np.asarray(cells, dtype=np.int64)
+        self.row = np.full(len(self.cells), -1, dtype=np.int64)
+        self.dist = np.empty((min(capacity, len(self.cells)), grid.width * grid.height), dtype=np.int32)
+        self.quantum = np.zeros(len(self.dist), dtype=np.float64)
+        self.used = 0
+        self.build_ms = 0.0
+        self._lock = threading.Lock()
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the computed distances."""
+        return self.used * self.dist.shape[1] * self.dist.itemsize
+
+    def compute(self, which, max_seconds: Optional[float] = None) -> None:
+        """Compute the distances of the candidates ``which`` not computed yet, while rows are free.
+
+        With ``max_seconds``, nothing is computed when the missing ones would
+        take longer by the last Dijkstra's speed (a search's time limit must
+        not go on landmarks).
+        """
+        global _SECONDS_PER_CELL
+        with self._lock:
+            missing = [int(i) for i in which if self.row[i] < 0][:len(self.dist) - self.used]
+            cells = self.dist.shape[1]
+            if not missing or (max_seconds is not None and len(missing) * cells * _SECONDS_PER_CELL > max_seconds):
+                return
+            rows = list(range(self.used, self.used + len(missing)))
+            t0 = time.perf_counter()
+
+            def run(k):
+                self.quantum[rows[k]] = _distances(self._map, self._cw, self._conn8, int(self.cells[missing[k]]),
+                                                   self.dist[rows[k]])
+            # One thread each (the kernel releases the GIL): a query's two landmarks on two cores.
+            if len(missing) == 1:
+                run(0)
+            else:
+                with ThreadPoolExecutor(len(missing)) as pool:
+                    list(pool.map(run, range(len(missing))))
+            took = time.perf_counter() - t0
+            for i, r in zip(missing, rows):
+                self.row[i] = r
+            self.used += len(missing)
+            self.build_ms += took * 1e3
+            _SECONDS_PER_CELL = took / (cells * len(missing))
+
+    def distances(self, i: int):
+        """Candidate ``i``'s distances in quanta and its quantum, computing them if room is left (None if not)."""
+        self.compute([i])
+        r = int(self.row[i])
+        return None if r < 0 else (self.dist[r], float(self.quantum[r]))
+
+    def bound(self, a: int, b: int) -> np.ndarray:
+        """Each candidate's lower bound on the cost between flat cells ``a`` and ``b`` (-1: not computed, unusable)."""
+        r = np.maximum(self.row, 0)
+        da = self.dist[r, a].astype(np.int64)
+        db = self.dist[r, b].astype(np.int64)
+        ok = (self.row >= 0) & (da >= 0) & (db >= 0)
+        return np.where(ok, np.abs(da - db) * self.quantum[r], -1.0)
+
+    def for_query(self, start: int, goal: int, count: int = PER_QUERY, max_seconds: Optional[float] = None):
+        """The kernels' heuristic argument: the ``count`` landmarks bounding start-goal best.
+
+        The ``count`` candidates whose octile bound ``|octile(L, goal) -
+        octile(L, start)|`` is largest are computed if need be (room is
+        left, and they fit in ``max_seconds``, see :meth:`compute`); then of
+        the computed ones the ``count`` with the largest real bound are
+        used, if it beats octile at the start (a landmark that bounds
+        nothing better only costs lookups). A tuple (dist, rows,
+        dist at the goal, quanta); landmarks that do not reach both ends
+        (another component) are left out, so every cell the search meets
+        has a finite distance.
+        """
+        w = self._map[2]
+        lx, ly = self.cells % w, self.cells // w
+        guess = np.abs(_octile(lx, ly, goal % w, goal // w, self._conn8)
+                       - _octile(lx, ly, start % w, start // w, self._conn8))
+        self.compute(np.argsort(-guess, kind="stable")[:count], max_seconds)
+        b = self.bound(start, goal)
+        floor = float(_octile(start % w, start // w, goal % w, goal // w, self._conn8)) * (1.0 + USEFUL_MARGIN)
+        rows = [int(self.row[i]) for i in np.argsort(-b, kind="stable")[:count] if b[i] >= 0 and b[i] > floor]
+        rows_a = np.asarray(rows, dtype=np.int64)
+        return (self.dist, rows_a, self.dist[rows_a, goal].astype(np.int64), self.quantum[rows_a].copy())
+
+
+def _octile(x, y, gx, gy, conn8):
+    dx, dy = np.abs(x - gx), np.abs(y - gy)
+    if not conn8:
+        return (dx + dy).astype(np.float64)
+    return np.abs(dx - dy) + np.minimum(dx, dy) * SQRT2
+
+
+def _candidates(grid: Grid, k: int):
+    """Free cells nearest the map's corners, then nearest its edge midpoints (at most ``k``, distinct)."""
+    w, h = grid.width, grid.height
+    spots = [(0, 0), (w - 1, h - 1), (w - 1, 0), (0, h - 1),
+             (w // 2, 0), (w // 2, h - 1), (0, h // 2), (w - 1, h // 2)]
+    out = []
+    for x, y in spots:
+        if len(out) >= k:
+            break
+        nr = np.zeros(K.NR_LEN, dtype=np.int64)
+        nr[K.NR_BEST] = -1
+        reach = max(w, h)
+        # The ring scan (goal tolerance's): one call covers the map, whatever the budget says.
+        while not K.nearest_ring(grid.passable_flat, _NO_TILES, 1, w, h, x, y, 2.0 * reach * reach, reach, nr,
+                                 1 << 62):
+            pass
+        c = int(nr[K.NR_BEST])
+        if c >= 0 and c not in out:
+            out.append(c)
+    return out
+
+
+def _distances(grid_map, cw: float, conn8: bool, source: int, out: np.ndarray) -> float:
+    """Fill ``out`` from ``source``; returns the quantum (coarsened until the distances fit)."""
+    passable, costs, w, h = grid_map
+    x, y = source % w, source // w
+    ecc = max(math.hypot(x - cx, y - cy) for cx in (0, w - 1) for cy in (0, h - 1))
+    # 16x the farthest corner's straight distance in LANDMARK_UNITS quanta;
+    # a map whose detours cost more overflows and retries 16x coarser. The
+    # Dijkstra's buckets need a quantum of at most one cell (inv_q >= 1).
+    exp = math.ceil(math.log2(16.0 * (ecc + 1.0)))
+    units = int(math.log2(LANDMARK_UNITS))
+    while exp <= units:
+        inv_q = 2.0 ** (units - exp)
+        if lower_bound_distances(passable, costs, cw, w, h, source, conn8, inv_q, out) >= 0:
+            return 1.0 / inv_q
+        exp += 4
+    # Distances past 2**30 cells' length (an absurd cost_weight): the landmark bounds nothing.
+    out[:] = -1
+    return 0.0
+
+
+def landmarks_for(grid: Grid, cost_weight: float, connectivity: int = 8,
+                  max_bytes: int = LANDMARK_BYTES) -> Optional[Landmarks]:
+    """The landmarks of ``grid`` for ``cost_weight``, made on the first call and cached on the grid.
+
+    Their distances are computed as queries pick them (:meth:`Landmarks.for_query`),
+    or all at once with ``compute(range(len(cells)))``. None when ``max_bytes``
+    holds not even one landmark or no cell is free.
+    """
+    cw = K.per_unit(float(cost_weight))
+    conn8 = connectivity == 8
+
+    def build():
+        capacity = min(MAX_LANDMARKS, int(max_bytes) // (4 * grid.width * grid.height))
+        if capacity < 1 or not grid.passable_flat.any():
+            return None
+        return Landmarks(grid, cw, conn8, _candidates(grid, MAX_LANDMARKS), capacity)
+
+    return grid.cached(("landmarks", cw, conn8, int(max_bytes)), build)
+
+
+#: :meth:`Landmarks.for_query` with no landmark: the weighted search's octile (the same compiled loop).
+NO_LANDMARKS = (np.zeros((0, 1), dtype=np.int32), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                np.zeros(0, dtype=np.float64))
+
+
+def query_landmarks(grid: Grid, cost_weight: float, connectivity: int, start: int, goal: int, use: bool = True,
+                    max_seconds: Optional[float] = None):
+    """The weighted radix search's heuristic argument for one query (computing landmarks if need be and time allows)."""
+    lm = landmarks_for(grid, cost_weight, connectivity) if use else None
+    return NO_LANDMARKS if lm is None else lm.for_query(start, goal, max_seconds=max_seconds)
