@@ -120,7 +120,8 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
     when an LLM was asked (also after a fallback): llm_examples_used,
     llm_prompt_tokens, llm_completion_tokens, llm_max_tokens, llm_finish_reason,
     llm_response_format, llm_prompt_throughput (tokens/s, "(guess)" until
-    measured), llm_time_budget_tokens, llm_expected_prompt_s, llm_waypoints
+    measured), llm_time_budget_tokens, llm_expected_prompt_s, llm_answer_throughput
+    (tokens/s), llm_answer_points (most points asked for), llm_waypoints
     (the LLM's points, count), llm_dropped, llm_reply (capped at
     :data:`LLM_REPLY_CHARS`), and llm_route_check (the route guard's verdict)
     when it ran.
@@ -169,6 +170,9 @@ def diagnostics_from_result(result, stamp=None, *, resolution: Optional[float] =
              f"{float(llm['prompt_throughput']):.1f}" + ("" if llm.get("throughput_measured") else " (guess)")),
             ("llm_time_budget_tokens", _opt(llm.get("time_budget_tokens"))),
             ("llm_expected_prompt_s", _opt(llm.get("expected_prompt_s"))),
+            # The answer fitted to the time left: its writing rate, the points it was asked for.
+            ("llm_answer_throughput", _opt(llm.get("answer_throughput"))),
+            ("llm_answer_points", _opt(llm.get("answer_points"))),
             ("llm_waypoints", str(len(llm["points"]))),
             ("llm_dropped", ", ".join(f"{k}={v}" for k, v in sorted(llm["dropped"].items()))),
             ("llm_reply", reply[:LLM_REPLY_CHARS] + ("..." if len(reply) > LLM_REPLY_CHARS else "")),

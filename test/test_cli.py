@@ -638,7 +638,7 @@ def test_plan_help_calls_llm_timeout_the_whole_steps_deadline(capsys):
     with pytest.raises(SystemExit):
         main(["plan", "--help"])
     out = " ".join(capsys.readouterr().out.split())
-    assert "seconds per LLM request" not in out and "deadline in seconds of the whole LLM step" in out
+    assert "seconds per LLM request" not in out and "deadline in seconds of a plan with its LLM step" in out
 
 
 def test_scen_for_another_map_of_the_same_size_exits_2(capsys, map_file, tmp_path):

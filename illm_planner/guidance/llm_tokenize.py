@@ -63,7 +63,8 @@ def count_tokens(client, text: str, timeout: Optional[float] = None) -> Optional
                 data = _LATE
             except (LLMError, ValueError, requests.exceptions.RequestException) as exc:
                 data = exc
-        if watch is not None and watch.fired:
+        # No answer in its time: the watchdog or the read timeout, whichever came first.
+        if (watch is not None and watch.fired) or isinstance(data, requests.exceptions.ReadTimeout):
             log.debug("tokenize request to %s cut at its deadline", redact_url(root + path))
             new = llm_memory.PACE.still_busy(client.memory_key, float(cfg.prompt_throughput))
             if new is not None:

@@ -350,7 +350,8 @@ def test_diagnostics_carry_the_llm_step_also_after_a_fallback():
     call = LLMCall(examples_used=3, examples_available=10, max_tokens=900, response_format="json_object_schema",
                    reply="x" * 2000, prompt_tokens=4000, completion_tokens=900, finish_reason="length",
                    points=[(1, 2), (3, 4)], dropped={"off_map": 1}, prompt_throughput=61.25,
-                   throughput_measured=True, time_budget_tokens=918, expected_prompt_s=14.2)
+                   throughput_measured=True, time_budget_tokens=918, expected_prompt_s=14.2,
+                   answer_throughput=28.94, answer_points=5)
     res = plan_result(source="coarse", fallback="LLM failed: cut off", llm_ms=900.0, llm=call)
     kv = {v.key: v.value for v in diagnostics_from_result(res).status[0].values}
     assert kv["llm_examples_used"] == "3/10" and kv["llm_prompt_tokens"] == "4000"
@@ -359,6 +360,7 @@ def test_diagnostics_carry_the_llm_step_also_after_a_fallback():
     assert kv["llm_waypoints"] == "2" and kv["llm_dropped"] == "off_map=1"
     assert (kv["llm_prompt_throughput"], kv["llm_time_budget_tokens"], kv["llm_expected_prompt_s"]) == \
         ("61.2", "918", "14.2")
+    assert (kv["llm_answer_throughput"], kv["llm_answer_points"]) == ("28.94", "5")
     assert kv["llm_reply"].startswith("xxx") and len(kv["llm_reply"]) < 600
     # No LLM asked: no llm_ keys.
     assert not any(k.startswith("llm_") and k != "llm_ms" for k in
