@@ -1,6 +1,8 @@
 """Figures for the node: service round trip, map conversion, start-up.
 
-Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_node [--calls 20] [--size 1000]``. Prints
+Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_node [--calls 20] [--size 1000]``
+(``--compare-with TREE``: only the node's share, this node and the node of another
+checkout side by side, see :func:`bench_compare`). Prints
 
 * ``round trip``: median (and min/max) milliseconds from ``call_async`` to the
   response of ``/illm_planner/plan_path`` on a paper-style 1000 x 1000
@@ -10,7 +12,7 @@ Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_node [--calls 20] [--si
 * ``node's share``: of the same calls, milliseconds from the node's service
   callback receiving the request to ``send_response`` returning, i.e.
   planning, building and serialising the Path (target at 4000 x 4000:
-  <= 60 ms; ``--large``);
+  <= 60 ms; ``--large``), and its parts (see ``NODE_SHARE_PRELUDE``);
 * ``ComputePathToPose round trip``: the same query as the Nav2 action (send goal,
   accepted, result) to the same node process, next to GetPlan's (when the
   Nav2 interfaces are importable), and the time from a cancel request to the
@@ -20,8 +22,10 @@ Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_node [--calls 20] [--si
 
 The round trip is measured with the node in its own process, as a
 navigation stack calls it; the same figure with node and client sharing one
-process (and one GIL) and the parts of a call (planning, building the Path,
-serialising and deserialising it) are printed too.
+process (and one GIL) and, at both sizes, the parts of a call in this process
+(:func:`bench_parts`: planning, building the Path with the garbage collector
+paused as the node does and left running as before, serialising, and the
+Python client's deserialising) are printed too.
 
 Timings on a shared machine vary; this prints, it does not assert.
 """
@@ -208,26 +212,123 @@ NODE_PARAMS = ["-p", "waypoint_source:=coarse", "-p", "learning:=false"]
 
 # Run in the node's process before main(): print, per answered request, the
 # node's own share of the round trip, from the service callback receiving the
-# request to send_response returning (planning, building the Path and
-# serialising it into DDS). The node itself is not changed for this.
+# request to send_response returning, and its parts (wrapped at the module
+# boundaries, so the node itself is not changed for this):
+#   queue     request received -> a planning thread starts serving it
+#   plan      IllmPlanner.plan (source = the waypoint source, search, rest =
+#             smoothing, clearance, cost)
+#   build     path_from_cells: the nav_msgs/Path of Python messages
+#   serve     the rest of _serve_plan: stamp, pose checks, log line, learning
+#   handoff   served -> send_response called (the executor hands the header over)
+#   send      rclpy's send_response: converting every Python message to C and
+#             DDS writing the response
+#   gc        of all the above, the time in Python's garbage collector (any thread)
 NODE_SHARE_PRELUDE = """
-import time
-from illm_planner.ros import deferred_service as _ds
-_received = {}
+import gc, sys, threading, time
+_gc = {"total": 0.0, "start": None}
+def _gc_timer(phase, info):
+    if phase == "start":
+        _gc["start"] = time.perf_counter()
+    elif _gc["start"] is not None:
+        _gc["total"] += time.perf_counter() - _gc["start"]
+gc.callbacks.append(_gc_timer)
+from illm_planner import planner as _planner
+from illm_planner.ros import deferred_service as _ds, node as _node
+_marks, _current = {}, threading.local()
+def _timed(fn, key):
+    def timed(*args, **kwargs):
+        t = time.perf_counter()
+        out = fn(*args, **kwargs)
+        marks = getattr(_current, "marks", None)
+        if marks is not None:
+            marks[key] = marks.get(key, 0.0) + time.perf_counter() - t
+            if key == "plan":
+                marks["source"], marks["search"] = out.source_ms / 1e3, out.search_ms / 1e3
+        return out
+    return timed
+_planner.IllmPlanner.plan = _timed(_planner.IllmPlanner.plan, "plan")
+_node.path_from_cells = _timed(_node.path_from_cells, "build")
 _on_request, _send = _ds.DeferredService.on_request, _ds.DeferredService._send_response
+_serve_plan = _node.IllmPlannerNode._serve_plan
 def _timed_request(self, request, response):
-    _received[id(response)] = time.perf_counter()
+    _marks[id(response)] = {"received": time.perf_counter(), "gc": _gc["total"]}
     return _on_request(self, request, response)
+def _timed_serve(self, request, response, active):
+    marks = _marks.get(id(response))
+    if marks is not None:
+        marks["serving"] = time.perf_counter()
+    _current.marks = marks
+    try:
+        return _serve_plan(self, request, response, active)
+    finally:
+        _current.marks = None
+        if marks is not None:
+            marks["served"] = time.perf_counter()
 def _timed_send(self, response, header):
+    t = time.perf_counter()
     sent = _send(self, response, header)
-    t0 = _received.pop(id(response), None)
-    if t0 is not None:
-        print(f"NODE_SHARE_MS {(time.perf_counter() - t0) * 1e3:.3f} {len(response.plan.poses)}", flush=True)
+    done = time.perf_counter()
+    m = _marks.pop(id(response), None)
+    if m is not None and "served" in m:
+        parts = dict(queue=m["serving"] - m["received"], source=m.get("source", 0.0), search=m.get("search", 0.0),
+                     rest=m.get("plan", 0.0) - m.get("source", 0.0) - m.get("search", 0.0),
+                     build=m.get("build", 0.0),
+                     serve=m["served"] - m["serving"] - m.get("plan", 0.0) - m.get("build", 0.0),
+                     handoff=t - m["served"], send=done - t, gc=_gc["total"] - m["gc"])
+        text = " ".join(f"{k}={v * 1e3:.3f}" for k, v in parts.items())
+        # One write with its newline: the node's log lines share the pipe.
+        sys.stdout.write(f"NODE_SHARE_MS {(done - m['received']) * 1e3:.3f} {len(response.plan.poses)} {text}\\n")
     return sent
 _ds.DeferredService.on_request, _ds.DeferredService._send_response = _timed_request, _timed_send
+_node.IllmPlannerNode._serve_plan = _timed_serve
 from illm_planner.ros.node import main
 raise SystemExit(main())
 """
+
+
+class _TimedNode:
+    """A node process run with :data:`NODE_SHARE_PRELUDE` from ``tree``; its shares collected as it logs them."""
+
+    def __init__(self, tree: pathlib.Path, namespace: str = ""):
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        args = ["-r", f"__ns:=/{namespace}"] if namespace else []
+        if tree != REPO:
+            env["PYTHONPATH"] = str(tree)  # its illm_planner and msg_adapters before the installed ones
+        t0 = time.perf_counter()
+        self.shares = []
+        self.proc = subprocess.Popen([sys.executable, "-c", NODE_SHARE_PRELUDE, "--ros-args", *NODE_PARAMS, *args],
+                                     cwd=tree, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for line in self.proc.stdout:
+            if "ready in" in line:
+                break
+        else:
+            self.stop()
+            raise RuntimeError(f"node from {tree} exited before it was ready")
+        self.launch_to_ready = time.perf_counter() - t0
+        threading.Thread(target=self._read_logs, daemon=True).start()
+
+    def _read_logs(self):
+        for line in self.proc.stdout:
+            if line.startswith("NODE_SHARE_MS "):
+                words = line.split()
+                try:
+                    self.shares.append(dict([("total", float(words[1]))] + [
+                        (k, float(v)) for k, v in (w.split("=") for w in words[3:])]))
+                except ValueError:  # a line cut by another writer: not counted
+                    pass
+
+    def wait_shares(self, count: int, timeout: float = 5.0):
+        deadline = time.monotonic() + timeout
+        while len(self.shares) < count and time.monotonic() < deadline:
+            time.sleep(0.05)
+
+    def stop(self):
+        self.proc.send_signal(2)
+        try:
+            self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
 
 
 def bench_round_trip(n: int, calls: int, nav2: bool = True):
@@ -237,26 +338,9 @@ def bench_round_trip(n: int, calls: int, nav2: bool = True):
     from launch to ready, and the node's own share of each timed call (ms).
     """
     grid, start, goal = _problem_grid(n)
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-c", NODE_SHARE_PRELUDE, "--ros-args", *NODE_PARAMS],
-                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    node = _TimedNode(REPO)
     client = None
-    shares = []
-
-    def read_logs():
-        for line in proc.stdout:
-            if line.startswith("NODE_SHARE_MS "):
-                shares.append(float(line.split()[1]))
-
     try:
-        for line in proc.stdout:
-            if "ready in" in line:
-                break
-        else:
-            raise RuntimeError("node exited before it was ready")
-        launch_to_ready = time.perf_counter() - t0
-        threading.Thread(target=read_logs, daemon=True).start()
         client = _Client()
         if not client.client.wait_for_service(timeout_sec=TIMEOUT):
             raise TimeoutError("service did not appear")
@@ -265,27 +349,65 @@ def bench_round_trip(n: int, calls: int, nav2: bool = True):
         req.start, req.goal = _pose(grid, start), _pose(grid, goal)
         client.first_path(req)  # also builds the per-map caches (pooled grid, tables)
         time.sleep(0.5)
-        warm = len(shares)
+        warm = len(node.shares)
         times, poses = client.timed_calls(req, calls)
-        deadline = time.monotonic() + 5.0
-        while len(shares) < warm + calls and time.monotonic() < deadline:
-            time.sleep(0.05)
+        node.wait_shares(warm + calls)
         action = None
         if nav2 and client.action is not None:
             action = client.timed_goals(req, calls) + client.cancel_latencies(2000, 5)
             # With the coarse source the cancel may land in its sketch; with none, in the search itself.
             client.set_parameter("waypoint_source", "none")
             action += client.cancel_latencies(2000, 5, publish=False)
-        return times, poses, launch_to_ready, shares[warm:], action
+        return times, poses, node.launch_to_ready, node.shares[warm:], action
     finally:
         if client is not None:
             client.close()
-        proc.send_signal(2)
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        node.stop()
+
+
+def bench_compare(other: pathlib.Path, n: int, calls: int):
+    """The node of checkout ``other`` and this one at once, calls alternated: before/after under one load.
+
+    ``other`` is a source tree of another commit (``git archive main | tar -x -C /tmp/base``) with the same
+    node modules (those :data:`NODE_SHARE_PRELUDE` wraps); its numba cache is built on its first plan.
+    Returns {"other" / "this": (round trips ms, node's shares)} and the poses of an answer.
+    """
+    grid, start, goal = _problem_grid(n)
+    nodes, client = {}, None
+    try:
+        for name, tree in (("other", other), ("this", REPO)):
+            nodes[name] = _TimedNode(tree, namespace=f"{name}_{os.getpid()}")
+        client = _Client()
+        req = GetPlan.Request()
+        req.start, req.goal = _pose(grid, start), _pose(grid, goal)
+        clients = {}
+        for name in nodes:
+            ns = f"/{name}_{os.getpid()}"
+            clients[name] = client.node.create_client(GetPlan, f"{ns}/illm_planner/plan_path")
+            if not clients[name].wait_for_service(timeout_sec=TIMEOUT):
+                raise TimeoutError(f"{ns} service did not appear")
+            client.node.create_publisher(OccupancyGrid, f"{ns}/map", MAP_QOS).publish(occupancy_grid_from_grid(grid))
+        for name in nodes:
+            deadline = time.monotonic() + TIMEOUT
+            while not _wait(clients[name].call_async(req)).plan.poses:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"the {name} node never planned on the published map")
+        time.sleep(0.5)
+        warm = {name: len(node.shares) for name, node in nodes.items()}
+        times = {name: [] for name in nodes}
+        for i in range(calls):
+            for name in (("other", "this") if i % 2 == 0 else ("this", "other")):
+                t = time.perf_counter()
+                poses = len(_wait(clients[name].call_async(req)).plan.poses)
+                times[name].append((time.perf_counter() - t) * 1e3)
+        for name, node in nodes.items():
+            node.wait_shares(warm[name] + calls)
+        return {name: (times[name], node.shares[warm[name]:]) for name, node in nodes.items()}, poses
+    finally:
+        if client is not None:
+            client.close()
+        for node in nodes.values():
+            node.stop()
 
 
 def bench_in_process(n: int, calls: int):
@@ -329,34 +451,58 @@ def bench_in_process(n: int, calls: int):
         rclpy.shutdown(context=ctx)
 
 
-def bench_parts(n: int, runs: int = 10):
-    """Where a round trip goes: planning, Path building, (de)serialising the response."""
+def bench_parts(n: int, runs: int = 15):
+    """Where a round trip goes, in this process: planning, building, (de)serialising the response.
+
+    ``build Path`` is the node's builder; ``build Path, collector running`` the
+    same with Python's garbage collector left to run during the build, as it
+    did before issue 17 (every few builds a full collection of the process).
+    ``serialise`` is rclpy's conversion of the Python messages, what the
+    node's ``send_response`` does before DDS writes the bytes; ``deserialise``
+    what a Python client pays to decode the answer, and with its collector
+    paused meanwhile (``gc.disable()`` around the call, its own choice).
+    Returns {part: (median ms, max ms)} and the number of poses.
+    """
+    import contextlib
+    import gc
+
     from nav_msgs.msg import Path
     from rclpy.serialization import deserialize_message, serialize_message
 
     from illm_planner.config import PlannerConfig
     from illm_planner.planner import IllmPlanner
     from msg_adapters import path_from_cells
+    from msg_adapters import poses as pose_builder
 
     grid, start, goal = _problem_grid(n)
     planner = IllmPlanner(PlannerConfig(waypoint_source="coarse", learning=False))
-    parts = {"plan": [], "build Path": [], "serialise": [], "deserialise": []}
+    parts = {k: [] for k in ("plan", "build Path", "build Path, collector running", "serialise", "deserialise",
+                             "deserialise, collector paused")}
     planner.plan(grid, start, goal)
     start_pose, goal_pose = _pose(grid, start), _pose(grid, goal)
-    for _ in range(runs):
+    paused = pose_builder._collector_paused
+
+    def timed(key, fn, *args):
         t = time.perf_counter()
-        r = planner.plan(grid, start, goal)
-        t1 = time.perf_counter()
+        out = fn(*args)
+        parts[key].append((time.perf_counter() - t) * 1e3)
+        return out
+
+    for _ in range(runs):
+        r = timed("plan", planner.plan, grid, start, goal)
         # What the node answers: r.poses (the taut path resampled, with the default smoothing).
-        path = path_from_cells(r.poses, grid, start_pose, goal_pose)
-        t2 = time.perf_counter()
-        data = serialize_message(path)
-        t3 = time.perf_counter()
-        deserialize_message(data, Path)
-        t4 = time.perf_counter()
-        for k, v in zip(parts, (t1 - t, t2 - t1, t3 - t2, t4 - t3)):
-            parts[k].append(v * 1e3)
-    return {k: statistics.median(v) for k, v in parts.items()}
+        path = timed("build Path", path_from_cells, r.poses, grid, start_pose, goal_pose)
+        pose_builder._collector_paused = contextlib.nullcontext
+        try:
+            timed("build Path, collector running", path_from_cells, r.poses, grid, start_pose, goal_pose)
+        finally:
+            pose_builder._collector_paused = paused
+        data = timed("serialise", serialize_message, path)
+        timed("deserialise", deserialize_message, data, Path)
+        with paused():
+            timed("deserialise, collector paused", deserialize_message, data, Path)
+        gc.collect(0)  # what the paused decode left young, not charged to the next part
+    return {k: (statistics.median(v), max(v)) for k, v in parts.items()}, len(path.poses)
 
 
 def bench_conversion(n: int = 4000, runs: int = 10):
@@ -378,12 +524,33 @@ def _median_text(ms) -> str:
     return f"median {statistics.median(ms):.1f} ms (min {min(ms):.1f}, max {max(ms):.1f})"
 
 
+def _share_text(shares) -> str:
+    """The node's share (median, min, max) and the median of each of its parts."""
+    if not shares:
+        return "not measured"
+    parts = ", ".join(f"{k} {statistics.median(s[k] for s in shares):.1f}" for k in shares[0] if k != "total")
+    return f"{_median_text([s['total'] for s in shares])}; parts (median ms): {parts}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--calls", type=int, default=20)
     ap.add_argument("--size", type=int, default=1000)
     ap.add_argument("--large", type=int, default=4000, help="second map size for the node's share; 0 = skip")
+    ap.add_argument("--compare-with", type=pathlib.Path, metavar="TREE",
+                    help="only the node's share at both sizes, against the node of the checkout TREE "
+                         "(e.g. `git archive main | tar -x -C /tmp/base`), both running, calls alternated")
     args = ap.parse_args(argv)
+
+    if args.compare_with:
+        for n in (args.size, args.large):
+            if n:
+                runs, poses = bench_compare(args.compare_with.resolve(), n, args.calls)
+                print(f"{n}x{n}, {poses} poses, {args.calls} calls to each node, alternated:")
+                for name, (times, shares) in runs.items():
+                    print(f"  {name} ({args.compare_with if name == 'other' else REPO}): round trip "
+                          f"{_median_text(times)}; node's share {_share_text(shares)}")
+        return 0
 
     conv = bench_conversion()
     print(f"conversion 4000x4000: median {statistics.median(conv):.1f} ms "
@@ -392,7 +559,7 @@ def main(argv=None) -> int:
     print(f"round trip {args.size}x{args.size} coarse, node in its own process, {args.calls} calls: "
           f"median {statistics.median(times):.1f} ms (min {min(times):.1f}, max {max(times):.1f}; "
           f"{poses} poses; target <= 40 ms)")
-    print(f"  node's share (request received to response sent): {_median_text(shares)}")
+    print(f"  node's share (request received to response sent): {_share_text(shares)}")
     if action is not None:
         a_times, a_poses, cancels, full, cancels_none, full_none = action
         print(f"ComputePathToPose round trip, same node and query, {args.calls} goals: median "
@@ -406,12 +573,15 @@ def main(argv=None) -> int:
     if args.large:
         times, poses, _launch, shares, _action = bench_round_trip(args.large, args.calls, nav2=False)
         print(f"round trip {args.large}x{args.large} coarse: median {statistics.median(times):.1f} ms, {poses} poses; "
-              f"node's share {_median_text(shares)} (target <= 60 ms)")
+              f"node's share {_share_text(shares)} (target <= 60 ms)")
     times, ready = bench_in_process(args.size, args.calls)
     print(f"round trip, node and client in one process (one GIL): median {statistics.median(times):.1f} ms; "
           f"construct to service discoverable {ready:.2f} s")
-    parts = bench_parts(args.size)
-    print("parts (median ms): " + ", ".join(f"{k} {v:.1f}" for k, v in parts.items()))
+    for n in (args.size, args.large):
+        if n:
+            parts, poses = bench_parts(n)
+            print(f"parts {n}x{n}, {poses} poses, one process (median / max ms): "
+                  + ", ".join(f"{k} {med:.1f} / {top:.1f}" for k, (med, top) in parts.items()))
     return 0
 
 
