@@ -40,7 +40,7 @@ illm_planner:
     llm_context_tokens: 8192  # the LLM server's context size in tokens: prompt plus answer fit in it (1536..10000000)
     llm_response_format: "auto"  # how the answer schema is sent: auto | json_schema | json_object_schema | none
     llm_prompt_throughput: 500.0  # prompt tokens/s assumed of an LLM server not measured yet: whether a plan has time to probe it (~50 for a small model on a few CPU cores) (> 0..1e+07)
-    llm_route_guard: true  # use no LLM waypoints whose route is longer than the coarse sketch's by over llm_route_margin
+    llm_route_guard: true  # use no LLM waypoints whose route is longer than the coarse sketch's by over llm_route_margin, nor a path from them costlier than the coarse plan's by over llm_route_margin
     llm_route_margin: 0.05  # how much longer (a fraction) the LLM's route may be than the coarse sketch's (0..10)
     prompt_max_extent: 500  # longest map side shown to the LLM; larger maps are pooled (16..4096)
     prompt_max_segments: 300  # most barrier segments in a prompt (1..10000)

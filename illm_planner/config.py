@@ -202,7 +202,8 @@ class PlannerConfig:
         DEFAULT_PROMPT_THROUGHPUT, "prompt tokens/s assumed of an LLM server not measured yet: whether a plan "
         "has time to probe it (~50 for a small model on a few CPU cores)", limits=Limits(0.0, 1e7, low_open=True))
     llm_route_guard: bool = _param(
-        True, "use no LLM waypoints whose route is longer than the coarse sketch's by over llm_route_margin")
+        True, "use no LLM waypoints whose route is longer than the coarse sketch's by over llm_route_margin, "
+        "nor a path from them costlier than the coarse plan's by over llm_route_margin")
     llm_route_margin: float = _param(
         0.05, "how much longer (a fraction) the LLM's route may be than the coarse sketch's",
         limits=Limits(0.0, 10.0))

@@ -481,11 +481,12 @@ class IllmPlanner:
             # The route guard judges the waypoints before searching; this judges the path, by
             # the same margin: an answer may not make the plan longer than the coarse plan it
             # competes with (the paper's guidance through its exact points costs a little).
+            # Cost, not length: with cost_weight > 0 that is what the searches minimise.
             coarse = final_search(chosen.sketch)
-            if result.length > coarse.length * (1.0 + cfg.llm_route_margin) + 1e-6:
-                fallback = (f"LLM answer not used: its path ({result.length:.1f} cells) is longer than "
-                            f"the coarse plan's ({coarse.length:.1f}) by more than llm_route_margin "
-                            f"{cfg.llm_route_margin:g}")
+            if result.cost > coarse.cost * (1.0 + cfg.llm_route_margin) + 1e-6:
+                fallback = (f"LLM answer not used: its path (cost {result.cost:.1f}, {result.length:.1f} cells) "
+                            f"is longer than the coarse plan's (cost {coarse.cost:.1f}, {coarse.length:.1f} "
+                            f"cells) by more than llm_route_margin {cfg.llm_route_margin:g}")
                 log.info("waypoint source llm refused after the search: %s", fallback)
                 guidance, result = chosen.sketch, coarse
         if cfg.smooth:
