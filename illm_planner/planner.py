@@ -36,7 +36,7 @@ import numpy as np
 
 from .config import WAYPOINT_SOURCES, ConfigError, PlannerConfig, validate_config
 from .core.checks import is_finite_real
-from .core.errors import InputError, NoPathError, PlanningError
+from .core.errors import InputError, NoPathError, PlanningError, SearchCancelledError, SearchLimitError
 from .core.grid import Grid
 from .core.search import SearchResult, check_query, plan_path
 from .core.smoothing import clearance_stats, corners, polyline_cost, polyline_length, resample, taut_path
@@ -482,8 +482,16 @@ class IllmPlanner:
             # the same margin: an answer may not make the plan longer than the coarse plan it
             # competes with (the paper's guidance through its exact points costs a little).
             # Cost, not length: with cost_weight > 0 that is what the searches minimise.
-            coarse = final_search(chosen.sketch)
-            if result.cost > coarse.cost * (1.0 + cfg.llm_route_margin) + 1e-6:
+            try:
+                coarse = final_search(chosen.sketch)
+            except SearchCancelledError:
+                raise
+            except SearchLimitError as exc:
+                # The plan's budget went on the LLM's search: a path in hand is not thrown away
+                # for want of the one it would be compared with.
+                coarse = None
+                log.info("path guard skipped, its coarse search ran out of budget: %s", exc)
+            if coarse is not None and result.cost > coarse.cost * (1.0 + cfg.llm_route_margin) + 1e-6:
                 fallback = (f"LLM answer not used: its path (cost {result.cost:.1f}, {result.length:.1f} cells) "
                             f"is longer than the coarse plan's (cost {coarse.cost:.1f}, {coarse.length:.1f} "
                             f"cells) by more than llm_route_margin {cfg.llm_route_margin:g}")

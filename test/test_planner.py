@@ -1174,3 +1174,14 @@ def test_a_value_only_the_store_can_refuse_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="not a regular file .a directory") as info:
         IllmPlanner(PlannerConfig(store_path=str(tmp_path)))
     assert isinstance(info.value.__cause__, InputError) and not isinstance(info.value.__cause__, ConfigError)
+
+
+def test_the_path_guard_never_throws_away_a_path_for_want_of_budget():
+    """The guard's coarse search shares the plan's budget: when the LLM's search used it up,
+    the plan keeps the LLM's path (it raised SearchLimitError, a valid path in hand)."""
+    # Here the sketch takes 25 expansions, the LLM's search 54 and the guard's coarse search 100.
+    res, _ = plan_wall([ON_PATH], llm_route_guard=True, llm_route_margin=1.0, max_expansions=79)
+    assert (res.source, res.fallback) == ("llm", None)
+    # With the budget for both, the guard runs and this answer is as good as coarse (margin 1.0).
+    res, _ = plan_wall([ON_PATH], llm_route_guard=True, llm_route_margin=1.0)
+    assert res.source == "llm"
