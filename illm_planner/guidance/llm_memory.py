@@ -73,7 +73,8 @@ def _clean(entry) -> Optional[dict]:
     for key in ("prompt_tokens_per_s", "answer_tokens_per_s", "busy_until", "busy_tokens", "busy_expected_s"):
         v = entry.get(key)
         if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0:
-            out[key] = float(v)
+            out[key] = (min(float(v), MAX_ANSWER_TOKENS_PER_S if key.startswith("answer") else MAX_TOKENS_PER_S)
+                        if key.endswith("_per_s") else float(v))
     return out
 
 
@@ -139,6 +140,17 @@ def remember(key: str, url: str, **values) -> None:
 KNEE_TOKENS = 3000.0
 #: Answer tokens per second assumed of a server before one was measured.
 DEFAULT_ANSWER_THROUGHPUT = 10.0
+#: No server reads or writes faster than this (tokens/s); a faster "measurement" is a burst-flushing
+#: proxy, a cached answer or a corrupt file, and kept as it is it fits prompts to no time at all.
+MAX_TOKENS_PER_S = 1e6
+#: The same for one answer's writing (a stream of one request; the fastest servers write ~1e3).
+MAX_ANSWER_TOKENS_PER_S = 1e4
+#: The longest an abandoned prompt is taken to keep a server busy (a file from a clock far ahead).
+MAX_BUSY_S = 3600.0
+
+
+def _sane_rate(rate: float, limit: float = MAX_TOKENS_PER_S) -> float:
+    return min(float(rate), limit)
 
 
 class Pace:
@@ -179,12 +191,13 @@ class Pace:
         """
         with self._lock:
             if rate:
-                self.throughput.setdefault(server, float(rate))
+                self.throughput.setdefault(server, _sane_rate(rate))
             if answer_rate:
-                self.answer_rate.setdefault(server, float(answer_rate))
+                self.answer_rate.setdefault(server, _sane_rate(answer_rate, MAX_ANSWER_TOKENS_PER_S))
             left = (busy or {}).get("busy_until", 0.0) - time.time()
             if left > 0 and server not in self.busy:
                 tokens, expected = int(busy.get("busy_tokens", 0)), float(busy.get("busy_expected_s", left))
+                left = min(left, expected, MAX_BUSY_S)  # never longer than the prompt was expected to take
                 self.busy[server] = (time.monotonic() + left, tokens, max(expected, 1e-3))
 
     def rate(self, server: str, guess: float) -> Tuple[float, bool]:
@@ -233,8 +246,10 @@ class Pace:
         slow side; answered prompts move it up. Returns ``(rate, answer_rate)`` (None when the
         probe's answer was too short to time).
         """
-        rate = tokens * (1.0 + tokens / KNEE_TOKENS) / max(seconds, 1e-3)
-        written = answer_tokens / answer_s if answer_tokens >= 3 and answer_s > 0 else None
+        rate = _sane_rate(tokens * (1.0 + tokens / KNEE_TOKENS) / max(seconds, 1e-3))
+        written = None
+        if answer_tokens >= 3 and answer_s > 0:
+            written = _sane_rate(answer_tokens / max(answer_s, 1e-3), MAX_ANSWER_TOKENS_PER_S)
         with self._lock:
             self.throughput[server] = rate
             if written:
@@ -258,7 +273,7 @@ class Pace:
         with self._lock:
             old = self.throughput.get(server)
             base = guess if old is None else old
-            rate = sample if sample < base else min(0.5 * (base + sample), 2.0 * base)
+            rate = _sane_rate(sample if sample < base else min(0.5 * (base + sample), 2.0 * base))
             self.throughput[server] = rate
             was_busy = self.busy.pop(server, None) is not None  # it answered: nothing of ours is left on it
             self.abandon.pop(server, None)
@@ -267,7 +282,7 @@ class Pace:
     def wrote(self, server: str, tokens: int, seconds: float, prompt_tokens: int) -> Optional[float]:
         """An answer of ``tokens`` took ``seconds`` after its first token, behind ``prompt_tokens``.
 
-        Slower replaces, faster moves half way (as :meth:`answered`). Returns
+        Slower replaces, faster moves half way, at most doubling (as :meth:`answered`). Returns
         the new answer rate (short-context tokens/s) when it moved by more
         than 10 %, else None.
         """
@@ -276,7 +291,8 @@ class Pace:
         sample = tokens * (1.0 + prompt_tokens / KNEE_TOKENS) / seconds
         with self._lock:
             old = self.answer_rate.get(server)
-            rate = sample if old is None or sample < old else 0.5 * (old + sample)
+            rate = _sane_rate(sample if old is None or sample < old else min(0.5 * (old + sample), 2.0 * old),
+                              MAX_ANSWER_TOKENS_PER_S)
             self.answer_rate[server] = rate
         return rate if old is None or abs(rate - old) > 0.1 * old else None
 

@@ -82,8 +82,8 @@ def count_tokens(client, text: str, timeout: Optional[float] = None) -> Optional
         if data is FAILED:
             return None
         n = count(data)
-        if n is None or (n == 0 and text.strip()):
-            continue  # answered, but not with a count of this text
+        if n is None or (n == 0 and text.strip()) or n > len(text.encode("utf-8", "surrogatepass")) + 64:
+            continue  # answered, but not with a count of this text (no token is shorter than a byte)
         with client._memory_lock:
             client._tokenizer[client._server] = idx
             client._token_counts[digest] = n

@@ -378,3 +378,34 @@ def test_the_wait_for_a_shared_client_is_the_plans_own_time():
             with pytest.raises(SearchLimitError, match="time limit"):
                 planner.plan(walled(), (2, 3), (27, 26))
             t.join()
+
+
+def test_absurd_rates_from_a_file_or_a_measurement_are_bounded():
+    """A corrupt memory file (1e308 tok/s), a proxy flushing a whole answer at once, a clock far
+    ahead: each made every later plan raise OverflowError or fit prompts to no time at all."""
+    clean = llm_memory._clean({"prompt_tokens_per_s": 1e308, "answer_tokens_per_s": 1e308,
+                               "busy_until": time.time() + 3e7, "busy_tokens": 100, "busy_expected_s": 5.0})
+    assert clean["prompt_tokens_per_s"] == llm_memory.MAX_TOKENS_PER_S
+    assert clean["answer_tokens_per_s"] == llm_memory.MAX_ANSWER_TOKENS_PER_S
+    pace = llm_memory.Pace()
+    pace.recall("s", clean["prompt_tokens_per_s"], clean, clean["answer_tokens_per_s"])
+    rate, _ = pace.rate("s", 500.0)
+    assert 0 < pace.tokens_read_in(3600.0, rate) < 1e12  # int() of a finite number
+    reason = pace.busy_reason("s")
+    assert reason is not None and "about 5 s more" in reason  # not 30,000,000 s
+    prompt_rate, answer_rate = pace.calibrated("t", 285, 1e-9, 24, 1e-9)
+    assert prompt_rate <= llm_memory.MAX_TOKENS_PER_S and answer_rate <= llm_memory.MAX_ANSWER_TOKENS_PER_S
+    assert pace.wrote("u", 19, 2e-5, 500) <= llm_memory.MAX_ANSWER_TOKENS_PER_S
+
+
+def test_a_memory_file_with_an_absurd_rate_does_not_break_planning(tmp_path, monkeypatch):
+    grid, start, goal = Grid(np.zeros((40, 40), np.int8)), (2, 2), (37, 37)
+    path = tmp_path / "memory.json"
+    monkeypatch.setenv("ILLM_LLM_MEMORY", str(path))
+    with LLMServer([Reply(body=chat_reply("[[10, 10], [20, 20]]"))] * 3) as srv:
+        key = llm_memory.server_key(srv.url, "m")
+        path.write_text(json.dumps({"schema": llm_memory.SCHEMA, "servers": {key: {
+            "url": srv.url, "prompt_tokens_per_s": 1e308, "answer_tokens_per_s": 1e308}}}))
+        with IllmPlanner(PlannerConfig(llm_base_url=srv.url, llm_model="m", smooth=False)) as planner:
+            res = planner.plan(grid, start, goal)
+    assert len(res.path) > 0 and res.source in ("llm", "coarse")
