@@ -643,7 +643,14 @@ def untrusted_reason(points: Sequence, query: dict, examples: Sequence[dict] = (
     very task asked (same start and goal) may be copied: its path is a
     solution. The query's own start and goal around the list are ignored.
     """
-    answer = [(int(round(x)), int(round(y))) for x, y in points]
+    rounded = [(int(round(x)), int(round(y))) for x, y in points]
+    # A point written twice in a row (or two that round to one cell) is a stutter the cleaning
+    # drops, not a route that comes back; three times or more in a row is filler (real SmolLM2
+    # replies), and so is a return to an earlier point (_trivial).
+    for i in range(len(rounded) - 2):
+        if rounded[i] == rounded[i + 1] == rounded[i + 2]:
+            return NOT_A_ROUTE + f"it repeats the point {list(rounded[i])} again and again"
+    answer = [p for i, p in enumerate(rounded) if i == 0 or p != rounded[i - 1]]
     if not answer:
         return None
     qs, qg = tuple(query["start"]), tuple(query["goal"])

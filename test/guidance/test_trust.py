@@ -52,6 +52,11 @@ HONEST = {
     "straight between the query's ends": [S, [13, 31], [24, 22], [34, 13], G],
     "around the walls": [S, [8, 21], [26, 19], [41, 10], G],
     "a single waypoint": [[20, 21]],
+    # Stutters the cleaning drops: a point twice in a row, two that round to one cell, ends written twice.
+    "a point written twice in a row": [S, [8, 21], [8, 21], [26, 19], G],
+    "two points that round to one cell": [S, [8.4, 21], [7.6, 21], [26, 19], G],
+    "the goal written twice": [S, [8, 21], [26, 19], G, G],
+    "the start written twice": [S, S, [8, 21], [26, 19], G],
 }
 
 
