@@ -40,3 +40,11 @@ def _fresh_llm_memory():
     LLMClient.forget_servers()
     yield
     LLMClient.forget_servers()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Keep each phase's report on the test item, so fixtures can tell whether the test failed."""
+    outcome = yield
+    rep = outcome.get_result()
+    setattr(item, "rep_" + rep.when, rep)

@@ -101,7 +101,7 @@ class NodeProcess:
 
 
 @pytest.fixture
-def node_process():
+def node_process(request):
     started = []
 
     def start(*params, prelude=""):
@@ -111,6 +111,12 @@ def node_process():
     yield start
     for p in started:
         p.kill()
+    rep = getattr(request.node, "rep_call", None)
+    if rep is not None and rep.failed:
+        # What the node said is the first thing to read when a request went unanswered
+        # (Fast DDS logs "failed to send response (timeout)" when it drops a response).
+        for i, p in enumerate(started):
+            print(f"--- output of node process {i} ---\n{p.output}")
 
 
 def grid_msg(values, res=0.05):
