@@ -41,6 +41,7 @@ from .common import (
     _h2,
     _move_ok,
     _stop_reason,
+    _straight_open,
     _val,
     f_bound,
     f_plain,
@@ -232,10 +233,7 @@ def astar_run(passable, cost, cw, width, height, goal, wps, n_wp, conn8, guided,
             break
         if ((x + 1) & TILE_MASK) < 2 or ((y + 1) & TILE_MASK) < 2:
             _ensure_tiles(tiles, width, height, x, y, st)
-        e = x + 1 < width and passable[cur + 1] != 0
-        w = x > 0 and passable[cur - 1] != 0
-        s = y + 1 < height and passable[cur + width] != 0
-        no = y > 0 and passable[cur - width] != 0
+        e, w, s, no = _straight_open(passable, cur, x, y, width, height)
         # The target counts as reached when an expanded cell is within
         # ``reach`` cells of it (Chebyshev): a waypoint marks a region, so
         # the path need not pass through its exact cell.
@@ -322,10 +320,7 @@ def astar_radix_run(passable, cost, cw, width, height, goal, conn8, gcost, paren
         gcur = gcost[cur]
         x0 = cur % width
         y0 = cur // width
-        eok = x0 + 1 < width and passable[cur + 1] != 0
-        wok = x0 > 0 and passable[cur - 1] != 0
-        sok = y0 + 1 < height and passable[cur + width] != 0
-        nok = y0 > 0 and passable[cur - width] != 0
+        eok, wok, sok, nok = _straight_open(passable, cur, x0, y0, width, height)
         for mv in range(8 if conn8 else 4):
             ok = _move_ok(mv, eok, wok, sok, nok, passable, cur, width)
             if not ok:

@@ -108,6 +108,13 @@ def _unpack_g(gp):
 
 
 @inline
+def _straight_open(passable, cur, x, y, width, height):
+    """``(e, w, s, n)``: whether each straight neighbour of ``cur`` (cell x, y) is on the map and free."""
+    return (x + 1 < width and passable[cur + 1] != 0, x > 0 and passable[cur - 1] != 0,
+            y + 1 < height and passable[cur + width] != 0, y > 0 and passable[cur - width] != 0)
+
+
+@inline
 def _move_ok(mv, e, w, s, n, passable, cur, width):
     """Whether move ``mv`` from ``cur`` stays on free cells; ``e``, ``w``, ``s``, ``n``: the straight ones do.
 

@@ -19,7 +19,7 @@ with a coarser quantum.
 
 import numpy as np
 
-from .common import DX, DY, SQRT2, _move_ok, _step_factor
+from .common import DX, DY, SQRT2, _move_ok, _step_factor, _straight_open
 from .jit import inline, kernel
 
 #: Stored distances stay below this many quanta (int32 with headroom for the differences).
@@ -87,10 +87,7 @@ def lower_bound_distances(passable, cost, cw, width, height, source, conn8, inv_
         top = dcur
         x0 = cur % width
         y0 = cur // width
-        eok = x0 + 1 < width and passable[cur + 1] != 0
-        wok = x0 > 0 and passable[cur - 1] != 0
-        sok = y0 + 1 < height and passable[cur + width] != 0
-        nok = y0 > 0 and passable[cur - width] != 0
+        eok, wok, sok, nok = _straight_open(passable, cur, x0, y0, width, height)
         for mv in range(8 if conn8 else 4):
             if not _move_ok(mv, eok, wok, sok, nok, passable, cur, width):
                 continue
