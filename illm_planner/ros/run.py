@@ -92,11 +92,9 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
         if spin_failed:
             rclpy.logging.get_logger(logger_name).error(
                 f"executor stopped: {type(spin_failed[0]).__name__}: {spin_failed[0]}")
-    except KeyboardInterrupt:
-        pass
     except Exception:
-        # A signal shut the context down between two start-up steps: rcl then
-        # refuses to create the next entity. That is a shutdown, not a crash.
+        # An external shutdown between two start-up steps: rcl then refuses to
+        # create the next entity. That is a shutdown, not a crash.
         if rclpy.ok():
             raise
     finally:
