@@ -45,7 +45,8 @@ from .grid import Grid
 from .kernels import SQRT2
 from .kernels.landmarks import LANDMARK_UNITS, lower_bound_distances
 
-__all__ = ["Landmarks", "landmarks_for", "query_landmarks", "LANDMARK_BYTES", "MAX_LANDMARKS", "NO_LANDMARKS"]
+__all__ = ["Landmarks", "heuristic_at", "landmarks_for", "query_landmarks", "LANDMARK_BYTES", "MAX_LANDMARKS",
+           "NO_LANDMARKS"]
 
 #: The most landmarks a map gets: the four corners, then the four edge midpoints.
 MAX_LANDMARKS = 8
@@ -186,6 +187,19 @@ class Landmarks:
         rows = [int(self.row[i]) for i in np.argsort(-b, kind="stable")[:count] if b[i] >= 0 and b[i] > floor]
         rows_a = np.asarray(rows, dtype=np.int64)
         return (self.dist, rows_a, self.dist[rows_a, goal].astype(np.int64), self.quantum[rows_a].copy())
+
+
+def heuristic_at(lm_arg, cell: int) -> float:
+    """The landmark bound of :meth:`Landmarks.for_query`'s tuple ``lm_arg`` at flat ``cell`` (0.0 with none).
+
+    The float the kernels compute (:func:`.kernels.common.f_bound` without
+    octile), for the cells the search starts from.
+    """
+    dist, rows, at_goal, quantum = lm_arg
+    h = 0.0
+    for i in range(len(rows)):
+        h = max(h, abs(int(at_goal[i]) - int(dist[rows[i], cell])) * float(quantum[i]))
+    return h
 
 
 def _octile(x, y, gx, gy, conn8):

@@ -44,7 +44,7 @@ from .errors import (
     StartOccupiedError,
 )
 from .grid import Grid
-from .landmarks import query_landmarks
+from .landmarks import heuristic_at, query_landmarks
 
 __all__ = ["SearchResult", "plan_path", "check_query", "path_length", "warmup", "nearest_free_cell"]
 
@@ -136,27 +136,32 @@ class _Search:
         # A* stores a move code; a jump spans many cells, so JPS stores the parent cell.
         self.parent = np.empty(slots, dtype=np.int32 if jps else np.int8)
         self.radix = radix
+        self.costed = costed
         cap = 4096 if self.tiled else max(1024, min(cells + 16, 1 << 16))
         # OPEN is either the 4-ary heap (f, packed key) or the radix heap's
-        # entry pool (key, cell, next) with its bucket heads.
+        # entry pool (key, cell, next) with its bucket heads; with costs the
+        # heads are the bucket ring's, and its near heap (key, cell) follows.
         self.queue = self._alloc(cap)
-        self.heads = np.full(K.NBUCKETS, -1, dtype=np.int64) if radix else _NO_HEADS
+        self.heads = np.full(K.RING if costed else K.NBUCKETS, -1, dtype=np.int64) if radix else _NO_HEADS
         self.st = np.zeros(K.ST_LEN, dtype=np.int64)
         self.st[K.ST_FOUND] = -1
         self.peak_bytes = self._bytes()
 
     def _alloc(self, cap):
         if self.radix:
+            near = cap if self.costed else 0
             return (np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int32),
-                    np.empty(cap, dtype=np.int32))
+                    np.empty(cap, dtype=np.int32), np.empty(near, dtype=np.int64), np.empty(near, dtype=np.int32))
         return np.empty(cap, dtype=np.float64), np.empty(cap, dtype=np.int64)
 
     def grow(self):
         n = int(self.st[K.ST_USED] if self.radix else self.st[K.ST_HEAP])
+        near = int(self.st[K.ST_NEAR])
         old = self.queue
         self.queue = self._alloc(2 * len(old[0]))
-        for new, o in zip(self.queue, old):
-            new[:n] = o[:n]
+        for i, (new, o) in enumerate(zip(self.queue, old)):
+            m = near if i >= 3 else n  # the radix pool's arrays, then the near heap's
+            new[:m] = o[:m]
         # Both generations exist during the copy.
         self.peak_bytes = max(self.peak_bytes, self._bytes() + sum(o.nbytes for o in old))
 
@@ -172,7 +177,7 @@ class _Search:
             new[:used] = o[:used]
         self.peak_bytes = max(self.peak_bytes, self._bytes() + sum(o.nbytes for o in old))
 
-    def push_start(self, cell, h):
+    def push_start(self, cell, h, cw=0.0):
         if self.tiled:
             w = self.width
             K.seed_start(self.tiles, w, self.gcost, self.parent, self.state, self.st, cell % w, cell // w)
@@ -180,8 +185,17 @@ class _Search:
             self.gcost[cell] = 0
             self.parent[cell] = 0
             self.state[cell] = 1
-        if self.radix:
-            rk, rc, rn = self.queue
+        if self.radix and self.costed:
+            # The ring starts at the start's bucket, with the start alone in the near heap.
+            sk, sc = self.queue[3:]
+            sk[0] = int(h * K.KEY_SCALE)
+            sc[0] = cell
+            self.st[K.ST_NEAR] = 1
+            self.st[K.ST_LAST] = sk[0] >> K.ring_shift(cw)
+            self.st[K.ST_FREE] = -1
+            self.st[K.ST_USED] = 0
+        elif self.radix:
+            rk, rc, rn = self.queue[:3]
             rk[0] = int(h * K.KEY_SCALE)
             rc[0] = cell
             rn[0] = -1
@@ -468,11 +482,14 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
         h0 = weight * (float(K._val.py_func(tail[0, 0], tail[0, 1])) + h_wp)
     else:
         h0 = _octile(start[0], start[1], goal_cell[0], goal_cell[1], conn8) + h_wp
-    s.push_start(start_i, h0)
     # Landmarks a query computes take at most a quarter of its time limit (else it keeps octile).
     lm_seconds = None if time_limit is None or time_limit <= 0 else time_limit * _LANDMARK_SHARE
     lm = query_landmarks(grid, cost_weight, connectivity, start_i, goal_i, landmarks,
                          lm_seconds) if radix and costed else None
+    if lm is not None:
+        # The bucket ring starts at the start's f: its heuristic with the landmarks.
+        h0 = max(h0, heuristic_at(lm, start_i))
+    s.push_start(start_i, h0, cw)
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
         if radix:

@@ -9,7 +9,7 @@ public wrappers are :mod:`illm_planner.core.search`,
 =================  ===============================================================
 :mod:`.common`      status codes, resumable state, moves, heuristics, the cost
                     model (:func:`.common.step_factor`) and the cost hooks
-:mod:`.heaps`       the 4-ary heap and the radix heap
+:mod:`.heaps`       the 4-ary heap, the radix heap and the bucket ring
 :mod:`.tiles`       the guided search's tiled node storage, path tracing
 :mod:`.astar`       the guided / tiled A* loop and the plain radix A* loop
 :mod:`.jps`         jump point search
@@ -38,6 +38,7 @@ from .common import (
     ST_HEAP,
     ST_LAST,
     ST_LEN,
+    ST_NEAR,
     ST_PEAK,
     ST_REACHED,
     ST_TILES,
@@ -52,7 +53,7 @@ from .common import (
     step_factor,
 )
 from .distance import EDT_NONE, inflation_costs, merge_costs, squared_distance, stamp_disk
-from .heaps import GEN_MASK, KEY_SCALE, NBUCKETS, _pack
+from .heaps import GEN_MASK, KEY_SCALE, NBUCKETS, RING, _pack, ring_shift
 from .jps import jps_run, trace_jump_path
 from .rings import NR_BEST, NR_D2, NR_LEN, NR_RING, NR_SEEN, nearest_ring
 from .segments import polyline_cost, segment_cost, step_cost_sum, string_pull, supercover_free
@@ -60,11 +61,11 @@ from .tiles import TILE_BITS, TILE_CELLS, TILE_MASK, TILES_PER_EXPANSION, seed_s
 
 __all__ = [
     "COST_SCALE", "DIAG_STEP", "EDT_NONE", "EXHAUSTED", "FOUND", "GEN_MASK", "HEAP_FULL", "KEY_SCALE",
-    "LIMIT", "NBUCKETS", "NR_BEST", "NR_D2", "NR_LEN", "NR_RING", "NR_SEEN", "PAUSED", "SQRT2",
-    "ST_EXP", "ST_FOUND", "ST_FREE", "ST_GEN", "ST_HEAP", "ST_LAST", "ST_LEN", "ST_PEAK", "ST_REACHED",
+    "LIMIT", "NBUCKETS", "NR_BEST", "NR_D2", "NR_LEN", "NR_RING", "NR_SEEN", "PAUSED", "RING", "SQRT2",
+    "ST_EXP", "ST_FOUND", "ST_FREE", "ST_GEN", "ST_HEAP", "ST_LAST", "ST_LEN", "ST_NEAR", "ST_PEAK", "ST_REACHED",
     "ST_TILES", "ST_TOUCHED", "ST_USED", "ST_WP", "TILES_FULL", "TILES_PER_EXPANSION", "TILE_BITS",
     "TILE_CELLS", "TILE_MASK", "_h", "_h2", "_pack", "_val", "astar_radix_run", "astar_run",
     "inflation_costs", "jps_run", "merge_costs", "nearest_ring", "path_cost", "per_unit",
-    "polyline_cost", "seed_start", "segment_cost", "squared_distance", "stamp_disk", "step_cost_sum",
+    "polyline_cost", "ring_shift", "seed_start", "segment_cost", "squared_distance", "stamp_disk", "step_cost_sum",
     "step_factor", "string_pull", "supercover_free", "trace_jump_path", "trace_path",
 ]

@@ -1,4 +1,4 @@
-"""A* loops: the guided (and plain tiled) search over the 4-ary heap, and plain A* over the radix heap.
+"""A* loops: the guided (and plain tiled) search over the 4-ary heap, and plain A* over the radix heap or ring.
 
 One loop each; the binary map's exact packed costs and the weighted float
 costs are the two compiled variants of it, selected by the type of the
@@ -31,6 +31,7 @@ from .common import (
     ST_GEN,
     ST_HEAP,
     ST_LAST,
+    ST_NEAR,
     ST_PEAK,
     ST_REACHED,
     ST_TILES,
@@ -55,10 +56,11 @@ from .heaps import (
     _pack,
     _pop_min,
     _push_n,
-    _radix_key,
-    _radix_pop,
-    _radix_push,
     _sift_down,
+    open_full,
+    open_pop,
+    open_push,
+    open_shift,
 )
 from .jit import inline, kernel
 from .tiles import TILE_CELLS, TILE_MASK, TILES_PER_EXPANSION, _ensure_tiles, _slot, _state
@@ -273,22 +275,25 @@ def astar_run(passable, cost, cw, width, height, goal, wps, n_wp, conn8, guided,
     st[ST_PEAK] = max(peak, st[ST_PEAK])
     return EXHAUSTED if status < 0 else status
 
-@kernel(cache=True, nogil=True)
+@kernel(cache=True, nogil=True, refcounts=False)
 def astar_radix_run(passable, cost, cw, width, height, goal, conn8, gcost, parent, state,
-                    rk, rc, rn, heads, st, budget, max_expansions, lm):
-    """Plain A* (no waypoints) over a radix heap, nodes stored by cell; same contract as astar_run.
+                    rk, rc, rn, sk, sc, heads, st, budget, max_expansions, lm):
+    """Plain A* (no waypoints), nodes stored by cell; same contract as astar_run.
 
-    ``cost`` None: binary map, ``gcost`` packed int64. Otherwise per-cell
-    costs and float64 ``gcost``: a move of length d into cell c costs
-    ``d * step_factor(cw, cost[c]) >= d``, so octile stays consistent, the
-    popped f never decreases and the radix heap still applies; its keys are
+    ``cost`` None: binary map, ``gcost`` packed int64, OPEN the radix heap.
+    Otherwise per-cell costs and float64 ``gcost``: a move of length d into
+    cell c costs ``d * step_factor(cw, cost[c]) >= d``, so octile stays
+    consistent, the popped f never decreases, and OPEN is the bucket ring
+    with its near heap (:mod:`.heaps`). Both order entries by the key
     floor(f * 2**32), the order of f to within 2**-32, far below any cost
     difference the tests resolve (1e-9). ``lm``: None (octile) or the
     landmark heuristic's tuple (see :func:`.common.f_bound`), consistent
-    too. ``rk``/``rc``/``rn`` are the entry
-    pool (key, cell, next in bucket list), ``heads`` the 66 bucket heads.
-    ``st`` holds the scalars, including the last popped key, the pool's
-    free list and its high-water mark.
+    too. ``rk``/``rc``/``rn`` are the entry pool (key, cell, next in bucket
+    list), ``heads`` the bucket heads (66 radix buckets or the ring's
+    :data:`.heaps.RING`), ``sk``/``sc`` the near heap (keys, cells; empty
+    on a binary map). ``st`` holds the scalars, including the last popped
+    key (the ring: the current bucket), the pool's free list and its
+    high-water mark, and the near heap's size.
     """
     cap = rk.shape[0]
     gx = goal % width
@@ -300,13 +305,15 @@ def astar_radix_run(passable, cost, cw, width, height, goal, conn8, gcost, paren
     last = st[ST_LAST]
     free = st[ST_FREE]
     used = st[ST_USED]
+    near = st[ST_NEAR]
+    shift = open_shift(cost, cw)
     done = 0
     status = -1
     while size > 0:
-        status = _stop_reason(free < 0 and used + 8 > cap, done, budget, exp, max_expansions)
+        status = _stop_reason(open_full(cost, sk, free, used, near, cap), done, budget, exp, max_expansions)
         if status >= 0:
             break
-        cur, last, free = _radix_pop(rk, rc, rn, heads, last, free)
+        cur, last, free, near = open_pop(cost, rk, rc, rn, sk, sc, heads, last, free, near, shift)
         size -= 1
         if state[cur] == 2:
             continue
@@ -339,8 +346,8 @@ def astar_radix_run(passable, cost, cw, width, height, goal, conn8, gcost, paren
             parent[nb] = mv
             state[nb] = 1
             ha, hb = _h2(x0 + DX[mv], y0 + DY[mv], gx, gy, conn8)
-            key = _radix_key(f_bound(ng, ha, hb, lm, nb), last)
-            free, used = _radix_push(rk, rc, rn, heads, key, nb, last, free, used)
+            free, used, near = open_push(cost, rk, rc, rn, sk, sc, heads, f_bound(ng, ha, hb, lm, nb), nb, last,
+                                         free, used, near, shift)
             size += 1
         if size > peak:
             peak = size
@@ -351,6 +358,7 @@ def astar_radix_run(passable, cost, cw, width, height, goal, conn8, gcost, paren
     st[ST_LAST] = last
     st[ST_FREE] = free
     st[ST_USED] = used
+    st[ST_NEAR] = near
     return EXHAUSTED if status < 0 else status
 
 

@@ -40,11 +40,12 @@ ST_PEAK = 4        # peak heap size
 ST_REACHED = 5     # waypoints reached
 ST_FOUND = 6       # cell index where the search stopped successfully, -1 otherwise
 ST_TOUCHED = 7     # cells generated (state left 0), the start excluded
-ST_LAST = 8        # radix heap: last popped key
+ST_LAST = 8        # radix heap: last popped key; bucket ring: the current bucket
 ST_FREE = 9        # radix heap: head of the free list of pool slots
 ST_USED = 10       # radix heap: pool slots ever used
 ST_TILES = 11      # tiled storage: tiles in use
-ST_LEN = 12
+ST_NEAR = 12       # bucket ring: entries in the near heap
+ST_LEN = 13
 
 # Move codes 0..7: E, W, S, N, SE, SW, NE, NW (y grows "south", row order).
 DX = np.array([1, -1, 0, 0, 1, -1, 1, -1], dtype=np.int64)

@@ -1,4 +1,4 @@
-"""OPEN lists: a 4-ary heap of (f, packed key) pairs, and a monotone radix heap.
+"""OPEN lists: a 4-ary heap of (f, packed key) pairs, a monotone radix heap, and a bucket ring.
 
 The 4-ary heap has no decrease-key: stale entries are skipped when popped.
 A heap entry is (f, packed): packed = hq << 44 | gen << 32 | cell, with hq the
@@ -13,10 +13,30 @@ floor(f * 2**32), a push is O(1) and a pop moves each entry down at most
 64 buckets in its life. Distinct costs a + b*sqrt2 on a grid differ by far
 more than 2**-32, so the order is that of the exact costs; equal costs
 share a key and pop last-in first-out, the heap's deepest-first ties.
+
+The bucket ring serves the weighted plain search, whose f values (float
+sums of per-cell step costs) are nearly all distinct: there the radix heap
+finds bucket 0 empty on most pops and redistributes a bucket each time
+(1.2 redistributions and 10 entry moves an expansion on the 1000^2 line
+maps, against 0.02 and 4.6 on a binary map). The ring (Dial) holds
+:data:`RING` buckets of width ``2**shift`` key units; an entry goes to
+bucket ``key >> shift`` modulo the ring, so a push is O(1) and moves no
+entry. The bucket being popped is emptied into the *near* heap, a 4-ary
+heap of exact keys, and the entries pushed into it meanwhile join that
+heap: pops come out in exact key order. The ring never wraps onto a live
+bucket because every entry's f lies within twice the longest step above
+the current minimum (the heuristic changes by at most one step per move,
+both ways: octile and the landmark bounds do), and the shift makes that
+span fit (:func:`ring_shift`).
 """
 
-import numpy as np
+import math
 
+import numpy as np
+from numba import types
+from numba.extending import overload
+
+from .common import SQRT2, _step_factor
 from .jit import inline, kernel
 
 CELL_BITS = 32
@@ -175,6 +195,116 @@ def _radix_pop(rk, rc, rn, heads, last, free):
 
 
 @inline
+def _near_push(sk, sc, n, key, cell):
+    """Push (key, cell) on the near heap (4-ary, smallest key on top); returns its new size."""
+    pos = n
+    while pos > 0:
+        parent = (pos - 1) >> 2
+        if sk[parent] <= key:
+            break
+        sk[pos] = sk[parent]
+        sc[pos] = sc[parent]
+        pos = parent
+    sk[pos] = key
+    sc[pos] = cell
+    return n + 1
+
+
+@inline
+def _near_pop(sk, sc, n):
+    """Remove the near heap's smallest key; returns (its cell, new size)."""
+    top = sc[0]
+    n -= 1
+    if n > 0:
+        key = sk[n]
+        cell = sc[n]
+        pos = 0
+        while True:
+            first = 4 * pos + 1
+            if first >= n:
+                break
+            best = first
+            bk = sk[first]
+            for c in range(first + 1, min(first + 4, n)):
+                if sk[c] < bk:
+                    best = c
+                    bk = sk[c]
+            if key <= bk:
+                break
+            sk[pos] = bk
+            sc[pos] = sc[best]
+            pos = best
+        sk[pos] = key
+        sc[pos] = cell
+    return top, n
+
+
+#: Buckets of the weighted search's ring (a power of two: the index is a mask).
+RING = 4096
+
+
+def ring_shift(cw):
+    """The ring's bucket width for costs ``cw``, as a shift of the key (Python or kernels).
+
+    The smallest shift whose RING - 4 buckets span twice the longest step
+    (a diagonal into a cell of cost 255, the most a uint8 holds). Keys are
+    f * 2**32, so a bucket is ``2**(shift - 32)`` of f wide; the ring then
+    covers every f from the current minimum to twice the longest step above
+    it, with room for a key's rounding at either end.
+    """
+    max_step = SQRT2 * _step_factor(cw, 255.0)
+    return max(0, 32 + math.ceil(math.log2(2.0 * max_step / (RING - 4))))
+
+
+_ring_shift = inline(ring_shift)
+
+
+@inline
+def _ring_pop(rk, rc, rn, sk, sc, heads, bucket, free, near, shift):
+    """Remove an entry of the smallest key; returns (cell, current bucket, free-list head, near heap size).
+
+    An empty near heap takes the next non-empty bucket's entries whole (their
+    pool slots go to the free list).
+    """
+    if near == 0:
+        mask = heads.shape[0] - 1
+        bucket += 1
+        while heads[bucket & mask] < 0:
+            bucket += 1
+        b = bucket & mask
+        e = heads[b]
+        heads[b] = -1
+        while e >= 0:
+            nxt = rn[e]
+            near = _near_push(sk, sc, near, rk[e], rc[e])
+            rn[e] = free
+            free = e
+            e = nxt
+    cell, near = _near_pop(sk, sc, near)
+    return cell, bucket, free, near
+
+
+@inline
+def _ring_push(rk, rc, rn, sk, sc, heads, key, cell, bucket, free, used, near, shift):
+    """Insert (key, cell): into the near heap if it belongs to the current bucket (or, by rounding, below it)."""
+    b = key >> shift
+    if b <= bucket:
+        return free, used, _near_push(sk, sc, near, key, cell)
+    if free >= 0:
+        slot = free
+        free = rn[slot]
+    else:
+        slot = used
+        used += 1
+    rk[slot] = key
+    rc[slot] = cell
+    b &= heads.shape[0] - 1
+    rn[slot] = heads[b]
+    heads[b] = slot
+    return free, used, near
+
+
+@inline
 def _radix_push(rk, rc, rn, heads, key, cell, last, free, used):
     """Insert (key, cell), reusing a freed pool slot first; returns the new (free, used)."""
     if free >= 0:
@@ -189,3 +319,63 @@ def _radix_push(rk, rc, rn, heads, key, cell, last, free, used):
     rn[slot] = heads[bb]
     heads[bb] = slot
     return free, used
+
+
+# -- The plain loop's OPEN, chosen by the cost representation (see :mod:`.common`) ---------------
+# Binary maps keep the radix heap: their f values tie in large groups, which
+# pop from bucket 0 deepest-first. Weighted maps use the ring.
+
+def open_pop(cost, rk, rc, rn, sk, sc, heads, last, free, near, shift):
+    """(cell, last, free, near) after removing a smallest entry (kernels only)."""
+    raise NotImplementedError("open_pop is compiled into the kernels only")
+
+
+def open_push(cost, rk, rc, rn, sk, sc, heads, f, cell, last, free, used, near, shift):
+    """(free, used, near) after inserting ``cell`` with f value ``f`` (kernels only)."""
+    raise NotImplementedError("open_push is compiled into the kernels only")
+
+
+def open_full(cost, sk, free, used, near, cap):
+    """Whether the pool (or the near heap) may lack room for one expansion's eight pushes (kernels only)."""
+    raise NotImplementedError("open_full is compiled into the kernels only")
+
+
+def open_shift(cost, cw):
+    """The ring's shift for costs ``cw`` (0 for the radix heap; kernels only)."""
+    raise NotImplementedError("open_shift is compiled into the kernels only")
+
+
+@overload(open_pop, inline="always")
+def _open_pop(cost, rk, rc, rn, sk, sc, heads, last, free, near, shift):
+    if isinstance(cost, types.NoneType):
+        def radix(cost, rk, rc, rn, sk, sc, heads, last, free, near, shift):
+            cell, last, free = _radix_pop(rk, rc, rn, heads, last, free)
+            return cell, last, free, near
+        return radix
+    return lambda cost, rk, rc, rn, sk, sc, heads, last, free, near, shift: \
+        _ring_pop(rk, rc, rn, sk, sc, heads, last, free, near, shift)
+
+
+@overload(open_push, inline="always")
+def _open_push(cost, rk, rc, rn, sk, sc, heads, f, cell, last, free, used, near, shift):
+    if isinstance(cost, types.NoneType):
+        def radix(cost, rk, rc, rn, sk, sc, heads, f, cell, last, free, used, near, shift):
+            free, used = _radix_push(rk, rc, rn, heads, _radix_key(f, last), cell, last, free, used)
+            return free, used, near
+        return radix
+    return lambda cost, rk, rc, rn, sk, sc, heads, f, cell, last, free, used, near, shift: \
+        _ring_push(rk, rc, rn, sk, sc, heads, np.int64(f * KEY_SCALE), cell, last, free, used, near, shift)
+
+
+@overload(open_full, inline="always")
+def _open_full(cost, sk, free, used, near, cap):
+    if isinstance(cost, types.NoneType):
+        return lambda cost, sk, free, used, near, cap: free < 0 and used + 8 > cap
+    return lambda cost, sk, free, used, near, cap: (free < 0 and used + 8 > cap) or near + 8 > sk.shape[0]
+
+
+@overload(open_shift, inline="always")
+def _open_shift(cost, cw):
+    if isinstance(cost, types.NoneType):
+        return lambda cost, cw: 0
+    return lambda cost, cw: _ring_shift(cw)
