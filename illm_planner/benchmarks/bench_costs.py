@@ -67,15 +67,20 @@ def _random_queries(binary, costed, cost_weight, count, rng) -> dict:
     """Summed time and expansions of ``count`` random free start/goal pairs: binary, octile, landmarks."""
     free = np.argwhere(~binary.blocked)
     sums = {name: {"ms": 0.0, "expansions": 0} for name in ("binary", "octile", "costs")}
+    cost_error = 0.0
     for _ in range(count):
         a, b = rng.choice(len(free), 2, replace=False)
         s, e = tuple(int(v) for v in free[a][::-1]), tuple(int(v) for v in free[b][::-1])
+        cost = {}
         for name, grid, cw, lm in (("binary", binary, 0.0, True), ("octile", costed, cost_weight, False),
                                    ("costs", costed, cost_weight, True)):
             r = search.plan_path(grid, s, e, cost_weight=cw, landmarks=lm)
             sums[name]["ms"] += r.search_ms
             sums[name]["expansions"] += r.expansions
-    return sums
+            cost[name] = r.cost
+        # Both weighted searches are exact: their optima must agree (octile's is the plain A* one).
+        cost_error = max(cost_error, abs(cost["costs"] - cost["octile"]) / max(1.0, cost["octile"]))
+    return sums, cost_error
 
 
 def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path=None,
@@ -115,7 +120,8 @@ def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path
             every.compute(range(len(every.cells)))
             row["all"] = {"count": every.used, "ms": every.build_ms, "mb": every.nbytes / 1e6}
         if random_queries > 0:
-            row["random"] = _random_queries(binary, fresh, cost_weight, random_queries, rng)
+            row["random"], row["random_cost_error"] = _random_queries(binary, fresh, cost_weight, random_queries,
+                                                                      rng)
         if tcod_path is not None:
             graph = tcod_cost_graph(tcod_path, costed, cost_weight)
             runs, path = [], None
@@ -138,7 +144,8 @@ def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path
     if "random" in rows[0]:
         tot = {name: {k: sum(r["random"][name][k] for r in rows) for k in ("ms", "expansions")}
                for name in rows[0]["random"]}
-        summary["random"] = {"queries": random_queries * len(rows), **{
+        summary["random"] = {"queries": random_queries * len(rows),
+                             "cost_error": max(r["random_cost_error"] for r in rows), **{
             f"{name}_{k}_vs_binary": tot[name][k] / tot["binary"][k] for name in ("octile", "costs")
             for k in ("ms", "expansions")}}
     if "tcod" in summary:
@@ -183,7 +190,7 @@ def costs_table(r: dict) -> List[str]:
         lines.append(f"  {q['queries']} random free start/goal pairs: costs take {q['costs_ms_vs_binary']:.2f}x the "
                      f"binary time ({q['costs_expansions_vs_binary']:.2f}x expansions), octile alone "
                      f"{q['octile_ms_vs_binary']:.2f}x ({q['octile_expansions_vs_binary']:.2f}x), all landmarks "
-                     "cached")
+                     f"cached; weighted cost with and without them differs by {q['cost_error']:.1e} relative")
     return lines
 
 

@@ -485,6 +485,12 @@ def _cost_and_smooth_figures(args, tcod_path, out) -> dict:
                           f"{'PASS' if ratio <= COST_TARGETS['time_vs_binary'] else 'MISS'}", file=out)
                     print(f"  N={r['n']} (no target) the first query on a map, computing its landmarks: "
                           f"{r['summary']['first_time_vs_binary']:.2f} x binary", file=out)
+                if "random" in r["summary"]:
+                    q = r["summary"]["random"]
+                    ratio = q["costs_ms_vs_binary"]
+                    print(f"  N={r['n']} weighted search <= {COST_TARGETS['time_vs_binary']:g}x binary on "
+                          f"{q['queries']} random pairs{ratio:>6.2f} x  "
+                          f"{'PASS' if ratio <= COST_TARGETS['time_vs_binary'] else 'MISS'}", file=out)
                 if r["n"] == 4000:
                     ms = r["summary"]["inflation_ms"]
                     print(f"  N=4000 inflation layer <= {COST_TARGETS['inflation_ms_4000']:g} ms"
