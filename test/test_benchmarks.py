@@ -194,8 +194,8 @@ def test_the_cost_table_reports_octile_first_query_and_cached_landmarks(capsys):
     line = next(ln for ln in out.splitlines() if ln.strip().startswith("landmarks: the first query computed"))
     first_ms, first_mb = (float(v) for v in re.findall(r"computed ([\d.]+) ms, ([\d.]+) MB", line)[0])
     count, all_ms, all_mb = re.findall(r"all a map may get \((\d+)\): ([\d.]+) ms, ([\d.]+) MB", line)[0]
-    assert int(count) == 8 and float(all_ms) > 0 and first_ms > 0
-    assert float(all_mb) == pytest.approx(8 * 4 * 80 * 80 / 1e6, abs=0.06) and first_mb <= float(all_mb)
+    assert int(count) == 16 and float(all_ms) > 0 and first_ms > 0
+    assert float(all_mb) == pytest.approx(16 * 4 * 80 * 80 / 1e6, abs=0.06) and first_mb <= float(all_mb)
     line = next(ln for ln in out.splitlines() if "random free start/goal pairs" in ln)
     assert float(re.findall(r"differs by ([\d.e+-]+) relative", line)[0]) <= 1e-9
     # The random pairs have a target line of their own, like the corner-to-corner query.

@@ -9,8 +9,8 @@ map and ``cost_weight`` (:func:`kernels.landmarks.lower_bound_distances`),
 and ``h(n) = max(octile(n), |D(goal) - D(n)|)`` over the one or two
 landmarks that bound the query best at its start.
 
-The candidates are the free cells nearest the map's corners and edge
-midpoints; a landmark's distances are computed lazily, when a weighted
+The candidates are the free cells nearest the map's corners, edge
+midpoints and edges' quarter points; a landmark's distances are computed lazily, when a weighted
 plain query first picks it (by octile: the ones behind its start and goal) (at most :data:`PER_QUERY` per query, so the
 first query on a map pays one or two Dijkstras over the map), and cached
 on the grid (:meth:`Grid.cached`; a grid is immutable, and
@@ -48,10 +48,13 @@ from .kernels.landmarks import LANDMARK_UNITS, lower_bound_distances
 __all__ = ["Landmarks", "heuristic_at", "landmarks_for", "query_landmarks", "LANDMARK_BYTES", "MAX_LANDMARKS",
            "NO_LANDMARKS"]
 
-#: The most landmarks a map gets: the four corners, then the four edge midpoints.
-MAX_LANDMARKS = 8
-#: Byte cap of one map's landmark distances (4 bytes a cell each): all 8 up to 2000^2, two at 4000^2
-#: (about what one dense plain search there allocates: 8-byte g, 1-byte state and parent a cell).
+#: The most landmarks a map gets: the four corners, the four edge midpoints, then the edges' quarter points.
+#: Sixteen round the border, not eight: on 30 random start/goal pairs of the 1000^2 line maps the weighted
+#: search expanded 1.19x the binary search's cells with the best two of eight, 0.99x with the best two of
+#: sixteen (a pair's landmarks lie more nearly behind its ends).
+MAX_LANDMARKS = 16
+#: Byte cap of one map's landmark distances (4 bytes a cell each): all 16 up to 1400^2, 8 at 2000^2, two
+#: at 4000^2 (about what one dense plain search there allocates: 8-byte g, 1-byte state and parent a cell).
 LANDMARK_BYTES = 128 << 20
 _NO_TILES = np.zeros(0, dtype=np.int32)
 #: Landmarks the search consults per query (the ones with the largest bound at the start).
@@ -210,10 +213,13 @@ def _octile(x, y, gx, gy, conn8):
 
 
 def _candidates(grid: Grid, k: int):
-    """Free cells nearest the map's corners, then nearest its edge midpoints (at most ``k``, distinct)."""
+    """Free cells nearest the corners, the edge midpoints, then the edges' quarter points (at most ``k``, distinct)."""
     w, h = grid.width, grid.height
+    qx, qy = (w - 1) // 4, (h - 1) // 4
     spots = [(0, 0), (w - 1, h - 1), (w - 1, 0), (0, h - 1),
-             (w // 2, 0), (w // 2, h - 1), (0, h // 2), (w - 1, h // 2)]
+             (w // 2, 0), (w // 2, h - 1), (0, h // 2), (w - 1, h // 2),
+             (qx, 0), (w - 1 - qx, h - 1), (w - 1, qy), (0, h - 1 - qy),
+             (w - 1 - qx, 0), (qx, h - 1), (w - 1, h - 1 - qy), (0, qy)]
     out = []
     for x, y in spots:
         if len(out) >= k:
