@@ -38,6 +38,7 @@ from .config import WAYPOINT_SOURCES, ConfigError, PlannerConfig, validate_confi
 from .core.checks import is_finite_real
 from .core.errors import InputError, NoPathError, PlanningError, SearchCancelledError, SearchLimitError
 from .core.grid import Grid
+from .core.landmark_precompute import LandmarkPrecompute
 from .core.search import SearchResult, check_query, plan_path
 from .core.smoothing import clearance_stats, corners, polyline_cost, polyline_length, resample, taut_path
 from .guidance.errors import LLMError, SourceError
@@ -45,7 +46,7 @@ from .guidance.learning import Verdict, qualifies
 from .guidance.llm_client import LLMClient, LLMConfig
 from .guidance.llm_source import LLMCall
 from .guidance.registry import PLANNER_SOURCES, SOURCES, make_source
-from .guidance.route_guard import RouteCheck, check_route, unreachable
+from .guidance.route_guard import RouteCheck, check_route, free_components, unreachable
 from .guidance.source import Budget, Guidance, SourceJob, resolve_source
 from .guidance.store import FewShotStore, StoreError
 
@@ -294,6 +295,7 @@ class IllmPlanner:
         self._sessions: List[_Session] = []
         self._running = 0
         self._closed = False
+        self._landmarks = LandmarkPrecompute()
 
     # -- LLM plumbing -----------------------------------------------------------
     @property
@@ -350,11 +352,12 @@ class IllmPlanner:
         return self._closed
 
     def close(self, timeout: float = 0.0) -> bool:
-        """Refuse further plans and close the LLM sessions this planner created.
+        """Refuse further plans, close the LLM sessions this planner created, cancel its landmark precompute.
 
         Idempotent. Sessions no call is using are closed at once; a plan in
         flight finishes normally and its LLM call closes its own session when
-        it returns, so close() never has to wait for a slow LLM.
+        it returns, so close() never has to wait for a slow LLM. A landmark
+        precompute (:meth:`prepare`) stops within a budget of cells.
 
         Parameters
         ----------
@@ -389,6 +392,7 @@ class IllmPlanner:
             busy = len(self._sessions)
         for s in idle:
             s.client.close()
+        self._landmarks.stop()
         if idle or busy:
             log.debug("planner closed %d idle LLM session(s); %d in use close when their call returns",
                       len(idle), busy)
@@ -411,6 +415,24 @@ class IllmPlanner:
             return []
 
     # -- planning ---------------------------------------------------------------
+    def prepare(self, grid: Grid) -> None:
+        """Take ``grid`` in as the map the next plans use: what they share is computed now, not in the first.
+
+        The free-space labels (every plan compares the start's and the
+        goal's) are computed here; with ``cost_weight`` > 0 the landmarks of
+        the weighted search (:mod:`illm_planner.core.landmark_precompute`)
+        start in a background thread, cancelling those of the grid prepared
+        before. A plan never waits for them: one arriving first uses the
+        landmarks done so far, or octile. Returns once the labels are made.
+        """
+        free_components(grid)
+        self._landmarks.start(grid, self.config.cost_weight, self.config.connectivity)
+
+    @property
+    def landmarks(self) -> LandmarkPrecompute:
+        """The background landmark precompute of the last grid given to :meth:`prepare` (``wait``, ``complete``)."""
+        return self._landmarks
+
     def plan(self, grid: Grid, start: Cell, goal: Cell, *, tolerance: float = 0.0,
              source: Optional[str] = None, cancel: Optional[threading.Event] = None) -> PlanResult:
         """Plan from ``start`` to ``goal`` (cells) on ``grid``.

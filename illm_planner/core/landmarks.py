@@ -43,9 +43,10 @@ import numpy as np
 from . import kernels as K
 from .grid import Grid
 from .kernels import SQRT2
-from .kernels.landmarks import LANDMARK_UNITS, lower_bound_distances
+from .kernels.landmarks import CANCELLED, LANDMARK_UNITS, lower_bound_distances
 
-__all__ = ["Landmarks", "landmarks_for", "query_landmarks", "LANDMARK_BYTES", "MAX_LANDMARKS", "NO_LANDMARKS"]
+__all__ = ["Landmarks", "landmarks_for", "query_landmarks", "thread_compute_ms", "LANDMARK_BYTES", "MAX_LANDMARKS",
+           "NO_LANDMARKS"]
 
 #: The most landmarks a map gets: the four corners, then the four edge midpoints.
 MAX_LANDMARKS = 8
@@ -61,6 +62,7 @@ _SECONDS_PER_CELL = 150e-9
 #: 17-50 us a cell (0.11 us is typical), and every later query over ~15k cells then skipped landmarks.
 SPEED_SAMPLE_CELLS = 1 << 16
 _BUILD_LOCK = threading.Lock()  # two first queries on a map share one Landmarks (it is mutable)
+_THIS_THREAD = threading.local()  # .ms: time this thread spent computing rows (a query's own share)
 #: A landmark is used when its bound at the start beats octile's by more than this share.
 USEFUL_MARGIN = 1e-3
 
@@ -103,51 +105,91 @@ class Landmarks:
         self.quantum = np.zeros(len(self.dist), dtype=np.float64)
         self.used = 0
         self.build_ms = 0.0
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()      # held while rows are computed
+        self._filling = threading.Lock()   # held by a background fill()
 
     @property
     def nbytes(self) -> int:
         """Bytes of the computed distances."""
         return self.used * self.dist.shape[1] * self.dist.itemsize
 
-    def compute(self, which, max_seconds: Optional[float] = None) -> None:
-        """Compute the distances of the candidates ``which`` not computed yet, while rows are free.
+    def compute(self, which, max_seconds: Optional[float] = None) -> int:
+        """Compute the distances of the candidates ``which`` not computed yet, while rows are free (a query's).
 
         With ``max_seconds``, nothing is computed when the missing ones would
         take longer by the last Dijkstra's speed (a search's time limit must
-        not go on landmarks). A query whose landmarks are computed takes no
-        lock: it must not wait for another query's Dijkstras.
+        not go on landmarks). Never waits: while a background :meth:`fill`
+        runs or another query computes, it computes nothing and returns at
+        once (the query uses the rows computed, or octile). Returns how many
+        it computed.
         """
-        global _SECONDS_PER_CELL
-        if self.used >= len(self.dist) or all(self.row[int(i)] >= 0 for i in which):
-            return  # a row is marked computed only once it is written
-        with self._lock:
-            missing = [int(i) for i in which if self.row[i] < 0][:len(self.dist) - self.used]
-            cells = self.dist.shape[1]
-            threads = max(1, min(len(missing), os.cpu_count() or 1))
-            rounds = -(-len(missing) // threads)  # Dijkstras one after another in one thread
-            if not missing or (max_seconds is not None and rounds * cells * _SECONDS_PER_CELL > max_seconds):
-                return
-            rows = list(range(self.used, self.used + len(missing)))
-            t0 = time.perf_counter()
+        if self._filling.locked() or self._complete(which) or not self._lock.acquire(blocking=False):
+            return 0
+        try:
+            return self._compute_locked(which, max_seconds, os.cpu_count() or 1)
+        finally:
+            self._lock.release()
 
-            def run(k):
-                self.quantum[rows[k]] = _distances(self._map, self._cw, self._conn8, int(self.cells[missing[k]]),
-                                                   self.dist[rows[k]])
-            # One thread each (the kernel releases the GIL): a query's two landmarks on two cores.
-            if threads == 1:
-                for k in range(len(missing)):
-                    run(k)
-            else:
-                with ThreadPoolExecutor(threads) as pool:
-                    list(pool.map(run, range(len(missing))))
-            took = time.perf_counter() - t0
-            for i, r in zip(missing, rows):
-                self.row[i] = r
-            self.used += len(missing)
-            self.build_ms += took * 1e3
-            if cells >= SPEED_SAMPLE_CELLS:
-                _SECONDS_PER_CELL = took / (cells * rounds)
+    def fill(self, cancel: Optional[threading.Event] = None) -> bool:
+        """Compute every candidate, in order, until the rows are full: a map's background precompute.
+
+        One Dijkstra at a time in the calling thread (one core: the other
+        is the plans'), each row usable by queries as soon as it is written.
+        While it runs, queries compute none themselves (:meth:`compute`).
+        Once ``cancel`` is set it stops within one budget of cells
+        (:data:`~.kernels.landmarks.LB_BUDGET`), dropping the unfinished
+        row. Returns True when nothing is left to compute, False when cancelled.
+        """
+        with self._filling:
+            for i in range(len(self.cells)):
+                if cancel is not None and cancel.is_set():
+                    return False
+                if self.used >= len(self.dist):
+                    break
+                if self.row[i] >= 0:
+                    continue
+                with self._lock:  # a query computing now finishes first
+                    self._compute_locked([i], None, 1, cancel)
+            return cancel is None or not cancel.is_set()
+
+    def _complete(self, which) -> bool:
+        # A row is marked computed only once it is written.
+        return self.used >= len(self.dist) or all(self.row[int(i)] >= 0 for i in which)
+
+    def _compute_locked(self, which, max_seconds, cpus: int, cancel=None) -> int:
+        global _SECONDS_PER_CELL
+        missing = [int(i) for i in which if self.row[int(i)] < 0][:len(self.dist) - self.used]
+        cells = self.dist.shape[1]
+        threads = max(1, min(len(missing), cpus))
+        rounds = -(-len(missing) // threads)  # Dijkstras one after another in one thread
+        if not missing or (max_seconds is not None and rounds * cells * _SECONDS_PER_CELL > max_seconds):
+            return 0
+        rows = list(range(self.used, self.used + len(missing)))
+        quanta = [None] * len(missing)
+        t0 = time.perf_counter()
+
+        def run(k):
+            quanta[k] = _distances(self._map, self._cw, self._conn8, int(self.cells[missing[k]]),
+                                   self.dist[rows[k]], cancel)
+        # One thread each (the kernel releases the GIL): a query's two landmarks on two cores.
+        if threads == 1:
+            for k in range(len(missing)):
+                run(k)
+        else:
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(run, range(len(missing))))
+        took = time.perf_counter() - t0
+        if any(q is None for q in quanta):
+            return 0  # cancelled: no row is marked, the next computation writes over them
+        for i, r, q in zip(missing, rows, quanta):
+            self.quantum[r] = q
+            self.row[i] = r
+        self.used += len(missing)
+        self.build_ms += took * 1e3
+        _THIS_THREAD.ms = getattr(_THIS_THREAD, "ms", 0.0) + took * 1e3
+        if cells >= SPEED_SAMPLE_CELLS:
+            _SECONDS_PER_CELL = took / (cells * rounds)
+        return len(missing)
 
     def distances(self, i: int):
         """Candidate ``i``'s distances in quanta and its quantum, computing them if room is left (None if not)."""
@@ -217,8 +259,9 @@ def _candidates(grid: Grid, k: int):
     return out
 
 
-def _distances(grid_map, cw: float, conn8: bool, source: int, out: np.ndarray) -> float:
-    """Fill ``out`` from ``source``; returns the quantum (coarsened until the distances fit)."""
+def _distances(grid_map, cw: float, conn8: bool, source: int, out: np.ndarray,
+               cancel: Optional[threading.Event] = None) -> Optional[float]:
+    """Fill ``out`` from ``source``; returns the quantum (coarsened until the distances fit), None if cancelled."""
     passable, costs, w, h = grid_map
     x, y = source % w, source // w
     ecc = max(math.hypot(x - cx, y - cy) for cx in (0, w - 1) for cy in (0, h - 1))
@@ -229,7 +272,10 @@ def _distances(grid_map, cw: float, conn8: bool, source: int, out: np.ndarray) -
     units = int(math.log2(LANDMARK_UNITS))
     while exp <= units:
         inv_q = 2.0 ** (units - exp)
-        if lower_bound_distances(passable, costs, cw, w, h, source, conn8, inv_q, out) >= 0:
+        top = lower_bound_distances(passable, costs, cw, w, h, source, conn8, inv_q, out, cancel)
+        if top == CANCELLED:
+            return None
+        if top >= 0:
             return 1.0 / inv_q
         exp += 4
     # Distances past 2**30 cells' length (an absurd cost_weight): the landmark bounds nothing.
@@ -261,6 +307,11 @@ def landmarks_for(grid: Grid, cost_weight: float, connectivity: int = 8,
 #: :meth:`Landmarks.for_query` with no landmark: the weighted search's octile (the same compiled loop).
 NO_LANDMARKS = (np.zeros((0, 1), dtype=np.int32), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
                 np.zeros(0, dtype=np.float64))
+
+
+def thread_compute_ms() -> float:
+    """Milliseconds the calling thread has spent computing landmark rows so far (a query's share: before - after)."""
+    return getattr(_THIS_THREAD, "ms", 0.0)
 
 
 def query_landmarks(grid: Grid, cost_weight: float, connectivity: int, start: int, goal: int, use: bool = True,

@@ -44,9 +44,10 @@ from .errors import (
     StartOccupiedError,
 )
 from .grid import Grid
-from .landmarks import query_landmarks
+from .landmarks import query_landmarks, thread_compute_ms
 
-__all__ = ["SearchResult", "plan_path", "check_query", "path_length", "warmup", "nearest_free_cell"]
+__all__ = ["SearchResult", "plan_path", "check_query", "path_length", "warmup", "nearest_free_cell",
+           "plain_uses_landmarks"]
 
 Cell = Tuple[int, int]
 
@@ -84,6 +85,11 @@ class SearchResult:
         Weighted cost the search minimised: each step ``d * (1 + cost_weight
         * v / 100)``, v the traversal cost of the cell entered
         (:attr:`Grid.costs`). Equals ``length`` when ``cost_weight`` is 0.
+    landmarks : int
+        Landmarks in the heuristic (weighted plain search; 0: octile alone).
+    landmark_ms : float
+        Milliseconds this search spent computing landmark distances itself
+        (0 when the map's precompute or an earlier query had them ready).
     """
 
     path: np.ndarray = field(repr=False)
@@ -96,6 +102,8 @@ class SearchResult:
     waypoints_reached: int = 0
     nodes_touched: int = 0
     cost: float = math.nan
+    landmarks: int = 0
+    landmark_ms: float = 0.0
 
     @property
     def search_ms(self) -> float:
@@ -445,6 +453,11 @@ def _kernel_kind(grid, wps, algorithm, cost_weight) -> str:
     return "astar"
 
 
+def plain_uses_landmarks(grid: Grid, cost_weight: float) -> bool:
+    """Whether a plain query on ``grid`` at ``cost_weight`` bounds its cost by landmarks (what to precompute for)."""
+    return cost_weight > 0 and _kernel_kind(grid, [], "auto", cost_weight) == "radix"
+
+
 def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_limit,
          rescore_all, tolerance, requested_goal, t0, algorithm, guidance="paper", reach=0,
          weight=1.0, cost_weight=0.0, cancel=None, landmarks=True):
@@ -471,8 +484,10 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     s.push_start(start_i, h0)
     # Landmarks a query computes take at most a quarter of its time limit (else it keeps octile).
     lm_seconds = None if time_limit is None or time_limit <= 0 else time_limit * _LANDMARK_SHARE
+    lm_before = thread_compute_ms()
     lm = query_landmarks(grid, cost_weight, connectivity, start_i, goal_i, landmarks,
                          lm_seconds) if radix and costed else None
+    lm_ms = thread_compute_ms() - lm_before
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
         if radix:
@@ -543,7 +558,8 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
                         expansions=int(s.st[K.ST_EXP]), peak_open=int(s.st[K.ST_PEAK]),
                         search_time=elapsed, memory_bytes=int(max(s.peak_bytes, s._bytes())),
                         waypoints_reached=int(min(s.st[K.ST_REACHED], len(wps))),
-                        nodes_touched=int(s.st[K.ST_TOUCHED]) + 1)
+                        nodes_touched=int(s.st[K.ST_TOUCHED]) + 1,
+                        landmarks=0 if lm is None else len(lm[1]), landmark_ms=lm_ms)
 
 
 _NO_TAIL = np.array([[-1, 0]], dtype=np.int64)

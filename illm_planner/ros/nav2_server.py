@@ -576,6 +576,7 @@ class Nav2Server:
                 if node._lease.set_map(MapState(grid, msg.header, generation, remake=remake),
                                        unless=lambda cur, p=policy: MapPolicy.from_config(cur.config) != p):
                     break
+            node._prepare_landmarks()
             self._log("info", f"costmap {generation} accepted: {grid.width} x {grid.height} cells at "
                               f"{grid.frame.resolution:g} m, frame {grid.frame.frame_id!r}")
         except InputError as exc:

@@ -41,8 +41,11 @@ The service callback only queues the request (:data:`PLAN_QUEUE_SIZE`);
 on a search or an LLM call. A map is converted outside every lock a plan or
 a parameter change takes, and made current only if the map policy it was
 converted under is still the one in use (else it is converted again), so
-parameter changes never wait on a map conversion. No callback lets an
-exception escape: a bug costs one request (or refuses one parameter change,
+parameter changes never wait on a map conversion. With ``cost_weight`` > 0
+the landmarks of the weighted search are computed for the current map in a
+background thread (:mod:`illm_planner.core.landmark_precompute`), started
+and cancelled by map intake and parameter changes, never waited for by a
+plan. No callback lets an exception escape: a bug costs one request (or refuses one parameter change,
 or one map), never the node.
 
 Shutdown (:meth:`IllmPlannerNode.stop_work`, :func:`main`): searches are
@@ -78,6 +81,7 @@ from msg_adapters import (
 from ..config import ConfigError, PlannerConfig
 from ..core.errors import InputError, PlanningError, short_repr
 from ..core.grid import Grid
+from ..core.landmark_precompute import LandmarkPrecompute
 from ..map_policy import MapPolicy
 from .deferred_service import DeferredService
 from .graph_check import schedule_duplicate_name_check
@@ -157,6 +161,9 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
         super().__init__(NODE_NAME, **kwargs, start_parameter_services=False)
         self._learning: Optional[LearningWorker] = None
         self._lease: Optional[PlannerLease] = None
+        # The current map's landmarks, in a background thread (map intake and parameter changes restart it).
+        self._landmarks = LandmarkPrecompute(name="illm_planner_landmarks")
+        self._landmarks_lock = threading.Lock()
         try:
             self._setup(planner_factory or _default_planner_factory)
         except BaseException:
@@ -165,6 +172,7 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
                 self._learning.stop(SHUTDOWN_GRACE)
             if self._lease is not None:
                 self._lease.close_current()
+            self._landmarks.stop(SHUTDOWN_GRACE)
             super().destroy_node()
             raise
         self.startup_seconds = time.perf_counter() - t0
@@ -282,6 +290,11 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
         """Map messages refused as malformed or too large."""
         return self._maps.rejected
 
+    @property
+    def landmark_precompute(self) -> LandmarkPrecompute:
+        """The background landmark precompute of the current map (``wait``, ``complete``; tests, benchmarks)."""
+        return self._landmarks
+
     def wait_learning_idle(self, timeout: float) -> bool:
         """Wait until every enqueued learning job has finished."""
         return self._learning.wait_idle(timeout)
@@ -316,6 +329,7 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
                 if current is not None and policy != old_policy:
                     regridded = current.under(old_policy, policy)  # a costmap is converted again
                 if self._lease.swap(new, planner, regridded, expected_map=current):
+                    self._prepare_landmarks()
                     return
         except BaseException:
             self._close_planner(planner)
@@ -335,6 +349,7 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
                 state = MapState(grid, msg.header, 1 if previous is None else previous.generation + 1)
                 if self._lease.set_map(state, unless=lambda cur, p=policy: MapPolicy.from_config(cur.config) != p):
                     break
+            self._prepare_landmarks()
             rejected = False
             self._log(
                 "info",
@@ -349,6 +364,18 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
             self._log("error", f"map rejected by an internal error: {type(exc).__name__}: {exc}")
         finally:
             self._maps.handled(rejected)
+
+    def _prepare_landmarks(self) -> None:
+        """(Re)start the landmark precompute for the current map and config; cancels an obsolete one. Quick.
+
+        Called after every change of either (map intake, parameter change),
+        reading the current pair under one lock: whichever call comes last
+        sees the last change, so the fill left running is the current map's.
+        """
+        with self._landmarks_lock:
+            active = self._lease.current
+            self._landmarks.start(None if active.map is None else active.map.grid, active.config.cost_weight,
+                                  active.config.connectivity)
 
     # -- service --------------------------------------------------------------
     @staticmethod
@@ -444,6 +471,7 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
     def begin_shutdown(self) -> None:
         """Stop taking work: cancel searches in flight, refuse queued and new requests. Quick, idempotent."""
         self._cancel.set()
+        self._landmarks.stop()
         getattr(getattr(self, "_nav2", None), "shutdown", lambda: None)()  # issue 16: Nav2 goals
         if self._learning is not None:
             self._learning.begin_stop()
@@ -471,6 +499,7 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
                                  "answered \"shutting down\", their threads abandoned")
         if self._learning is not None:
             self._learning.stop(SHUTDOWN_GRACE)
+        self._landmarks.stop(SHUTDOWN_GRACE)
 
     def destroy_node(self) -> None:
         """:meth:`stop_work`, close the planner, destroy the node."""

@@ -15,6 +15,11 @@ sums are exact, so ``q * |D(a) - D(b)| <= step(a -> b)`` holds exactly. The
 distances are stored as int32 (4 bytes a cell), ``-1`` where unreachable;
 :func:`lower_bound_distances` reports an overflow so the caller can retry
 with a coarser quantum.
+
+The Dijkstra is resumable (:func:`lower_bound_run`): it returns to Python
+after a budget of cells, like the search kernels, so a caller can stop an
+obsolete one (the node's background precompute when a new map arrives)
+within one budget instead of a whole map's Dijkstra (seconds at 4000²).
 """
 
 import numpy as np
@@ -26,6 +31,25 @@ from .jit import inline, kernel
 LANDMARK_UNITS = 1 << 30
 UNREACHED = -1
 
+# Status codes of lower_bound_run.
+LB_DONE = 0        # every reachable cell settled
+LB_PAUSED = 1      # the budget of cells is spent: call again to go on
+LB_OVERFLOW = 2    # a distance reached LANDMARK_UNITS: start again with a coarser quantum
+LB_POOL_FULL = 3   # the entry pool may not hold the next expansion's pushes: grow it, call again
+# Scalar state of a run, one int64 array (see lower_bound_run).
+LB_SOURCE = 0      # the landmark cell
+LB_BUCKET = 1      # current bucket (distance // unit)
+LB_SIZE = 2        # entries in the queue, stale ones included
+LB_FREE = 3        # head of the pool's free list
+LB_USED = 4        # pool slots ever used (0: the run has not started)
+LB_TOP = 5         # largest distance settled
+LB_LEN = 6
+#: Cells a run settles between two returns to Python: ~10-20 ms of a Dijkstra
+#: (~110 ns a cell), about a search kernel's budget.
+LB_BUDGET = 1 << 17
+#: :func:`lower_bound_distances` stopped by its ``cancel`` event (``out`` is incomplete).
+CANCELLED = -2
+
 
 @inline
 def _edge_units(mv, cost, a, b, cw, inv_q):
@@ -34,43 +58,69 @@ def _edge_units(mv, cost, a, b, cw, inv_q):
     return np.int64(((1.0 if mv < 4 else SQRT2) * _step_factor(cw, v)) * inv_q)
 
 
+def ring_buckets(cw, inv_q) -> int:
+    """Buckets of the run's ring: the longest edge (a diagonal into a cell of cost 255) in cells, plus 2."""
+    longest = np.int64(((SQRT2 * (1.0 + cw * 255.0)) * inv_q))
+    return int(longest // np.int64(inv_q)) + 2
+
+
 @kernel(cache=True, nogil=True)
-def lower_bound_distances(passable, cost, cw, width, height, source, conn8, inv_q, out):
-    """Dijkstra from ``source`` on the symmetric lower-bound graph, in quanta of ``1 / inv_q``.
+def lower_bound_run(passable, cost, cw, width, height, conn8, inv_q, out, state, heads, rc, rn, st, budget):
+    """Run (or resume) the Dijkstra of ``st[LB_SOURCE]`` on the symmetric lower-bound graph, quanta of ``1 / inv_q``.
 
     ``out`` (int32, one per cell) receives the distances, ``UNREACHED``
-    elsewhere. Returns the largest distance, or -1 when one would reach
-    :data:`LANDMARK_UNITS` (``out`` is then incomplete: retry with a
-    coarser quantum). ``inv_q`` is a power of two >= 1.
+    elsewhere; ``state`` (uint8, one per cell, zeros at the start) marks
+    queued (1) and settled (2) cells; ``heads`` (int64, :func:`ring_buckets`
+    of them, all -1 at the start) are the bucket lists and ``rc``/``rn``
+    (int32 cell, int64 next) their entry pool; ``st`` (int64,
+    :data:`LB_LEN`) the scalar state, ``LB_USED`` 0 before the first call.
+    ``inv_q`` is a power of two >= 1.
+
+    Returns :data:`LB_DONE` (``st[LB_TOP]`` the largest distance),
+    :data:`LB_PAUSED` after ``budget`` cells popped, :data:`LB_POOL_FULL`
+    (copy ``rc``/``rn`` into larger arrays, call again) or
+    :data:`LB_OVERFLOW` when a distance would reach
+    :data:`LANDMARK_UNITS` (the run is then void: retry from the start
+    with a coarser quantum).
 
     The queue is a bucket queue (Dial) with buckets one cell's length wide:
     every edge costs at least that (``step_factor >= 1``), so no cell of the
     current bucket can improve another, and its cells are final in whatever
     order they leave it (exact Dijkstra, O(1) a push or pop). The buckets
-    form a ring of ``longest edge / width + 2``; each is a LIFO list in an
-    entry pool that starts small and doubles inside the kernel.
+    form a ring of ``longest edge / width + 2``; each is a LIFO list in the
+    entry pool.
     """
-    cells = width * height
-    for i in range(cells):
-        out[i] = UNREACHED
-    state = np.zeros(cells, dtype=np.uint8)
+    ring = len(heads)
+    cap = len(rc)
     unit = np.int64(inv_q)
-    # The longest edge: a diagonal into the dearest cell (uint8 costs: at most 255).
-    ring = np.int64(_edge_units(4, np.full(1, 255, dtype=np.uint8), 0, 0, cw, inv_q) // unit) + 2
-    heads = np.full(ring, -1, dtype=np.int64)
-    cap = 1024
-    rc = np.empty(cap, dtype=np.int32)
-    rn = np.empty(cap, dtype=np.int64)
-    rc[0] = source
-    rn[0] = -1
-    heads[0] = 0
-    out[source] = 0
-    free = -1
-    used = 1
-    size = 1
-    bucket = 0
-    top = 0
+    if st[LB_USED] == 0:
+        for i in range(width * height):
+            out[i] = UNREACHED
+        source = st[LB_SOURCE]
+        rc[0] = source
+        rn[0] = -1
+        heads[0] = 0
+        out[source] = 0
+        st[LB_BUCKET] = 0
+        st[LB_SIZE] = 1
+        st[LB_FREE] = -1
+        st[LB_USED] = 1
+        st[LB_TOP] = 0
+    free = st[LB_FREE]
+    used = st[LB_USED]
+    size = st[LB_SIZE]
+    bucket = st[LB_BUCKET]
+    top = st[LB_TOP]
+    status = LB_DONE
+    done = 0
     while size > 0:
+        if done >= budget:
+            status = LB_PAUSED
+            break
+        if used + 8 > cap:
+            status = LB_POOL_FULL
+            break
+        done += 1
         while heads[bucket % ring] < 0:
             bucket += 1
         b = bucket % ring
@@ -96,7 +146,7 @@ def lower_bound_distances(passable, cost, cw, width, height, source, conn8, inv_
                 continue
             nd = dcur + _edge_units(mv, cost, cur, nb, cw, inv_q)
             if nd >= LANDMARK_UNITS:
-                return -1
+                return LB_OVERFLOW
             if state[nb] == 1 and nd >= out[nb]:
                 continue
             out[nb] = nd
@@ -105,13 +155,6 @@ def lower_bound_distances(passable, cost, cw, width, height, source, conn8, inv_
                 slot = free
                 free = rn[slot]
             else:
-                if used == cap:
-                    cap *= 2
-                    rc2 = np.empty(cap, dtype=np.int32)
-                    rn2 = np.empty(cap, dtype=np.int64)
-                    rc2[:used] = rc[:used]
-                    rn2[:used] = rn[:used]
-                    rc, rn = rc2, rn2
                 slot = used
                 used += 1
             nbk = (nd // unit) % ring
@@ -119,4 +162,45 @@ def lower_bound_distances(passable, cost, cw, width, height, source, conn8, inv_
             rn[slot] = heads[nbk]
             heads[nbk] = slot
             size += 1
-    return top
+    st[LB_FREE] = free
+    st[LB_USED] = used
+    st[LB_SIZE] = size
+    st[LB_BUCKET] = bucket
+    st[LB_TOP] = top
+    return status
+
+
+def lower_bound_distances(passable, cost, cw, width, height, source, conn8, inv_q, out, cancel=None,
+                          budget=None):
+    """The whole Dijkstra of :func:`lower_bound_run` from ``source`` into ``out``, a budget at a time.
+
+    Returns the largest distance, -1 when one would reach
+    :data:`LANDMARK_UNITS` (retry with a coarser quantum), or
+    :data:`CANCELLED` once ``cancel`` (a ``threading.Event``) is set,
+    looked at after every ``budget`` cells (default :data:`LB_BUDGET`).
+    ``out`` is complete only when a distance is returned. Between budgets
+    the GIL is taken only for the look at ``cancel``.
+    """
+    budget = LB_BUDGET if budget is None else int(budget)
+    state = np.zeros(width * height, dtype=np.uint8)
+    heads = np.full(ring_buckets(cw, inv_q), -1, dtype=np.int64)
+    rc = np.empty(1024, dtype=np.int32)
+    rn = np.empty(1024, dtype=np.int64)
+    st = np.zeros(LB_LEN, dtype=np.int64)
+    st[LB_SOURCE] = source
+    while True:
+        status = lower_bound_run(passable, cost, cw, width, height, conn8, inv_q, out, state, heads, rc, rn, st,
+                                 budget)
+        if status == LB_DONE:
+            return int(st[LB_TOP])
+        if status == LB_OVERFLOW:
+            return -1
+        if status == LB_POOL_FULL:
+            used = int(st[LB_USED])
+            rc2 = np.empty(2 * len(rc), dtype=np.int32)
+            rn2 = np.empty(2 * len(rn), dtype=np.int64)
+            rc2[:used] = rc[:used]
+            rn2[:used] = rn[:used]
+            rc, rn = rc2, rn2
+        elif cancel is not None and cancel.is_set():
+            return CANCELLED

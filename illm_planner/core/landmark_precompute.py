@@ -1,0 +1,165 @@
+"""A map's landmarks computed in the background when the map is taken in, not in its first weighted plan.
+
+The first weighted plain query on a map used to pay for the Dijkstras of
+its landmarks (:mod:`.landmarks`): 146 ms against 10.8 ms once cached at
+1000², seconds at 4000², and uncancellable. :class:`LandmarkPrecompute`
+starts them when a map (or a configuration) is taken in, in one daemon
+thread, on the very grid the plans use (the distances are cached on it):
+
+* every candidate up to the byte cap (:data:`.landmarks.LANDMARK_BYTES`,
+  4 bytes a cell each), in the candidates' order: all 8 up to 2000²
+  (32 MB at 1000², 128 MB at 2000²), 3 at 3000², 2 at 4000², none past
+  ~5800² (one would not fit); one after another on one core, since the
+  machine's other core is the plans';
+* a plan arriving meanwhile never waits: it uses the landmarks finished so
+  far (each is usable once written), or octile, and computes none itself;
+  later plans find them all cached (``SearchResult.landmark_ms`` is 0);
+* a newer map, a changed ``cost_weight`` or connectivity, or :meth:`stop`
+  cancels the fill within one budget of cells
+  (:data:`.kernels.landmarks.LB_BUDGET`, ~10-20 ms); the thread is a
+  daemon and is cancelled at exit, so a process exit never waits for it.
+
+Examples
+--------
+>>> import numpy as np
+>>> from illm_planner.core.grid import Grid
+>>> g = Grid(np.zeros((30, 40), np.int8)).with_costs(4.0, 0.5)
+>>> pre = LandmarkPrecompute()
+>>> pre.start(g, 2.0, 8)
+True
+>>> pre.wait(30.0), landmarks_for(g, 2.0, 8).used
+(True, 8)
+>>> pre.stop(1.0)
+True
+"""
+
+from __future__ import annotations
+
+import atexit
+import threading
+import weakref
+from typing import Optional
+
+from .grid import Grid
+from .landmarks import Landmarks, landmarks_for
+from .search import plain_uses_landmarks
+
+__all__ = ["LandmarkPrecompute"]
+
+_RUNNING: "weakref.WeakSet[_Fill]" = weakref.WeakSet()
+
+
+class _Fill:
+    """One background fill: the grid and key it is for, its thread and its cancel flag."""
+
+    def __init__(self, grid: Grid, cost_weight: float, connectivity: int, name: str):
+        self.grid = grid
+        self.key = (float(cost_weight), int(connectivity))
+        self.cancel = threading.Event()
+        self.finished = threading.Event()
+        self.landmarks: Optional[Landmarks] = None
+        self.complete = False
+        self.error: Optional[BaseException] = None
+        self.thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def is_for(self, grid: Grid, cost_weight: float, connectivity: int) -> bool:
+        return self.grid is grid and self.key == (float(cost_weight), int(connectivity))
+
+    def _run(self) -> None:
+        try:
+            if not self.cancel.is_set():
+                self.landmarks = landmarks_for(self.grid, *self.key)
+                self.complete = self.landmarks is None or self.landmarks.fill(self.cancel)
+        except Exception as exc:  # noqa: BLE001 - plans then compute their landmarks as before; kept for the caller
+            self.error = exc
+        finally:
+            self.finished.set()
+
+
+class LandmarkPrecompute:
+    """The landmarks of the map in use, computed by one background thread; a newer map's cancels them.
+
+    Thread-safe. :meth:`start` returns at once (it only starts a thread),
+    so a map callback never waits on a Dijkstra.
+
+    Parameters
+    ----------
+    name : str
+        Name of the fill threads.
+    """
+
+    def __init__(self, name: str = "illm_planner_landmarks"):
+        self._name = name
+        self._lock = threading.Lock()
+        self._fill: Optional[_Fill] = None
+        self._stopped = False
+
+    def start(self, grid: Optional[Grid], cost_weight: float, connectivity: int = 8) -> bool:
+        """Compute the landmarks plans on ``grid`` will use at ``cost_weight`` and ``connectivity``, in the background.
+
+        The fill already running (or done) for the same grid object and key
+        is kept; any other is cancelled. Nothing starts (the fill running is
+        still cancelled) for ``grid`` None, when plain plans on it use no
+        landmarks (``cost_weight`` 0, see
+        :func:`~illm_planner.core.search.plain_uses_landmarks`) or after
+        :meth:`stop`. Returns whether a fill is running or done for it.
+        """
+        with self._lock:
+            current = self._fill
+            if current is not None and current.is_for(grid, cost_weight, connectivity) and not self._stopped:
+                return True
+            if current is not None:
+                current.cancel.set()
+                self._fill = None
+            if self._stopped or grid is None or not plain_uses_landmarks(grid, float(cost_weight)):
+                return False
+            fill = _Fill(grid, cost_weight, connectivity, self._name)
+            _RUNNING.add(fill)
+            self._fill = fill
+            fill.thread.start()
+            return True
+
+    def wait(self, timeout: float) -> bool:
+        """Wait until the current fill ended (done or cancelled); True when it did, or when none runs."""
+        fill = self._fill
+        return fill is None or fill.finished.wait(timeout)
+
+    @property
+    def landmarks(self) -> Optional[Landmarks]:
+        """The current fill's landmarks (None before its thread made them, or when none runs)."""
+        fill = self._fill
+        return None if fill is None else fill.landmarks
+
+    @property
+    def complete(self) -> bool:
+        """Whether the current fill computed every landmark it could (False while running, or none runs)."""
+        fill = self._fill
+        return fill is not None and fill.finished.is_set() and fill.complete
+
+    @property
+    def error(self) -> Optional[BaseException]:
+        """What stopped the current fill, if it failed (its plans compute their landmarks themselves)."""
+        fill = self._fill
+        return None if fill is None else fill.error
+
+    def stop(self, timeout: Optional[float] = None) -> bool:
+        """Cancel the fill and start no other; with ``timeout``, wait that long for its thread. Idempotent.
+
+        Returns True when no fill thread is left running.
+        """
+        with self._lock:
+            self._stopped = True
+            fill, self._fill = self._fill, None
+        if fill is None:
+            return True
+        fill.cancel.set()
+        if timeout is not None:
+            fill.thread.join(timeout)
+        return not fill.thread.is_alive()
+
+
+@atexit.register
+def _cancel_at_exit() -> None:
+    # Daemon threads are not joined at exit; cancelled, they also stop burning a core while it finishes.
+    for fill in list(_RUNNING):
+        fill.cancel.set()
