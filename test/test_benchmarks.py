@@ -197,6 +197,13 @@ def test_the_cost_table_reports_octile_first_query_and_cached_landmarks(capsys):
     assert int(count) == 8 and float(all_ms) > 0 and first_ms > 0
     assert float(all_mb) == pytest.approx(8 * 4 * 80 * 80 / 1e6, abs=0.06) and first_mb <= float(all_mb)
     assert "random free start/goal pairs" in out
+    # The map's intake precomputes all 8; the first plan after it spends nothing on landmarks.
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("first plan after map intake"))
+    count, ms, on_landmarks = re.findall(
+        r"precompute: (\d+) landmarks.*\): ([\d.]+) ms = .*binary, \d+ landmarks used, ([\d.]+) ms of it on", line)[0]
+    assert int(count) == 8 and float(ms) > 0 and float(on_landmarks) == 0.0
+    assert "racing the precompute" in line and "a precompute stopped" in line
+    assert "the first plan after map intake (landmarks precomputed)" not in out   # a target line of N=1000/4000 only
 
 
 def test_tcod_with_costs_finds_our_weighted_optimum():

@@ -11,7 +11,11 @@ seed)``):
   radix heap over exact costs) and at ``W`` (float costs, radix heap): with
   octile alone, on the first query (which computes its landmarks, see
   :mod:`illm_planner.core.landmarks`) and with the landmarks cached; the
-  landmarks' time and memory; random start/goal pairs; and python-tcod's
+  first query after map intake (the node's and ``IllmPlanner.prepare``'s
+  background precompute, :mod:`illm_planner.core.landmark_precompute`:
+  one query sent as the map is taken in, racing the precompute, and one
+  once it finished), the precompute's time and how soon a cancel stops
+  it; the landmarks' time and memory; random start/goal pairs; and python-tcod's
   ``Pathfinder`` given the same per-cell costs (``CustomGraph`` with the
   no-corner-cutting condition, integer step costs
   ``round(100 * (1 + W v / 100))`` times 100 / 141), and its weighted
@@ -33,6 +37,7 @@ import numpy as np
 from ..core import search
 from ..core.grid import Grid
 from ..core.kernels import per_unit, step_cost_sum, step_factor
+from ..core.landmark_precompute import LandmarkPrecompute
 from ..core.landmarks import landmarks_for
 from ..core.maps import load_movingai_map, load_scenarios
 from ..core.smoothing import polyline_length, taut_path
@@ -60,7 +65,39 @@ def _timed_runs(grid, prob, cost_weight, repeat, **options) -> dict:
     for _ in range(repeat):
         res = search.plan_path(grid, prob.start, prob.goal, cost_weight=cost_weight, **options)
         runs.append(res.search_ms)
-    return {"ms": _median(runs), "expansions": res.expansions, "length": res.length, "cost": res.cost}
+    return {"ms": _median(runs), "expansions": res.expansions, "length": res.length, "cost": res.cost,
+            "landmark_ms": res.landmark_ms, "landmarks": res.landmarks}
+
+
+def _intake_runs(costed: Grid, prob, cost_weight) -> dict:
+    """The map taken in (background precompute started), a query at once, then one once the fill is done."""
+    grid = costed.with_costs(*BENCH_INFLATION)
+    grid.costs  # noqa: B018 - made with the map, before the precompute starts (as the intake does)
+    pre = LandmarkPrecompute()
+    t0 = time.perf_counter()
+    pre.start(grid, cost_weight, 8)
+    racing = search.plan_path(grid, prob.start, prob.goal, cost_weight=cost_weight)
+    pre.wait(3600.0)
+    fill_ms = (time.perf_counter() - t0) * 1e3
+    after = _timed_runs(grid, prob, cost_weight, 1)
+    lm = pre.landmarks
+    # How soon a cancel stops a fill: a new fill on a fresh grid, cancelled inside its first Dijkstra.
+    fresh = grid.with_costs(*BENCH_INFLATION)
+    fresh.costs  # noqa: B018
+    again = LandmarkPrecompute()
+    again.start(fresh, cost_weight, 8)
+    while again.landmarks is None and not again.wait(0.001):
+        pass
+    time.sleep(0.005)
+    t1 = time.perf_counter()
+    again.stop(60.0)
+    cancel_ms = (time.perf_counter() - t1) * 1e3
+    pre.stop()
+    return {"racing_ms": racing.search_ms, "racing_landmarks": racing.landmarks,
+            "racing_expansions": racing.expansions, "ms": after["ms"], "expansions": after["expansions"],
+            "landmark_ms": after["landmark_ms"], "landmarks": after["landmarks"], "fill_ms": fill_ms,
+            "count": lm.used if lm else 0,
+            "mb": (lm.nbytes if lm else 0) / 1e6, "cancel_ms": cancel_ms, "cost": after["cost"]}
 
 
 def _random_queries(binary, costed, cost_weight, count, rng) -> dict:
@@ -108,6 +145,7 @@ def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path
         lm = landmarks_for(costed, cost_weight, 8)
         row["first"].update(precompute_ms=lm.build_ms if lm else 0.0, precompute_mb=(lm.nbytes if lm else 0) / 1e6)
         row["costs"] = _timed_runs(costed, prob, cost_weight, repeat)
+        row["intake"] = _intake_runs(costed, prob, cost_weight)
         fresh = costed.with_costs(*BENCH_INFLATION)
         fresh.costs  # noqa: B018 - not part of the landmarks' time
         every = landmarks_for(fresh, cost_weight, 8)
@@ -127,14 +165,16 @@ def bench_costs_size(n: int, cost_weight: float, *, seeds=3, repeat=5, tcod_path
             row["tcod"] = {"ms": _median(runs), "cost": tcost}
         rows.append(row)
     summary = {"inflation_ms": _median([r["inflation_ms"] for r in rows])}
-    for name in ("binary", "octile", "first", "costs", "all", "tcod"):
+    for name in ("binary", "octile", "first", "costs", "intake", "all", "tcod"):
         if name in rows[0]:
             summary[name] = {k: _median([r[name][k] for r in rows]) for k in rows[0][name]}
     b = summary["binary"]
-    for name, key in (("costs", ""), ("octile", "octile_"), ("first", "first_")):
+    for name, key in (("costs", ""), ("octile", "octile_"), ("first", "first_"), ("intake", "intake_")):
         summary[f"{key}time_vs_binary"] = summary[name]["ms"] / b["ms"]
         summary[f"{key}expansions_vs_binary"] = summary[name]["expansions"] / b["expansions"]
-    summary["cost_error"] = max(abs(r["costs"]["cost"] - r["octile"]["cost"]) / r["octile"]["cost"] for r in rows)
+    summary["intake_racing_vs_binary"] = summary["intake"]["racing_ms"] / b["ms"]
+    summary["cost_error"] = max(max(abs(r[k]["cost"] - r["octile"]["cost"]) for k in ("costs", "intake"))
+                                / r["octile"]["cost"] for r in rows)
     if "random" in rows[0]:
         tot = {name: {k: sum(r["random"][name][k] for r in rows) for k in ("ms", "expansions")}
                for name in rows[0]["random"]}
@@ -169,6 +209,14 @@ def costs_table(r: dict) -> List[str]:
             f"({s['expansions_vs_binary']:.2f}x its expansions) with the landmarks cached; octile alone "
             f"{s['octile_time_vs_binary']:.2f}x ({s['octile_expansions_vs_binary']:.2f}x); the first query, "
             f"which computes its landmarks, {s['first_time_vs_binary']:.2f}x")
+    i = s["intake"]
+    lines.append(f"  first plan after map intake (background precompute: {int(i['count'])} landmarks, "
+                 f"{i['mb']:.1f} MB, one thread, {i['fill_ms']:.0f} ms): {i['ms']:.2f} ms = "
+                 f"{s['intake_time_vs_binary']:.2f}x binary, {int(i['landmarks'])} landmarks used, "
+                 f"{i['landmark_ms']:.1f} ms of it on landmarks; "
+                 f"a plan sent with the map, racing the precompute: {i['racing_ms']:.2f} ms = "
+                 f"{s['intake_racing_vs_binary']:.2f}x ({int(i['racing_landmarks'])} landmarks ready); "
+                 f"cancelled 5 ms into its first Dijkstra, a precompute stopped {i['cancel_ms']:.1f} ms later")
     if "tcod_vs_costs" in s:
         line += (f"; tcod with the same costs takes {s['tcod_vs_costs']:.2f}x ours "
                  f"(its cost differs by {s['tcod_cost_error']:.1e} relative: integer costs)")

@@ -485,6 +485,8 @@ def _cost_and_smooth_figures(args, tcod_path, out) -> dict:
                           f"{'PASS' if ratio <= COST_TARGETS['time_vs_binary'] else 'MISS'}", file=out)
                     print(f"  N={r['n']} (no target) the first query on a map, computing its landmarks: "
                           f"{r['summary']['first_time_vs_binary']:.2f} x binary", file=out)
+                    print(f"  N={r['n']} (no target) the first plan after map intake (landmarks precomputed): "
+                          f"{r['summary']['intake_time_vs_binary']:.2f} x binary", file=out)
                 if r["n"] == 4000:
                     ms = r["summary"]["inflation_ms"]
                     print(f"  N=4000 inflation layer <= {COST_TARGETS['inflation_ms_4000']:g} ms"

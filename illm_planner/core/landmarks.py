@@ -10,8 +10,11 @@ and ``h(n) = max(octile(n), |D(goal) - D(n)|)`` over the one or two
 landmarks that bound the query best at its start.
 
 The candidates are the free cells nearest the map's corners and edge
-midpoints; a landmark's distances are computed lazily, when a weighted
-plain query first picks it (by octile: the ones behind its start and goal) (at most :data:`PER_QUERY` per query, so the
+midpoints; a landmark's distances are computed by :meth:`Landmarks.fill`
+when the map is taken in (a background thread,
+:mod:`.landmark_precompute`: the node and ``IllmPlanner.prepare``), else
+lazily, when a weighted plain query first picks it (by octile: the ones
+behind its start and goal) (at most :data:`PER_QUERY` per query, so the
 first query on a map pays one or two Dijkstras over the map), and cached
 on the grid (:meth:`Grid.cached`; a grid is immutable, and
 :meth:`Grid.with_costs` drops them with the costs). Memory: 4 bytes a cell
@@ -74,9 +77,11 @@ class Landmarks:
     a landmark's Dijkstra runs the first time a query picks it, so a map
     pays for the landmarks its queries use, at most :data:`PER_QUERY` per
     query, and holds at most ``capacity`` of them (the byte cap): once
-    full, queries use the ones computed. Thread-safe: a lock serialises the
-    computing; reading a computed row needs none (a row is written before
-    its landmark is marked computed).
+    full, queries use the ones computed; or :meth:`fill` computes them
+    all, in the background, when the map is taken in. Thread-safe: a lock
+    serialises the computing, and a query never waits for it (it then
+    computes nothing); reading a computed row needs no lock (a row is
+    written before its landmark is marked computed).
 
     Attributes
     ----------

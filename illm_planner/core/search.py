@@ -367,8 +367,10 @@ def plan_path(grid: Grid, start: Cell, goal: Cell, *, waypoints: Iterable[Cell] 
         optimal cost, far fewer expansions). A query computes the (at most
         two) landmarks it picks that are not computed yet (a Dijkstra over
         the map each, ~0.1 s at 1000², cached on the grid), unless that
-        would take more than a quarter of ``time_limit``: it then plans with
-        the ones computed, or octile. False: octile alone.
+        would take more than a quarter of ``time_limit``, or a background
+        precompute of the map's landmarks runs (:mod:`.landmark_precompute`,
+        what the node starts at map intake): it then plans with the ones
+        computed, or octile, and waits for none. False: octile alone.
     cancel : threading.Event, optional
         Checked between budgets of expansions (a few ms apart): once set, the
         search stops with :class:`SearchCancelledError`.
