@@ -37,8 +37,9 @@ from __future__ import annotations
 
 import atexit
 import threading
+import time
 import weakref
-from typing import Optional
+from typing import Callable, Optional
 
 from .grid import Grid
 from .landmarks import Landmarks, landmarks_for
@@ -52,8 +53,10 @@ _RUNNING: "weakref.WeakSet[_Fill]" = weakref.WeakSet()
 class _Fill:
     """One background fill: the grid and key it is for, its thread and its cancel flag."""
 
-    def __init__(self, grid: Grid, cost_weight: float, connectivity: int, name: str):
+    def __init__(self, grid: Grid, cost_weight: float, connectivity: int, name: str,
+                 log: Optional[Callable[[str, str], None]]):
         self.grid = grid
+        self.log = log
         self.key = (float(cost_weight), int(connectivity))
         self.cancel = threading.Event()
         self.finished = threading.Event()
@@ -66,6 +69,7 @@ class _Fill:
         return self.grid is grid and self.key == (float(cost_weight), int(connectivity))
 
     def _run(self) -> None:
+        t0 = time.perf_counter()
         try:
             if not self.cancel.is_set():
                 self.landmarks = landmarks_for(self.grid, *self.key)
@@ -74,6 +78,15 @@ class _Fill:
             self.error = exc
         finally:
             self.finished.set()
+        lm = self.landmarks
+        if self.log is None:
+            return
+        if self.error is not None:
+            self.log("warning", f"landmark precompute failed, plans compute their landmarks themselves: "
+                                f"{type(self.error).__name__}: {self.error}")
+        elif self.complete and lm is not None:
+            self.log("info", f"landmarks ready for cost_weight {self.key[0]:g}: {lm.used} of {len(lm.cells)} "
+                             f"({lm.nbytes / 1e6:.1f} MB) in {(time.perf_counter() - t0) * 1e3:.0f} ms")
 
 
 class LandmarkPrecompute:
@@ -86,12 +99,16 @@ class LandmarkPrecompute:
     ----------
     name : str
         Name of the fill threads.
+    log : callable, optional
+        ``log(severity, text)``: a line when a fill is done or failed (from its thread).
     """
 
-    def __init__(self, name: str = "illm_planner_landmarks"):
+    def __init__(self, name: str = "illm_planner_landmarks", log: Optional[Callable[[str, str], None]] = None):
         self._name = name
+        self._log = log
         self._lock = threading.Lock()
         self._fill: Optional[_Fill] = None
+        self._last: Optional[_Fill] = None   # the fill stop() cancelled, for a later stop() to wait for
         self._stopped = False
 
     def start(self, grid: Optional[Grid], cost_weight: float, connectivity: int = 8) -> bool:
@@ -113,7 +130,7 @@ class LandmarkPrecompute:
                 self._fill = None
             if self._stopped or grid is None or not plain_uses_landmarks(grid, float(cost_weight)):
                 return False
-            fill = _Fill(grid, cost_weight, connectivity, self._name)
+            fill = _Fill(grid, cost_weight, connectivity, self._name, self._log)
             _RUNNING.add(fill)
             self._fill = fill
             fill.thread.start()
@@ -145,17 +162,21 @@ class LandmarkPrecompute:
     def stop(self, timeout: Optional[float] = None) -> bool:
         """Cancel the fill and start no other; with ``timeout``, wait that long for its thread. Idempotent.
 
-        Returns True when no fill thread is left running.
+        Returns True when no fill thread is left running (a second call
+        still waits for the thread the first one cancelled).
         """
         with self._lock:
             self._stopped = True
-            fill, self._fill = self._fill, None
-        if fill is None:
+            if self._fill is not None:
+                self._last = self._fill
+                self._fill = None
+            last = self._last
+        if last is None:
             return True
-        fill.cancel.set()
+        last.cancel.set()
         if timeout is not None:
-            fill.thread.join(timeout)
-        return not fill.thread.is_alive()
+            last.thread.join(timeout)
+        return not last.thread.is_alive()
 
 
 @atexit.register

@@ -162,7 +162,7 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
         self._learning: Optional[LearningWorker] = None
         self._lease: Optional[PlannerLease] = None
         # The current map's landmarks, in a background thread (map intake and parameter changes restart it).
-        self._landmarks = LandmarkPrecompute(name="illm_planner_landmarks")
+        self._landmarks = LandmarkPrecompute(name="illm_planner_landmarks", log=self._log)
         self._landmarks_lock = threading.Lock()
         try:
             self._setup(planner_factory or _default_planner_factory)
@@ -372,10 +372,14 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
         reading the current pair under one lock: whichever call comes last
         sees the last change, so the fill left running is the current map's.
         """
-        with self._landmarks_lock:
-            active = self._lease.current
-            self._landmarks.start(None if active.map is None else active.map.grid, active.config.cost_weight,
-                                  active.config.connectivity)
+        try:
+            with self._landmarks_lock:
+                active = self._lease.current
+                self._landmarks.start(None if active.map is None else active.map.grid, active.config.cost_weight,
+                                      active.config.connectivity)
+        except Exception as exc:  # noqa: BLE001 - e.g. no thread left: the map and the config stay taken
+            self._log("warning", f"landmark precompute not started, plans compute their landmarks themselves: "
+                                 f"{type(exc).__name__}: {exc}")
 
     # -- service --------------------------------------------------------------
     @staticmethod
