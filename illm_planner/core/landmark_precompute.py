@@ -10,7 +10,8 @@ thread, on the very grid the plans use (the distances are cached on it):
   4 bytes a cell each), in the candidates' order: all 8 up to 2000²
   (32 MB at 1000², 128 MB at 2000²), 3 at 3000², 2 at 4000², none past
   ~5800² (one would not fit); one after another on one core, since the
-  machine's other core is the plans';
+  machine's other core is the plans', at nice +10 (:data:`FILL_NICENESS`),
+  so on a busy machine the plans get the cores first;
 * a plan arriving meanwhile never waits: it uses the landmarks finished so
   far (each is usable once written), or octile, and computes none itself;
   later plans find them all cached (``SearchResult.landmark_ms`` is 0);
@@ -36,6 +37,8 @@ True
 from __future__ import annotations
 
 import atexit
+import os
+import sys
 import threading
 import time
 import weakref
@@ -45,9 +48,22 @@ from .grid import Grid
 from .landmarks import Landmarks, landmarks_for
 from .search import plain_uses_landmarks
 
-__all__ = ["LandmarkPrecompute"]
+__all__ = ["LandmarkPrecompute", "FILL_NICENESS"]
 
 _RUNNING: "weakref.WeakSet[_Fill]" = weakref.WeakSet()
+#: Niceness added to a fill thread (Linux: a thread is a task with its own): on a busy machine the
+#: plans' threads get the cores first (a nice-10 thread weighs ~1/10 of a nice-0 one), an idle one still
+#: runs the fill at full speed.
+FILL_NICENESS = 10
+
+
+def _lower_priority() -> None:
+    if sys.platform.startswith("linux") and hasattr(os, "setpriority"):
+        try:
+            tid = threading.get_native_id()
+            os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + FILL_NICENESS))
+        except OSError:
+            pass  # a sandbox refusing it: the fill runs at the plans' priority
 
 
 class _Fill:
@@ -70,6 +86,7 @@ class _Fill:
 
     def _run(self) -> None:
         t0 = time.perf_counter()
+        _lower_priority()
         try:
             if not self.cancel.is_set():
                 self.landmarks = landmarks_for(self.grid, *self.key)

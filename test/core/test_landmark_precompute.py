@@ -5,6 +5,7 @@ Dijkstra's budgeted kernel is wrapped (it is looked up by the driver at
 every budget), so no assertion rests on how fast anything runs.
 """
 
+import os
 import subprocess
 import sys
 import threading
@@ -16,7 +17,7 @@ from illm_planner.config import PlannerConfig
 from illm_planner.core import landmarks as L
 from illm_planner.core.grid import Grid
 from illm_planner.core.kernels import landmarks as KL
-from illm_planner.core.landmark_precompute import LandmarkPrecompute
+from illm_planner.core.landmark_precompute import FILL_NICENESS, LandmarkPrecompute
 from illm_planner.core.search import plan_path
 from illm_planner.evaluation.baseline import dijkstra_reference
 from illm_planner.evaluation.generate import make_problem
@@ -42,6 +43,7 @@ class Gate:
 
         def gated(passable, *args):
             if passable is self.passable:
+                self.niceness = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
                 self.calls += 1
                 self.entered.set()
                 assert self.gate.wait(WAIT), "the test never opened the gate"
@@ -120,6 +122,8 @@ def test_a_plan_racing_the_precompute_waits_for_none_of_it(monkeypatch):
         worker.join(WAIT)
         assert answered, "the plan waited for the precompute"
         assert gate.calls == 1
+        if sys.platform.startswith("linux"):     # the fill yields the cores to the plans
+            assert gate.niceness == min(19, os.getpriority(os.PRIO_PROCESS, 0) + FILL_NICENESS)
         r = answered[0]
         assert r.landmarks == 0 and r.landmark_ms == 0.0 and r.cost == pytest.approx(ref, rel=1e-12)
     finally:
@@ -177,7 +181,7 @@ def test_a_process_exits_at_once_with_a_fill_running():
         "import atexit\n"
         "import numpy as np\n"
         "from illm_planner.core.grid import Grid\n"
-        "from illm_planner.core.landmark_precompute import LandmarkPrecompute\n"
+        "from illm_planner.core.landmark_precompute import FILL_NICENESS, LandmarkPrecompute\n"
         "from illm_planner.core import landmarks as L\n"
         "g = Grid(np.zeros((3000, 3000), np.int8)).with_costs(6.0, 0.3)\n"
         "pre = LandmarkPrecompute()\n"
