@@ -95,6 +95,7 @@ def test_a_plan_after_intake_uses_the_landmarks_and_computes_none():
         r = planner.plan(g, prob.start, prob.goal).search
         assert r.landmarks >= 1 and r.landmark_ms == 0.0
         assert r.cost == pytest.approx(ref, rel=1e-12)
+    assert not planner.landmarks.start(g, 2.0, 8)      # closed: its precompute is stopped for good
     # Without the intake the same plan computes its landmarks itself (what the stat measures).
     lazy = plan_path(g.with_costs(8.0, 0.4), prob.start, prob.goal, cost_weight=2.0)
     assert lazy.landmarks >= 1 and lazy.landmark_ms > 0.0 and lazy.cost == pytest.approx(ref, rel=1e-12)
