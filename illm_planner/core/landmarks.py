@@ -154,14 +154,15 @@ class Landmarks:
                 if self.row[i] >= 0:
                     continue
                 with self._lock:  # a query computing now finishes first
-                    self._compute_locked([i], None, 1, cancel)
+                    # Not timed for the queries' guess: a background thread at a low priority is no measure of them.
+                    self._compute_locked([i], None, 1, cancel, measure=False)
             return cancel is None or not cancel.is_set()
 
     def _complete(self, which) -> bool:
         # A row is marked computed only once it is written.
         return self.used >= len(self.dist) or all(self.row[int(i)] >= 0 for i in which)
 
-    def _compute_locked(self, which, max_seconds, cpus: int, cancel=None) -> int:
+    def _compute_locked(self, which, max_seconds, cpus: int, cancel=None, measure: bool = True) -> int:
         global _SECONDS_PER_CELL
         missing = [int(i) for i in which if self.row[int(i)] < 0][:len(self.dist) - self.used]
         cells = self.dist.shape[1]
@@ -192,7 +193,7 @@ class Landmarks:
         self.used += len(missing)
         self.build_ms += took * 1e3
         _THIS_THREAD.ms = getattr(_THIS_THREAD, "ms", 0.0) + took * 1e3
-        if cells >= SPEED_SAMPLE_CELLS:
+        if measure and cells >= SPEED_SAMPLE_CELLS:
             _SECONDS_PER_CELL = took / (cells * rounds)
         return len(missing)
 

@@ -168,6 +168,13 @@ def test_the_same_map_and_key_keep_their_fill_and_a_new_cost_weight_or_stop_canc
     assert pre.stop(WAIT) and not pre.start(g, 2.0, 8)      # stopped: nothing starts again
 
 
+def test_the_fill_does_not_set_the_speed_queries_judge_their_time_limit_by(monkeypatch):
+    # A niced background thread on a busy machine runs far slower than a query's own Dijkstras would.
+    monkeypatch.setattr(L, "_SECONDS_PER_CELL", 150e-9)
+    _, g = costed_map(300, 8)
+    assert L.landmarks_for(g, 2.0, 8).fill() and L._SECONDS_PER_CELL == 150e-9
+
+
 def test_the_fill_stays_under_the_byte_cap():
     _, g = costed_map(100, 7)
     cells = g.width * g.height
