@@ -201,6 +201,13 @@ def test_the_cost_table_reports_octile_first_query_and_cached_landmarks(capsys):
     # The random pairs have a target line of their own, like the corner-to-corner query.
     target = next(ln for ln in out.splitlines() if "x binary on 10 random pairs" in ln)
     assert target.split()[-1] in ("PASS", "MISS") and float(target.split()[-3]) > 0
+    # The map's intake precomputes all 16; the first plan after it spends nothing on landmarks.
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("first plan after map intake"))
+    count, ms, on_landmarks = re.findall(
+        r"precompute: (\d+) landmarks.*\): ([\d.]+) ms = .*binary, \d+ landmarks used, ([\d.]+) ms of it on", line)[0]
+    assert int(count) == 16 and float(ms) > 0 and float(on_landmarks) == 0.0
+    assert "racing the precompute" in line and "a precompute stopped" in line
+    assert "the first plan after map intake (landmarks precomputed)" not in out   # a target line of N=1000/4000 only
 
 
 def test_tcod_with_costs_finds_our_weighted_optimum():

@@ -485,6 +485,8 @@ def _cost_and_smooth_figures(args, tcod_path, out) -> dict:
                           f"{'PASS' if ratio <= COST_TARGETS['time_vs_binary'] else 'MISS'}", file=out)
                     print(f"  N={r['n']} (no target) the first query on a map, computing its landmarks: "
                           f"{r['summary']['first_time_vs_binary']:.2f} x binary", file=out)
+                    print(f"  N={r['n']} (no target) the first plan after map intake (landmarks precomputed): "
+                          f"{r['summary']['intake_time_vs_binary']:.2f} x binary", file=out)
                 if "random" in r["summary"]:
                     q = r["summary"]["random"]
                     ratio = q["costs_ms_vs_binary"]
