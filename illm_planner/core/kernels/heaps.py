@@ -290,6 +290,13 @@ def _ring_push(rk, rc, rn, sk, sc, heads, key, cell, bucket, free, used, near, s
     b = key >> shift
     if b <= bucket:
         return free, used, _near_push(sk, sc, near, key, cell)
+    free, used = _pool_insert(rk, rc, rn, heads, b & (heads.shape[0] - 1), key, cell, free, used)
+    return free, used, near
+
+
+@inline
+def _pool_insert(rk, rc, rn, heads, b, key, cell, free, used):
+    """Put (key, cell) at the head of bucket ``b``'s list, in a freed pool slot if any; returns (free, used)."""
     if free >= 0:
         slot = free
         free = rn[slot]
@@ -298,27 +305,15 @@ def _ring_push(rk, rc, rn, sk, sc, heads, key, cell, bucket, free, used, near, s
         used += 1
     rk[slot] = key
     rc[slot] = cell
-    b &= heads.shape[0] - 1
     rn[slot] = heads[b]
     heads[b] = slot
-    return free, used, near
+    return free, used
 
 
 @inline
 def _radix_push(rk, rc, rn, heads, key, cell, last, free, used):
     """Insert (key, cell), reusing a freed pool slot first; returns the new (free, used)."""
-    if free >= 0:
-        slot = free
-        free = rn[slot]
-    else:
-        slot = used
-        used += 1
-    rk[slot] = key
-    rc[slot] = cell
-    bb = _radix_bucket(key, last)
-    rn[slot] = heads[bb]
-    heads[bb] = slot
-    return free, used
+    return _pool_insert(rk, rc, rn, heads, _radix_bucket(key, last), key, cell, free, used)
 
 
 # -- The plain loop's OPEN, chosen by the cost representation (see :mod:`.common`) ---------------
