@@ -185,7 +185,7 @@ class _Search:
             new[:used] = o[:used]
         self.peak_bytes = max(self.peak_bytes, self._bytes() + sum(o.nbytes for o in old))
 
-    def push_start(self, cell, h, cw=0.0):
+    def push_start(self, cell, h):
         if self.tiled:
             w = self.width
             K.seed_start(self.tiles, w, self.gcost, self.parent, self.state, self.st, cell % w, cell // w)
@@ -199,7 +199,7 @@ class _Search:
             sk[0] = int(h * K.KEY_SCALE)
             sc[0] = cell
             self.st[K.ST_NEAR] = 1
-            self.st[K.ST_LAST] = sk[0] >> K.ring_shift(cw)
+            self.st[K.ST_LAST] = -1  # the kernel starts the ring at the start's bucket
             self.st[K.ST_FREE] = -1
             self.st[K.ST_USED] = 0
         elif self.radix:
@@ -506,7 +506,7 @@ def _run(grid, start, goal_cell, wps, connectivity, top_k, max_expansions, time_
     if lm is not None:
         # The bucket ring starts at the start's f: its heuristic with the landmarks.
         h0 = max(h0, heuristic_at(lm, start_i))
-    s.push_start(start_i, h0, cw)
+    s.push_start(start_i, h0)
     deadline = None if time_limit is None or time_limit <= 0 else t0 + time_limit
     while True:
         if radix:

@@ -61,6 +61,7 @@ from .heaps import (
     open_pop,
     open_push,
     open_shift,
+    open_start,
 )
 from .jit import inline, kernel
 from .tiles import TILE_CELLS, TILE_MASK, TILES_PER_EXPANSION, _ensure_tiles, _slot, _state
@@ -292,7 +293,7 @@ def astar_radix_run(passable, cost, cw, width, height, goal, conn8, gcost, paren
     list), ``heads`` the bucket heads (66 radix buckets or the ring's
     :data:`.heaps.RING`), ``sk``/``sc`` the near heap (keys, cells; empty
     on a binary map). ``st`` holds the scalars, including the last popped
-    key (the ring: the current bucket), the pool's free list and its
+    key (the ring: the current bucket, -1 before its first run), the pool's free list and its
     high-water mark, and the near heap's size.
     """
     cap = rk.shape[0]
@@ -307,6 +308,7 @@ def astar_radix_run(passable, cost, cw, width, height, goal, conn8, gcost, paren
     used = st[ST_USED]
     near = st[ST_NEAR]
     shift = open_shift(cost, cw)
+    last = open_start(cost, sk, last, shift)
     done = 0
     status = -1
     while size > 0:

@@ -369,6 +369,21 @@ def _open_full(cost, sk, free, used, near, cap):
     return lambda cost, sk, free, used, near, cap: (free < 0 and used + 8 > cap) or near + 8 > sk.shape[0]
 
 
+def open_start(cost, sk, last, shift):
+    """``last`` as the loop resumes: a ring's first run starts at the start's bucket (kernels only).
+
+    The caller marks a fresh ring with ``last`` -1 and its start alone in the near heap.
+    """
+    raise NotImplementedError("open_start is compiled into the kernels only")
+
+
+@overload(open_start, inline="always")
+def _open_start(cost, sk, last, shift):
+    if isinstance(cost, types.NoneType):
+        return lambda cost, sk, last, shift: last
+    return lambda cost, sk, last, shift: (sk[0] >> shift) if last < 0 else last
+
+
 @overload(open_shift, inline="always")
 def _open_shift(cost, cw):
     if isinstance(cost, types.NoneType):
