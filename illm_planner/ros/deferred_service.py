@@ -149,6 +149,10 @@ class DeferredService:
                     ready = job.header is not None
                 if ready:
                     self._deliver(job)
+            # Not kept while waiting for the next request: a sent 4000 x 4000 plan is ~28,000
+            # Python objects, whose freeing ran in the next request's time (1-2 ms of its wait
+            # for a worker) and whose every garbage collection until then swept them again.
+            job = after_send = None
 
     def _deliver(self, job: _Job) -> None:
         with self._lock:

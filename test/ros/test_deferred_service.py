@@ -105,3 +105,41 @@ def test_stop_answers_queued_and_abandoned_requests_while_every_worker_is_blocke
     gate.set()                                         # the late results go nowhere
     threading.Event().wait(0.3)
     assert len(svc.sent) == 7 and ds.pending == 0 and published == []
+
+
+def test_a_sent_response_is_not_kept_while_the_worker_waits_for_the_next_request():
+    """Issue 17 item 4: the worker held its last job, so a sent plan (~28,000 Python objects at
+    4000 x 4000) was freed only when the next request came, in that request's time, and
+    every garbage collection until then swept it again.
+    """
+    import gc
+    import weakref
+
+    class Response:
+        plan = None
+
+    sent = threading.Event()
+
+    class ForgetfulService:  # sends, keeps nothing (as rclpy's send_response)
+        def send_response(self, response, header):
+            sent.set()
+
+    ds = DeferredService(lambda request, response: setattr(response, "plan", [object()]) or (lambda: None),
+                         lambda *_: None, workers=1, queue_size=1, log=lambda *_: None)
+    svc = ForgetfulService()
+    ds.attach(svc)
+    response = Response()
+    gone = weakref.ref(response)
+    svc.send_response(ds.on_request("a", response), "h")
+    del response
+    assert sent.wait(TIMEOUT)
+    gc.disable()  # freed by its last reference going, not by a collection
+    try:
+        waited = 0.0
+        while gone() is not None and waited < 2.0:  # the worker ends the job just after sending
+            threading.Event().wait(0.01)
+            waited += 0.01
+    finally:
+        gc.enable()
+    assert gone() is None, "the worker still holds the sent response"
+    assert ds.stop(TIMEOUT) == 0
