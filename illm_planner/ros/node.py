@@ -53,6 +53,7 @@ bounded by :data:`SHUTDOWN_GRACE`.
 
 from __future__ import annotations
 
+import gc
 import math
 import threading
 import time
@@ -488,7 +489,23 @@ def main(args=None) -> int:
     Returns 0 on SIGINT / SIGTERM or external shutdown (also during
     start-up), 2 when the parameters are invalid.
     """
-    return run_node(IllmPlannerNode, args=args, logger_name=NODE_NAME, grace=SHUTDOWN_GRACE)
+    return run_node(_node_with_start_up_heap_frozen, args=args, logger_name=NODE_NAME, grace=SHUTDOWN_GRACE)
+
+
+def _node_with_start_up_heap_frozen() -> IllmPlannerNode:
+    """The node, and what its start-up left in memory moved out of the garbage collector's sight.
+
+    After start-up the process holds ~130,000 tracked objects (numba's compiler, rclpy, the
+    message modules) that live as long as it does. Every full collection swept them all:
+    about 50 ms, run inside whichever request's allocations triggered it. Frozen
+    (``gc.freeze``), they are never swept; the collector still frees everything made later,
+    and refcounting still frees a frozen object that is dropped. Only the process entry does
+    this: a test process building nodes keeps its collector as it is.
+    """
+    node = IllmPlannerNode()
+    gc.collect()  # what start-up left as garbage is freed, not frozen
+    gc.freeze()
+    return node
 
 
 if __name__ == "__main__":

@@ -393,3 +393,29 @@ def test_a_signal_during_an_llm_call_and_learning_exits_0_quickly_and_keeps_the_
     if store.exists():
         json.loads(store.read_text())
         assert all(ep["path"] for ep in FewShotStore(store).load())
+
+
+FREEZE_WATCH = """
+import gc, sys, threading, time
+def _watch():
+    deadline = time.monotonic() + 20.0
+    while gc.get_freeze_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    sys.stdout.write(f"FROZEN {gc.get_freeze_count()}\\n")
+threading.Thread(target=_watch, daemon=True).start()
+"""
+
+
+def test_the_node_process_keeps_its_start_up_heap_out_of_garbage_collections(ros, node_process):
+    """Issue 17 item 4: ~130,000 objects of numba, rclpy and the message modules live as long as
+    the process; every full collection swept them all (~50 ms), inside some request's time.
+    The process entry freezes them once the node is built, and still answers plans.
+    """
+    node = node_process("learning:=false", prelude=FREEZE_WATCH)
+    assert node.wait_for_line("FROZEN", 30.0), node.output
+    frozen = int(node.output.split("FROZEN ")[1].split()[0])
+    assert frozen > 10_000, node.output
+    assert ros.client.wait_for_service(timeout_sec=TIMEOUT)
+    good = ((0.3, 0.3), (2.7, 0.3))
+    wait_plannable(ros, corridor_map(), *good)
+    assert len(ros.call(*good, timeout=10.0).poses) >= 2
