@@ -116,22 +116,29 @@ def _poses_slots(frame_id, stamp, xs, ys, zs, qx, qy, qz, qw) -> list:
     """The same messages as :func:`_poses_public`, their slots filled directly."""
     poses = []
     append = poses.append
+    # Locals, not globals, in the loop that runs once a pose: about 10 % of the build.
+    new, header_t, point_t, quaternion_t, pose_t, stamped_t = _new, Header, Point, Quaternion, Pose, PoseStamped
     for x, y, z, a, b, c, d in zip(xs, ys, zs, qx, qy, qz, qw):
-        h = _new(Header)
+        h = new(header_t)
         h._check_fields = False
         h._stamp = stamp
         h._frame_id = frame_id
-        pt = _new(Point)
+        pt = new(point_t)
         pt._check_fields = False
-        pt._x, pt._y, pt._z = x, y, z
-        q = _new(Quaternion)
+        pt._x = x
+        pt._y = y
+        pt._z = z
+        q = new(quaternion_t)
         q._check_fields = False
-        q._x, q._y, q._z, q._w = a, b, c, d
-        po = _new(Pose)
+        q._x = a
+        q._y = b
+        q._z = c
+        q._w = d
+        po = new(pose_t)
         po._check_fields = False
         po._position = pt
         po._orientation = q
-        ps = _new(PoseStamped)
+        ps = new(stamped_t)
         ps._check_fields = False
         ps._header = h
         ps._pose = po
