@@ -151,13 +151,16 @@ def coarse_waypoints(grid: Grid, start: Cell, goal: Cell, *, factor: int = 2,
         f //= 2
     corners = K.string_pull(cg.blocked_flat, None, cg.width, coarse.astype(np.int64), 0.0)
     out: List[Cell] = []
-    for i in corners[1:-1]:
-        cx, cy = int(coarse[i, 0]), int(coarse[i, 1])
-        centre = (min(cx * f + f // 2, grid.width - 1), min(cy * f + f // 2, grid.height - 1))
-        cell = _nearest_free(grid, centre, f)
+    # A set for the "already taken" test and the corners as Python ints: the list scan and
+    # numpy scalar reads cost ~1 ms for the 142 corners of a 4000 x 4000 line map.
+    taken = {tuple(start), tuple(goal)}
+    right, top = grid.width - 1, grid.height - 1
+    for cx, cy in coarse[corners[1:-1]].tolist():
+        cell = _nearest_free(grid, (min(cx * f + f // 2, right), min(cy * f + f // 2, top)), f)
         if cell is not None and costs is not None and costs[cell[1], cell[0]] >= HIGH_COST:
             cell = nearest_open_cell(grid.blocked, cell[0], cell[1], f, costs) or cell
-        if cell is not None and cell != tuple(start) and cell != tuple(goal) and cell not in out:
+        if cell is not None and cell not in taken:
+            taken.add(cell)
             out.append(cell)
     return out
 
