@@ -73,7 +73,13 @@ from ..map_policy import MapPolicy
 from .map_intake import MapState, check_map_size, with_components
 from .tf_listener import TransformError, compose, make_tf
 
-__all__ = ["Nav2Server", "PlanFailure", "GOAL_WORKERS", "RESULT_GRACE"]
+__all__ = ["Nav2Server", "PlanFailure", "GOAL_WORKERS", "RESULT_GRACE", "RESULT_TIMEOUT_S"]
+
+#: Seconds rclpy keeps a finished goal's result for a late result request, as Nav2's
+#: planner_server (its ``action_server_result_timeout`` default). rclpy's own default, 900 s,
+#: kept every result's Path (~460 bytes of Python objects a pose): at bt_navigator's 1 Hz replanning
+#: ~580 MB of 1,400-pose paths held, and each full garbage collection swept them all.
+RESULT_TIMEOUT_S = 10.0
 
 #: A Nav2 costmap publisher's QoS (costmap_raw is reliable + transient local).
 COSTMAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -194,7 +200,7 @@ class Nav2Server:
             self._entities.append(ActionServer(
                 node, action_type, name, execute_callback=self._execute_unowned, callback_group=self._group,
                 goal_callback=self._on_goal, handle_accepted_callback=self._on_accepted,
-                cancel_callback=self._on_cancel))
+                cancel_callback=self._on_cancel, result_timeout=RESULT_TIMEOUT_S))
         self._entities.append(node.create_service(IsPathValid, "is_path_valid", self._is_path_valid,
                                                   callback_group=self._group))
         self._entities.append(node.create_service(ClearEntireCostmap,
@@ -388,6 +394,9 @@ class Nav2Server:
                 state, result = "aborted", self._failure(goal, "UNKNOWN",
                                                          f"internal error {type(exc).__name__}: {exc}")
             self._finish(goal, state, result)
+            # Not kept while waiting for the next goal: the result holds its Path, ~6 Python
+            # objects a pose, which rclpy drops after RESULT_TIMEOUT_S.
+            goal = state = result = None
 
     def _run(self, goal: _Goal):
         """Plan ``goal``; its (state, result). Dropped by _finish when the goal ended meanwhile."""
