@@ -1,12 +1,15 @@
 """Figures for the node: service round trip, map conversion, start-up.
 
 Run: ``.venv/bin/python -m illm_planner.benchmarks.bench_node [--calls 20] [--size 1000]``
-(``--compare-with TREE``: only the node's share, this node and the node of another
-checkout side by side, see :func:`bench_compare`). Prints
+(``--compare-with TREE``: only the round trip and the node's share, this node and the
+node of another checkout side by side, see :func:`bench_compare`). Prints
 
 * ``round trip``: median (and min/max) milliseconds from ``call_async`` to the
   response of ``/illm_planner/plan_path`` on a paper-style 1000 x 1000
-  random-line map with the ``coarse`` waypoint source (target <= 40 ms);
+  random-line map with the ``coarse`` waypoint source (target <= 40 ms), and
+  of it the client's decode of the same answer measured in the client's
+  process (rclpy turning the response's bytes into Python messages: what is
+  left to a Python client, see :func:`_timed_call`);
 * ``conversion``: median milliseconds of ``grid_from_occupancy_grid`` on a
   4000 x 4000 ``OccupancyGrid`` over 10 runs (target <= 150 ms);
 * ``node's share``: of the same calls, milliseconds from the node's service
@@ -27,7 +30,8 @@ process (and one GIL) and, at both sizes, the parts of a call in this process
 paused as the node does and left running as before, serialising, and the
 Python client's deserialising) are printed too.
 
-Timings on a shared machine vary; this prints, it does not assert.
+The last lines say ``MET`` or ``MISS`` for each target. Timings on a shared
+machine vary; this prints, it does not assert.
 """
 
 from __future__ import annotations
@@ -106,6 +110,24 @@ def _wait(future, timeout=TIMEOUT):
     return future.result()
 
 
+def _timed_call(client, req):
+    """One GetPlan call: round trip (ms), poses answered, and the client's decode of that answer (ms).
+
+    The decode is rclpy's conversion of the response's bytes into Python messages, which the
+    round trip spent inside rclpy's client: timed here, in the client's process, after the
+    call, on the bytes of the same response (``serialize_message`` / ``deserialize_message``).
+    """
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    t = time.perf_counter()
+    resp = _wait(client.call_async(req))
+    ms = (time.perf_counter() - t) * 1e3
+    data = serialize_message(resp)
+    t = time.perf_counter()
+    deserialize_message(data, GetPlan.Response)
+    return ms, len(resp.plan.poses), (time.perf_counter() - t) * 1e3
+
+
 class _Client:
     """A client process side: map publisher + GetPlan client in their own Context."""
 
@@ -129,15 +151,15 @@ class _Client:
         threading.Thread(target=self.executor.spin, daemon=True).start()
 
     def timed_calls(self, req, calls: int):
-        times, poses = [], 0
+        """Round trips (ms), the poses of an answer and the client's decode of each answer (ms)."""
+        times, decodes, poses = [], [], 0
         for _ in range(calls):
-            t = time.perf_counter()
-            resp = _wait(self.client.call_async(req))
-            times.append((time.perf_counter() - t) * 1e3)
-            poses = len(resp.plan.poses)
+            ms, poses, decode_ms = _timed_call(self.client, req)
+            times.append(ms)
+            decodes.append(decode_ms)
         if not poses:
             raise RuntimeError("the benchmark request found no path")
-        return times, poses
+        return times, poses, decodes
 
     def timed_goals(self, req, calls: int):
         """ComputePathToPose round trips (send goal, accepted, result) for the same start and goal."""
@@ -335,7 +357,8 @@ def bench_round_trip(n: int, calls: int, nav2: bool = True):
     """Node in its own process (as a navigation stack would call it); client here.
 
     Returns the client's round trips (ms), the poses per answer, the seconds
-    from launch to ready, and the node's own share of each timed call (ms).
+    from launch to ready, the node's own share of each timed call (ms), the
+    Nav2 action's figures (or None) and the client's decode of each answer (ms).
     """
     grid, start, goal = _problem_grid(n)
     node = _TimedNode(REPO)
@@ -350,7 +373,7 @@ def bench_round_trip(n: int, calls: int, nav2: bool = True):
         client.first_path(req)  # also builds the per-map caches (pooled grid, tables)
         time.sleep(0.5)
         warm = len(node.shares)
-        times, poses = client.timed_calls(req, calls)
+        times, poses, decodes = client.timed_calls(req, calls)
         node.wait_shares(warm + calls)
         action = None
         if nav2 and client.action is not None:
@@ -358,7 +381,7 @@ def bench_round_trip(n: int, calls: int, nav2: bool = True):
             # With the coarse source the cancel may land in its sketch; with none, in the search itself.
             client.set_parameter("waypoint_source", "none")
             action += client.cancel_latencies(2000, 5, publish=False)
-        return times, poses, node.launch_to_ready, node.shares[warm:], action
+        return times, poses, node.launch_to_ready, node.shares[warm:], action, decodes
     finally:
         if client is not None:
             client.close()
@@ -370,7 +393,7 @@ def bench_compare(other: pathlib.Path, n: int, calls: int):
 
     ``other`` is a source tree of another commit (``git archive main | tar -x -C /tmp/base``) with the same
     node modules (those :data:`NODE_SHARE_PRELUDE` wraps); its numba cache is built on its first plan.
-    Returns {"other" / "this": (round trips ms, node's shares)} and the poses of an answer.
+    Returns {"other" / "this": (round trips ms, node's shares, client's decodes ms)} and the poses of an answer.
     """
     grid, start, goal = _problem_grid(n)
     nodes, client = {}, None
@@ -395,14 +418,15 @@ def bench_compare(other: pathlib.Path, n: int, calls: int):
         time.sleep(0.5)
         warm = {name: len(node.shares) for name, node in nodes.items()}
         times = {name: [] for name in nodes}
+        decodes = {name: [] for name in nodes}
         for i in range(calls):
             for name in (("other", "this") if i % 2 == 0 else ("this", "other")):
-                t = time.perf_counter()
-                poses = len(_wait(clients[name].call_async(req)).plan.poses)
-                times[name].append((time.perf_counter() - t) * 1e3)
+                ms, poses, decode_ms = _timed_call(clients[name], req)
+                times[name].append(ms)
+                decodes[name].append(decode_ms)
         for name, node in nodes.items():
             node.wait_shares(warm[name] + calls)
-        return {name: (times[name], node.shares[warm[name]:]) for name, node in nodes.items()}, poses
+        return {name: (times[name], node.shares[warm[name]:], decodes[name]) for name, node in nodes.items()}, poses
     finally:
         if client is not None:
             client.close()
@@ -532,6 +556,12 @@ def _share_text(shares) -> str:
     return f"{_median_text([s['total'] for s in shares])}; parts (median ms): {parts}"
 
 
+def _verdict(what: str, value: float, target: float, unit: str, note: str = "") -> str:
+    """``MET`` or ``MISS``: ``value`` against the target ``<= target``, one line."""
+    return (f"{'MET ' if value <= target else 'MISS'} {what}: {value:.1f} {unit} (target <= {target:g} {unit})"
+            + (f"; {note}" if note else ""))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--calls", type=int, default=20)
@@ -543,23 +573,41 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     if args.compare_with:
+        verdicts = []
         for n in (args.size, args.large):
             if n:
                 runs, poses = bench_compare(args.compare_with.resolve(), n, args.calls)
                 print(f"{n}x{n}, {poses} poses, {args.calls} calls to each node, alternated:")
-                for name, (times, shares) in runs.items():
+                for name, (times, shares, decodes) in runs.items():
                     print(f"  {name} ({args.compare_with if name == 'other' else REPO}): round trip "
-                          f"{_median_text(times)}; node's share {_share_text(shares)}")
+                          f"{_median_text(times)} (the client's decode {_median_text(decodes)}); "
+                          f"node's share {_share_text(shares)}")
+                times, shares, decodes = runs["this"]
+                if n == args.size:
+                    verdicts.append(_verdict(f"round trip {n}x{n} (this)", statistics.median(times), 40.0, "ms",
+                                             f"the client's decode alone {statistics.median(decodes):.1f} ms"))
+                if n == args.large:
+                    verdicts.append(_verdict(f"node's share {n}x{n} (this)",
+                                             statistics.median(s["total"] for s in shares), 60.0, "ms"))
+        print("\n".join(verdicts))
         return 0
 
+    verdicts = []
     conv = bench_conversion()
     print(f"conversion 4000x4000: median {statistics.median(conv):.1f} ms "
           f"(min {min(conv):.1f}, max {max(conv):.1f}; target <= 150 ms)")
-    times, poses, launch, shares, action = bench_round_trip(args.size, args.calls)
+    verdicts.append(_verdict("conversion 4000x4000", statistics.median(conv), 150.0, "ms"))
+    times, poses, launch, shares, action, decodes = bench_round_trip(args.size, args.calls)
     print(f"round trip {args.size}x{args.size} coarse, node in its own process, {args.calls} calls: "
           f"median {statistics.median(times):.1f} ms (min {min(times):.1f}, max {max(times):.1f}; "
           f"{poses} poses; target <= 40 ms)")
+    print(f"  of it, the client's decode of the same answer, measured in the client process: "
+          f"{_median_text(decodes)}; round trip less decode, median "
+          f"{statistics.median(t - d for t, d in zip(times, decodes)):.1f} ms")
     print(f"  node's share (request received to response sent): {_share_text(shares)}")
+    verdicts.append(_verdict(f"round trip {args.size}x{args.size}", statistics.median(times), 40.0, "ms",
+                             f"the client's decode alone {statistics.median(decodes):.1f} ms, "
+                             f"the node's share {statistics.median(s['total'] for s in shares):.1f} ms"))
     if action is not None:
         a_times, a_poses, cancels, full, cancels_none, full_none = action
         print(f"ComputePathToPose round trip, same node and query, {args.calls} goals: median "
@@ -569,11 +617,16 @@ def main(argv=None) -> int:
             print(f"cancel, waypoint source {source}: request to CANCELED result, {len(c)} goals on 2000x2000 "
                   f"(the whole plan {f:.2f} s): median {statistics.median(c) * 1e3:.0f} ms, "
                   f"max {max(c) * 1e3:.0f} ms (target <= 200 ms)")
+            verdicts.append(_verdict(f"cancel, source {source}, max", max(c) * 1e3, 200.0, "ms"))
     print(f"start-up: process launch to ready {launch:.2f} s (target <= 3 s)")
+    verdicts.append(_verdict("start-up", launch, 3.0, "s"))
     if args.large:
-        times, poses, _launch, shares, _action = bench_round_trip(args.large, args.calls, nav2=False)
-        print(f"round trip {args.large}x{args.large} coarse: median {statistics.median(times):.1f} ms, {poses} poses; "
+        times, poses, _launch, shares, _action, decodes = bench_round_trip(args.large, args.calls, nav2=False)
+        print(f"round trip {args.large}x{args.large} coarse: median {statistics.median(times):.1f} ms, {poses} poses "
+              f"(the client's decode {_median_text(decodes)}); "
               f"node's share {_share_text(shares)} (target <= 60 ms)")
+        verdicts.append(_verdict(f"node's share {args.large}x{args.large}",
+                                 statistics.median(s["total"] for s in shares), 60.0, "ms"))
     times, ready = bench_in_process(args.size, args.calls)
     print(f"round trip, node and client in one process (one GIL): median {statistics.median(times):.1f} ms; "
           f"construct to service discoverable {ready:.2f} s")
@@ -582,6 +635,7 @@ def main(argv=None) -> int:
             parts, poses = bench_parts(n)
             print(f"parts {n}x{n}, {poses} poses, one process (median / max ms): "
                   + ", ".join(f"{k} {med:.1f} / {top:.1f}" for k, (med, top) in parts.items()))
+    print("\n".join(verdicts))
     return 0
 
 
