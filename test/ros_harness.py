@@ -29,6 +29,9 @@ from msg_adapters import quaternion_from_yaw
 
 SERVICE = "/illm_planner/plan_path"
 TIMEOUT = 30.0  # generous: 2 shared cores, six people
+#: Seconds a call waits for its answer before sending the same request again, while the
+#: client may not be matched on the server's side yet (see :func:`call_resending`).
+RESEND_AFTER = 8.0
 
 
 def wait_future(future, timeout: float = TIMEOUT):
@@ -37,6 +40,64 @@ def wait_future(future, timeout: float = TIMEOUT):
     future.add_done_callback(lambda _f: done.set())
     assert done.wait(timeout), f"no answer within {timeout} s"
     return future.result()
+
+
+def call_resending(send: Callable, timeout: float = TIMEOUT, resend_after: float = RESEND_AFTER):
+    """The first answer to ``send()`` (which returns a future), sending again every ``resend_after`` s.
+
+    Only for a request that may be sent twice (a plan, setting the same
+    parameters). rmw_fastrtps drops a response whose client reader the
+    server has not matched yet (it waits 100 ms), and wait_for_service only
+    shows the client's side of the matching, so a client's first answers can
+    be lost under load; no client API shows the server's side. The node
+    itself sends a dropped GetPlan answer again for about 3 s
+    (deferred_service.py); this covers longer lags and rclpy's own services.
+    """
+    done = threading.Event()
+    futures = []
+    deadline = time.monotonic() + timeout
+    while True:
+        futures.append(send())
+        futures[-1].add_done_callback(lambda _f: done.set())
+        left = deadline - time.monotonic()
+        if done.wait(max(0.0, min(resend_after, left))):
+            return next(f for f in futures if f.done()).result()
+        assert left > resend_after, f"no answer within {timeout} s ({len(futures)} sends)"
+
+
+class FirstAnswerClient:
+    """An rclpy service client that knows whether an answer has come since its last ``wait_for_service``.
+
+    After one answer the server's response writer has matched this client's
+    reader, and no later answer is dropped for want of it; before, the
+    harness's :meth:`call` sends again when no answer comes (see
+    :func:`call_resending`).
+    """
+
+    def __init__(self, client):
+        self.client = client
+        self.answered = False
+
+    def __getattr__(self, name):
+        return getattr(self.client, name)
+
+    def wait_for_service(self, timeout_sec: Optional[float] = None) -> bool:
+        self.answered = False  # a server started again has a new response writer
+        return self.client.wait_for_service(timeout_sec=timeout_sec)
+
+    def call_async(self, request):
+        future = self.client.call_async(request)
+        future.add_done_callback(self._mark)
+        return future
+
+    def _mark(self, _future):
+        self.answered = True
+
+    def call(self, request, timeout: float = TIMEOUT):
+        """The answer to ``request``; sent again every :data:`RESEND_AFTER` s until the first answer comes."""
+        if self.answered:
+            return wait_future(self.call_async(request), timeout)
+        return call_resending(lambda: self.call_async(request), timeout)
 
 
 class Collector:
@@ -138,7 +199,7 @@ class RosHarness:
         self.executor = MultiThreadedExecutor(num_threads=num_threads, context=self.context)
         self.client_node = rclpy.create_node("test_client", context=self.context)
         self.map_pub = self.client_node.create_publisher(OccupancyGrid, "map", MAP_QOS)
-        self.client = self.client_node.create_client(GetPlan, SERVICE)
+        self.client = FirstAnswerClient(self.client_node.create_client(GetPlan, SERVICE))
         self.plans = Collector()
         self.client_node.create_subscription(Path, "plan", self.plans, LATCHED_QOS)
         self._add(self.client_node)
@@ -193,14 +254,15 @@ class RosHarness:
         return req
 
     def call(self, start, goal, tolerance: float = 0.0, timeout: float = TIMEOUT) -> Path:
-        return wait_future(self.client.call_async(self.request(start, goal, tolerance)), timeout).plan
+        return self.client.call(self.request(start, goal, tolerance), timeout).plan
 
     def set_parameters(self, params: dict, timeout: float = TIMEOUT):
         """Set parameters through the ROS parameter service (as ``ros2 param set`` does)."""
         client = AsyncParameterClient(self.client_node, "illm_planner")
         assert client.wait_for_services(timeout_sec=timeout)
-        resp = wait_future(client.set_parameters([Parameter(k, value=v) for k, v in params.items()]), timeout)
-        return resp.results
+        # New clients each time, so a first answer each time: setting the same values twice is harmless.
+        request = [Parameter(k, value=v) for k, v in params.items()]
+        return call_resending(lambda: client.set_parameters(request), timeout).results
 
     def close(self):
         self.executor.shutdown(timeout_sec=TIMEOUT)

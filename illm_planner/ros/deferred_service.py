@@ -18,9 +18,17 @@ import threading
 import time
 from typing import Callable, Dict, List, Optional
 
+from .response_check import watch_send
+
 __all__ = ["DeferredService"]
 
 _STOP = object()
+#: Pauses between sends of a response the middleware dropped because the client's
+#: reader was not matched yet (see response_check.py); each send itself waits up to
+#: 100 ms for the match. About 3 s in all: longer than the server's side of the
+#: discovery lagged under load here, short enough that a client that never matches
+#: (incompatible QoS) holds a planning thread briefly.
+RESEND_PAUSES = (0.05, 0.1, 0.2, 0.4, 0.8, 0.8)
 
 #: ``serve(request, response)`` fills the response and returns what to run once it is sent, or None.
 Serve = Callable[[object, object], Optional[Callable[[], None]]]
@@ -72,6 +80,8 @@ class DeferredService:
         self._lock = threading.Lock()
         self._stopping = False
         self._refused_busy = 0
+        self._dropped_sends = 0
+        self._lost = 0
         self._send: Optional[Callable] = None
         self._threads: List[threading.Thread] = [
             threading.Thread(target=self._work, name=f"{name}_{i}", daemon=True) for i in range(workers)]
@@ -101,6 +111,12 @@ class DeferredService:
         """Requests accepted and not yet answered."""
         with self._lock:
             return len(self._jobs)
+
+    @property
+    def delivery(self) -> Dict[str, int]:
+        """``dropped_sends``: sends the middleware dropped (each sent again); ``lost``: responses never delivered."""
+        with self._lock:
+            return {"dropped_sends": self._dropped_sends, "lost": self._lost}
 
     # -- the service callback ---------------------------------------------------
     def on_request(self, request, response):
@@ -163,12 +179,34 @@ class DeferredService:
                 self._log("warning", f"after sending a response: {type(exc).__name__}: {exc}")
 
     def _send_response(self, response, header) -> bool:
-        try:
-            self._send(response, header)
-            return True
-        except Exception as exc:  # noqa: BLE001 - e.g. the service was destroyed at shutdown
-            self._log("warning", f"could not send a response: {type(exc).__name__}: {exc}")
-            return False
+        """Send, and send again while the middleware drops the response for a client not matched yet."""
+        for attempt, pause in enumerate((*RESEND_PAUSES, None), start=1):
+            try:
+                with watch_send() as sent:
+                    self._send(response, header)
+            except Exception as exc:  # noqa: BLE001 - e.g. the service was destroyed at shutdown
+                self._log("warning", f"could not send a response: {type(exc).__name__}: {exc}")
+                return False
+            if not sent.dropped:
+                if attempt > 1:
+                    self._log("info", f"response delivered at attempt {attempt}: the client's response "
+                                      "reader had not been matched yet")
+                return True
+            with self._lock:
+                self._dropped_sends += 1
+                stopping = self._stopping
+            if pause is None or stopping:  # shutdown stays bounded: no pauses then
+                break
+            if attempt == 1:
+                self._log("warning", "a response was dropped: the client's response reader is not matched "
+                                     f"yet ({sent.detail}); sending it again for up to {sum(RESEND_PAUSES):g} s")
+            time.sleep(pause)
+        with self._lock:
+            self._lost += 1
+        self._log("error", f"response lost after {attempt} attempt(s): the client's response reader never "
+                           "matched this service (a client that has gone, an incompatible QoS, or the node "
+                           "is stopping); the client gets no answer to this request")
+        return False
 
     # -- stopping ---------------------------------------------------------------
     def begin_stop(self) -> None:

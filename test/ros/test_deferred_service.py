@@ -1,8 +1,11 @@
 """DeferredService without rclpy: a fake service standing in for the executor's send."""
 
 import threading
+import time
+import warnings
 
-from illm_planner.ros.deferred_service import DeferredService
+from illm_planner.ros.deferred_service import RESEND_PAUSES, DeferredService
+from illm_planner.ros.response_check import DROPPED_RESPONSE_TEXT, watch_send
 
 TIMEOUT = 10.0
 
@@ -105,3 +108,67 @@ def test_stop_answers_queued_and_abandoned_requests_while_every_worker_is_blocke
     gate.set()                                         # the late results go nowhere
     threading.Event().wait(0.3)
     assert len(svc.sent) == 7 and ds.pending == 0 and published == []
+
+
+class DroppingService(FakeService):
+    """Drops the first ``drops`` sends as rmw_fastrtps does for a client not matched yet:
+    rclpy's RuntimeWarning, no exception, nothing sent."""
+
+    def __init__(self, drops):
+        super().__init__()
+        self.drops = drops
+        self.attempts = 0
+
+    def send_response(self, response, header):
+        self.attempts += 1
+        if self.attempts <= self.drops:
+            warnings.warn("failed to send response (timeout): client will not receive response, at "
+                          "./src/rmw_response.cpp:154, at ./src/rcl/service.c:314", RuntimeWarning, stacklevel=1)
+            return
+        super().send_response(response, header)
+
+
+def dropping(drops):
+    logs = []
+    ds = DeferredService(lambda req, resp: resp.update(plan=req), lambda *a: None, workers=1, queue_size=1,
+                         log=lambda sev, text: logs.append((sev, text)))
+    svc = DroppingService(drops)
+    ds.attach(svc)
+    return ds, svc, logs
+
+
+def test_a_response_the_middleware_drops_for_an_unmatched_client_is_sent_again():
+    ds, svc, logs = dropping(drops=3)
+    response = executor_call(ds, svc, "a", "h1")
+    (sent,) = svc.wait_sent(1)
+    assert sent == (response, "h1") and svc.attempts == 4
+    assert ds.delivery == {"dropped_sends": 3, "lost": 0}
+    assert [sev for sev, _ in logs] == ["warning", "info"], logs
+    assert "not matched yet" in logs[0][1] and "attempt 4" in logs[1][1]
+
+
+def test_a_client_that_never_matches_costs_a_bounded_wait_and_an_error_line():
+    ds, svc, logs = dropping(drops=100)
+    t0 = time.monotonic()
+    executor_call(ds, svc, "a", "h1")
+    deadline = time.monotonic() + TIMEOUT
+    while ds.delivery["lost"] == 0 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert ds.delivery == {"dropped_sends": len(RESEND_PAUSES) + 1, "lost": 1}
+    assert time.monotonic() - t0 < sum(RESEND_PAUSES) + 2.0
+    assert logs[-1][0] == "error" and "response lost" in logs[-1][1]
+    assert svc.sent == [] and ds.pending == 0
+
+
+def test_the_send_check_takes_only_the_dropped_response_warning_of_its_own_thread():
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        with watch_send() as sent:
+            warnings.warn("something else", RuntimeWarning, stacklevel=1)
+        assert not sent.dropped
+        with watch_send() as sent:
+            warnings.warn(f"{DROPPED_RESPONSE_TEXT} (timeout): x", RuntimeWarning, stacklevel=1)
+        assert sent.dropped and sent.detail.endswith("x")
+        # Outside a watched send (another thread's, an action server's) it is shown as before.
+        warnings.warn(f"{DROPPED_RESPONSE_TEXT} (timeout): y", RuntimeWarning, stacklevel=1)
+    assert [str(w.message) for w in seen] == ["something else", f"{DROPPED_RESPONSE_TEXT} (timeout): y"]
