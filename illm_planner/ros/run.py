@@ -10,6 +10,7 @@ it, then shuts down in order with bounded waits (see
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import threading
@@ -48,6 +49,10 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
         start-up), 2 when the parameters are invalid, 1 when the executor
         itself failed (the node is still shut down in order).
     """
+    # A crash (SIGSEGV, SIGABRT, SIGBUS, SIGFPE, SIGILL) prints every thread's Python stack
+    # to stderr: once a loaded machine's SIGTERM ended in rc -11 and left nothing to read.
+    if not faulthandler.is_enabled():
+        faulthandler.enable(all_threads=True)
     stop = [False]  # a plain flag: the handler may run while the main thread holds any lock
 
     def on_signal(signum, _frame):
