@@ -248,6 +248,13 @@ class Nav2Server:
             self._changed.notify_all()
         self._end_all()
 
+    def join(self, timeout: float) -> int:
+        """Wait at most ``timeout`` s in all for the goal workers to end (after shutdown); those still running."""
+        deadline = time.monotonic() + timeout
+        for worker in self._workers:
+            worker.join(max(0.0, deadline - time.monotonic()))
+        return sum(worker.is_alive() for worker in self._workers)
+
     def _end_all(self) -> None:
         with self._lock:
             self._active = False

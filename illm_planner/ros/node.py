@@ -464,7 +464,11 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
             return
         self._work_stopped = True
         self.begin_shutdown()
+        deadline = time.monotonic() + SHUTDOWN_GRACE
         busy = self._plans.stop(SHUTDOWN_GRACE) if hasattr(self, "_plans") else 0
+        nav2 = getattr(self, "_nav2", None)
+        # Goal workers share the plans' grace: their goals already have a result (begin_shutdown).
+        busy += nav2.join(max(0.0, deadline - time.monotonic())) if nav2 is not None else 0
         if busy:
             # What they wait on is not known here (an LLM answer, a coarse sketch ...): say only that they are left.
             self._log("warning", f"shutting down with {busy} plan(s) still running after {SHUTDOWN_GRACE:g} s: "

@@ -26,6 +26,21 @@ from ..config import ConfigError
 __all__ = ["run_node"]
 
 
+def _wait_for_callbacks(executor, timeout: float) -> bool:
+    """Wait at most ``timeout`` s for the callbacks ``executor`` is running; False if some still run.
+
+    ``Executor.shutdown(timeout_sec)`` is documented to wait for them, but in
+    rclpy 7.1 (Jazzy) it tests its own shutdown flag after setting it, so it
+    never waits: a map conversion or parameter change still running in the
+    thread pool would see its node destroyed under it. The work counter it
+    would have waited on is what is waited on here, where this rclpy has it.
+    """
+    tracker = getattr(executor, "_work_tracker", None)
+    if tracker is None or not hasattr(tracker, "wait"):
+        return True  # another rclpy: its shutdown is trusted to have waited
+    return bool(tracker.wait(timeout))
+
+
 def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace: float) -> int:
     """Build a node with ``make_node()`` and spin it until SIGINT, SIGTERM or an external shutdown.
 
@@ -109,6 +124,9 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
             executor.shutdown(timeout_sec=grace)
         if spin_thread is not None:
             spin_thread.join(grace)
+        if executor is not None and not _wait_for_callbacks(executor, grace):
+            rclpy.logging.get_logger(logger_name).warning(
+                f"a callback still running after {grace:g} s: destroying the node under it")
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
