@@ -62,7 +62,8 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
     int
         0 on a signal or external shutdown (also when it comes during
         start-up), 2 when the parameters are invalid, 1 when the executor
-        itself failed (the node is still shut down in order).
+        itself or a step of the shutdown failed (logged; the other steps
+        still run, so the node is still shut down in order).
     """
     # A crash (SIGSEGV, SIGABRT, SIGBUS, SIGFPE, SIGILL) prints every thread's Python stack
     # to stderr: once a loaded machine's SIGTERM ended in rc -11 and left nothing to read.
@@ -82,6 +83,7 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
     executor = None
     spin_thread = None
     spin_failed = []
+    shutdown_failed = []
     try:
         # Callbacks are short (plans run on the node's own workers): 4 threads
         # keep maps, parameters and the service from waiting on each other.
@@ -103,10 +105,9 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
             finally:
                 stop[0] = True
 
-        if stop[0]:
-            return 0  # a signal during start-up (the finally block shuts down in order)
-        spin_thread = threading.Thread(target=spin, name="illm_planner_executor", daemon=True)
-        spin_thread.start()
+        if not stop[0]:  # else a signal came during start-up: the finally block shuts down in order
+            spin_thread = threading.Thread(target=spin, name="illm_planner_executor", daemon=True)
+            spin_thread.start()
         while not stop[0]:
             time.sleep(0.1)  # the signal handler runs between two sleeps
         if spin_failed:
@@ -118,19 +119,29 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
         if rclpy.ok():
             raise
     finally:
-        if node is not None:
-            getattr(node, "stop_work", lambda: None)()  # cancel work, answer what is queued
-        if executor is not None:
-            executor.shutdown(timeout_sec=grace)
-        if spin_thread is not None:
-            spin_thread.join(grace)
-        if executor is not None and not _wait_for_callbacks(executor, grace):
-            rclpy.logging.get_logger(logger_name).warning(
-                f"a callback still running after {grace:g} s: destroying the node under it")
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        def wait_for_callbacks():
+            if executor is not None and not _wait_for_callbacks(executor, grace):
+                log.warning(f"a callback still running after {grace:g} s: destroying the node under it")
+
+        # Each step runs whatever the one before did: a step that raised skipped the rest,
+        # and the process then died in rclpy's destructors (SIGABRT) instead of exiting.
+        log = rclpy.logging.get_logger(logger_name)
+        for step, run in (
+                ("stopping the node's work", lambda: node is not None and getattr(node, "stop_work", lambda: None)()),
+                ("shutting the executor down", lambda: executor is not None and executor.shutdown(timeout_sec=grace)),
+                ("joining the executor thread", lambda: spin_thread is not None and spin_thread.join(grace)),
+                ("waiting for callbacks", wait_for_callbacks),
+                ("destroying the node", lambda: node is not None and node.destroy_node()),
+                ("shutting rclpy down", rclpy.try_shutdown)):
+            try:
+                run()
+            except Exception as exc:  # noqa: BLE001 - logged; the next steps still run
+                shutdown_failed.append(exc)
+                try:
+                    log.error(f"{step} failed: {type(exc).__name__}: {exc}")
+                except Exception:  # noqa: BLE001 - e.g. logging already shut down
+                    pass
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    return 1 if spin_failed else 0
+    return 1 if spin_failed or shutdown_failed else 0
 

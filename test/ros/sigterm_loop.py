@@ -8,11 +8,11 @@ a second map, then sends SIGTERM (or SIGINT) after a random 0-2 s: mid map
 conversion, mid search, or idle. Prints each round whose exit code is not 0,
 that took over 10 s, or whose output has "Fatal Python error" or a
 Traceback, and the counts. ``--pythonpath`` runs another copy of the
-package in the node process (the code before a change).
+package in the node process (the code before a change); each round's output
+then shows which copy ran (the "ready" line's traceback paths, if any).
 """
 
 import argparse
-import os
 import pathlib
 import random
 import signal
@@ -44,8 +44,8 @@ def main() -> int:
     ap.add_argument("--pythonpath", default="")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
-    if a.pythonpath:
-        os.environ["PYTHONPATH"] = a.pythonpath
+    # First on the node's sys.path: `python -m` would put the checkout (its cwd) before PYTHONPATH.
+    prelude = f"import sys; sys.path.insert(0, {a.pythonpath!r})" if a.pythonpath else ""
     rng = random.Random(a.seed)
     burners = [subprocess.Popen([sys.executable, "-c", BURN]) for _ in range(a.load)]
     ros = RosHarness()
@@ -58,7 +58,7 @@ def main() -> int:
     try:
         while time.monotonic() < t_end:
             sig = rng.choice([signal.SIGTERM, signal.SIGTERM, signal.SIGINT])
-            node = NodeProcess("learning:=true", "waypoint_source:=coarse", "time_limit:=5.0")
+            node = NodeProcess("learning:=true", "waypoint_source:=coarse", "time_limit:=5.0", prelude=prelude)
             try:
                 ros.client.wait_for_service(timeout_sec=30.0)
                 ros.publish_map(maps[0])

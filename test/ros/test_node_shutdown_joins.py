@@ -112,3 +112,26 @@ def test_a_crash_in_the_node_leaves_every_threads_python_stack_on_stderr(ros, no
     assert rc == -signal.SIGSEGV, node.output[-3000:]
     assert "Fatal Python error: Segmentation fault" in node.output, node.output[-3000:]
     assert "in _crash_on_map" in node.output, node.output[-3000:]
+
+
+FAILING_STOP = """
+import illm_planner.ros.node as node_module
+_stop_work = node_module.IllmPlannerNode.stop_work
+def _failing_stop_work(self):
+    _stop_work(self)
+    raise RuntimeError("planted bug in stop_work")
+node_module.IllmPlannerNode.stop_work = _failing_stop_work
+"""
+
+
+def test_a_shutdown_step_that_raises_is_logged_and_the_rest_still_run(ros, node_process):  # noqa: F811
+    node = node_process("learning:=false", "waypoint_source:=none", prelude=FAILING_STOP)
+    assert ros.client.wait_for_service(timeout_sec=TIMEOUT)
+    rc, seconds = node.stop(signal.SIGTERM, timeout=20.0)
+    # Before: the exception left run_node's finally block with the executor and node alive: a
+    # traceback and exit 1 with nothing destroyed, and once (test/ros/sigterm_loop.py, under load)
+    # the process died in rclpy's destructors ("terminate called", SIGABRT, rc -6).
+    assert rc == 1, f"exit code {rc}\n{node.output[-3000:]}"
+    assert seconds < 10.0
+    assert "stopping the node's work failed: RuntimeError: planted bug in stop_work" in node.output, node.output
+    assert "Fatal Python error" not in node.output and "terminate called" not in node.output, node.output
