@@ -448,7 +448,7 @@ class LLMClient:
     # -- public ----------------------------------------------------------------
     def complete(self, messages: Sequence[dict], *, timeout: Optional[float] = None,
                  max_tokens: Optional[int] = None, schema: Optional[dict] = None,
-                 prompt_tokens: Optional[int] = None) -> LLMReply:
+                 prompt_tokens: Optional[int] = None, cancel: Optional[threading.Event] = None) -> LLMReply:
         """Send chat messages and return the assistant's answer.
 
         Parameters
@@ -474,6 +474,10 @@ class LLMClient:
             second attempt of a request the server already took (a refused
             ``response_format``, a 5xx other than 503) when the time left
             cannot fit the prompt's expected processing.
+        cancel : threading.Event, optional
+            Set by the caller to give the call up (its plan was cancelled):
+            the connection is shut down within about 50 ms, which makes a
+            streaming server stop generating, and no retry follows.
 
         Returns
         -------
@@ -488,7 +492,8 @@ class LLMClient:
             retries for 429 / 5xx), response_format refused (by every form
             ``auto`` tries), reply too large, not JSON, without choices or
             without text, the deadline passed, or the server is still busy
-            with an abandoned prompt (``prompt_tokens`` given).
+            with an abandoned prompt (``prompt_tokens`` given). A cancelled
+            call raises its subclass ``CancelledError``.
         InputError
             When ``messages``, ``timeout``, ``max_tokens`` or ``schema`` is malformed.
         """
@@ -526,6 +531,8 @@ class LLMClient:
         try:
             while True:
                 attempt += 1
+                if cancel is not None and cancel.is_set():
+                    raise _http.CancelledError(f"LLM request to {where} cancelled before attempt {attempt}")
                 payload = {"model": cfg.model, "messages": msgs, "temperature": cfg.temperature,
                            "max_tokens": max_tokens, "stream": True}
                 if stream_options:
@@ -534,7 +541,7 @@ class LLMClient:
                     payload["response_format"] = _http._response_format(form, schema)
                 try:
                     try:
-                        answer = self._attempt(payload, key, deadline, attempt)
+                        answer = self._attempt(payload, key, deadline, attempt, cancel)
                     except _EmptyStream:
                         answer = None
                     if answer is None:
@@ -548,7 +555,7 @@ class LLMClient:
                         payload["stream"] = False
                         payload.pop("stream_options", None)
                         attempt += 1
-                        answer = self._attempt(payload, key, deadline, attempt)
+                        answer = self._attempt(payload, key, deadline, attempt, cancel)
                 except _Refused as exc:
                     if exc.field == "stream_options":
                         with self._memory_lock:
@@ -583,7 +590,10 @@ class LLMClient:
                                        f"{budget:g} s deadline") from None
                     log.warning("LLM attempt %d to %s failed (%s); retrying in %.2f s",
                                 attempt, where, reason, delay)
-                    _sleep(delay)
+                    if cancel is not None:
+                        cancel.wait(delay)  # the loop's first test ends a cancelled call
+                    else:
+                        _sleep(delay)
                     continue
                 break
             self._writing = (answer.pieces, answer.writing_s)
@@ -671,20 +681,25 @@ class LLMClient:
                         reasoning=reasoning[:RAW_CAP] if reasoning else None, response_format=form)
 
     # -- one HTTP exchange -----------------------------------------------------
-    def _attempt(self, payload: dict, key: str, deadline: float, attempt: int) -> _http._Answer:
-        late = (f"LLM request to {redact_url(self.config.url)} did not finish by the "
-                f"deadline (attempt {attempt})")
-        with _http.watchdog(deadline) as watch:
+    def _attempt(self, payload: dict, key: str, deadline: float, attempt: int,
+                 cancel: Optional[threading.Event] = None) -> _http._Answer:
+        with _http.watchdog(deadline, cancel) as watch:
             try:
                 answer = self._exchange(payload, key, deadline, attempt)
             except (LLMError, _Retryable, _Refused, _EmptyStream):
                 if watch is not None and watch.fired:
-                    raise _http.DeadlineError(late) from None
+                    raise self._cut(watch, attempt) from None
                 raise
         if watch is not None and watch.fired:
             # The stream was cut by the watchdog: what arrived is not the whole answer.
-            raise _http.DeadlineError(late)
+            raise self._cut(watch, attempt)
         return answer
+
+    def _cut(self, watch, attempt: int) -> _http.DeadlineError:
+        where = redact_url(self.config.url)
+        if watch.cancelled:
+            return _http.CancelledError(f"LLM request to {where} cancelled by its caller (attempt {attempt})")
+        return _http.DeadlineError(f"LLM request to {where} did not finish by the deadline (attempt {attempt})")
 
     def _exchange(self, payload: dict, key: str, deadline: float, attempt: int) -> _http._Answer:
         cfg = self.config

@@ -188,6 +188,7 @@ class _Watch:
     def __init__(self):
         self.connections: list = []
         self.fired = False
+        self.cancelled = False
         self._lock = threading.Lock()
 
     def add(self, conn) -> None:
@@ -214,27 +215,44 @@ class _Watch:
                 pass
 
 
+#: Seconds between two looks at a cancel event while a call runs (a cancelled call ends about this late).
+CANCEL_POLL_S = 0.05
+
+
 @contextlib.contextmanager
-def watchdog(deadline: float):
-    """Shut down every connection the calls in this block open once ``deadline`` passes.
+def watchdog(deadline: float, cancel: Optional[threading.Event] = None):
+    """Shut down every connection the calls in this block open once ``deadline`` passes or ``cancel`` is set.
 
     Yields the :class:`_Watch` (``fired`` tells whether it cut the calls
-    short), or None for an infinite ``deadline``. Only sessions mounting
+    short, ``cancelled`` whether ``cancel`` did), or None for an infinite
+    ``deadline`` and no ``cancel``. Only sessions mounting
     :class:`_WatchedAdapter` register their connections.
     """
-    remaining = deadline - time.monotonic()
-    if not math.isfinite(remaining):
+    if not math.isfinite(deadline - time.monotonic()) and cancel is None:
         yield None
         return
     watch = _Watch()
-    timer = threading.Timer(max(remaining, 0.0), watch.fire)
-    timer.daemon = True
+    done = threading.Event()
+
+    def guard():
+        while True:
+            left = max(deadline - time.monotonic(), 0.0)
+            if done.wait(left if cancel is None else min(CANCEL_POLL_S, left)):
+                return
+            if cancel is not None and cancel.is_set():
+                watch.cancelled = True
+                break
+            if time.monotonic() >= deadline:
+                break
+        watch.fire()
+
+    thread = threading.Thread(target=guard, name="llm_watchdog", daemon=True)
     _Watch.current.watch = watch
-    timer.start()
+    thread.start()
     try:
         yield watch
     finally:
-        timer.cancel()
+        done.set()
         _Watch.current.watch = None
 
 
@@ -450,6 +468,10 @@ class DeadlineError(LLMError):
     interrupted by a disconnect): the client's caller must not queue
     another long prompt behind it.
     """
+
+
+class CancelledError(DeadlineError):
+    """The caller cancelled the exchange (its plan was cancelled); the server may still be working on it."""
 
 
 class ServerBusyError(LLMError):

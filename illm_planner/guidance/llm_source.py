@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Optional, Sequence, Tuple
@@ -449,12 +450,13 @@ class LLMSource:
 
     # -- the call ---------------------------------------------------------------
     def waypoints(self, grid: Grid, start: Cell, goal: Cell, examples: Sequence[dict] = (),
-                  timeout: Optional[float] = None) -> LLMWaypoints:
+                  timeout: Optional[float] = None, cancel: Optional[threading.Event] = None) -> LLMWaypoints:
         """Ask the LLM for waypoints between ``start`` and ``goal``.
 
         On a context-length error the request is repeated once with half
         the examples (fitted to the context the server states, when it
-        states one), then once without examples.
+        states one), then once without examples. ``cancel``, once set,
+        ends the chat request in progress (see ``LLMClient.complete``).
 
         Raises
         ------
@@ -503,9 +505,11 @@ class LLMSource:
                 # Found while counting: the tokenizer did not answer behind an abandoned prompt.
                 raise ServerBusyError(busy, call=self._call(prompt, None, examples, retries))
             try:
+                # Only a cancellable call is told: a client of another kind keeps its signature.
                 reply = self.client.complete(prompt.messages, timeout=left, max_tokens=prompt.max_tokens,
                                              schema=answer_schema(prompt.query["size"], prompt.points),
-                                             prompt_tokens=prompt.tokens)
+                                             prompt_tokens=prompt.tokens,
+                                             **({} if cancel is None else {"cancel": cancel}))
                 break
             except ContextLengthError as exc:
                 log.info("LLM context exceeded with %d example(s), %d counted prompt tokens "
@@ -736,7 +740,7 @@ class LLMWaypointSource(WaypointSource):
                             snap_radius=cfg.snap_radius, context_tokens=cfg.llm_context_tokens,
                             max_tokens=cfg.llm_max_tokens, cost_aware=cfg.cost_weight > 0,
                             answer_points=answer_points(cfg.selection, cfg.select_count),
-                            ).waypoints(grid, start, goal, examples, timeout=timeout)
+                            ).waypoints(grid, start, goal, examples, timeout=timeout, cancel=job.budget.cancel)
         valid = [tuple(map(int, p)) for p in got.report.valid]
         selected = select_waypoints(valid, start, goal, cfg.selection, cfg.select_count, seed=cfg.selection_seed)
         return Guidance(self.name, raw=list(got.raw_cells), valid=valid, selected=selected,

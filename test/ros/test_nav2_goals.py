@@ -26,8 +26,6 @@ from ros_harness import TIMEOUT, make_pose, wait_future  # noqa: E402
 from test_nav2 import NODE, Nav2Side, R, to_pose_goal, world_map  # noqa: E402
 from test_node_hardening import LLM_ANSWER, NodeProcess  # noqa: E402
 
-from illm_planner.ros.nav2_server import GOAL_WORKERS  # noqa: E402
-
 NS = "/nav2_goals"
 #: Seconds the scripted LLM answers take (the node's llm_timeout is longer).
 LLM_DELAY = 15.0
@@ -136,8 +134,9 @@ def test_rapid_preempting_goals_leave_the_node_answering_and_every_goal_a_result
     # after four of them nothing else was served (goal answers, lifecycle, GetPlan).
     handles = [answered(f) for f in sent]
     assert all(h.accepted for h in handles)
-    # Never more LLM calls in flight than goal workers, however many goals came.
-    assert len(server.requests) - asked_before <= GOAL_WORKERS
+    # At most one LLM call per goal, made on one of the GOAL_WORKERS threads; a preempted goal's
+    # call is cut at once (test_llm_cancel.py), so the next goal's can start.
+    assert len(server.requests) - asked_before <= len(sent)
     state = answered(side.get.call_async(GetState.Request()))
     assert state.current_state.label == "active"
     # GetPlan's own LLM call gets the server's 500 at once (both slow answers are taken) and
@@ -150,20 +149,22 @@ def test_rapid_preempting_goals_leave_the_node_answering_and_every_goal_a_result
     check = answered(side.valid.call_async(IsPathValid.Request(path=path)))
     assert not check.is_valid and list(check.invalid_pose_indices) == [1]
     results = [side.to_pose.result_async(h) for h in handles]
-    # Every goal but the live one is preempted at once. Which one is live is the node's order of
-    # acceptance: two goal requests can be taken at once on two executor threads.
+    # Every goal gets its result within the bound: preempted at once, or planned. Before, the
+    # live goal waited for a goal worker while the preempted goals' LLM calls ran on to their end
+    # (LLM_DELAY); now a preempted goal's call is cut, and a goal that gets a worker plans at once:
+    # its own call gets the server's 500 or is not sent (the server may still be reading a cut
+    # prompt), and it falls back to the coarse source. Which goals are planned before a newer one
+    # preempts them depends on the timing; the last one accepted always is.
     deadline = time.monotonic() + ANSWER_BOUND
-    while sum(f.done() for f in results) < len(results) - 1 and time.monotonic() < deadline:
+    while not all(f.done() for f in results) and time.monotonic() < deadline:
         time.sleep(0.05)
     pending = [i for i, f in enumerate(results) if not f.done()]
-    assert len(pending) == 1, f"goals {pending} have no result\n" + proc.output[-3000:]
-    for res in (f.result() for f in results if f.done()):
-        assert res.status == GoalStatus.STATUS_ABORTED and "preempted" in res.result.error_msg, res
-    # The live goal waits for a goal worker (the others still wait on abandoned LLM calls);
-    # a cancel ends it at once.
-    cancel = answered(side.to_pose.cancel_async(handles[pending[0]]))
-    assert len(cancel.goals_canceling) == 1
-    assert answered(results[pending[0]]).status == GoalStatus.STATUS_CANCELED
+    assert not pending, f"goals {pending} have no result\n" + proc.output[-3000:]
+    outcomes = [f.result() for f in results]
+    planned = [r for r in outcomes if r.status == GoalStatus.STATUS_SUCCEEDED]
+    assert planned and all(len(r.result.path.poses) >= 2 for r in planned), outcomes
+    assert all(r.status == GoalStatus.STATUS_ABORTED and "preempted" in r.result.error_msg
+               for r in outcomes if r not in planned), outcomes
 
 
 def test_once_the_llm_answers_the_workers_plan_again(slow_llm_node):

@@ -54,5 +54,8 @@ def test_sigint_answers_every_accepted_request_while_every_plan_waits_on_the_llm
         assert len(answered) == total, (f"{len(answered)} of {total} requests answered before exit\n"
                                         f"{node.output[-3000:]}")
         assert all(len(r.plan.poses) == 0 for r in answered)
-        assert node.output.count("ShuttingDownError") >= total, node.output[-3000:]
+        # Queued ones are refused "shutting down"; the plans waiting on the LLM have their calls
+        # cut by the shutdown's cancel (test_llm_cancel.py) and end cancelled.
+        assert node.output.count("ShuttingDownError") + node.output.count("SearchCancelledError") >= total, \
+            node.output[-3000:]
         assert seconds < 10.0, f"shutdown took {seconds:.1f} s"
