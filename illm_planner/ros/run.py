@@ -15,6 +15,7 @@ import os
 import signal
 import threading
 import time
+import traceback
 from typing import Any, Callable
 
 import rclpy
@@ -83,6 +84,7 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
     executor = None
     spin_thread = None
     spin_failed = []
+    spin_during_shutdown = []
     shutdown_failed = []
     try:
         # Callbacks are short (plans run on the node's own workers): 4 threads
@@ -101,7 +103,11 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
             except ExternalShutdownException:
                 pass
             except BaseException as exc:  # noqa: BLE001 - reported by the main thread
-                spin_failed.append(exc)
+                # Once shutdown has begun, a callback that raised (rclpy re-raises it in the
+                # spin) or the executor tearing down is part of stopping, not a failure to serve:
+                # it is logged with its traceback, and the exit code stays 0 (under load, 3 of 47
+                # start/plan/SIGTERM rounds had exited 1 without a word).
+                (spin_during_shutdown if stop[0] else spin_failed).append(exc)
             finally:
                 stop[0] = True
 
@@ -120,6 +126,9 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
             raise
     finally:
         def wait_for_callbacks():
+            for exc in spin_during_shutdown:
+                log.warning("executor stopped during shutdown: " + "".join(
+                    traceback.format_exception(type(exc), exc, exc.__traceback__)).rstrip())
             if executor is not None and not _wait_for_callbacks(executor, grace):
                 log.warning(f"a callback still running after {grace:g} s: destroying the node under it")
 

@@ -56,6 +56,7 @@ def test_a_map_callback_running_at_a_signal_ends_before_the_node_is_destroyed(ro
     ros.publish_map(small_map())
     assert node.wait_for_line("map callback started", TIMEOUT), node.output
     rc, seconds = node.stop(sig, timeout=20.0)
+    node.kill()  # joins the reader: the output is whole
     assert rc == 0, f"exit code {rc}\n{node.output[-3000:]}"
     assert seconds < 10.0, f"shutdown took {seconds:.1f} s"
     # Before: "node destroyed: True" (the executor's shutdown did not wait for the callback).
@@ -82,6 +83,7 @@ def test_a_nav2_goal_planning_at_a_signal_ends_before_the_node_is_destroyed(ros,
     assert node.wait_for_line("goal plan started", TIMEOUT), node.output
     t0 = time.monotonic()
     rc, seconds = node.stop(signal.SIGTERM, timeout=20.0)
+    node.kill()  # joins the reader: the output is whole
     assert rc == 0, f"exit code {rc}\n{node.output[-3000:]}"
     assert seconds < 10.0, f"shutdown took {seconds:.1f} s"
     # The goal got its result ("shutting down") at once, before the worker ended.
@@ -128,6 +130,7 @@ def test_a_shutdown_step_that_raises_is_logged_and_the_rest_still_run(ros, node_
     node = node_process("learning:=false", "waypoint_source:=none", prelude=FAILING_STOP)
     assert ros.client.wait_for_service(timeout_sec=TIMEOUT)
     rc, seconds = node.stop(signal.SIGTERM, timeout=20.0)
+    node.kill()  # joins the reader: the output is whole
     # Before: the exception left run_node's finally block with the executor and node alive: a
     # traceback and exit 1 with nothing destroyed, and once (test/ros/sigterm_loop.py, under load)
     # the process died in rclpy's destructors ("terminate called", SIGABRT, rc -6).
@@ -135,3 +138,36 @@ def test_a_shutdown_step_that_raises_is_logged_and_the_rest_still_run(ros, node_
     assert seconds < 10.0
     assert "stopping the node's work failed: RuntimeError: planted bug in stop_work" in node.output, node.output
     assert "Fatal Python error" not in node.output and "terminate called" not in node.output, node.output
+
+
+SPIN_FAILS_WHILE_STOPPING = """
+import time
+import rclpy.executors as executors
+import illm_planner.ros.node as node_module
+stopping = []
+_stop_work = node_module.IllmPlannerNode.stop_work
+def _stop_work_marked(self):
+    stopping.append(True)
+    time.sleep(0.3)  # the spin thread turns at least once more before the executor is shut down
+    _stop_work(self)
+node_module.IllmPlannerNode.stop_work = _stop_work_marked
+_spin_once = executors.MultiThreadedExecutor.spin_once
+def _spin_once_failing(self, timeout_sec=None):
+    if stopping:  # what rclpy does when a callback raised: re-raise it in the spin
+        raise RuntimeError("planted: a callback failed while the node stopped")
+    return _spin_once(self, timeout_sec=0.05)
+executors.MultiThreadedExecutor.spin_once = _spin_once_failing
+"""
+
+
+def test_an_executor_failure_during_shutdown_is_logged_and_the_exit_stays_0(ros, node_process):  # noqa: F811
+    node = node_process("learning:=false", "waypoint_source:=none", prelude=SPIN_FAILS_WHILE_STOPPING)
+    assert ros.client.wait_for_service(timeout_sec=TIMEOUT)
+    assert len(ros.call((0.3, 0.3), (1.0, 1.0)).poses) == 0  # no map yet: answered, so the executor spins
+    rc, seconds = node.stop(signal.SIGTERM, timeout=20.0)
+    node.kill()  # joins the reader: the output is whole
+    # Before: exit 1 and not a word (3 of 47 rounds of test/ros/sigterm_loop.py under load).
+    assert rc == 0, f"exit code {rc}\n{node.output[-3000:]}"
+    assert "executor stopped during shutdown" in node.output and "planted: a callback failed" in node.output, \
+        node.output[-3000:]
+    assert seconds < 10.0
