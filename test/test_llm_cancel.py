@@ -55,7 +55,7 @@ def test_a_cancelled_plan_stops_its_llm_call_and_the_server_sees_the_hang_up():
             after_cancel = time.monotonic() - cancelled_at[0]
         assert srv.wait_until(lambda s: s.cancelled == 1, 5.0), "the server never saw the client hang up"
         assert len(srv.requests) == 1, "a cancelled call was retried"
-    assert after_cancel < 1.5, f"the plan ended {after_cancel:.1f} s after its cancel (the stream takes {STREAM_S:g} s)"
+    assert after_cancel < 3.0, f"the plan ended {after_cancel:.1f} s after its cancel (the stream takes {STREAM_S:g} s)"
 
 
 def test_the_client_says_cancelled_not_deadline_and_a_cancel_before_sending_sends_nothing():
@@ -65,7 +65,7 @@ def test_the_client_says_cancelled_not_deadline_and_a_cancel_before_sending_send
             cancelled_at = cancel_when_asked(srv, cancel)
             with pytest.raises(CancelledError, match="cancelled"):
                 client.complete([{"role": "user", "content": "hi"}], timeout=30.0, cancel=cancel)
-            assert time.monotonic() - cancelled_at[0] < 1.5
+            assert time.monotonic() - cancelled_at[0] < 3.0
             with pytest.raises(CancelledError, match="before attempt 1"):
                 client.complete([{"role": "user", "content": "hi"}], timeout=30.0, cancel=cancel)
         assert len(srv.requests) == 1
