@@ -10,10 +10,12 @@ it, then shuts down in order with bounded waits (see
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import threading
 import time
+import traceback
 from typing import Any, Callable
 
 import rclpy
@@ -23,6 +25,21 @@ from rclpy.signals import SignalHandlerOptions
 from ..config import ConfigError
 
 __all__ = ["run_node"]
+
+
+def _wait_for_callbacks(executor, timeout: float) -> bool:
+    """Wait at most ``timeout`` s for the callbacks ``executor`` is running; False if some still run.
+
+    ``Executor.shutdown(timeout_sec)`` is documented to wait for them, but in
+    rclpy 7.1 (Jazzy) it tests its own shutdown flag after setting it, so it
+    never waits: a map conversion or parameter change still running in the
+    thread pool would see its node destroyed under it. The work counter it
+    would have waited on is what is waited on here, where this rclpy has it.
+    """
+    tracker = getattr(executor, "_work_tracker", None)
+    if tracker is None or not hasattr(tracker, "wait"):
+        return True  # another rclpy: its shutdown is trusted to have waited
+    return bool(tracker.wait(timeout))
 
 
 def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace: float) -> int:
@@ -46,8 +63,13 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
     int
         0 on a signal or external shutdown (also when it comes during
         start-up), 2 when the parameters are invalid, 1 when the executor
-        itself failed (the node is still shut down in order).
+        itself or a step of the shutdown failed (logged; the other steps
+        still run, so the node is still shut down in order).
     """
+    # A crash (SIGSEGV, SIGABRT, SIGBUS, SIGFPE, SIGILL) prints every thread's Python stack
+    # to stderr: once a loaded machine's SIGTERM ended in rc -11 and left nothing to read.
+    if not faulthandler.is_enabled():
+        faulthandler.enable(all_threads=True)
     stop = [False]  # a plain flag: the handler may run while the main thread holds any lock
 
     def on_signal(signum, _frame):
@@ -62,6 +84,8 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
     executor = None
     spin_thread = None
     spin_failed = []
+    spin_during_shutdown = []
+    shutdown_failed = []
     try:
         # Callbacks are short (plans run on the node's own workers): 4 threads
         # keep maps, parameters and the service from waiting on each other.
@@ -79,14 +103,17 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
             except ExternalShutdownException:
                 pass
             except BaseException as exc:  # noqa: BLE001 - reported by the main thread
-                spin_failed.append(exc)
+                # Once shutdown has begun, a callback that raised (rclpy re-raises it in the
+                # spin) or the executor tearing down is part of stopping, not a failure to serve:
+                # it is logged with its traceback, and the exit code stays 0 (under load, 3 of 47
+                # start/plan/SIGTERM rounds had exited 1 without a word).
+                (spin_during_shutdown if stop[0] else spin_failed).append(exc)
             finally:
                 stop[0] = True
 
-        if stop[0]:
-            return 0  # a signal during start-up (the finally block shuts down in order)
-        spin_thread = threading.Thread(target=spin, name="illm_planner_executor", daemon=True)
-        spin_thread.start()
+        if not stop[0]:  # else a signal came during start-up: the finally block shuts down in order
+            spin_thread = threading.Thread(target=spin, name="illm_planner_executor", daemon=True)
+            spin_thread.start()
         while not stop[0]:
             time.sleep(0.1)  # the signal handler runs between two sleeps
         if spin_failed:
@@ -98,16 +125,32 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
         if rclpy.ok():
             raise
     finally:
-        if node is not None:
-            getattr(node, "stop_work", lambda: None)()  # cancel work, answer what is queued
-        if executor is not None:
-            executor.shutdown(timeout_sec=grace)
-        if spin_thread is not None:
-            spin_thread.join(grace)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        def wait_for_callbacks():
+            for exc in spin_during_shutdown:
+                log.warning("executor stopped during shutdown: " + "".join(
+                    traceback.format_exception(type(exc), exc, exc.__traceback__)).rstrip())
+            if executor is not None and not _wait_for_callbacks(executor, grace):
+                log.warning(f"a callback still running after {grace:g} s: destroying the node under it")
+
+        # Each step runs whatever the one before did: a step that raised skipped the rest,
+        # and the process then died in rclpy's destructors (SIGABRT) instead of exiting.
+        log = rclpy.logging.get_logger(logger_name)
+        for step, run in (
+                ("stopping the node's work", lambda: node is not None and getattr(node, "stop_work", lambda: None)()),
+                ("shutting the executor down", lambda: executor is not None and executor.shutdown(timeout_sec=grace)),
+                ("joining the executor thread", lambda: spin_thread is not None and spin_thread.join(grace)),
+                ("waiting for callbacks", wait_for_callbacks),
+                ("destroying the node", lambda: node is not None and node.destroy_node()),
+                ("shutting rclpy down", rclpy.try_shutdown)):
+            try:
+                run()
+            except Exception as exc:  # noqa: BLE001 - logged; the next steps still run
+                shutdown_failed.append(exc)
+                try:
+                    log.error(f"{step} failed: {type(exc).__name__}: {exc}")
+                except Exception:  # noqa: BLE001 - e.g. logging already shut down
+                    pass
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    return 1 if spin_failed else 0
+    return 1 if spin_failed or shutdown_failed else 0
 
