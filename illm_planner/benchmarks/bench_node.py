@@ -7,9 +7,10 @@ node of another checkout side by side, see :func:`bench_compare`). Prints
 * ``round trip``: median (and min/max) milliseconds from ``call_async`` to the
   response of ``/illm_planner/plan_path`` on a paper-style 1000 x 1000
   random-line map with the ``coarse`` waypoint source (target <= 40 ms), and
-  of it the client's decode of the same answer measured in the client's
-  process (rclpy turning the response's bytes into Python messages: what is
-  left to a Python client, see :func:`_timed_call`);
+  next to it an estimate of the client's decode: the same answer's bytes
+  decoded again in the client's process right after the call (rclpy turning
+  them into Python messages, what a Python client pays inside the round
+  trip; not timed inside the call itself, see :func:`_timed_call`);
 * ``conversion``: median milliseconds of ``grid_from_occupancy_grid`` on a
   4000 x 4000 ``OccupancyGrid`` over 10 runs (target <= 150 ms);
 * ``node's share``: of the same calls, milliseconds from the node's service
@@ -601,8 +602,8 @@ def main(argv=None) -> int:
     print(f"round trip {args.size}x{args.size} coarse, node in its own process, {args.calls} calls: "
           f"median {statistics.median(times):.1f} ms (min {min(times):.1f}, max {max(times):.1f}; "
           f"{poses} poses; target <= 40 ms)")
-    print(f"  of it, the client's decode of the same answer, measured in the client process: "
-          f"{_median_text(decodes)}; round trip less decode, median "
+    print(f"  the client's decode of the same answer (its bytes decoded again in the client process): "
+          f"{_median_text(decodes)}; round trip less the decode estimate, median "
           f"{statistics.median(t - d for t, d in zip(times, decodes)):.1f} ms")
     print(f"  node's share (request received to response sent): {_share_text(shares)}")
     verdicts.append(_verdict(f"round trip {args.size}x{args.size}", statistics.median(times), 40.0, "ms",

@@ -111,6 +111,9 @@ class HeartbeatBond:
             self._node.destroy_timer(timer)
             self._node.destroy_subscription(self._sub)
             self._node.destroy_publisher(self._pub)
+            # Not kept: the node's start-up heap is frozen (node.main), and a frozen bond holding
+            # its destroyed entities in a cycle would never be collected.
+            self._sub = self._pub = None
 
 
 def make_bond(node, bond_id: str):

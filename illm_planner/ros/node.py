@@ -535,8 +535,10 @@ def _node_with_start_up_heap_frozen() -> IllmPlannerNode:
     After start-up the process holds ~130,000 tracked objects (numba's compiler, rclpy, the
     message modules) that live as long as it does. Every full collection swept them all:
     about 50 ms, run inside whichever request's allocations triggered it. Frozen
-    (``gc.freeze``), they are never swept; the collector still frees everything made later,
-    and refcounting still frees a frozen object that is dropped. Only the process entry does
+    (``gc.freeze``), they are never swept; the collector still frees the cycles made later,
+    and refcounting still frees a frozen object that is dropped (a frozen object that
+    becomes part of cyclic garbage is never freed: start-up objects released later, such as
+    the bond, drop their references instead). Only the process entry does
     this: a test process building nodes keeps its collector as it is.
     """
     node = IllmPlannerNode()

@@ -15,16 +15,31 @@ def test_verdicts_say_met_or_miss_against_the_target():
     assert line.endswith("; the client's decode alone 43.0 ms")
 
 
-def test_a_timed_call_reports_the_client_decode_of_the_answer_it_got():
+def test_a_timed_call_reports_the_client_decode_of_the_answer_it_got(monkeypatch):
     """The decode is timed on the bytes of the very response the call returned."""
+    import rclpy.serialization as serialization
+
+    decoded = []
+    real = serialization.deserialize_message
+
+    def recording(data, msg_type):
+        decoded.append(bytes(data))
+        return real(data, msg_type)
+
+    monkeypatch.setattr(serialization, "deserialize_message", recording)
+    answers = []
     class AnsweredClient:
         def call_async(self, request):
             response = GetPlan.Response()
             response.plan.poses = [PoseStamped() for _ in range(2000)]
+            response.plan.poses[7].pose.position.x = 1.5
+            answers.append(response)
             future = Future()
             future.set_result(response)
             return future
 
     ms, poses, decode_ms = bench_node._timed_call(AnsweredClient(), GetPlan.Request())
     assert poses == 2000
+    # The bytes, not compared as bytes: CDR's padding is whatever memory held.
+    assert len(decoded) == 1 and real(decoded[0], GetPlan.Response) == answers[0]
     assert 0.0 < decode_ms and 0.0 < ms
