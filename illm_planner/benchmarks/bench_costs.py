@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import List
+from typing import List, Tuple
 
 import numpy as np
 
@@ -100,8 +100,11 @@ def _intake_runs(costed: Grid, prob, cost_weight) -> dict:
             "mb": (lm.nbytes if lm else 0) / 1e6, "cancel_ms": cancel_ms, "cost": after["cost"]}
 
 
-def _random_queries(binary, costed, cost_weight, count, rng) -> dict:
-    """Summed time and expansions of ``count`` random free start/goal pairs: binary, octile, landmarks."""
+def _random_queries(binary, costed, cost_weight, count, rng) -> Tuple[dict, float]:
+    """Summed time and expansions of ``count`` random free start/goal pairs (binary, octile, landmarks).
+
+    Also returns the largest relative difference of the weighted optima with and without landmarks.
+    """
     free = np.argwhere(~binary.blocked)
     sums = {name: {"ms": 0.0, "expansions": 0} for name in ("binary", "octile", "costs")}
     cost_error = 0.0

@@ -491,7 +491,7 @@ def _cost_and_smooth_figures(args, tcod_path, out) -> dict:
                     q = r["summary"]["random"]
                     ratio = q["costs_ms_vs_binary"]
                     print(f"  N={r['n']} weighted search <= {COST_TARGETS['time_vs_binary']:g}x binary on "
-                          f"{q['queries']} random pairs{ratio:>6.2f} x  "
+                          f"{q['queries']} random pairs {ratio:6.2f} x  "
                           f"{'PASS' if ratio <= COST_TARGETS['time_vs_binary'] else 'MISS'}", file=out)
                 if r["n"] == 4000:
                     ms = r["summary"]["inflation_ms"]

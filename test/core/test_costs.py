@@ -67,6 +67,42 @@ def test_plain_search_with_costs_is_optimal_for_the_weighted_cost(connectivity):
     assert checked >= 20
 
 
+@pytest.mark.parametrize("case", ["dense costs, cost_weight 0.01", "dense costs, cost_weight 100",
+                                  "no costs, cost_weight 1e4"])
+def test_weighted_queue_growth_keeps_the_search_exact(monkeypatch, case):
+    # White-box: the weighted search's bucket ring and its near heap start at 16 entries, so
+    # the kernel hands back HEAP_FULL and resumes in a grown queue many times over. On a map
+    # without costs at cost_weight 1e4 every f of the front falls in one bucket: the near heap
+    # outgrows the pool (a growth that dropped the near heap, or no check of its room, failed
+    # only here: the other weighted tests never fill the first queue).
+    import illm_planner.core.search as search_mod
+    original = search_mod._Search._alloc
+
+    def tiny_first(self, cap):
+        return original(self, cap if hasattr(self, "queue") else 16)
+
+    monkeypatch.setattr(search_mod._Search, "_alloc", tiny_first)
+    rng = np.random.default_rng(33)
+    if case.startswith("no costs"):
+        g, cw = Grid(np.zeros((130, 130), np.int8)).with_costs(4.0, 0.5), 1e4
+        queries = [((0, 0), (129, 129)), ((0, 64), (129, 70))]
+    else:
+        g, cw = costed_grid(rng, 70, 70, density=0.1), float(case.split()[-1])
+        queries = [q for q in (random_query(rng, g) for _ in range(6)) if q is not None]
+    checked = 0
+    for connectivity in (8, 4):
+        for s, e in queries:
+            ref = dijkstra_reference(g.blocked, s, connectivity, g.costs, cw)[e[1], e[0]]
+            if not math.isfinite(ref):
+                continue
+            for landmarks in (True, False):
+                r = plan_path(g, s, e, connectivity=connectivity, cost_weight=cw, landmarks=landmarks)
+                assert_grid_path(g.blocked, r.path, connectivity)
+                assert abs(r.cost - ref) <= 1e-9 * max(1.0, ref), (case, s, e, r.cost, ref)
+                checked += r.peak_open > 16
+    assert checked >= 4
+
+
 def test_weighted_search_on_a_paper_map_matches_the_reference():
     prob = make_problem("lines", 120, 3)
     g = prob.to_grid().with_costs(8.0, 0.4)
