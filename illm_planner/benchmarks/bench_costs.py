@@ -73,7 +73,7 @@ def _intake_runs(costed: Grid, prob, cost_weight) -> dict:
     """The map taken in (background precompute started), a query at once, then one once the fill is done."""
     grid = costed.with_costs(*BENCH_INFLATION)
     grid.costs  # noqa: B018 - made with the map, before the precompute starts (as the intake does)
-    pre = LandmarkPrecompute()
+    pre = LandmarkPrecompute(settle=0.0)   # a plan sent with the map races the fill itself, not its settle
     t0 = time.perf_counter()
     pre.start(grid, cost_weight, 8)
     racing = search.plan_path(grid, prob.start, prob.goal, cost_weight=cost_weight)
@@ -84,7 +84,7 @@ def _intake_runs(costed: Grid, prob, cost_weight) -> dict:
     # How soon a cancel stops a fill: a new fill on a fresh grid, cancelled inside its first Dijkstra.
     fresh = grid.with_costs(*BENCH_INFLATION)
     fresh.costs  # noqa: B018
-    again = LandmarkPrecompute()
+    again = LandmarkPrecompute(settle=0.0)
     again.start(fresh, cost_weight, 8)
     while again.landmarks is None and not again.wait(0.001):
         pass

@@ -15,17 +15,26 @@ thread, on the very grid the plans use (the distances are cached on it):
 * a plan arriving meanwhile never waits: it uses the landmarks finished so
   far (each is usable once written), or octile, and computes none itself;
   later plans find them all cached (``SearchResult.landmark_ms`` is 0);
+* it starts once the map has been current for :data:`FILL_SETTLE_S`: a
+  costmap stream replacing its map faster than that starts none (each fill
+  would be cancelled with 2-3 of 8 done, a core always busy); until then
+  plans compute the landmarks they pick themselves, as without an intake;
 * a newer map, a changed ``cost_weight`` or connectivity, or :meth:`stop`
-  cancels the fill within one budget of cells
-  (:data:`.kernels.landmarks.LB_BUDGET`, ~10-20 ms); the thread is a
-  daemon and is cancelled at exit, so a process exit never waits for it.
+  cancels the fill between two of its steps: a candidate's ring scan
+  (~20 ms on a 4000² map with a small free island), a chunk of a
+  Dijkstra's start (:data:`.kernels.landmarks.INIT_CHUNK` cells) or a
+  budget of its cells (:data:`.kernels.landmarks.LB_BUDGET`, ~10-20 ms,
+  more on a busy machine at nice +10); the thread is a daemon and is
+  cancelled at exit, so a process exit never waits for it;
+* a grid holds one landmark set (:func:`.landmarks.landmarks_for`): a new
+  ``cost_weight`` replaces the old one's tables, ``cost_weight`` 0 frees them.
 
 Examples
 --------
 >>> import numpy as np
 >>> from illm_planner.core.grid import Grid
 >>> g = Grid(np.zeros((30, 40), np.int8)).with_costs(4.0, 0.5)
->>> pre = LandmarkPrecompute()
+>>> pre = LandmarkPrecompute(settle=0.0)
 >>> pre.start(g, 2.0, 8)
 True
 >>> pre.wait(30.0), landmarks_for(g, 2.0, 8).used
@@ -42,19 +51,23 @@ import sys
 import threading
 import time
 import weakref
-from typing import Callable, Optional
+from typing import Callable, List, Optional
 
 from .grid import Grid
-from .landmarks import Landmarks, landmarks_for
+from .landmarks import Landmarks, drop_landmarks, landmarks_for
 from .search import plain_uses_landmarks
 
-__all__ = ["LandmarkPrecompute", "FILL_NICENESS"]
+__all__ = ["LandmarkPrecompute", "FILL_NICENESS", "FILL_SETTLE_S"]
 
 _RUNNING: "weakref.WeakSet[_Fill]" = weakref.WeakSet()
 #: Niceness added to a fill thread (Linux: a thread is a task with its own): on a busy machine the
 #: plans' threads get the cores first (a nice-10 thread weighs ~1/10 of a nice-0 one), an idle one still
 #: runs the fill at full speed.
 FILL_NICENESS = 10
+#: Seconds a map must stay current before its fill starts. Nav2's global costmap publishes at 1 Hz by
+#: default, and at 2 Hz a 1000² map's fill had 2-3 of 8 landmarks done when the next costmap cancelled
+#: it; a static map's first plans, sooner than this, compute the two they pick themselves.
+FILL_SETTLE_S = 2.0
 
 
 def _lower_priority() -> None:
@@ -70,8 +83,9 @@ class _Fill:
     """One background fill: the grid and key it is for, its thread and its cancel flag."""
 
     def __init__(self, grid: Grid, cost_weight: float, connectivity: int, name: str,
-                 log: Optional[Callable[[str, str], None]]):
+                 log: Optional[Callable[[str, str], None]], settle: float):
         self.grid = grid
+        self.settle = settle
         self.log = log
         self.key = (float(cost_weight), int(connectivity))
         self.cancel = threading.Event()
@@ -85,17 +99,21 @@ class _Fill:
         return self.grid is grid and self.key == (float(cost_weight), int(connectivity))
 
     def _run(self) -> None:
+        if self.cancel.wait(self.settle):
+            self.finished.set()   # replaced before it settled: nothing computed
+            return
         t0 = time.perf_counter()
         _lower_priority()
         try:
-            if not self.cancel.is_set():
-                self.landmarks = landmarks_for(self.grid, *self.key)
-                self.complete = self.landmarks is None or self.landmarks.fill(self.cancel)
+            self.landmarks = landmarks_for(self.grid, *self.key, cancel=self.cancel)
+            self.complete = not self.cancel.is_set() and (self.landmarks is None or self.landmarks.fill(self.cancel))
         except Exception as exc:  # noqa: BLE001 - plans then compute their landmarks as before; kept for the caller
             self.error = exc
         finally:
+            lm = self.landmarks
+            if self.cancel.is_set():
+                self.landmarks = None   # an obsolete fill holds no tables (the grid's own slot may)
             self.finished.set()
-        lm = self.landmarks
         if self.log is None:
             return
         if self.error is not None:
@@ -118,14 +136,18 @@ class LandmarkPrecompute:
         Name of the fill threads.
     log : callable, optional
         ``log(severity, text)``: a line when a fill is done or failed (from its thread).
+    settle : float, optional
+        Seconds a map must stay current before its fill starts (default :data:`FILL_SETTLE_S`).
     """
 
-    def __init__(self, name: str = "illm_planner_landmarks", log: Optional[Callable[[str, str], None]] = None):
+    def __init__(self, name: str = "illm_planner_landmarks", log: Optional[Callable[[str, str], None]] = None,
+                 settle: Optional[float] = None):
         self._name = name
         self._log = log
+        self._settle = FILL_SETTLE_S if settle is None else float(settle)
         self._lock = threading.Lock()
         self._fill: Optional[_Fill] = None
-        self._last: Optional[_Fill] = None   # the fill stop() cancelled, for a later stop() to wait for
+        self._cancelled: List[_Fill] = []   # cancelled fills whose threads may still run, for stop() to join
         self._stopped = False
 
     def start(self, grid: Optional[Grid], cost_weight: float, connectivity: int = 8) -> bool:
@@ -135,23 +157,32 @@ class LandmarkPrecompute:
         is kept; any other is cancelled. Nothing starts (the fill running is
         still cancelled) for ``grid`` None, when plain plans on it use no
         landmarks (``cost_weight`` 0, see
-        :func:`~illm_planner.core.search.plain_uses_landmarks`) or after
-        :meth:`stop`. Returns whether a fill is running or done for it.
+        :func:`~illm_planner.core.search.plain_uses_landmarks`: the grid's
+        landmarks are then freed) or after :meth:`stop`. Returns whether a
+        fill is running or done for it. A thread that cannot start raises
+        and leaves no fill behind (a later call starts one afresh).
         """
         with self._lock:
             current = self._fill
             if current is not None and current.is_for(grid, cost_weight, connectivity) and not self._stopped:
                 return True
             if current is not None:
-                current.cancel.set()
-                self._fill = None
+                self._cancel(current)
+            if grid is not None and not plain_uses_landmarks(grid, float(cost_weight)):
+                drop_landmarks(grid)   # binary plans read none: the tables of the last weight go
             if self._stopped or grid is None or not plain_uses_landmarks(grid, float(cost_weight)):
                 return False
-            fill = _Fill(grid, cost_weight, connectivity, self._name, self._log)
+            fill = _Fill(grid, cost_weight, connectivity, self._name, self._log, self._settle)
+            fill.thread.start()
             _RUNNING.add(fill)
             self._fill = fill
-            fill.thread.start()
             return True
+
+    def _cancel(self, fill: _Fill) -> None:
+        # Under self._lock. The finished ones are let go (a fill holds its grid and tables).
+        fill.cancel.set()
+        self._fill = None
+        self._cancelled = [f for f in self._cancelled + [fill] if f.thread.is_alive()]
 
     def wait(self, timeout: float) -> bool:
         """Wait until the current fill ended (done or cancelled); True when it did, or when none runs."""
@@ -177,23 +208,24 @@ class LandmarkPrecompute:
         return None if fill is None else fill.error
 
     def stop(self, timeout: Optional[float] = None) -> bool:
-        """Cancel the fill and start no other; with ``timeout``, wait that long for its thread. Idempotent.
+        """Cancel the fill and start no other; with ``timeout``, wait that long in all for the fill threads.
 
-        Returns True when no fill thread is left running (a second call
-        still waits for the thread the first one cancelled).
+        Idempotent. Returns True when no fill thread is left running: the
+        current one and those cancelled before (a second call still waits
+        for what the first left running). Fills that ended are let go.
         """
         with self._lock:
             self._stopped = True
             if self._fill is not None:
-                self._last = self._fill
-                self._fill = None
-            last = self._last
-        if last is None:
-            return True
-        last.cancel.set()
-        if timeout is not None:
-            last.thread.join(timeout)
-        return not last.thread.is_alive()
+                self._cancel(self._fill)
+            fills = list(self._cancelled)
+        deadline = None if timeout is None else time.monotonic() + timeout
+        for fill in fills:
+            if deadline is not None:
+                fill.thread.join(max(0.0, deadline - time.monotonic()))
+        with self._lock:
+            self._cancelled = [f for f in self._cancelled if f.thread.is_alive()]
+            return not self._cancelled
 
 
 @atexit.register

@@ -64,7 +64,9 @@ _SECONDS_PER_CELL = 150e-9
 #: Only Dijkstras over maps this large set the speed: on warm-up's 4x4 map the fixed costs made it
 #: 17-50 us a cell (0.11 us is typical), and every later query over ~15k cells then skipped landmarks.
 SPEED_SAMPLE_CELLS = 1 << 16
-_BUILD_LOCK = threading.Lock()  # two first queries on a map share one Landmarks (it is mutable)
+#: Held only to find or make a grid's landmark slot (a dict look-up), never across a build: a plan on
+#: one grid never waits for the candidates' ring scans of another (it did: 0.2 s behind a niced fill at 4000²).
+_SLOTS_LOCK = threading.Lock()
 _THIS_THREAD = threading.local()  # .ms: time this thread spent computing rows (a query's own share)
 #: A landmark is used when its bound at the start beats octile's by more than this share.
 USEFUL_MARGIN = 1e-3
@@ -243,7 +245,7 @@ def _octile(x, y, gx, gy, conn8):
     return np.abs(dx - dy) + np.minimum(dx, dy) * SQRT2
 
 
-def _candidates(grid: Grid, k: int):
+def _candidates(grid: Grid, k: int, cancel: Optional[threading.Event] = None):
     """Free cells nearest the map's corners, then nearest its edge midpoints (at most ``k``, distinct)."""
     w, h = grid.width, grid.height
     spots = [(0, 0), (w - 1, h - 1), (w - 1, 0), (0, h - 1),
@@ -252,6 +254,8 @@ def _candidates(grid: Grid, k: int):
     for x, y in spots:
         if len(out) >= k:
             break
+        if cancel is not None and cancel.is_set():
+            return None  # a ring scan is ~20 ms on a 4000² map with a small free island: cancel between them
         nr = np.zeros(K.NR_LEN, dtype=np.int64)
         nr[K.NR_BEST] = -1
         reach = max(w, h)
@@ -289,25 +293,64 @@ def _distances(grid_map, cw: float, conn8: bool, source: int, out: np.ndarray,
     return 0.0
 
 
+class _Slot:
+    """A grid's one landmark set (key and value, swapped as one tuple) and the lock its build holds."""
+
+    def __init__(self):
+        self.build = threading.Lock()
+        self.held = None   # (key, Landmarks or None)
+
+
+def _slot(grid: Grid) -> _Slot:
+    # The key's kind is "landmarks": Grid.with_costs drops it with the costs.
+    with _SLOTS_LOCK:
+        return grid.cached(("landmarks",), _Slot)
+
+
 def landmarks_for(grid: Grid, cost_weight: float, connectivity: int = 8,
-                  max_bytes: int = LANDMARK_BYTES) -> Optional[Landmarks]:
+                  max_bytes: int = LANDMARK_BYTES, *, block: bool = True,
+                  cancel: Optional[threading.Event] = None) -> Optional[Landmarks]:
     """The landmarks of ``grid`` for ``cost_weight``, made on the first call and cached on the grid.
 
     Their distances are computed as queries pick them (:meth:`Landmarks.for_query`),
     or all at once with ``compute(range(len(cells)))``. None when ``max_bytes``
-    holds not even one landmark or no cell is free.
+    holds not even one landmark or no cell is free. A grid holds one set:
+    another ``cost_weight``, connectivity or ``max_bytes`` replaces it
+    (:func:`drop_landmarks` frees it), so a grid never holds more than
+    ``max_bytes``. With ``block`` False (a query's call) it returns None at
+    once while another thread makes this grid's set (the candidates' ring
+    scans); with ``cancel`` set during them, None and nothing is cached.
     """
     cw = K.per_unit(float(cost_weight))
     conn8 = connectivity == 8
-
-    def build():
+    key = (cw, conn8, int(max_bytes))
+    slot = _slot(grid)
+    held = slot.held
+    if held is not None and held[0] == key:
+        return held[1]
+    if not slot.build.acquire(blocking=block):
+        return None
+    try:
+        held = slot.held
+        if held is not None and held[0] == key:
+            return held[1]
+        slot.held = None   # the old set is let go before the new one's rows are allocated
         capacity = min(MAX_LANDMARKS, int(max_bytes) // (4 * grid.width * grid.height))
-        if capacity < 1 or not grid.passable_flat.any():
-            return None
-        return Landmarks(grid, cw, conn8, _candidates(grid, MAX_LANDMARKS), capacity)
+        value = None
+        if capacity >= 1 and grid.passable_flat.any():
+            cells = _candidates(grid, MAX_LANDMARKS, cancel)
+            if cells is None:
+                return None
+            value = Landmarks(grid, cw, conn8, cells, capacity)
+        slot.held = (key, value)
+        return value
+    finally:
+        slot.build.release()
 
-    with _BUILD_LOCK:
-        return grid.cached(("landmarks", cw, conn8, int(max_bytes)), build)
+
+def drop_landmarks(grid: Grid) -> None:
+    """Let go of the landmark set cached on ``grid`` (plans holding it keep theirs; the next one makes another)."""
+    _slot(grid).held = None
 
 
 #: :meth:`Landmarks.for_query` with no landmark: the weighted search's octile (the same compiled loop).
@@ -323,5 +366,6 @@ def thread_compute_ms() -> float:
 def query_landmarks(grid: Grid, cost_weight: float, connectivity: int, start: int, goal: int, use: bool = True,
                     max_seconds: Optional[float] = None):
     """The weighted radix search's heuristic argument for one query (computing landmarks if need be and time allows)."""
-    lm = landmarks_for(grid, cost_weight, connectivity) if use else None
+    # Never blocks: while a background fill makes this grid's set, the query runs on octile.
+    lm = landmarks_for(grid, cost_weight, connectivity, block=False) if use else None
     return NO_LANDMARKS if lm is None else lm.for_query(start, goal, max_seconds=max_seconds)

@@ -5,15 +5,19 @@ Dijkstra's budgeted kernel is wrapped (it is looked up by the driver at
 every budget), so no assertion rests on how fast anything runs.
 """
 
+import gc
 import os
 import subprocess
 import sys
 import threading
+import weakref
 
 import numpy as np
 import pytest
 
 from illm_planner.config import PlannerConfig
+from illm_planner.core import kernels as K
+from illm_planner.core import landmark_precompute as LP
 from illm_planner.core import landmarks as L
 from illm_planner.core.grid import Grid
 from illm_planner.core.kernels import landmarks as KL
@@ -24,6 +28,12 @@ from illm_planner.evaluation.generate import make_problem
 from illm_planner.planner import IllmPlanner
 
 WAIT = 60.0  # bounds every wait (2 shared cores); never a speed assertion
+
+
+@pytest.fixture(autouse=True)
+def fill_at_once(monkeypatch):
+    """Fills start at once here (a map's settle time is the subject of one test, which sets its own)."""
+    monkeypatch.setattr(LP, "FILL_SETTLE_S", 0.0, raising=False)
 
 
 def costed_map(n, seed):
@@ -201,3 +211,176 @@ def test_a_process_exits_at_once_with_a_fill_running():
     assert done.returncode == 0, done.stderr
     words = done.stdout.split()
     assert words[:2] == ["at", "exit"] and words[3:] == ["of", "3"] and int(words[2]) < 3, done.stdout
+
+
+def test_a_plan_never_waits_for_a_fill_making_its_candidates(monkeypatch):
+    """The fill held inside its candidates' ring scans: plans on its grid (octile) and on another are answered."""
+    prob, g = costed_map(120, 9)
+    other_prob, other = costed_map(100, 10)
+    ref = dijkstra_reference(g.blocked, prob.start, 8, g.costs, 2.0)[prob.goal[1], prob.goal[0]]
+    gate, entered = threading.Event(), threading.Event()
+    real = L._candidates
+
+    def gated(grid, k, *rest):
+        if grid is g:
+            entered.set()
+            assert gate.wait(WAIT), "the test never opened the gate"
+        return real(grid, k, *rest)
+    monkeypatch.setattr(L, "_candidates", gated)
+    pre = LandmarkPrecompute()
+    answered = {}
+    try:
+        assert pre.start(g, 2.0, 8) and entered.wait(WAIT)
+        workers = [threading.Thread(target=lambda n=name, gr=grid, p=p: answered.setdefault(
+            n, plan_path(gr, p.start, p.goal, cost_weight=2.0))) for name, grid, p in
+            (("other", other, other_prob), ("same", g, prob))]
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join(WAIT)
+        assert set(answered) == {"other", "same"}, "a plan waited for the fill's candidates"
+    finally:
+        gate.set()
+    # Another grid's plan made and computed its own landmarks; the fill's grid's plan ran on octile.
+    assert answered["other"].landmarks >= 1 and answered["other"].landmark_ms > 0.0
+    assert answered["same"].landmarks == 0 and answered["same"].cost == pytest.approx(ref, rel=1e-12)
+    assert pre.wait(WAIT) and pre.complete and pre.landmarks is L.landmarks_for(g, 2.0, 8)
+    assert pre.stop(WAIT)
+
+
+def test_a_grid_holds_one_landmark_set_and_cost_weight_0_frees_it():
+    _, g = costed_map(90, 11)
+    pre = LandmarkPrecompute()
+    sets = []
+    for cw in (1.0, 2.0, 3.0):     # what the node's cost_weight changes do: the same grid object each time
+        assert pre.start(g, cw, 8) and pre.wait(WAIT) and pre.complete
+        sets.append(weakref.ref(pre.landmarks))
+    gc.collect()
+    assert [s() is None for s in sets] == [True, True, False]   # the byte cap holds for the grid, not per weight
+    assert not pre.start(g, 0.0, 8)
+    gc.collect()
+    assert sets[2]() is None
+    assert pre.stop(WAIT)
+
+
+def test_the_intake_fills_only_for_configurations_that_run_plain_searches():
+    _, g = costed_map(60, 12)
+    url = "http://127.0.0.1:9"   # never called: nothing here plans
+    for source, fallback, base_url, plain in (
+            ("auto", "coarse", "", False), ("coarse", "coarse", "", False), ("none", "coarse", "", True),
+            ("auto", "coarse", url, False), ("auto", "none", url, True), ("llm", "none", url, True)):
+        cfg = PlannerConfig(waypoint_source=source, fallback_source=fallback, llm_base_url=base_url, cost_weight=2.0,
+                            smooth=False)
+        with IllmPlanner(cfg) as planner:
+            planner.prepare(g)
+            assert (planner.landmarks._fill is not None) is plain, (source, fallback)
+        assert cfg.runs_plain_searches() is plain
+    # With an LLM, a few-shot store means learning's plain baseline after each LLM plan (the node: with learning on).
+    llm = dict(waypoint_source="auto", llm_base_url=url, cost_weight=2.0)
+    assert not PlannerConfig(**llm).runs_plain_searches()
+    assert PlannerConfig(**llm, store_path="examples.json").runs_plain_searches()
+    assert not PlannerConfig(**llm, store_path="examples.json", learning=False).runs_plain_searches()
+    assert not PlannerConfig(waypoint_source="auto", store_path="examples.json").runs_plain_searches()  # no LLM
+
+
+def test_a_map_replaced_before_it_settles_starts_no_fill_and_its_plans_compute_their_own(monkeypatch):
+    prob, g = costed_map(120, 13)
+    _, g2 = costed_map(120, 14)
+    fill_dijkstras = []
+    real = KL.lower_bound_run
+
+    def counted(*args):
+        if threading.current_thread().name == "settling":
+            fill_dijkstras.append(1)
+        return real(*args)
+    monkeypatch.setattr(KL, "lower_bound_run", counted)
+    pre = LandmarkPrecompute(name="settling", settle=WAIT)
+    assert pre.start(g, 2.0, 8)
+    first = pre._fill
+    r = plan_path(g, prob.start, prob.goal, cost_weight=2.0)
+    assert r.landmarks >= 1 and r.landmark_ms > 0.0     # no fill runs yet: the plan computes the two it picks
+    assert pre.start(g2, 2.0, 8)                        # the next costmap, before the first one settled
+    first.thread.join(WAIT)
+    assert not first.thread.is_alive() and not first.complete and first.landmarks is None
+    assert L.landmarks_for(g, 2.0, 8).used == 2 and not fill_dijkstras   # only the plan's two
+    assert pre.stop(WAIT) and not fill_dijkstras
+
+
+def test_a_cancel_stops_the_candidates_between_their_ring_scans(monkeypatch):
+    _, g = costed_map(120, 15)
+    gate, entered, scans = threading.Event(), threading.Event(), []
+    real = K.nearest_ring
+
+    def gated(*args):
+        if threading.current_thread().name == "scanning":
+            scans.append(1)
+            entered.set()
+            assert gate.wait(WAIT), "the test never opened the gate"
+        return real(*args)
+    monkeypatch.setattr(K, "nearest_ring", gated)
+    pre = LandmarkPrecompute(name="scanning")
+    assert pre.start(g, 2.0, 8) and entered.wait(WAIT)
+    fill = pre._fill
+    pre.stop()
+    gate.set()
+    assert pre.stop(WAIT) and not fill.thread.is_alive()
+    assert len(scans) == 1 and not fill.complete and fill.error is None    # no scan after the cancel
+    assert L.landmarks_for(g, 2.0, 8).used == 0     # nothing cached by the cancelled build: made afresh
+
+
+class CancelAfter:
+    """A cancel event that reads set from its ``n``-th look on (a deterministic point inside a run)."""
+
+    def __init__(self, n):
+        self.looks, self.n = 0, n
+
+    def is_set(self):
+        self.looks += 1
+        return self.looks >= self.n
+
+
+def test_a_cancel_stops_a_dijkstra_while_it_marks_the_cells_unreached(monkeypatch):
+    g = Grid(np.zeros((64, 64), np.int8)).with_costs(4.0, 0.5)
+    monkeypatch.setattr(KL, "INIT_CHUNK", 256, raising=False)       # 16 chunks
+    runs = []
+    real = KL.lower_bound_run
+    monkeypatch.setattr(KL, "lower_bound_run", lambda *a: runs.append(1) or real(*a))
+    out = np.zeros(g.width * g.height, dtype=np.int32)
+    cancel = CancelAfter(3)
+    assert KL.lower_bound_distances(g.passable_flat, g.costs_flat, 0.02, g.width, g.height, 0, True, 2.0 ** 10,
+                                    out, cancel) == KL.CANCELLED
+    assert not runs and cancel.looks == 3 and (out[:2 * 256] == KL.UNREACHED).all() and (out[2 * 256:] == 0).all()
+
+
+def test_a_fill_thread_that_cannot_start_leaves_no_fill_behind(monkeypatch):
+    _, g = costed_map(40, 16)
+    pre = LandmarkPrecompute()
+
+    def refuse(self):
+        raise RuntimeError("can't start new thread")
+    monkeypatch.setattr(threading.Thread, "start", refuse)
+    with pytest.raises(RuntimeError):
+        pre.start(g, 2.0, 8)
+    monkeypatch.undo()
+    assert pre._fill is None and pre.landmarks is None and not pre.complete
+    assert pre.start(g, 2.0, 8) and pre.wait(WAIT) and pre.complete       # a retry starts afresh
+    assert pre.stop(WAIT)
+
+
+def test_stop_waits_for_every_cancelled_fill_and_then_holds_none(monkeypatch):
+    _, g1 = costed_map(100, 17)
+    _, g2 = costed_map(100, 18)
+    gate = Gate(monkeypatch, g1)
+    pre = LandmarkPrecompute()
+    assert pre.start(g1, 2.0, 8) and gate.entered.wait(WAIT)
+    first = pre._fill
+    try:
+        assert pre.start(g2, 2.0, 8) and pre.wait(WAIT) and pre.complete   # the second is done, the first held
+        second = weakref.ref(pre._fill)
+        assert not pre.stop(0.0)       # the first, cancelled before, still runs
+    finally:
+        gate.gate.set()
+    assert pre.stop(WAIT) and not first.thread.is_alive()
+    del first
+    gc.collect()
+    assert second() is None and pre._fill is None    # a stopped precompute holds no grid and no tables

@@ -332,9 +332,9 @@ def test_two_first_queries_on_a_map_share_one_landmarks_object(monkeypatch):
     g = make_problem("lines", 60, 0).to_grid().with_costs(8.0, 0.4)
     slow = L._candidates
 
-    def slow_candidates(grid, k):
+    def slow_candidates(grid, k, *rest):
         time.sleep(0.2)  # both threads inside the build at once
-        return slow(grid, k)
+        return slow(grid, k, *rest)
     monkeypatch.setattr(L, "_candidates", slow_candidates)
     got = []
     threads = [threading.Thread(target=lambda: got.append(L.landmarks_for(g, 2.0, 8))) for _ in range(2)]

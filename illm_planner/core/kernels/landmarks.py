@@ -47,6 +47,8 @@ LB_LEN = 6
 #: Cells a run settles between two returns to Python: ~10-20 ms of a Dijkstra
 #: (~110 ns a cell), about a search kernel's budget.
 LB_BUDGET = 1 << 17
+#: Cells of ``out`` a run's start marks unreached between two looks at its cancel event (4 MB, a few ms).
+INIT_CHUNK = 1 << 20
 #: :func:`lower_bound_distances` stopped by its ``cancel`` event (``out`` is incomplete).
 CANCELLED = -2
 
@@ -68,8 +70,9 @@ def ring_buckets(cw, inv_q) -> int:
 def lower_bound_run(passable, cost, cw, width, height, conn8, inv_q, out, state, heads, rc, rn, st, budget):
     """Run (or resume) the Dijkstra of ``st[LB_SOURCE]`` on the symmetric lower-bound graph, quanta of ``1 / inv_q``.
 
-    ``out`` (int32, one per cell) receives the distances, ``UNREACHED``
-    elsewhere; ``state`` (uint8, one per cell, zeros at the start) marks
+    ``out`` (int32, one per cell, all ``UNREACHED`` at the start: the
+    caller fills it, a cancellable chunk at a time) receives the distances;
+    ``state`` (uint8, one per cell, zeros at the start) marks
     queued (1) and settled (2) cells; ``heads`` (int64, :func:`ring_buckets`
     of them, all -1 at the start) are the bucket lists and ``rc``/``rn``
     (int32 cell, int64 next) their entry pool; ``st`` (int64,
@@ -94,8 +97,6 @@ def lower_bound_run(passable, cost, cw, width, height, conn8, inv_q, out, state,
     cap = len(rc)
     unit = np.int64(inv_q)
     if st[LB_USED] == 0:
-        for i in range(width * height):
-            out[i] = UNREACHED
         source = st[LB_SOURCE]
         rc[0] = source
         rn[0] = -1
@@ -177,11 +178,17 @@ def lower_bound_distances(passable, cost, cw, width, height, source, conn8, inv_
     Returns the largest distance, -1 when one would reach
     :data:`LANDMARK_UNITS` (retry with a coarser quantum), or
     :data:`CANCELLED` once ``cancel`` (a ``threading.Event``) is set,
-    looked at after every ``budget`` cells (default :data:`LB_BUDGET`).
+    looked at after every ``budget`` cells (default :data:`LB_BUDGET`) and
+    every :data:`INIT_CHUNK` cells of the start's marking ``out`` unreached.
     ``out`` is complete only when a distance is returned. Between budgets
     the GIL is taken only for the look at ``cancel``.
     """
     budget = LB_BUDGET if budget is None else int(budget)
+    # The start of a run writes every cell (64 MB at 4000², 86 ms on fresh pages): in chunks, cancellable.
+    for lo in range(0, width * height, INIT_CHUNK):
+        if cancel is not None and cancel.is_set():
+            return CANCELLED
+        out[lo:lo + INIT_CHUNK] = UNREACHED
     state = np.zeros(width * height, dtype=np.uint8)
     heads = np.full(ring_buckets(cw, inv_q), -1, dtype=np.int64)
     rc = np.empty(1024, dtype=np.int32)
