@@ -23,7 +23,7 @@ from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
 from .core.checks import is_finite_real, is_int
 from .core.errors import InputError
 from .guidance.llm_client import DEFAULT_PROMPT_THROUGHPUT, RESPONSE_FORMATS, redact_url
-from .guidance.registry import FALLBACK_SOURCES, PLANNER_SOURCES
+from .guidance.registry import FALLBACK_SOURCES, PLANNER_SOURCES, SOURCES
 from .guidance.source import resolve_source
 
 __all__ = ["ConfigError", "PlannerConfig", "validate_config", "config_from_mapping", "WAYPOINT_SOURCES",
@@ -253,6 +253,26 @@ class PlannerConfig:
         """The source ``waypoint_source`` names (:func:`~illm_planner.guidance.source.resolve_source`:
         ``auto`` is ``llm`` when an LLM base URL is configured, else ``coarse``)."""
         return resolve_source(self.waypoint_source, bool(self.llm_base_url))
+
+    def runs_plain_searches(self, llm: Optional[bool] = None, store: Optional[bool] = None) -> bool:
+        """Whether plans under this configuration run plain (unguided) searches of their map as a rule.
+
+        What the weighted search's landmarks serve, so the map intake
+        computes them only then: source ``none``; an LLM source with
+        ``fallback_source`` ``none`` (each failed or refused answer) or, with
+        an LLM, a few-shot store (learning's plain baseline of each LLM
+        plan). The coarse source guides every search by its waypoints
+        (bar a query whose sketch is one straight line, which computes the
+        landmarks it picks itself). ``llm`` (an LLM is configured) defaults
+        to ``llm_base_url`` set, ``store`` to ``store_path`` set with
+        ``learning`` on.
+        """
+        llm = bool(self.llm_base_url) if llm is None else llm
+        store = bool(self.store_path) and self.learning if store is None else store
+        source = resolve_source(self.waypoint_source, llm)
+        if not SOURCES[source].uses_llm:
+            return source == "none"
+        return self.fallback_source == "none" or (llm and store)
 
 
 def _declared(f: dataclasses.Field) -> Parameter:

@@ -419,14 +419,18 @@ class IllmPlanner:
         """Take ``grid`` in as the map the next plans use: what they share is computed now, not in the first.
 
         The free-space labels (every plan compares the start's and the
-        goal's) are computed here; with ``cost_weight`` > 0 the landmarks of
-        the weighted search (:mod:`illm_planner.core.landmark_precompute`)
-        start in a background thread, cancelling those of the grid prepared
-        before. A plan never waits for them: one arriving first uses the
+        goal's) are computed here; with ``cost_weight`` > 0, when the plans
+        run plain searches (:meth:`PlannerConfig.runs_plain_searches
+        <illm_planner.config.PlannerConfig.runs_plain_searches>`: source
+        ``none``, ...), the landmarks of the weighted search
+        (:mod:`illm_planner.core.landmark_precompute`) start in a background
+        thread, cancelling those of the grid prepared before. A plan never waits for them: one arriving first uses the
         landmarks done so far, or octile. Returns once the labels are made.
         """
         free_components(grid)
-        self._landmarks.start(grid, self.config.cost_weight, self.config.connectivity)
+        # No plain search, no landmark read (PlannerConfig.runs_plain_searches): cost_weight 0 starts none.
+        plain = self.config.runs_plain_searches(self.has_llm, self.store is not None)
+        self._landmarks.start(grid, self.config.cost_weight if plain else 0.0, self.config.connectivity)
 
     @property
     def landmarks(self) -> LandmarkPrecompute:

@@ -376,8 +376,10 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
         try:
             with self._landmarks_lock:
                 active = self._lease.current
-                self._landmarks.start(None if active.map is None else active.map.grid, active.config.cost_weight,
-                                      active.config.connectivity)
+                cfg = active.config
+                # Guided plans (the coarse source, the default) read no landmarks: cost_weight 0 starts none.
+                self._landmarks.start(None if active.map is None else active.map.grid,
+                                      cfg.cost_weight if cfg.runs_plain_searches() else 0.0, cfg.connectivity)
         except Exception as exc:  # noqa: BLE001 - e.g. no thread left: the map and the config stay taken
             self._log("warning", f"landmark precompute not started, plans compute their landmarks themselves: "
                                  f"{type(exc).__name__}: {exc}")
