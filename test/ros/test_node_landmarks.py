@@ -6,12 +6,15 @@ it spent computing them). Where the fill must still be running, its
 budgeted kernel is held at a gate: nothing here asserts a speed.
 """
 
+import gc
 import threading
+import weakref
 
 import pytest
 from builtin_interfaces.msg import Time
 from ros_harness import TIMEOUT, make_pose
 
+from illm_planner.core import landmark_precompute as LP
 from illm_planner.core import landmarks as L
 from illm_planner.core.grid import Frame, Grid
 from illm_planner.core.kernels import landmarks as KL
@@ -24,6 +27,12 @@ RES = 0.05
 # Soft inflation out to 10 cells, decay 0.3 per cell (the cost benchmark's), plain weighted plans.
 PARAMS = {"cost_weight": 2.0, "inflation_radius": 10 * RES, "cost_scaling_factor": 0.3 / RES,
           "waypoint_source": "none", "smooth": False}
+
+
+@pytest.fixture(autouse=True)
+def fill_at_once(monkeypatch):
+    """The node's fills start at once (no map here is replaced by a costmap stream)."""
+    monkeypatch.setattr(LP, "FILL_SETTLE_S", 0.0, raising=False)
 
 
 class Recording:
@@ -76,9 +85,13 @@ def test_a_weighted_plan_after_map_intake_computes_no_landmark(ros):
     assert r.landmarks >= 1 and r.landmark_ms == 0.0
     assert r.cost == pytest.approx(optimum(grid, prob, 2.0), rel=1e-12)
     # A new cost_weight: the same grid, landmarks for the new weight, computed before the next plan needs them.
+    weight_2 = weakref.ref(pre.landmarks)
     assert all(x.successful for x in ros.set_parameters({"cost_weight": 3.0}))
     assert node.map_state.grid is grid
     assert pre.wait(TIMEOUT) and pre.complete and pre.landmarks is L.landmarks_for(grid, 3.0, 8)
+    gc.collect()
+    assert weight_2() is None          # one landmark set a grid: the last weight's tables are let go
+    weight_3 = weakref.ref(pre.landmarks)
     assert len(ros.call(centre(prob.start), centre(prob.goal)).poses) > 1
     r = results[-1].search
     assert r.landmarks >= 1 and r.landmark_ms == 0.0
@@ -86,6 +99,8 @@ def test_a_weighted_plan_after_map_intake_computes_no_landmark(ros):
     # cost_weight 0: binary plans, nothing to precompute.
     assert all(x.successful for x in ros.set_parameters({"cost_weight": 0.0}))
     assert pre.landmarks is None
+    gc.collect()
+    assert weight_3() is None          # and freed once binary plans need none
 
 
 def test_a_plan_racing_the_intake_fill_is_answered_and_a_new_map_cancels_the_fill(ros, monkeypatch):
@@ -132,13 +147,37 @@ def test_a_plan_racing_the_intake_fill_is_answered_and_a_new_map_cancels_the_fil
     assert r.cost == pytest.approx(optimum(grid2, prob2, 2.0), rel=1e-12)
 
 
-def test_shutdown_stops_the_fill(ros):
+def test_shutdown_stops_the_fill(ros, monkeypatch):
     results = []
     node = start(ros, results)
+    held, entered = [], threading.Event()
+    real = KL.lower_bound_run
+
+    def gated(*args):           # the fill's first budget returns only once the fill is cancelled
+        entered.set()
+        assert held and held[0].cancel.wait(TIMEOUT), "the fill was never cancelled"
+        return real(*args)
+    monkeypatch.setattr(KL, "lower_bound_run", gated)
     _, msg = line_map(120, 4)
     ros.publish_map(msg)
     assert node.wait_for_maps(1, TIMEOUT)
     fill = node.landmark_precompute._fill
+    held.append(fill)
+    assert entered.wait(TIMEOUT)          # inside its first Dijkstra: it cannot end by itself
     node.stop_work()
-    assert fill.cancel.is_set() and not fill.thread.is_alive()
+    assert fill.cancel.is_set() and not fill.thread.is_alive() and not fill.complete
     assert node.landmark_precompute._fill is None
+
+
+def test_guided_plans_start_no_fill_until_the_source_runs_plain_searches(ros):
+    results = []
+    node = start(ros, results, waypoint_source="coarse")
+    prob, msg = line_map(140, 5)
+    ros.publish_map(msg)
+    assert node.wait_for_maps(1, TIMEOUT)
+    pre = node.landmark_precompute
+    assert pre._fill is None          # coarse waypoints guide every search: the astar kernel reads no landmark
+    assert len(ros.call(centre(prob.start), centre(prob.goal)).poses) > 1
+    assert results[-1].source == "coarse" and results[-1].search.landmarks == 0
+    assert all(x.successful for x in ros.set_parameters({"waypoint_source": "none"}))
+    assert pre.wait(TIMEOUT) and pre.complete and pre.landmarks is L.landmarks_for(node.map_state.grid, 2.0, 8)
