@@ -17,7 +17,8 @@ lazily, when a weighted plain query first picks it (by octile: the ones
 behind its start and goal) (at most :data:`PER_QUERY` per query, so the
 first query on a map pays one or two Dijkstras over the map), and cached
 on the grid (:meth:`Grid.cached`; a grid is immutable, and
-:meth:`Grid.with_costs` drops them with the costs). Memory: 4 bytes a cell
+:meth:`Grid.with_costs` drops them with the costs), one set a grid
+(another ``cost_weight`` replaces it). Memory: 4 bytes a cell
 per computed landmark, at most :data:`LANDMARK_BYTES` in all (then queries
 use the ones computed).
 
