@@ -7,8 +7,8 @@ starts them when a map (or a configuration) is taken in, in one daemon
 thread, on the very grid the plans use (the distances are cached on it):
 
 * every candidate up to the byte cap (:data:`.landmarks.LANDMARK_BYTES`,
-  4 bytes a cell each), in the candidates' order: all 8 up to 2000²
-  (32 MB at 1000², 128 MB at 2000²), 3 at 3000², 2 at 4000², none past
+  4 bytes a cell each), in the candidates' order: all 16 up to 1400²
+  (64 MB at 1000²), 8 at 2000² (128 MB), 3 at 3000², 2 at 4000², none past
   ~5800² (one would not fit); one after another on one core, since the
   machine's other core is the plans', at nice +10 (:data:`FILL_NICENESS`),
   so on a busy machine the plans get the cores first;
