@@ -22,6 +22,7 @@ import time
 import uuid
 from typing import Optional
 
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 __all__ = ["HeartbeatBond", "make_bond", "BOND_TOPIC", "HEARTBEAT_PERIOD", "HEARTBEAT_TIMEOUT"]
@@ -59,8 +60,13 @@ class HeartbeatBond:
         self._sister_seen: Optional[float] = None
         self._broken = False
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self._pub = node.create_publisher(Status, BOND_TOPIC, qos)
-        self._sub = node.create_subscription(Status, BOND_TOPIC, self._on_status, QoSProfile(depth=100))
+        # No QoS event handlers: rclpy's default ones are waitables that its 7.1 executor adds to
+        # the wait set even when destroyed (by a deactivate on another thread) after it listed
+        # them, and the InvalidHandle stops the executor; plain entities are skipped when destroyed.
+        self._pub = node.create_publisher(Status, BOND_TOPIC, qos,
+                                          event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+        self._sub = node.create_subscription(Status, BOND_TOPIC, self._on_status, QoSProfile(depth=100),
+                                             event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         self._timer = node.create_timer(HEARTBEAT_PERIOD, lambda: self._publish(True))
         self._publish(True)
 

@@ -44,6 +44,7 @@ import math
 import threading
 import time
 from collections import deque
+from contextlib import contextmanager
 from typing import Deque, Dict, List
 
 from geometry_msgs.msg import PoseStamped
@@ -54,6 +55,8 @@ from nav_msgs.msg import Path
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.duration import Duration
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidHandle
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from msg_adapters import cell_from_pose, path_from_cells
@@ -86,6 +89,12 @@ COSTMAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+#: For a subscription destroyed on a transition: no QoS event handlers. rclpy's default ones are
+#: waitables its 7.1 executor adds to the wait set even when destroyed from another thread after
+#: it listed them (InvalidHandle stops the executor); a plain subscription is skipped when destroyed.
+NO_EVENT_HANDLERS = SubscriptionEventCallbacks(use_default_callbacks=False)
+
+
 class PlanFailure(Exception):
     """A goal's failure: the Jazzy error code name (``"NO_VALID_PATH"``) and why."""
 
@@ -114,6 +123,53 @@ class _Goal:
         self.cancel = threading.Event()   # set with the outcome: the search stops at its next budget
         self.accepted_at = time.perf_counter()
         self.outcome = None               # (state, result) once ended
+
+
+class _HeldActionServer(ActionServer):
+    """rclpy's ActionServer, safe to destroy from a lifecycle transition while the executor runs.
+
+    rclpy 7.1's executor holds an action server's handle only while it builds
+    and waits on a wait set: ``add_to_wait_set`` is called even for a server
+    whose handle could not be entered (destroyed meanwhile), ``is_ready`` runs
+    before the server leaves the node's waitables, and ``take_data`` /
+    ``execute`` run later on a pool thread holding nothing. A ``destroy()``
+    from the change_state callback on another executor thread in any of those
+    gaps leaves rcl a null server ("action server pointer is invalid") and the
+    RCLError stops the executor. Here each of those entry points holds the
+    handle, so a destroy waits until the executor lets go, and a server
+    already destroyed is skipped as rclpy skips a destroyed service or timer.
+    """
+
+    @contextmanager
+    def _held(self):
+        try:
+            self._handle.__enter__()
+        except InvalidHandle:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            self._handle.__exit__(None, None, None)
+
+    def add_to_wait_set(self, wait_set):
+        with self._held() as alive:
+            if alive:
+                super().add_to_wait_set(wait_set)
+
+    def is_ready(self, wait_set):
+        with self._held() as alive:
+            return alive and super().is_ready(wait_set)
+
+    def take_data(self):
+        with self._held() as alive:
+            return super().take_data() if alive else {}
+
+    async def execute(self, taken_data):
+        # Every callback here is a plain function: the coroutine does not suspend while it holds.
+        with self._held() as alive:
+            if alive:
+                await super().execute(taken_data)
 
 
 def _code_name(result_type, code: int) -> str:
@@ -193,11 +249,12 @@ class Nav2Server:
         self.global_frame = config.global_frame
         self.robot_base_frame = config.robot_base_frame
         self.transform_tolerance = config.transform_tolerance
-        self._tf = make_tf(node)
+        if self._tf is None:  # kept through cleanup (see cleanup)
+            self._tf = make_tf(node)
         for action_type, name in ((ComputePathToPose, "compute_path_to_pose"),
                                   (ComputePathThroughPoses, "compute_path_through_poses")):
             # A goal is executed only once it has its outcome, with its own callback (see _finish).
-            self._entities.append(ActionServer(
+            self._entities.append(_HeldActionServer(
                 node, action_type, name, execute_callback=self._execute_unowned, callback_group=self._group,
                 goal_callback=self._on_goal, handle_accepted_callback=self._on_accepted,
                 cancel_callback=self._on_cancel, result_timeout=RESULT_TIMEOUT_S))
@@ -209,7 +266,8 @@ class Nav2Server:
                                                   self._clear_costmap, callback_group=node._map_group))
         if config.costmap_topic:
             self._entities.append(node.create_subscription(
-                Costmap, config.costmap_topic, self._on_costmap, COSTMAP_QOS, callback_group=node._map_group))
+                Costmap, config.costmap_topic, self._on_costmap, COSTMAP_QOS, callback_group=node._map_group,
+                event_callbacks=NO_EVENT_HANDLERS))
 
     def activate(self) -> None:
         """Accept goals from now on."""
@@ -240,9 +298,10 @@ class Nav2Server:
             else:
                 node.destroy_subscription(entity)
         self._entities = []
-        if self._tf is not None:
-            self._tf.destroy()
-            self._tf = None
+        # The TF listener stays: its subscriptions carry rclpy's default QoS event handlers,
+        # waitables that rclpy 7.1's executor adds to its wait set even when destroyed from
+        # another thread after it listed them (InvalidHandle, the executor stops). It is
+        # destroyed with the node, after the executor.
 
     def shutdown(self) -> None:
         """End every live goal ("shutting down") and let the workers go (quick: waits for nothing).
