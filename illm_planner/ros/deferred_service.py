@@ -24,11 +24,13 @@ __all__ = ["DeferredService"]
 
 _STOP = object()
 #: Pauses between sends of a response the middleware dropped because the client's
-#: reader was not matched yet (see response_check.py); each send itself waits up to
-#: 100 ms for the match. About 3 s in all: longer than the server's side of the
-#: discovery lagged under load here, short enough that a client that never matches
-#: (incompatible QoS) holds a planning thread briefly.
-RESEND_PAUSES = (0.05, 0.1, 0.2, 0.4, 0.8, 0.8)
+#: reader was not matched yet (see response_check.py). Each send itself waits up to
+#: 100 ms for the match inside rclpy with the GIL held, stalling every thread of the
+#: process, so there are few sends, far apart: 4 in all (0.4 s of stall per lost
+#: response) over about 3.3 s, longer than the server's side of the discovery lagged
+#: under load here, short enough that a client that never matches (incompatible QoS)
+#: holds a thread briefly.
+RESEND_PAUSES = (0.3, 1.0, 2.0)
 
 #: ``serve(request, response)`` fills the response and returns what to run once it is sent, or None.
 Serve = Callable[[object, object], Optional[Callable[[], None]]]
@@ -83,6 +85,8 @@ class DeferredService:
         self._dropped_sends = 0
         self._lost = 0
         self._send: Optional[Callable] = None
+        self._stopped = threading.Event()  # wakes resends pausing between attempts
+        self._resenders: List[threading.Thread] = []
         self._threads: List[threading.Thread] = [
             threading.Thread(target=self._work, name=f"{name}_{i}", daemon=True) for i in range(workers)]
         for t in self._threads:
@@ -96,13 +100,13 @@ class DeferredService:
             with self._lock:
                 job = self._jobs.get(id(response))
             if job is None:  # answered in the callback (refused)
-                self._send_response(response, header)
+                self._send_then(response, header, None, on_executor=True)
                 return
             with job.lock:
                 job.header = header
                 ready = job.served
             if ready:
-                self._deliver(job)
+                self._deliver(job, on_executor=True)
 
         service.send_response = send_when_served
 
@@ -164,47 +168,91 @@ class DeferredService:
                     job.served = True
                     ready = job.header is not None
                 if ready:
-                    self._deliver(job)
+                    self._deliver(job, on_executor=False)
             # Not kept while waiting for the next request: a sent 4000 x 4000 plan is ~28,000
             # Python objects, whose freeing ran in the next request's time (1-2 ms of its wait
             # for a worker) and whose every garbage collection until then swept them again.
             job = after_send = None
 
-    def _deliver(self, job: _Job) -> None:
+    def _deliver(self, job: _Job, *, on_executor: bool) -> None:
         with self._lock:
             # Whoever removes the job sends its one answer: a worker, or stop() for a
             # plan abandoned at shutdown (whose worker may still finish later).
             if self._jobs.pop(id(job.response), None) is None:
                 return
-        if self._send_response(job.response, job.header) and job.after_send is not None:
-            try:
-                job.after_send()
-            except Exception as exc:  # noqa: BLE001 - the response is out; only the extras failed
-                self._log("warning", f"after sending a response: {type(exc).__name__}: {exc}")
+        self._send_then(job.response, job.header, job.after_send, on_executor=on_executor)
 
-    def _send_response(self, response, header) -> bool:
-        """Send, and send again while the middleware drops the response for a client not matched yet."""
-        for attempt, pause in enumerate((*RESEND_PAUSES, None), start=1):
-            try:
-                with watch_send() as sent:
-                    self._send(response, header)
-            except Exception as exc:  # noqa: BLE001 - e.g. the service was destroyed at shutdown
-                self._log("warning", f"could not send a response: {type(exc).__name__}: {exc}")
-                return False
-            if not sent.dropped:
-                if attempt > 1:
-                    self._log("info", f"response delivered at attempt {attempt}: the client's response "
-                                      "reader had not been matched yet")
-                return True
+    def _send_then(self, response, header, after_send: Optional[Callable[[], None]], *, on_executor: bool) -> None:
+        """Send, and run ``after_send`` once delivered; a dropped send is sent again.
+
+        On an executor thread only the first send happens here: the resends
+        (seconds of pauses) go to a thread of their own, so a refused request
+        or a plan served before the executor handed over its header holds no
+        executor thread. A worker sends again itself.
+        """
+        delivered = self._send_once(response, header, 1)
+        if delivered is None:
+            if on_executor:
+                thread = threading.Thread(target=self._resend_then, args=(response, header, after_send),
+                                          name="response_resend", daemon=True)
+                with self._lock:
+                    self._resenders = [t for t in self._resenders if t.is_alive()]
+                    self._resenders.append(thread)
+                thread.start()
+                return
+            delivered = self._resend(response, header)
+        if delivered:
+            self._after_send(after_send)
+
+    def _resend_then(self, response, header, after_send: Optional[Callable[[], None]]) -> None:
+        if self._resend(response, header):
+            self._after_send(after_send)
+
+    def _after_send(self, after_send: Optional[Callable[[], None]]) -> None:
+        if after_send is None:
+            return
+        try:
+            after_send()
+        except Exception as exc:  # noqa: BLE001 - the response is out; only the extras failed
+            self._log("warning", f"after sending a response: {type(exc).__name__}: {exc}")
+
+    def _send_once(self, response, header, attempt: int) -> Optional[bool]:
+        """True: delivered; False: the send failed (logged); None: dropped (or maybe), to send again."""
+        try:
+            with watch_send() as sent:
+                self._send(response, header)
+        except Exception as exc:  # noqa: BLE001 - e.g. the service was destroyed at shutdown
+            self._log("warning", f"could not send a response: {type(exc).__name__}: {exc}")
+            return False
+        if sent.dropped:
             with self._lock:
                 self._dropped_sends += 1
-                stopping = self._stopping
-            if pause is None or stopping:  # shutdown stays bounded: no pauses then
-                break
             if attempt == 1:
                 self._log("warning", "a response was dropped: the client's response reader is not matched "
                                      f"yet ({sent.detail}); sending it again for up to {sum(RESEND_PAUSES):g} s")
-            time.sleep(pause)
+            return None
+        if sent.unsure and attempt == 1:
+            # Another thread swapped the warnings state during the send (numba compiling
+            # inside catch_warnings): a drop would have gone to its record. Sent again once
+            # more; a client ignores an answer to a request no longer pending (rclpy, rclcpp).
+            self._log("info", "could not tell whether a response was dropped (the warnings state changed "
+                              "during the send); sending it again")
+            return None
+        if attempt > 1:
+            self._log("info", f"response delivered at attempt {attempt}: the client's response "
+                              "reader had not been matched yet")
+        return True
+
+    def _resend(self, response, header) -> bool:
+        """Send again after each of :data:`RESEND_PAUSES` until delivered; False when lost."""
+        attempt = 1
+        for pause in RESEND_PAUSES:
+            if self._stopped.wait(pause):  # shutdown stays bounded: no more pauses then
+                break
+            attempt += 1
+            delivered = self._send_once(response, header, attempt)
+            if delivered is not None:
+                return delivered
         with self._lock:
             self._lost += 1
         self._log("error", f"response lost after {attempt} attempt(s): the client's response reader never "
@@ -217,6 +265,7 @@ class DeferredService:
         """Refuse new requests; a worker answers a queued one it takes "shutting down" (stop() answers the rest)."""
         with self._lock:
             self._stopping = True
+        self._stopped.set()
 
     def stop(self, timeout: float) -> int:
         """Answer every accepted request, waiting at most ``timeout`` s for the workers; returns those still busy.
@@ -244,6 +293,10 @@ class DeferredService:
         for t in self._threads:
             t.join(max(0.0, deadline - time.monotonic()))
         with self._lock:
+            resenders = list(self._resenders)
+        for t in resenders:  # woken by begin_stop: at most one more send each
+            t.join(max(0.0, deadline - time.monotonic()))
+        with self._lock:
             abandoned = list(self._jobs.values())
         for job in abandoned:
             self._answer_stopping(job, type(job.response)())
@@ -262,10 +315,10 @@ class DeferredService:
                     job.served = True
                     ready = job.header is not None
                 if ready:
-                    self._deliver(job)
+                    self._deliver(job, on_executor=False)
             return
         with self._lock:
             if self._jobs.pop(id(job.response), None) is None:
                 return  # its worker answered meanwhile
         self._refuse(job.request, response, "ShuttingDownError: the node is shutting down", False)
-        self._send_response(response, header)
+        self._send_then(response, header, None, on_executor=False)

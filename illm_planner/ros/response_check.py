@@ -36,13 +36,20 @@ _install_lock = threading.Lock()
 
 
 class SendRecord:
-    """What happened to one send on this thread: ``dropped`` and the middleware's ``detail``."""
+    """What happened to one send on this thread: ``dropped`` and the middleware's ``detail``.
 
-    __slots__ = ("dropped", "detail")
+    ``unsure``: the hook or its filter was no longer in place after the send.
+    Another thread inside ``warnings.catch_warnings`` (numba's compiler, pytest)
+    swaps the process-wide warnings state, and a drop meanwhile goes to its
+    record instead; the sender cannot tell, and should send again.
+    """
+
+    __slots__ = ("dropped", "detail", "unsure")
 
     def __init__(self) -> None:
         self.dropped = False
         self.detail: Optional[str] = None
+        self.unsure = False
 
 
 def _make_hook(previous):
@@ -91,3 +98,6 @@ def watch_send() -> Iterator[SendRecord]:
         yield record
     finally:
         _local.record = outer
+    # A swap that is undone before this point goes unseen: catch_warnings puts back the very
+    # objects it replaced, so nothing tells it happened.
+    record.unsure = not record.dropped and not _installed()

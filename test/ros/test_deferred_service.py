@@ -161,6 +161,14 @@ def test_a_client_that_never_matches_costs_a_bounded_wait_and_an_error_line():
 
 
 def test_the_send_check_takes_only_the_dropped_response_warning_of_its_own_thread():
+    def warn_drop(text, watched, out):
+        if watched:
+            with watch_send() as sent:
+                warnings.warn(f"{DROPPED_RESPONSE_TEXT} (timeout): {text}", RuntimeWarning, stacklevel=1)
+            out.append(sent)
+        else:
+            warnings.warn(f"{DROPPED_RESPONSE_TEXT} (timeout): {text}", RuntimeWarning, stacklevel=1)
+
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
         with watch_send() as sent:
@@ -171,7 +179,99 @@ def test_the_send_check_takes_only_the_dropped_response_warning_of_its_own_threa
         assert sent.dropped and sent.detail.endswith("x")
         # Outside a watched send (another thread's, an action server's) it is shown as before.
         warnings.warn(f"{DROPPED_RESPONSE_TEXT} (timeout): y", RuntimeWarning, stacklevel=1)
-    assert [str(w.message) for w in seen] == ["something else", f"{DROPPED_RESPONSE_TEXT} (timeout): y"]
+        # While this thread watches a send, another thread's drop is not taken for this one's,
+        # whether that thread watches its own send or not.
+        theirs = []
+        with watch_send() as mine:
+            for text, watched in (("unwatched", False), ("watched", True)):
+                other = threading.Thread(target=warn_drop, args=(text, watched, theirs))
+                other.start()
+                other.join(TIMEOUT)
+        assert not mine.dropped
+        assert len(theirs) == 1 and theirs[0].dropped and theirs[0].detail.endswith("watched")
+    assert [str(w.message) for w in seen] == ["something else", f"{DROPPED_RESPONSE_TEXT} (timeout): y",
+                                              f"{DROPPED_RESPONSE_TEXT} (timeout): unwatched"]
+
+
+class ThreadRecordingDroppingService(DroppingService):
+    """A DroppingService that notes which thread made each attempt."""
+
+    def __init__(self, drops):
+        super().__init__(drops)
+        self.threads = []
+
+    def send_response(self, response, header):
+        self.threads.append(threading.current_thread())
+        super().send_response(response, header)
+
+
+def test_a_response_dropped_on_an_executor_thread_is_sent_again_from_another_thread():
+    """The executor's thread sends a refused request's answer, and a plan's served before it
+    handed over the header: it sends once, and the seconds of resends run elsewhere."""
+    ds, _svc, gate, _served, _refused, published = make(workers=1, queue_size=1)
+    svc = ThreadRecordingDroppingService(drops=2)
+    ds.attach(svc)
+    executor_call(ds, svc, "running", "h1")
+    while ds._queue.qsize():  # the worker took it and waits on the gate
+        threading.Event().wait(0.01)
+    executor_call(ds, svc, "queued", "h2")
+    refused = executor_call(ds, svc, "extra", "h3")    # queue full: answered in the callback
+    assert svc.wait_sent(1) == [(refused, "h3")] and svc.attempts == 3
+    assert svc.threads[0] is threading.current_thread()
+    assert all(t is not threading.current_thread() for t in svc.threads[1:]), svc.threads
+    gate.set()
+    svc.wait_sent(3)
+    # Served before the header: the executor's send is again the first one only.
+    svc.drops, svc.attempts, svc.threads = 1, 0, []
+    response = {}
+    ds.on_request("fast", response)
+    while ds.pending and not response.get("plan"):
+        threading.Event().wait(0.01)
+    threading.Event().wait(0.05)                       # its worker marked it served
+    svc.send_response(response, "h4")
+    assert svc.wait_sent(4)[3] == (response, "h4")
+    assert svc.threads[0] is threading.current_thread() and svc.threads[1] is not svc.threads[0]
+    deadline = time.monotonic() + TIMEOUT
+    while "fast" not in published and time.monotonic() < deadline:  # after_send runs once delivered
+        time.sleep(0.01)
+    assert published == ["running", "queued", "fast"]
+    assert ds.delivery == {"dropped_sends": 3, "lost": 0}
+
+
+def test_a_drop_during_another_threads_catch_warnings_is_sent_again():
+    """numba compiles inside warnings.catch_warnings(record=True): while another thread is
+    in it, a drop goes to that thread's record, unseen by the sender."""
+    elsewhere = []
+
+    class SwappedDuringSend(FakeService):
+        attempts = 0
+
+        def send_response(self, response, header):
+            self.attempts += 1
+            if self.attempts == 1:
+                def enter():
+                    cm = warnings.catch_warnings(record=True)
+                    elsewhere.append((cm, cm.__enter__()))
+                other = threading.Thread(target=enter)
+                other.start()
+                other.join(TIMEOUT)
+                warnings.warn(f"{DROPPED_RESPONSE_TEXT} (timeout): x", RuntimeWarning, stacklevel=1)
+                return
+            super().send_response(response, header)
+
+    logs = []
+    ds = DeferredService(lambda req, resp: resp.update(plan=req), lambda *a: None, workers=1, queue_size=1,
+                         log=lambda sev, text: logs.append((sev, text)))
+    svc = SwappedDuringSend()
+    ds.attach(svc)
+    try:
+        response = executor_call(ds, svc, "a", "h1")
+        assert svc.wait_sent(1) == [(response, "h1")] and svc.attempts == 2
+        assert any("could not tell" in text for _sev, text in logs), logs
+    finally:
+        for cm, _log in elsewhere:
+            cm.__exit__(None, None, None)
+    assert [str(w.message) for w in elsewhere[0][1]] == [f"{DROPPED_RESPONSE_TEXT} (timeout): x"]
 
 
 def test_a_sent_response_is_not_kept_while_the_worker_waits_for_the_next_request():
