@@ -69,3 +69,25 @@ def test_the_client_says_cancelled_not_deadline_and_a_cancel_before_sending_send
             with pytest.raises(CancelledError, match="before attempt 1"):
                 client.complete([{"role": "user", "content": "hi"}], timeout=30.0, cancel=cancel)
         assert len(srv.requests) == 1
+
+
+def test_a_cancel_during_the_retry_backoff_leaves_the_server_not_busy(tmp_path, monkeypatch):
+    """The server answered 500 at once, so it holds no prompt; a cancel while the client waits
+    to retry once recorded it busy with the refused 2000-token prompt (memory file included),
+    and the next plan got ServerBusyError without asking it."""
+    memory = tmp_path / "memory.json"
+    monkeypatch.setenv("ILLM_LLM_MEMORY", str(memory))
+    with LLMServer([Reply(500), Reply(body=ANSWER)]) as srv:
+        config = LLMConfig(base_url=srv.url, model="m", prompt_throughput=1000.0, backoff=5.0, retries=2)
+        with LLMClient(config) as client:
+            cancel = threading.Event()
+            cancel_when_asked(srv, cancel)  # 0.3 s after the 500: inside the 5 s backoff
+            with pytest.raises(CancelledError, match="before attempt 2"):
+                client.complete([{"role": "user", "content": "hi"}], timeout=30.0, prompt_tokens=2000,
+                                cancel=cancel)
+            assert client.busy_reason() is None
+            # Nor for the next process: no busy time in the memory file.
+            assert not memory.exists() or "busy_tokens" not in memory.read_text(), memory.read_text()
+            reply = client.complete([{"role": "user", "content": "hi"}], timeout=30.0, prompt_tokens=2000)
+        assert len(srv.requests) == 2
+    assert reply.text

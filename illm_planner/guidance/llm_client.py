@@ -557,6 +557,7 @@ class LLMClient:
                         attempt += 1
                         answer = self._attempt(payload, key, deadline, attempt, cancel)
                 except _Refused as exc:
+                    self._sent_at = None  # answered: the server holds no prompt of this call
                     if exc.field == "stream_options":
                         with self._memory_lock:
                             self._no_stream_options[self._server] = True
@@ -575,6 +576,9 @@ class LLMClient:
                         raise LLMError(f"LLM at {where} refused {exc.field} ({exc.reason}); {late}") from None
                     continue
                 except _Retryable as exc:
+                    # Answered with a status, or the connection failed: either way the server is
+                    # not reading this prompt, so a cancel during the backoff must not record it busy.
+                    self._sent_at = None
                     failures += 1
                     reason = _http._redact(exc.reason, key)
                     if failures > cfg.retries:
