@@ -32,6 +32,8 @@ TIMEOUT = 30.0  # generous: 2 shared cores, six people
 #: Seconds a call waits for its answer before sending the same request again, while the
 #: client may not be matched on the server's side yet (see :func:`call_resending`).
 RESEND_AFTER = 8.0
+#: The same for a probe (:class:`FirstAnswerClient`): answered at once, and harmless to repeat.
+PROBE_RESEND_AFTER = 2.0
 
 
 def wait_future(future, timeout: float = TIMEOUT):
@@ -45,13 +47,14 @@ def wait_future(future, timeout: float = TIMEOUT):
 def call_resending(send: Callable, timeout: float = TIMEOUT, resend_after: float = RESEND_AFTER):
     """The first answer to ``send()`` (which returns a future), sending again every ``resend_after`` s.
 
-    Only for a request that may be sent twice (a plan, setting the same
-    parameters). rmw_fastrtps drops a response whose client reader the
-    server has not matched yet (it waits 100 ms), and wait_for_service only
-    shows the client's side of the matching, so a client's first answers can
-    be lost under load; no client API shows the server's side. The node
-    itself sends a dropped GetPlan answer again for about 3 s
-    (deferred_service.py); this covers longer lags and rclpy's own services.
+    Only for a request that may be sent twice and changes nothing the
+    second time (a probe, setting the same parameters). rmw_fastrtps drops
+    a response whose client reader the server has not matched yet (it waits
+    100 ms), and wait_for_service only shows the client's side of the
+    matching, so a client's first answers can be lost under load; no client
+    API shows the server's side. The node itself sends a dropped GetPlan
+    answer again for about 3 s (deferred_service.py); this covers longer
+    lags and rclpy's own services.
     """
     done = threading.Event()
     futures = []
@@ -65,17 +68,34 @@ def call_resending(send: Callable, timeout: float = TIMEOUT, resend_after: float
         assert left > resend_after, f"no answer within {timeout} s ({len(futures)} sends)"
 
 
+def plan_probe() -> GetPlan.Request:
+    """A GetPlan the node answers at once and learns nothing from: its start is not a number.
+
+    It fails before any planning (no map yet, or the start is off every map):
+    an empty path, a warning line and an ERROR diagnostic; no LLM call, no
+    ``/plan``, no learning.
+    """
+    req = GetPlan.Request()
+    req.start = make_pose(math.nan, 0.0)
+    req.goal = make_pose(0.0, 0.0)
+    return req
+
+
 class FirstAnswerClient:
-    """An rclpy service client that knows whether an answer has come since its last ``wait_for_service``.
+    """An rclpy service client whose real requests go out once its server has answered it once.
 
     After one answer the server's response writer has matched this client's
-    reader, and no later answer is dropped for want of it; before, the
-    harness's :meth:`call` sends again when no answer comes (see
-    :func:`call_resending`).
+    reader, and no later answer is dropped for want of it. Before, a probe
+    (a request the server answers at once and that changes nothing) is sent
+    until answered, right after :meth:`wait_for_service` or before the first
+    :meth:`call`; then every real request goes out once. Resending a real
+    request instead made a slow first plan two plans (two LLM requests, two
+    ``/plan`` messages, an episode learnt twice).
     """
 
-    def __init__(self, client):
+    def __init__(self, client, probe: Callable[[], object]):
         self.client = client
+        self.probe = probe
         self.answered = False
 
     def __getattr__(self, name):
@@ -83,7 +103,10 @@ class FirstAnswerClient:
 
     def wait_for_service(self, timeout_sec: Optional[float] = None) -> bool:
         self.answered = False  # a server started again has a new response writer
-        return self.client.wait_for_service(timeout_sec=timeout_sec)
+        if not self.client.wait_for_service(timeout_sec=timeout_sec):
+            return False
+        self.prime()
+        return True
 
     def call_async(self, request):
         future = self.client.call_async(request)
@@ -93,11 +116,15 @@ class FirstAnswerClient:
     def _mark(self, _future):
         self.answered = True
 
+    def prime(self, timeout: float = TIMEOUT) -> None:
+        """Send the probe until the server answers it (see :func:`call_resending`)."""
+        if not self.answered:
+            call_resending(lambda: self.call_async(self.probe()), timeout, PROBE_RESEND_AFTER)
+
     def call(self, request, timeout: float = TIMEOUT):
-        """The answer to ``request``; sent again every :data:`RESEND_AFTER` s until the first answer comes."""
-        if self.answered:
-            return wait_future(self.call_async(request), timeout)
-        return call_resending(lambda: self.call_async(request), timeout)
+        """The answer to ``request``, sent once (after the probe, on a client not answered yet)."""
+        self.prime(timeout)
+        return wait_future(self.call_async(request), timeout)
 
 
 class Collector:
@@ -199,7 +226,7 @@ class RosHarness:
         self.executor = MultiThreadedExecutor(num_threads=num_threads, context=self.context)
         self.client_node = rclpy.create_node("test_client", context=self.context)
         self.map_pub = self.client_node.create_publisher(OccupancyGrid, "map", MAP_QOS)
-        self.client = FirstAnswerClient(self.client_node.create_client(GetPlan, SERVICE))
+        self.client = FirstAnswerClient(self.client_node.create_client(GetPlan, SERVICE), plan_probe)
         self.plans = Collector()
         self.client_node.create_subscription(Path, "plan", self.plans, LATCHED_QOS)
         self._add(self.client_node)

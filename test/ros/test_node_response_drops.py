@@ -36,7 +36,7 @@ def test_a_response_that_can_never_be_delivered_is_reported_and_costs_a_bounded_
     assert node.wait_for_line("a response was dropped", TIMEOUT, since), node.output[-3000:]
     t_dropped = time.monotonic()
     assert node.wait_for_line("response lost after", sum(RESEND_PAUSES) + 10.0, since), node.output[-3000:]
-    # The resends (7 sends of 100 ms each, the pauses) took about 3 s, not the rest of the node's life.
+    # The resends (4 sends of 100 ms each, the pauses) took about 3.3 s, not the rest of the node's life.
     assert time.monotonic() - t_dropped < sum(RESEND_PAUSES) + 5.0
     assert not lost.done()
     # Everyone else is still served, at once.
