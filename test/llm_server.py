@@ -152,7 +152,8 @@ class Reply:
     headers : dict
         Extra response headers (e.g. ``{"Retry-After": "1"}``).
     delay : float
-        Seconds to wait before answering.
+        Seconds to wait before answering; a client that hangs up meanwhile
+        ends the wait (as a real server stops working on a dropped request).
     chunks : int
         Send the body in this many pieces ...
     chunk_delay : float
@@ -243,6 +244,16 @@ class _Server(http.server.ThreadingHTTPServer):
         pass
 
 
+def _client_gone(connection: socket.socket) -> bool:
+    """The client closed its side of ``connection`` (EOF waiting to be read); safe from any thread."""
+    try:
+        return connection.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b""
+    except (BlockingIOError, InterruptedError):
+        return False
+    except OSError:
+        return True
+
+
 class LLMServer:
     """Scripted chat-completions server; use as a context manager.
 
@@ -262,6 +273,8 @@ class LLMServer:
         self._changed = threading.Condition(self._lock)
         self._open = 0
         self._cancelled = 0
+        self._in_flight: List[socket.socket] = []  # connections of chat requests being answered
+        self._max_in_flight = 0
         self.refuse_formats = set(refuse_formats)
         self.n_ctx = n_ctx
         self.tokenizer = tokenizer
@@ -309,6 +322,31 @@ class LLMServer:
         """Scripted replies not used yet."""
         with self._lock:
             return len(self._script)
+
+    @property
+    def max_in_flight(self) -> int:
+        """Most chat requests worked on at once since :meth:`reset_max_in_flight`.
+
+        Counted when a request arrives: it and every earlier one neither
+        answered nor hung up on by its client.
+        """
+        with self._lock:
+            return self._max_in_flight
+
+    def reset_max_in_flight(self) -> None:
+        """Start :attr:`max_in_flight` again (from zero)."""
+        with self._lock:
+            self._max_in_flight = 0
+
+    def _chat_begins(self, connection) -> None:
+        with self._changed:
+            live = sum(not _client_gone(c) for c in self._in_flight) + 1
+            self._in_flight.append(connection)
+            self._max_in_flight = max(self._max_in_flight, live)
+
+    def _chat_ends(self, connection) -> None:
+        with self._changed:
+            self._in_flight.remove(connection)
 
     @property
     def open_connections(self) -> int:
@@ -470,11 +508,25 @@ class LLMServer:
                     self._send_json(*owner._tokenize(rec))
                     return
                 reply = owner._next(rec)
-                if owner._slot is None:
-                    self._answer(rec, reply)
-                    return
-                with owner._slot:
-                    self._answer(rec, reply)
+                owner._chat_begins(self.connection)
+                try:
+                    if owner._slot is None:
+                        self._answer(rec, reply)
+                        return
+                    with owner._slot:
+                        self._answer(rec, reply)
+                finally:
+                    owner._chat_ends(self.connection)
+
+            def _wait(self, seconds: float) -> bool:
+                """Wait ``seconds``; True when the server stops or the client hangs up first."""
+                deadline = time.monotonic() + seconds
+                while True:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        return False
+                    if owner._stop.wait(min(0.05, left)) or _client_gone(self.connection):
+                        return True
 
             def _write(self, data: bytes, drip: float) -> bool:
                 """Send ``data`` (byte by byte when dripping); False when the client left."""
@@ -525,7 +577,7 @@ class LLMServer:
                     self.close_connection = True
 
             def _answer(self, rec: Recorded, reply: Reply):
-                if reply.delay and owner._stop.wait(reply.delay):
+                if reply.delay and self._wait(reply.delay):
                     self.close_connection = True
                     return
                 if reply.gate is not None:

@@ -26,6 +26,8 @@ from ros_harness import TIMEOUT, make_pose, wait_future  # noqa: E402
 from test_nav2 import NODE, Nav2Side, R, to_pose_goal, world_map  # noqa: E402
 from test_node_hardening import LLM_ANSWER, NodeProcess  # noqa: E402
 
+from illm_planner.ros import nav2_server  # noqa: E402
+
 NS = "/nav2_goals"
 #: Seconds the scripted LLM answers take (the node's llm_timeout is longer).
 LLM_DELAY = 15.0
@@ -125,6 +127,7 @@ def test_rapid_preempting_goals_leave_the_node_answering_and_every_goal_a_result
     side, proc, server = slow_llm_node
     assert side.to_pose.wait_for_server(timeout_sec=TIMEOUT)
     asked_before = len(server.requests)
+    server.reset_max_in_flight()
     # bt_navigator at 10 Hz instead of 1: twenty goals, each preempting the one before.
     sent = []
     for i in range(20):
@@ -137,12 +140,16 @@ def test_rapid_preempting_goals_leave_the_node_answering_and_every_goal_a_result
     # At most one LLM call per goal, made on one of the GOAL_WORKERS threads; a preempted goal's
     # call is cut at once (test_llm_cancel.py), so the next goal's can start.
     assert len(server.requests) - asked_before <= len(sent)
+    # And at most GOAL_WORKERS (2) of those calls at once (docs/nav2.md): a preempted goal's
+    # call is hung up on before its worker asks for the next goal.
+    in_flight = [server.max_in_flight]
     state = answered(side.get.call_async(GetState.Request()))
     assert state.current_state.label == "active"
     # GetPlan's own LLM call gets the server's 500 at once (both slow answers are taken) and
     # falls back to the coarse source.
     plan = GetPlan.Request(start=make_pose(1.0, 1.0), goal=make_pose(4.0, 5.5))
     assert len(answered(side.get_plan.call_async(plan)).plan.poses) >= 2
+    server.reset_max_in_flight()  # GetPlan's own call, on a planning thread, is not a goal's
     path = Path()
     path.header.frame_id = "map"
     path.poses = [make_pose(1.0, 1.0), make_pose(3.05, 1.0)]
@@ -160,6 +167,8 @@ def test_rapid_preempting_goals_leave_the_node_answering_and_every_goal_a_result
         time.sleep(0.05)
     pending = [i for i, f in enumerate(results) if not f.done()]
     assert not pending, f"goals {pending} have no result\n" + proc.output[-3000:]
+    in_flight.append(server.max_in_flight)
+    assert max(in_flight) <= nav2_server.GOAL_WORKERS == 2, in_flight
     outcomes = [f.result() for f in results]
     planned = [r for r in outcomes if r.status == GoalStatus.STATUS_SUCCEEDED]
     assert planned and all(len(r.result.path.poses) >= 2 for r in planned), outcomes
