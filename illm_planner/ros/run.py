@@ -27,19 +27,43 @@ from ..config import ConfigError
 __all__ = ["run_node"]
 
 
-def _wait_for_callbacks(executor, timeout: float) -> bool:
+_untracked_logged = [False]  # said once per process: every shutdown of this rclpy is the same
+
+
+def _wait_for_callbacks(executor, timeout: float, log: Callable[[str], None]) -> bool:
     """Wait at most ``timeout`` s for the callbacks ``executor`` is running; False if some still run.
 
     ``Executor.shutdown(timeout_sec)`` is documented to wait for them, but in
     rclpy 7.1 (Jazzy) it tests its own shutdown flag after setting it, so it
     never waits: a map conversion or parameter change still running in the
     thread pool would see its node destroyed under it. The work counter it
-    would have waited on is what is waited on here, where this rclpy has it.
+    would have waited on is what is waited on here, where this rclpy has it;
+    another rclpy's shutdown is trusted to have waited, and ``log`` says so once.
     """
     tracker = getattr(executor, "_work_tracker", None)
     if tracker is None or not hasattr(tracker, "wait"):
-        return True  # another rclpy: its shutdown is trusted to have waited
+        if not _untracked_logged[0]:
+            _untracked_logged[0] = True
+            log(f"{type(executor).__name__} has no _work_tracker.wait (not rclpy 7.1's): the node is "
+                "destroyed without waiting for callbacks its executor's shutdown may have left running")
+        return True
     return bool(tracker.wait(timeout))
+
+
+def _enable_faulthandler() -> None:
+    """Every thread's Python stack to stderr on a crash, when there is a stderr file to write to.
+
+    A crash (SIGSEGV, SIGABRT, SIGBUS, SIGFPE, SIGILL) then leaves something to
+    read: once a loaded machine's SIGTERM ended in rc -11 with nothing. A
+    process started without a stderr (``sys.stderr`` None, or a stream with no
+    file descriptor) runs without it rather than not starting.
+    """
+    if faulthandler.is_enabled():
+        return
+    try:
+        faulthandler.enable(all_threads=True)
+    except (RuntimeError, AttributeError, ValueError, OSError):  # no stderr, or no fileno()
+        pass
 
 
 def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace: float) -> int:
@@ -66,10 +90,7 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
         itself or a step of the shutdown failed (logged; the other steps
         still run, so the node is still shut down in order).
     """
-    # A crash (SIGSEGV, SIGABRT, SIGBUS, SIGFPE, SIGILL) prints every thread's Python stack
-    # to stderr: once a loaded machine's SIGTERM ended in rc -11 and left nothing to read.
-    if not faulthandler.is_enabled():
-        faulthandler.enable(all_threads=True)
+    _enable_faulthandler()
     stop = [False]  # a plain flag: the handler may run while the main thread holds any lock
 
     def on_signal(signum, _frame):
@@ -129,7 +150,7 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
             for exc in spin_during_shutdown:
                 log.warning("executor stopped during shutdown: " + "".join(
                     traceback.format_exception(type(exc), exc, exc.__traceback__)).rstrip())
-            if executor is not None and not _wait_for_callbacks(executor, grace):
+            if executor is not None and not _wait_for_callbacks(executor, grace, log.warning):
                 log.warning(f"a callback still running after {grace:g} s: destroying the node under it")
 
         # Each step runs whatever the one before did: a step that raised skipped the rest,
