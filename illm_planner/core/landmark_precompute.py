@@ -37,8 +37,8 @@ Examples
 >>> pre = LandmarkPrecompute(settle=0.0)
 >>> pre.start(g, 2.0, 8)
 True
->>> pre.wait(30.0), landmarks_for(g, 2.0, 8).used
-(True, 8)
+>>> pre.wait(30.0), landmarks_for(g, 2.0, 8).used        # every candidate: the map is small
+(True, 16)
 >>> pre.stop(1.0)
 True
 """

@@ -26,9 +26,10 @@ Examples
 --------
 >>> import numpy as np
 >>> from illm_planner.core.grid import Grid
->>> g = Grid(np.zeros((20, 30), np.int8)).with_costs(4.0, 0.5)
+>>> values = np.zeros((20, 30), np.int8); values[5:15, 12] = 100   # a wall: costs around it
+>>> g = Grid(values).with_costs(4.0, 0.5)
 >>> lm = landmarks_for(g, 2.0, 8)
->>> rows = lm.for_query(0, 599)[1]            # corner to corner: computes two landmarks
+>>> rows = lm.for_query(0, 599)[1]            # corner to corner: computes two landmarks, both useful
 >>> len(rows), lm.nbytes == 2 * 4 * 600
 (2, True)
 """

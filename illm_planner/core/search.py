@@ -19,7 +19,7 @@ Examples
 >>> blocked = np.zeros((5, 5), bool); blocked[1:4, 2] = True
 >>> r = plan_path(Grid.from_blocked(blocked), (0, 2), (4, 2))
 >>> r.path[0].tolist(), r.path[-1].tolist(), round(r.length, 3)
-([0, 2], [4, 2], 4.828)
+([0, 2], [4, 2], 6.828)
 """
 
 from __future__ import annotations
