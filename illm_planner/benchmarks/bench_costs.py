@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import List
+from typing import List, Tuple
 
 import numpy as np
 
@@ -73,7 +73,7 @@ def _intake_runs(costed: Grid, prob, cost_weight) -> dict:
     """The map taken in (background precompute started), a query at once, then one once the fill is done."""
     grid = costed.with_costs(*BENCH_INFLATION)
     grid.costs  # noqa: B018 - made with the map, before the precompute starts (as the intake does)
-    pre = LandmarkPrecompute()
+    pre = LandmarkPrecompute(settle=0.0)   # a plan sent with the map races the fill itself, not its settle
     t0 = time.perf_counter()
     pre.start(grid, cost_weight, 8)
     racing = search.plan_path(grid, prob.start, prob.goal, cost_weight=cost_weight)
@@ -84,7 +84,7 @@ def _intake_runs(costed: Grid, prob, cost_weight) -> dict:
     # How soon a cancel stops a fill: a new fill on a fresh grid, cancelled inside its first Dijkstra.
     fresh = grid.with_costs(*BENCH_INFLATION)
     fresh.costs  # noqa: B018
-    again = LandmarkPrecompute()
+    again = LandmarkPrecompute(settle=0.0)
     again.start(fresh, cost_weight, 8)
     while again.landmarks is None and not again.wait(0.001):
         pass
@@ -100,8 +100,11 @@ def _intake_runs(costed: Grid, prob, cost_weight) -> dict:
             "mb": (lm.nbytes if lm else 0) / 1e6, "cancel_ms": cancel_ms, "cost": after["cost"]}
 
 
-def _random_queries(binary, costed, cost_weight, count, rng) -> dict:
-    """Summed time and expansions of ``count`` random free start/goal pairs: binary, octile, landmarks."""
+def _random_queries(binary, costed, cost_weight, count, rng) -> Tuple[dict, float]:
+    """Summed time and expansions of ``count`` random free start/goal pairs (binary, octile, landmarks).
+
+    Also returns the largest relative difference of the weighted optima with and without landmarks.
+    """
     free = np.argwhere(~binary.blocked)
     sums = {name: {"ms": 0.0, "expansions": 0} for name in ("binary", "octile", "costs")}
     cost_error = 0.0

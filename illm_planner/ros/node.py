@@ -376,8 +376,10 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
         try:
             with self._landmarks_lock:
                 active = self._lease.current
-                self._landmarks.start(None if active.map is None else active.map.grid, active.config.cost_weight,
-                                      active.config.connectivity)
+                cfg = active.config
+                # Guided plans (the coarse source, the default) read no landmarks: cost_weight 0 starts none.
+                self._landmarks.start(None if active.map is None else active.map.grid,
+                                      cfg.cost_weight if cfg.runs_plain_searches() else 0.0, cfg.connectivity)
         except Exception as exc:  # noqa: BLE001 - e.g. no thread left: the map and the config stay taken
             self._log("warning", f"landmark precompute not started, plans compute their landmarks themselves: "
                                  f"{type(exc).__name__}: {exc}")
@@ -535,8 +537,10 @@ def _node_with_start_up_heap_frozen() -> IllmPlannerNode:
     After start-up the process holds ~130,000 tracked objects (numba's compiler, rclpy, the
     message modules) that live as long as it does. Every full collection swept them all:
     about 50 ms, run inside whichever request's allocations triggered it. Frozen
-    (``gc.freeze``), they are never swept; the collector still frees everything made later,
-    and refcounting still frees a frozen object that is dropped. Only the process entry does
+    (``gc.freeze``), they are never swept; the collector still frees the cycles made later,
+    and refcounting still frees a frozen object that is dropped (a frozen object that
+    becomes part of cyclic garbage is never freed: start-up objects released later, such as
+    the bond, drop their references instead). Only the process entry does
     this: a test process building nodes keeps its collector as it is.
     """
     node = IllmPlannerNode()
