@@ -271,7 +271,7 @@ def _timed(fn, key):
     return timed
 _planner.IllmPlanner.plan = _timed(_planner.IllmPlanner.plan, "plan")
 _node.path_from_cells = _timed(_node.path_from_cells, "build")
-_on_request, _send = _ds.DeferredService.on_request, _ds.DeferredService._send_response
+_on_request, _send = _ds.DeferredService.on_request, _ds.DeferredService._send_once
 _serve_plan = _node.IllmPlannerNode._serve_plan
 def _timed_request(self, request, response):
     _marks[id(response)] = {"received": time.perf_counter(), "gc": _gc["total"]}
@@ -287,9 +287,9 @@ def _timed_serve(self, request, response, active):
         _current.marks = None
         if marks is not None:
             marks["served"] = time.perf_counter()
-def _timed_send(self, response, header):
+def _timed_send(self, response, header, attempt):
     t = time.perf_counter()
-    sent = _send(self, response, header)
+    sent = _send(self, response, header, attempt)
     done = time.perf_counter()
     m = _marks.pop(id(response), None)
     if m is not None and "served" in m:
@@ -302,7 +302,7 @@ def _timed_send(self, response, header):
         # One write with its newline: the node's log lines share the pipe.
         sys.stdout.write(f"NODE_SHARE_MS {(done - m['received']) * 1e3:.3f} {len(response.plan.poses)} {text}\\n")
     return sent
-_ds.DeferredService.on_request, _ds.DeferredService._send_response = _timed_request, _timed_send
+_ds.DeferredService.on_request, _ds.DeferredService._send_once = _timed_request, _timed_send
 _node.IllmPlannerNode._serve_plan = _timed_serve
 from illm_planner.ros.node import main
 raise SystemExit(main())

@@ -43,3 +43,14 @@ def test_a_timed_call_reports_the_client_decode_of_the_answer_it_got(monkeypatch
     # The bytes, not compared as bytes: CDR's padding is whatever memory held.
     assert len(decoded) == 1 and real(decoded[0], GetPlan.Response) == answers[0]
     assert 0.0 < decode_ms and 0.0 < ms
+
+
+def test_the_node_share_prelude_finds_every_function_it_wraps():
+    """The prelude wraps the node's functions by name: a renamed one made bench_node's node exit at start."""
+    import subprocess
+    import sys
+
+    code = bench_node.NODE_SHARE_PRELUDE.replace("raise SystemExit(main())", "print('WRAPPED')")
+    assert code != bench_node.NODE_SHARE_PRELUDE
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and "WRAPPED" in done.stdout, done.stderr[-2000:]
