@@ -138,8 +138,9 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
         while not stop[0]:
             time.sleep(0.1)  # the signal handler runs between two sleeps
         if spin_failed:
-            rclpy.logging.get_logger(logger_name).error(
-                f"executor stopped: {type(spin_failed[0]).__name__}: {spin_failed[0]}")
+            exc = spin_failed[0]  # with its traceback: the message alone did not say which entity raced
+            rclpy.logging.get_logger(logger_name).error("executor stopped: " + "".join(
+                traceback.format_exception(type(exc), exc, exc.__traceback__)).rstrip())
     except Exception:
         # An external shutdown between two start-up steps: rcl then refuses to
         # create the next entity. That is a shutdown, not a crash.
