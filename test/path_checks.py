@@ -57,3 +57,14 @@ def assert_polyline_free(blocked, vertices):
         near = (xs >= x_lo) & (xs <= x_hi) & (ys >= y_lo) & (ys <= y_hi)
         for cx, cy in zip(xs[near], ys[near]):
             assert not segment_touches_square(a, b, cx, cy), f"segment {a}->{b} touches blocked cell {(cx, cy)}"
+
+
+def start_queues_at(monkeypatch, entries=16):
+    """White-box: every search's first OPEN queue holds ``entries``, so it must hand back HEAP_FULL and grow."""
+    import illm_planner.core.search as search_mod
+    original = search_mod._Search._alloc
+
+    def tiny_first(self, cap):
+        return original(self, cap if hasattr(self, "queue") else entries)
+
+    monkeypatch.setattr(search_mod._Search, "_alloc", tiny_first)

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from path_checks import assert_grid_path, assert_polyline_free
+from path_checks import assert_grid_path, assert_polyline_free, start_queues_at
 
 from illm_planner.core import kernels as K
 from illm_planner.core.errors import InputError, MapError
@@ -75,13 +75,7 @@ def test_weighted_queue_growth_keeps_the_search_exact(monkeypatch, case):
     # without costs at cost_weight 1e4 every f of the front falls in one bucket: the near heap
     # outgrows the pool (a growth that dropped the near heap, or no check of its room, failed
     # only here: the other weighted tests never fill the first queue).
-    import illm_planner.core.search as search_mod
-    original = search_mod._Search._alloc
-
-    def tiny_first(self, cap):
-        return original(self, cap if hasattr(self, "queue") else 16)
-
-    monkeypatch.setattr(search_mod._Search, "_alloc", tiny_first)
+    start_queues_at(monkeypatch, 16)
     rng = np.random.default_rng(33)
     if case.startswith("no costs"):
         g, cw = Grid(np.zeros((130, 130), np.int8)).with_costs(4.0, 0.5), 1e4

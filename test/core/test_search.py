@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from path_checks import assert_grid_path
+from path_checks import assert_grid_path, start_queues_at
 
 from illm_planner.core.errors import (
     GoalOccupiedError,
@@ -635,13 +635,7 @@ def test_heap_growth_keeps_the_search_exact(monkeypatch, alg):
     # White-box: start OPEN at 16 entries so the kernel must hand back
     # HEAP_FULL and resume in a reallocated queue many times over (the radix
     # pool for plain astar, the 4-ary heap for guided search and JPS).
-    import illm_planner.core.search as search_mod
-    original = search_mod._Search._alloc
-
-    def tiny_first(self, cap):
-        return original(self, cap if hasattr(self, "queue") else 16)
-
-    monkeypatch.setattr(search_mod._Search, "_alloc", tiny_first)
+    start_queues_at(monkeypatch, 16)
     rng = np.random.default_rng(21)
     b = random_cells(rng, 40, 40, 0.2)
     b[0, 0] = False
