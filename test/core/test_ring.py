@@ -25,7 +25,7 @@ def _drive(keys, pushes, rk, rc, rn, sk, sc, heads, bucket, shift, out):
             free, used, near = heaps._ring_push(rk, rc, rn, sk, sc, heads, keys[j], j, bucket, free, used, near,
                                                 shift)
             j += 1
-        out[i], bucket, free, near = heaps._ring_pop(rk, rc, rn, sk, sc, heads, bucket, free, near, shift)
+        out[i], bucket, free, near = heaps._ring_pop(rk, rc, rn, sk, sc, heads, bucket, free, near)
     return used
 
 

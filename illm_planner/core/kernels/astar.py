@@ -315,7 +315,7 @@ def astar_radix_run(passable, cost, cw, width, height, goal, conn8, gcost, paren
         status = _stop_reason(open_full(cost, sk, free, used, near, cap), done, budget, exp, max_expansions)
         if status >= 0:
             break
-        cur, last, free, near = open_pop(cost, rk, rc, rn, sk, sc, heads, last, free, near, shift)
+        cur, last, free, near = open_pop(cost, rk, rc, rn, sk, sc, heads, last, free, near)
         size -= 1
         if state[cur] == 2:
             continue

@@ -260,7 +260,7 @@ _ring_shift = inline(ring_shift)
 
 
 @inline
-def _ring_pop(rk, rc, rn, sk, sc, heads, bucket, free, near, shift):
+def _ring_pop(rk, rc, rn, sk, sc, heads, bucket, free, near):
     """Remove an entry of the smallest key; returns (cell, current bucket, free-list head, near heap size).
 
     An empty near heap takes the next non-empty bucket's entries whole (their
@@ -320,7 +320,7 @@ def _radix_push(rk, rc, rn, heads, key, cell, last, free, used):
 # Binary maps keep the radix heap: their f values tie in large groups, which
 # pop from bucket 0 deepest-first. Weighted maps use the ring.
 
-def open_pop(cost, rk, rc, rn, sk, sc, heads, last, free, near, shift):
+def open_pop(cost, rk, rc, rn, sk, sc, heads, last, free, near):
     """(cell, last, free, near) after removing a smallest entry (kernels only)."""
     raise NotImplementedError("open_pop is compiled into the kernels only")
 
@@ -341,14 +341,14 @@ def open_shift(cost, cw):
 
 
 @overload(open_pop, inline="always")
-def _open_pop(cost, rk, rc, rn, sk, sc, heads, last, free, near, shift):
+def _open_pop(cost, rk, rc, rn, sk, sc, heads, last, free, near):
     if isinstance(cost, types.NoneType):
-        def radix(cost, rk, rc, rn, sk, sc, heads, last, free, near, shift):
+        def radix(cost, rk, rc, rn, sk, sc, heads, last, free, near):
             cell, last, free = _radix_pop(rk, rc, rn, heads, last, free)
             return cell, last, free, near
         return radix
-    return lambda cost, rk, rc, rn, sk, sc, heads, last, free, near, shift: \
-        _ring_pop(rk, rc, rn, sk, sc, heads, last, free, near, shift)
+    return lambda cost, rk, rc, rn, sk, sc, heads, last, free, near: \
+        _ring_pop(rk, rc, rn, sk, sc, heads, last, free, near)
 
 
 @overload(open_push, inline="always")
