@@ -50,6 +50,11 @@ def _wait_for_callbacks(executor, timeout: float, log: Callable[[str], None]) ->
     return bool(tracker.wait(timeout))
 
 
+def _with_traceback(exc: BaseException) -> str:
+    """``exc`` as Python prints it, traceback first: the message alone does not say which entity raced."""
+    return "".join(traceback.format_exception(type(exc), exc, exc.__traceback__)).rstrip()
+
+
 def _enable_faulthandler() -> None:
     """Every thread's Python stack to stderr on a crash, when there is a stderr file to write to.
 
@@ -138,9 +143,7 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
         while not stop[0]:
             time.sleep(0.1)  # the signal handler runs between two sleeps
         if spin_failed:
-            exc = spin_failed[0]  # with its traceback: the message alone did not say which entity raced
-            rclpy.logging.get_logger(logger_name).error("executor stopped: " + "".join(
-                traceback.format_exception(type(exc), exc, exc.__traceback__)).rstrip())
+            rclpy.logging.get_logger(logger_name).error("executor stopped: " + _with_traceback(spin_failed[0]))
     except Exception:
         # An external shutdown between two start-up steps: rcl then refuses to
         # create the next entity. That is a shutdown, not a crash.
@@ -149,8 +152,7 @@ def run_node(make_node: Callable[[], Any], *, args=None, logger_name: str, grace
     finally:
         def wait_for_callbacks():
             for exc in spin_during_shutdown:
-                log.warning("executor stopped during shutdown: " + "".join(
-                    traceback.format_exception(type(exc), exc, exc.__traceback__)).rstrip())
+                log.warning("executor stopped during shutdown: " + _with_traceback(exc))
             if executor is not None and not _wait_for_callbacks(executor, grace, log.warning):
                 log.warning(f"a callback still running after {grace:g} s: destroying the node under it")
 
