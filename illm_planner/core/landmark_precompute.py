@@ -168,9 +168,12 @@ class LandmarkPrecompute:
                 return True
             if current is not None:
                 self._cancel(current)
-            if grid is not None and not plain_uses_landmarks(grid, float(cost_weight)):
+            if grid is None:
+                return False
+            if not plain_uses_landmarks(grid, float(cost_weight)):
                 drop_landmarks(grid)   # binary plans read none: the tables of the last weight go
-            if self._stopped or grid is None or not plain_uses_landmarks(grid, float(cost_weight)):
+                return False
+            if self._stopped:
                 return False
             fill = _Fill(grid, cost_weight, connectivity, self._name, self._log, self._settle)
             fill.thread.start()
