@@ -274,6 +274,11 @@ class PlannerConfig:
             return source == "none"
         return self.fallback_source == "none" or (llm and store)
 
+    def landmark_cost_weight(self, llm: Optional[bool] = None, store: Optional[bool] = None) -> float:
+        """The ``cost_weight`` a map's landmark precompute is for: ``cost_weight``, or 0 (none) when
+        plans run no plain searches (:meth:`runs_plain_searches`, same arguments): guided plans read none."""
+        return self.cost_weight if self.runs_plain_searches(llm, store) else 0.0
+
 
 def _declared(f: dataclasses.Field) -> Parameter:
     meta = dict(f.metadata["parameter"])

@@ -428,9 +428,8 @@ class IllmPlanner:
         landmarks done so far, or octile. Returns once the labels are made.
         """
         free_components(grid)
-        # No plain search, no landmark read (PlannerConfig.runs_plain_searches): cost_weight 0 starts none.
-        plain = self.config.runs_plain_searches(self.has_llm, self.store is not None)
-        self._landmarks.start(grid, self.config.cost_weight if plain else 0.0, self.config.connectivity)
+        self._landmarks.start(grid, self.config.landmark_cost_weight(self.has_llm, self.store is not None),
+                              self.config.connectivity)
 
     @property
     def landmarks(self) -> LandmarkPrecompute:

@@ -377,9 +377,8 @@ class IllmPlannerNode(PlannerLifecycle, LifecycleNode):
             with self._landmarks_lock:
                 active = self._lease.current
                 cfg = active.config
-                # Guided plans (the coarse source, the default) read no landmarks: cost_weight 0 starts none.
                 self._landmarks.start(None if active.map is None else active.map.grid,
-                                      cfg.cost_weight if cfg.runs_plain_searches() else 0.0, cfg.connectivity)
+                                      cfg.landmark_cost_weight(), cfg.connectivity)
         except Exception as exc:  # noqa: BLE001 - e.g. no thread left: the map and the config stay taken
             self._log("warning", f"landmark precompute not started, plans compute their landmarks themselves: "
                                  f"{type(exc).__name__}: {exc}")
