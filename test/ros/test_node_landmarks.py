@@ -69,6 +69,14 @@ def optimum(grid, prob, cost_weight):
     return dijkstra_reference(grid.blocked, prob.start, 8, grid.costs, cost_weight)[prob.goal[1], prob.goal[0]]
 
 
+def assert_plan_reads_ready_landmarks(ros, results, grid, prob, cost_weight):
+    """A GetPlan on ``grid``: landmarks in its heuristic, none computed by the plan itself, the weighted optimum."""
+    assert len(ros.call(centre(prob.start), centre(prob.goal)).poses) > 1
+    r = results[-1].search
+    assert r.landmarks >= 1 and r.landmark_ms == 0.0
+    assert r.cost == pytest.approx(optimum(grid, prob, cost_weight), rel=1e-12)
+
+
 def test_a_weighted_plan_after_map_intake_computes_no_landmark(ros):
     results = []
     node = start(ros, results)
@@ -80,10 +88,7 @@ def test_a_weighted_plan_after_map_intake_computes_no_landmark(ros):
     grid = node.map_state.grid
     # On the very grid the plans get, for their cost_weight and connectivity: all 8 (the cap allows 8 at 160^2).
     assert pre.landmarks is L.landmarks_for(grid, 2.0, 8) and pre.landmarks.used == L.MAX_LANDMARKS
-    assert len(ros.call(centre(prob.start), centre(prob.goal)).poses) > 1
-    r = results[-1].search
-    assert r.landmarks >= 1 and r.landmark_ms == 0.0
-    assert r.cost == pytest.approx(optimum(grid, prob, 2.0), rel=1e-12)
+    assert_plan_reads_ready_landmarks(ros, results, grid, prob, 2.0)
     # A new cost_weight: the same grid, landmarks for the new weight, computed before the next plan needs them.
     weight_2 = weakref.ref(pre.landmarks)
     assert all(x.successful for x in ros.set_parameters({"cost_weight": 3.0}))
@@ -92,10 +97,7 @@ def test_a_weighted_plan_after_map_intake_computes_no_landmark(ros):
     gc.collect()
     assert weight_2() is None          # one landmark set a grid: the last weight's tables are let go
     weight_3 = weakref.ref(pre.landmarks)
-    assert len(ros.call(centre(prob.start), centre(prob.goal)).poses) > 1
-    r = results[-1].search
-    assert r.landmarks >= 1 and r.landmark_ms == 0.0
-    assert r.cost == pytest.approx(optimum(grid, prob, 3.0), rel=1e-12)
+    assert_plan_reads_ready_landmarks(ros, results, grid, prob, 3.0)
     # cost_weight 0: binary plans, nothing to precompute.
     assert all(x.successful for x in ros.set_parameters({"cost_weight": 0.0}))
     assert pre.landmarks is None
@@ -141,10 +143,7 @@ def test_a_plan_racing_the_intake_fill_is_answered_and_a_new_map_cancels_the_fil
     assert pre.wait(TIMEOUT) and pre.complete
     grid2 = node.map_state.grid
     assert pre.landmarks is L.landmarks_for(grid2, 2.0, 8) and pre.landmarks.used == L.MAX_LANDMARKS
-    assert len(ros.call(centre(prob2.start), centre(prob2.goal)).poses) > 1
-    r = results[-1].search
-    assert r.landmarks >= 1 and r.landmark_ms == 0.0
-    assert r.cost == pytest.approx(optimum(grid2, prob2, 2.0), rel=1e-12)
+    assert_plan_reads_ready_landmarks(ros, results, grid2, prob2, 2.0)
 
 
 def test_shutdown_stops_the_fill(ros, monkeypatch):
